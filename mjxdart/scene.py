@@ -282,3 +282,17 @@ def arm_hold_command(scene: Scene, arm_q: np.ndarray) -> np.ndarray:
     d.qpos[7:9] = scene.index.finger_contact_q
     mujoco.mj_inverse(a, d)
     return np.asarray(arm_q) + d.qfrc_inverse[:7] / scene.index.arm_kp
+
+
+def load_dart_only_model(path: str | None = None) -> mujoco.MjModel:
+    """The free dart alone (no arm, no board, no contacts): the constraint-free flight model in MJX."""
+    scene = load_scene(path)
+    spec = mujoco.MjSpec.from_file(str(scene.path))
+    for a in list(spec.actuators):
+        spec.delete(a)
+    for p in list(spec.pairs):
+        spec.delete(p)
+    spec.delete(spec.body("iiwa_link_0"))
+    spec.delete(spec.body("board"))
+    spec.delete(spec.geom("floor"))
+    return spec.compile()
