@@ -1,0 +1,168 @@
+"""Forward kinematics and Jacobians of the arm in plain JAX, built once from the MuJoCo model.
+
+The release NLP and the trajectory planner evaluate kinematics millions of times; a 7-link product of
+transforms is far cheaper than `mjx.kinematics` of the whole scene and is exactly the same chain: the
+link offsets, joint axes, the tool site and the held dart's COM frame are read from
+`scene.arm_model` (the welded-dart model), and tests compare against `mujoco.mj_kinematics`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from mjxdart.scene import ARM_JOINTS, Scene
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class ArmChain:
+    """Kinematic chain of the 7 arm joints (all host numpy arrays; static data).
+
+    Attributes:
+      link_pos: (7, 3) joint-body origin in the parent body frame, m.
+      link_rot: (7, 3, 3) joint-body orientation in the parent body frame.
+      axis: (7, 3) joint axis in its body frame.
+      base_pos: (3,) link 0 origin in the world, m; base_rot: (3, 3).
+      tool_pos, tool_rot: tool site pose in the link 7 frame (m; 3x3). The tool frame is the gripper
+        body frame: x finger travel, y approach (= dart axis), z = x cross y.
+      dart_pos, dart_rot: held dart's COM frame in the link 7 frame (m; 3x3); dart z = its axis.
+      flange_pos: (3,) flange site in the link 7 frame, m.
+    """
+
+    link_pos: np.ndarray
+    link_rot: np.ndarray
+    axis: np.ndarray
+    base_pos: np.ndarray
+    base_rot: np.ndarray
+    tool_pos: np.ndarray
+    tool_rot: np.ndarray
+    dart_pos: np.ndarray
+    dart_rot: np.ndarray
+    flange_pos: np.ndarray
+
+
+def chain_from_scene(scene: Scene) -> ArmChain:
+    """Reads the chain from scene.arm_model (one source of truth: the MJCF)."""
+    m = scene.arm_model
+    bodies = [m.jnt_bodyid[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j)] for j in ARM_JOINTS]
+    rot = lambda q: _np_quat2mat(m.body_quat[q])  # noqa: E731
+    for j in ARM_JOINTS:
+        jid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j)
+        if np.any(m.jnt_pos[jid] != 0):
+            raise ValueError(f"joint {j} is offset from its body origin; ArmChain assumes it is not")
+    d = mujoco.MjData(m)
+    mujoco.mj_kinematics(m, d)
+    b7 = bodies[-1]
+    R7, p7 = d.xmat[b7].reshape(3, 3), d.xpos[b7]
+    rel = lambda p, R: (R7.T @ (p - p7), R7.T @ R)  # noqa: E731
+    tool_pos, _ = rel(d.site_xpos[scene.arm_tool_site], d.site_xmat[scene.arm_tool_site].reshape(3, 3))
+    grip = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "wsg_body")
+    _, tool_rot = rel(d.xpos[grip], d.xmat[grip].reshape(3, 3))
+    dart_pos, dart_rot = rel(d.xpos[scene.arm_dart_body], d.xmat[scene.arm_dart_body].reshape(3, 3))
+    flange = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "flange")
+    base = m.body_parentid[bodies[0]]
+    return ArmChain(
+        link_pos=np.array([m.body_pos[b] for b in bodies]),
+        link_rot=np.array([rot(b) for b in bodies]),
+        axis=np.array([m.jnt_axis[m.body_jntadr[b]] for b in bodies]),
+        base_pos=d.xpos[base].copy(),
+        base_rot=d.xmat[base].reshape(3, 3).copy(),
+        tool_pos=tool_pos,
+        tool_rot=tool_rot,
+        dart_pos=dart_pos,
+        dart_rot=dart_rot,
+        flange_pos=m.site_pos[flange].copy(),
+    )
+
+
+def _np_quat2mat(q: np.ndarray) -> np.ndarray:
+    R = np.zeros(9)
+    mujoco.mju_quat2Mat(R, np.asarray(q, dtype=np.float64))
+    return R.reshape(3, 3)
+
+
+def _axis_angle(axis: jax.Array, angle: jax.Array) -> jax.Array:
+    """Rodrigues rotation (3, 3) about a unit axis."""
+    K = jnp.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]], dtype=angle.dtype)
+    return jnp.eye(3, dtype=angle.dtype) + jnp.sin(angle) * K + (1 - jnp.cos(angle)) * (K @ K)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class ArmPose:
+    """Forward kinematics of one configuration (world frame).
+
+    Attributes:
+      joint_pos: (7, 3) joint origins, m.  joint_axis: (7, 3) unit joint axes.
+      link7_pos: (3,), link7_rot: (3, 3).
+      tool_pos: (3,) tool point, m; tool_rot: (3, 3) gripper frame (column 1 = approach = dart axis).
+      dart_pos: (3,) held dart COM, m; dart_rot: (3, 3) dart frame (column 2 = dart axis).
+    """
+
+    joint_pos: jax.Array
+    joint_axis: jax.Array
+    link7_pos: jax.Array
+    link7_rot: jax.Array
+    tool_pos: jax.Array
+    tool_rot: jax.Array
+    dart_pos: jax.Array
+    dart_rot: jax.Array
+
+
+def forward(chain: ArmChain, q: jax.Array) -> ArmPose:
+    """Forward kinematics for joint angles q (7,) rad."""
+    dt = q.dtype
+    R = jnp.asarray(chain.base_rot, dt)
+    p = jnp.asarray(chain.base_pos, dt)
+    origins, axes = [], []
+    for i in range(7):
+        p = p + R @ jnp.asarray(chain.link_pos[i], dt)
+        R = R @ jnp.asarray(chain.link_rot[i], dt)
+        ax = jnp.asarray(chain.axis[i], dt)
+        origins.append(p)
+        axes.append(R @ ax)
+        R = R @ _axis_angle(ax, q[i])
+    return ArmPose(
+        joint_pos=jnp.stack(origins),
+        joint_axis=jnp.stack(axes),
+        link7_pos=p,
+        link7_rot=R,
+        tool_pos=p + R @ jnp.asarray(chain.tool_pos, dt),
+        tool_rot=R @ jnp.asarray(chain.tool_rot, dt),
+        dart_pos=p + R @ jnp.asarray(chain.dart_pos, dt),
+        dart_rot=R @ jnp.asarray(chain.dart_rot, dt),
+    )
+
+
+def point_jacobian(pose: ArmPose, point: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(J_p (3, 7), J_r (3, 7)): linear velocity of a world point fixed to link 7, and angular velocity."""
+    J_r = pose.joint_axis.T
+    J_p = jnp.cross(pose.joint_axis, point[None, :] - pose.joint_pos).T
+    return J_p, J_r
+
+
+def tool_velocity(chain: ArmChain, q: jax.Array, v: jax.Array) -> tuple[jax.Array, jax.Array, ArmPose]:
+    """(linear (3,) m/s of the tool point, angular (3,) rad/s, pose) for joint velocities v (7,)."""
+    pose = forward(chain, q)
+    J_p, J_r = point_jacobian(pose, pose.tool_pos)
+    return J_p @ v, J_r @ v, pose
+
+
+def dart_release_state(chain: ArmChain, q: jax.Array, v: jax.Array):
+    """The held dart's free-flight state (mjxdart.flight.DartState) if released rigidly at (q, v)."""
+    from mjxdart.flight import DartState, mat_to_quat
+
+    pose = forward(chain, q)
+    J_p, J_r = point_jacobian(pose, pose.dart_pos)
+    omega_world = J_r @ v
+    return DartState(
+        pos=pose.dart_pos,
+        quat=mat_to_quat(pose.dart_rot),
+        vel=J_p @ v,
+        omega=pose.dart_rot.T @ omega_world,
+    )

@@ -1,0 +1,534 @@
+"""Release-state optimisation, the seed paper's Eq. (2), batched over thousands of starts.
+
+Decision variables z = (q, v): joint angles (7,) rad and joint velocities (7,) rad/s at release.
+
+    min |v|^2
+    s.t. |q| <= q_max, |v| <= v_max                      (box: kept by projection)
+         |J_r(q) v| <= omega_max                         (gripper angular speed)
+         u = J_t(q) v parallel to the dart axis a(q)     (the paper's two det(.) = 0 conditions)
+         a . u > 0                                       (the paper's det(.) > 0: tip first)
+         bb_min <= p_tool(q) <= bb_max                   (release-position box)
+         err = |hit - aim| <= err_max, t > 0             (dart_flight)
+
+Why not the paper's det(.) form: det(f_x, J_t v) = 0 of 2-vectors vanishes with |v| and mixes the
+world axes with the gripper's, so its gradient is tiny exactly where the optimiser wants to go
+(low speed) and it is singular for some gripper attitudes. mjxdart uses the equivalent
+h_par = (u - (a.u) a) / |u| = 0, the sine of the angle between velocity and dart axis as a vector
+(3 rows, rank 2), and a.u >= u_min > 0; it is scale-free and its Jacobian is well conditioned for
+any attitude.
+
+Axis convention (the paper's is self-contradictory: "board 2 m away, offset -0.3 m in y" vs
+"infinite plane at y = 2 m"): mjxdart throws along world +x; the board face is the plane x = 2 m
+facing -x with its centre at (2.0, -0.3, 1.5). The paper's bounding box [0.125, -1.5, 0.4] ..
+[0.5, 0, 0.875] is read in these axes unchanged: x (toward the board) 0.125-0.5 m in front of the
+base, y 0 to -1.5 m (the board's side), z 0.4-0.875 m.
+
+Solver: augmented Lagrangian with Adam (optax) on the inner problem and projection onto the box,
+vmapped over starts (and over targets by the caller), then a Gauss-Newton feasibility polish on the
+equality and active inequality rows. The flight model is the vacuum closed form (the paper's), and
+with `flight='drag'` the aim point is corrected by a few fixed-point "aim-off" rounds against the
+drag-integrated predictor, so the DRAGGED dart lands on the target (the paper's main mismatch).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from mjxdart import board as board_mod
+from mjxdart import drag as drag_mod
+from mjxdart import flight, kinematics
+from mjxdart.limits import JointLimits
+
+PAPER_BB_MIN = (0.125, -1.5, 0.4)
+PAPER_BB_MAX = (0.5, 0.0, 0.875)
+
+# Constraint groups, in the order of `constraint_rows`; each row is scaled to O(1) at violation 1.
+INEQ_GROUPS = ("omega", "forward", "box", "time")
+EQ_GROUPS = ("parallel", "hit")
+_HIT_SCALE = 0.01  # m: a 1 cm miss is a unit violation
+_BOX_SCALE = 0.01  # m
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class ReleaseProblem:
+    """Numbers of Eq. (2), a pytree: a jitted solver takes it as an argument, so changing a limit or
+    the box never recompiles (and a batch of problems vmaps).
+
+    Attributes:
+      q_max: (7,) joint position bound, rad.   v_max: (7,) joint speed bound, rad/s.
+      omega_max: gripper angular-speed bound, rad/s.
+      bb_min, bb_max: (3,) release-position box for the tool point, m.
+      err_max: allowed predicted miss distance, m.
+      min_speed: smallest tool speed along the dart axis, m/s (the strict a.u > 0).
+      min_time: smallest time of flight, s (the strict t > 0).
+    """
+
+    q_max: jax.Array
+    v_max: jax.Array
+    omega_max: jax.Array | float = 0.5
+    bb_min: jax.Array = dataclasses.field(default_factory=lambda: np.array(PAPER_BB_MIN))
+    bb_max: jax.Array = dataclasses.field(default_factory=lambda: np.array(PAPER_BB_MAX))
+    err_max: jax.Array | float = 1e-3
+    min_speed: jax.Array | float = 0.5
+    min_time: jax.Array | float = 0.02
+
+    @staticmethod
+    def from_limits(limits: JointLimits, **overrides) -> ReleaseProblem:
+        """The problem for a limits preset (omega_max from the preset); keyword overrides any field."""
+        fields = dict(q_max=np.asarray(limits.position, float), v_max=np.asarray(limits.velocity, float),
+                      omega_max=float(limits.omega_max))  # fmt: skip
+        fields.update(overrides)
+        return ReleaseProblem(**fields)
+
+    def replace(self, **changes) -> ReleaseProblem:
+        return dataclasses.replace(self, **changes)
+
+
+@dataclasses.dataclass(frozen=True)
+class SolverOptions:
+    """Augmented-Lagrangian settings (static)."""
+
+    inner: str = "lbfgs"  # or "adam"
+    outer_iterations: int = 10
+    inner_iterations: int = 40
+    learning_rate: float = 0.02  # Adam only
+    penalty_init: float = 10.0
+    penalty_growth: float = 2.0
+    penalty_max: float = 1e5
+    polish_iterations: int = 8
+    feasibility_tol: float = 1e-5
+    phase1_iterations: int = 60  # steps on the violation alone, before the cost enters
+    descent_iterations: int = 150  # projected-gradient steps along the constraint manifold
+
+
+class ReleaseTarget(NamedTuple):
+    """Per-target inputs (batchable): the board pose and the aim point in board coordinates (2,) m."""
+
+    board: board_mod.BoardPose
+    aim: jax.Array
+
+
+def _split(z: jax.Array) -> tuple[jax.Array, jax.Array]:
+    return z[:7], z[7:]
+
+
+def predict(chain: kinematics.ArmChain, body: flight.DartBody, target: ReleaseTarget, z: jax.Array):
+    """Vacuum flight of the dart released rigidly at z: (FlightResult, ArmPose, tool lin vel, ang vel)."""
+    q, v = _split(z)
+    pose = kinematics.forward(chain, q)
+    J_p, J_r = kinematics.point_jacobian(pose, pose.tool_pos)
+    u, w = J_p @ v, J_r @ v
+    state = kinematics.dart_release_state(chain, q, v)
+    return flight.vacuum_hit(body, target.board, state), pose, u, w
+
+
+def constraint_rows(
+    problem: ReleaseProblem, chain: kinematics.ArmChain, body: flight.DartBody, target: ReleaseTarget, z: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """(g (9,) <= 0, h (5,) == 0), scaled rows of Eq. (2) at z (14,).
+
+    g: [omega (1), forward (1), box (6), time (1)];  h: [parallel (3), hit (2)].
+    """
+    hit, pose, u, w = predict(chain, body, target, z)
+    a = pose.tool_rot[:, 1]
+    au = jnp.dot(a, u)
+    speed = jnp.sqrt(jnp.sum(u**2) + 1e-12)
+    omega2 = jnp.sum(w**2)
+    g = jnp.concatenate([
+        jnp.array([(omega2 - problem.omega_max**2) / problem.omega_max**2]),
+        jnp.array([(problem.min_speed - au) / problem.min_speed]),
+        (pose.tool_pos - jnp.asarray(problem.bb_max, z.dtype)) / _BOX_SCALE,
+        (jnp.asarray(problem.bb_min, z.dtype) - pose.tool_pos) / _BOX_SCALE,
+        jnp.array([(problem.min_time - jnp.where(hit.crossed, hit.time, -1.0)) / problem.min_time]),
+    ])  # fmt: skip
+    h = jnp.concatenate([(u - au * a) / jnp.maximum(speed, problem.min_speed), (hit.hit_board - target.aim) / _HIT_SCALE])
+    return g, h
+
+
+def _box(problem: ReleaseProblem, dtype) -> tuple[jax.Array, jax.Array]:
+    hi = jnp.concatenate([jnp.asarray(problem.q_max, dtype), jnp.asarray(problem.v_max, dtype)])
+    return -hi, hi
+
+
+def cost(problem: ReleaseProblem, z: jax.Array) -> jax.Array:
+    """|v|^2 scaled by the velocity limits (dimensionless)."""
+    _, v = _split(z)
+    return jnp.sum(v**2) / jnp.sum(jnp.asarray(problem.v_max, z.dtype) ** 2)
+
+
+def raw_cost(z: jax.Array) -> jax.Array:
+    """The paper's cost |v|^2, (rad/s)^2."""
+    return jnp.sum(z[7:] ** 2)
+
+
+def violation(problem, chain, body, target, z) -> dict[str, jax.Array]:
+    """Largest violation per constraint group, in physical units (rad/s, m/s, m, s, rad, m)."""
+    g, h = constraint_rows(problem, chain, body, target, z)
+    lo, hi = _box(problem, z.dtype)
+    q_over = jnp.max(jnp.maximum(jnp.abs(z[:7]) - hi[:7], 0.0))
+    v_over = jnp.max(jnp.maximum(jnp.abs(z[7:]) - hi[7:], 0.0))
+    pos = lambda x: jnp.maximum(x, 0.0)  # noqa: E731
+    return {
+        "joint_position": q_over,
+        "joint_velocity": v_over,
+        "omega": pos(g[0]) * problem.omega_max**2 / (2 * problem.omega_max),  # ~ |w| - omega_max
+        "forward": pos(g[1]) * problem.min_speed,
+        "box": jnp.max(pos(g[2:8])) * _BOX_SCALE,
+        "time": pos(g[8]) * problem.min_time,
+        "parallel": jnp.max(jnp.abs(h[:3])),
+        "hit": pos(jnp.linalg.norm(h[3:5]) * _HIT_SCALE - problem.err_max),
+    }
+
+
+def _minimise(fun, y0, iterations: int, method: str, learning_rate: float):
+    """Unconstrained minimisation of fun(y) by L-BFGS (zoom line search) or Adam, fixed iterations."""
+    if method == "adam":
+        opt = optax.adam(learning_rate)
+        grad = jax.grad(fun)
+
+        def step(c, _):
+            y, st = c
+            g = grad(y)
+            upd, st = opt.update(jnp.where(jnp.isfinite(g), g, 0.0), st, y)
+            return (optax.apply_updates(y, upd), st), None
+    else:
+        opt = optax.lbfgs(linesearch=optax.scale_by_zoom_linesearch(max_linesearch_steps=12))
+        value_and_grad = optax.value_and_grad_from_state(fun)
+
+        def step(c, _):
+            y, st = c
+            value, g = value_and_grad(y, state=st)
+            upd, st_new = opt.update(g, st, y, value=value, grad=g, value_fn=fun)
+            y_new = optax.apply_updates(y, upd)
+            ok = jnp.all(jnp.isfinite(y_new)) & jnp.isfinite(value)
+            return (jnp.where(ok, y_new, y), jax.tree.map(lambda a, b: jnp.where(ok, a, b), st_new, st)), None
+
+    (y, _), _ = jax.lax.scan(step, (y0, opt.init(y0)), None, length=iterations)
+    return y
+
+
+def _al_solve_one(problem, options, chain, body, target, z0):
+    """Augmented Lagrangian from z0; the box is kept by the smooth map z = hi sin(y)."""
+    lo, hi = _box(problem, z0.dtype)
+    to_z = lambda y: hi * jnp.sin(y)  # noqa: E731
+    y0 = jnp.arcsin(jnp.clip(z0 / hi, -0.999, 0.999))
+    n_g, n_h = 9, 5  # rows of constraint_rows
+
+    def rows(y):
+        return constraint_rows(problem, chain, body, target, to_z(y))
+
+    def infeasibility(y):
+        g, h = rows(y)
+        return jnp.sum(jnp.maximum(g, 0.0) ** 2) + jnp.sum(h**2)
+
+    if options.phase1_iterations:
+        y0 = _minimise(infeasibility, y0, options.phase1_iterations, options.inner, options.learning_rate)
+
+    def outer(carry, _):
+        y, mu, lam, rho = carry
+
+        def lagrangian(y):
+            g, h = rows(y)
+            al_g = (jnp.sum(jnp.maximum(mu + rho * g, 0.0) ** 2) - jnp.sum(mu**2)) / (2 * rho)
+            return cost(problem, to_z(y)) + al_g + jnp.dot(lam, h) + 0.5 * rho * jnp.sum(h**2)
+
+        y = _minimise(lagrangian, y, options.inner_iterations, options.inner, options.learning_rate)
+        g, h = rows(y)
+        mu = jnp.maximum(mu + rho * g, 0.0)
+        lam = lam + rho * h
+        rho = jnp.minimum(rho * options.penalty_growth, options.penalty_max)
+        return (y, mu, lam, rho), None
+
+    init = (y0, jnp.zeros(n_g, z0.dtype), jnp.zeros(n_h, z0.dtype), jnp.asarray(options.penalty_init, z0.dtype))
+    (y, _, _, _), _ = jax.lax.scan(outer, init, None, length=options.outer_iterations)
+    return _polish(problem, options, chain, body, target, jnp.clip(to_z(y), lo, hi))
+
+
+def _active_jacobian(problem, chain, body, target, z, lo, hi):
+    """(rows (14,), J (14, 14)) of the equality and near-active inequality rows; bound-active columns zeroed."""
+
+    def rows(z):
+        g, h = constraint_rows(problem, chain, body, target, z)
+        return jnp.concatenate([g, h])
+
+    c = rows(z)
+    active = jnp.concatenate([c[:9] > -1e-3, jnp.ones(5, bool)])
+    free = jnp.logical_and(z > lo + 1e-7, z < hi - 1e-7)
+    J = jax.jacfwd(rows)(z) * active[:, None] * free[None, :]
+    return jnp.where(active, c, 0.0), J
+
+
+def _gauss_newton(problem, chain, body, target, z, lo, hi):
+    r, J = _active_jacobian(problem, chain, body, target, z, lo, hi)
+    dz = -J.T @ jnp.linalg.solve(J @ J.T + 1e-9 * jnp.eye(J.shape[0], dtype=z.dtype), r)
+    z_new = jnp.clip(z + dz, lo, hi)
+    return jnp.where(jnp.all(jnp.isfinite(z_new)), z_new, z)
+
+
+def _polish(problem, options, chain, body, target, z):
+    """Reduces the cost along the active-constraint manifold (projected gradient + Gauss-Newton
+    restoration, Rosen's method), then Gauss-Newton steps onto {h = 0, active g = 0}."""
+    lo, hi = _box(problem, z.dtype)
+    gcost = jax.grad(lambda z: cost(problem, z))
+
+    def descend(carry, _):
+        z, step = carry
+        _, J = _active_jacobian(problem, chain, body, target, z, lo, hi)
+        free = jnp.logical_and(z > lo + 1e-7, z < hi - 1e-7)
+        g = gcost(z) * free
+        P_g = g - J.T @ jnp.linalg.solve(J @ J.T + 1e-9 * jnp.eye(J.shape[0], dtype=z.dtype), J @ g)
+        trial = jnp.clip(z - step * P_g / (jnp.linalg.norm(P_g) + 1e-12), lo, hi)
+        for _ in range(2):
+            trial = _gauss_newton(problem, chain, body, target, trial, lo, hi)
+        better = jnp.logical_and(
+            cost(problem, trial) < cost(problem, z),
+            _infeasibility(problem, chain, body, target, trial) <= jnp.maximum(
+                _infeasibility(problem, chain, body, target, z), 1e-10),
+        )
+        return (jnp.where(better, trial, z), jnp.where(better, step * 1.5, step * 0.5)), None
+
+    if options.descent_iterations:
+        z = _gauss_newton(problem, chain, body, target, z, lo, hi)
+        (z, _), _ = jax.lax.scan(descend, (z, jnp.asarray(0.05, z.dtype)), None, length=options.descent_iterations)
+
+    def restore(z, _):
+        return _gauss_newton(problem, chain, body, target, z, lo, hi), None
+
+    z, _ = jax.lax.scan(restore, z, None, length=options.polish_iterations)
+    return z
+
+
+def _infeasibility(problem, chain, body, target, z):
+    g, h = constraint_rows(problem, chain, body, target, z)
+    return jnp.sum(jnp.maximum(g, 0.0) ** 2) + jnp.sum(h**2)
+
+
+def random_starts(key: jax.Array, problem: ReleaseProblem, n: int, dtype=jnp.float32) -> jax.Array:
+    """(n, 14) starts: q uniform in 0.9 of the position range, v uniform in 0.5 of the velocity range."""
+    kq, kv = jax.random.split(key)
+    qmax = jnp.asarray(problem.q_max, dtype) * 0.9
+    vmax = jnp.asarray(problem.v_max, dtype) * 0.5
+    q = jax.random.uniform(kq, (n, 7), dtype, -1.0, 1.0) * qmax
+    v = jax.random.uniform(kv, (n, 7), dtype, -1.0, 1.0) * vmax
+    return jnp.concatenate([q, v], axis=1)
+
+
+def informed_start(problem: ReleaseProblem, chain: kinematics.ArmChain, target: ReleaseTarget, q: jax.Array):
+    """(14,) start for joint angles q: v = J^+ [s a; 0], a pure translation along the dart axis a.
+
+    The speed s is the vacuum ballistic speed that carries a throw along a from the tool point to
+    the board centre's height at the board plane (6 m/s where that direction cannot reach it).
+    """
+    pose = kinematics.forward(chain, q)
+    J_p, J_r = kinematics.point_jacobian(pose, pose.tool_pos)
+    a = pose.tool_rot[:, 1]
+    n = target.board.normal
+    D = jnp.dot(n, pose.tool_pos - target.board.centre)  # distance in front of the plane
+    along = -jnp.dot(n, a)  # share of a toward the plane
+    rise = D * a[2] / jnp.maximum(along, 1e-3) - (target.board.centre[2] - pose.tool_pos[2])
+    s2 = 9.81 * D**2 / (2 * jnp.maximum(along, 1e-3) ** 2 * jnp.maximum(rise, 1e-6))
+    reachable = jnp.logical_and(along > 0.05, rise > 1e-3)
+    s = jnp.clip(jnp.where(reachable, jnp.sqrt(s2), 6.0), 1.0, 12.0)
+    J = jnp.concatenate([J_p, J_r])
+    twist = jnp.concatenate([s * a, jnp.zeros(3, q.dtype)])
+    v = J.T @ jnp.linalg.solve(J @ J.T + 1e-6 * jnp.eye(6, dtype=q.dtype), twist)
+    vmax = jnp.asarray(problem.v_max, q.dtype)
+    return jnp.concatenate([q, jnp.clip(v, -vmax, vmax)])
+
+
+def starts(key: jax.Array, problem: ReleaseProblem, chain: kinematics.ArmChain, target: ReleaseTarget, n: int,
+           informed_share: float = 0.75, pool_factor: int = 16, dtype=jnp.float32) -> jax.Array:  # fmt: skip
+    """(n, 14) multi-starts.
+
+    `informed_share` of them: from a pool of pool_factor x n random configurations, those whose tool
+    point is closest to the release box and whose dart axis points most toward the board, each with
+    the pure-translation velocity of `informed_start`. The rest are uniformly random (q, v).
+    """
+    k_rand, k_q = jax.random.split(key)
+    z = random_starts(k_rand, problem, n, dtype)
+    n_inf = int(round(n * informed_share))
+    if n_inf == 0:
+        return z
+    qmax = jnp.asarray(problem.q_max, dtype) * 0.95
+    pool = jax.random.uniform(k_q, (n_inf * pool_factor, 7), dtype, -1.0, 1.0) * qmax
+    lo, hi = jnp.asarray(problem.bb_min, dtype), jnp.asarray(problem.bb_max, dtype)
+
+    def score(q):
+        pose = kinematics.forward(chain, q)
+        out = jnp.sum(jnp.maximum(pose.tool_pos - hi, 0) + jnp.maximum(lo - pose.tool_pos, 0))
+        to_board = target.board.centre - pose.tool_pos
+        facing = jnp.dot(pose.tool_rot[:, 1], to_board / jnp.linalg.norm(to_board))
+        return out + 0.2 * (1.0 - facing)
+
+    best = jnp.argsort(jax.vmap(score)(pool))[:n_inf]
+    zi = jax.vmap(lambda qq: informed_start(problem, chain, target, qq))(pool[best])
+    return z.at[:n_inf].set(zi)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class StartResults:
+    """Results of every start (leading axis = starts).
+
+    Attributes:
+      z: (n, 14) [q rad; v rad/s].  cost: (n,) |v|^2 (rad/s)^2.
+      max_violation: (n,) largest violation over every group (units of that group, see `violation`).
+      violations: dict group -> (n,).  hit_board: (n, 2) predicted hit, m.  time: (n,) s.
+    """
+
+    z: jax.Array
+    cost: jax.Array
+    max_violation: jax.Array
+    violations: dict
+    hit_board: jax.Array
+    time: jax.Array
+
+
+def evaluate(problem, chain, body, target, z) -> StartResults:
+    """Cost, violations and the (vacuum) prediction of one solution z (vmap for many)."""
+    viol = violation(problem, chain, body, target, z)
+    hit, _, _, _ = predict(chain, body, target, z)
+    mv = jnp.max(jnp.stack(list(viol.values())))
+    mv = jnp.where(jnp.all(jnp.isfinite(z)), mv, jnp.inf)
+    return StartResults(z=z, cost=raw_cost(z), max_violation=mv, violations=viol, hit_board=hit.hit_board,
+                        time=hit.time)  # fmt: skip
+
+
+def make_solver(chain: kinematics.ArmChain, body: flight.DartBody, options: SolverOptions = SolverOptions()):
+    """jit(vmap) solver: (problem, target, starts (n, 14)) -> StartResults for every start."""
+
+    def solve_all(problem: ReleaseProblem, target: ReleaseTarget, starts: jax.Array) -> StartResults:
+        z = jax.vmap(lambda z0: _al_solve_one(problem, options, chain, body, target, z0))(starts)
+        return jax.vmap(lambda zz: evaluate(problem, chain, body, target, zz))(z)
+
+    return jax.jit(solve_all)
+
+
+@dataclasses.dataclass(frozen=True)
+class ReleaseSolution:
+    """The best start of a multi-start solve (host numpy values).
+
+    Attributes:
+      status: 'feasible' or 'infeasible'.
+      q: (7,) rad.  v: (7,) rad/s.  cost: |v|^2, (rad/s)^2.
+      violations: group -> largest violation (physical units); binding: groups violated (infeasible).
+      hit_board: (2,) predicted hit of the vacuum model, m; time: flight time, s.
+      drag_hit_board: (2,) hit predicted with drag (None for flight='vacuum'), m.
+      aim: (2,) the aim point finally used, m (differs from the target under aim-off).
+      feasible_fraction: share of starts that converged feasible.
+      n_starts: number of starts.
+      message: human-readable summary.
+    """
+
+    status: str
+    q: np.ndarray
+    v: np.ndarray
+    cost: float
+    violations: dict
+    binding: tuple
+    hit_board: np.ndarray
+    time: float
+    drag_hit_board: np.ndarray | None
+    aim: np.ndarray
+    feasible_fraction: float
+    n_starts: int
+    message: str
+
+
+def pick_best(results: StartResults, tol: float) -> tuple[int, bool, float]:
+    """(index of the best start, feasible?, feasible fraction): cheapest feasible, else least violation."""
+    mv = np.asarray(results.max_violation)
+    c = np.asarray(results.cost)
+    feas = np.isfinite(mv) & (mv <= tol)
+    if feas.any():
+        i = int(np.argmin(np.where(feas, c, np.inf)))
+        return i, True, float(feas.mean())
+    return int(np.nanargmin(np.where(np.isfinite(mv), mv, np.inf))), False, 0.0
+
+
+def solve_release(
+    key: jax.Array,
+    problem: ReleaseProblem,
+    chain: kinematics.ArmChain,
+    body: flight.DartBody,
+    board: board_mod.BoardPose,
+    n_starts: int = 1024,
+    options: SolverOptions = SolverOptions(),
+    flight_model: str = "vacuum",
+    drag: drag_mod.DragModel | None = None,
+    aim_off_rounds: int = 3,
+    solver=None,
+    progress=None,
+) -> ReleaseSolution:
+    """Multi-start Eq. (2) for one board; returns the best feasible solution or an infeasibility report.
+
+    Args:
+      key: PRNG key for the random starts.
+      flight_model: 'vacuum' (the paper's) or 'drag' (aim-off against `drag`, default weathervane).
+      solver: a `make_solver(...)` result to reuse its compilation.
+      progress: optional callable(str) for progress lines.
+    """
+    if flight_model not in ("vacuum", "drag"):
+        raise ValueError(f"flight_model {flight_model!r}: allowed 'vacuum' or 'drag'")
+    if n_starts < 1:
+        raise ValueError(f"n_starts={n_starts}: must be >= 1")
+    solver = solver or make_solver(chain, body, options)
+    problem = jax.tree.map(jnp.asarray, problem)
+    board = jax.tree.map(jnp.asarray, board)
+    aim = jnp.zeros(2)
+    z0 = starts(key, problem, chain, ReleaseTarget(board, aim), n_starts)
+    res = solver(problem, ReleaseTarget(board, aim), z0)
+    i, ok, frac = pick_best(res, options.feasibility_tol)
+    if progress:
+        progress(f"release NLP: {n_starts} starts, {frac:.1%} feasible, best |v|^2 {float(res.cost[i]):.3f}")
+    drag_hit = None
+    if flight_model == "drag":
+        model = drag if drag is not None else drag_mod.WeathervaneDrag()
+        dragged = jax.jit(lambda z, b: flight.simulate_flight(body, model, b,
+                                                              kinematics.dart_release_state(chain, z[:7], z[7:])))  # fmt: skip
+        # Warm-start the aim-off rounds from the best few solutions.
+        mv = np.nan_to_num(np.asarray(res.max_violation), nan=np.inf, posinf=1e30)
+        order = np.argsort(np.where(mv <= options.feasibility_tol, np.asarray(res.cost), 1e6 + mv))
+        warm = jnp.asarray(np.asarray(res.z)[order[: min(64, n_starts)]])
+        for r in range(aim_off_rounds):
+            d = dragged(res.z[i], board)
+            aim = aim - (d.hit_board - jnp.zeros(2))
+            res = solver(problem, ReleaseTarget(board, aim), warm)
+            i, ok, _ = pick_best(res, options.feasibility_tol)
+            warm = res.z
+            if progress:
+                progress(f"aim-off round {r + 1}: drag miss before {float(jnp.linalg.norm(d.hit_board)) * 1e3:.2f} mm")
+        drag_hit = np.asarray(dragged(res.z[i], board).hit_board)
+    viol = {k: float(v[i]) for k, v in res.violations.items()}
+    tol = options.feasibility_tol
+    binding = tuple(k for k, v in viol.items() if v > tol)
+    if ok and drag_hit is not None and np.linalg.norm(drag_hit) > float(problem.err_max) + tol:
+        ok, binding = False, ("hit_with_drag",)
+    z = np.asarray(res.z[i], dtype=np.float64)
+    status = "feasible" if ok else "infeasible"
+    msg = (f"{status}: |v|^2 = {float(res.cost[i]):.4f} (rad/s)^2, max joint speed {np.max(np.abs(z[7:])):.3f} rad/s"
+           if ok else
+           f"infeasible: no start met every constraint; smallest violation {float(res.max_violation[i]):.3g}, "
+           f"binding: {', '.join(binding) or 'none'}")  # fmt: skip
+    return ReleaseSolution(
+        status=status,
+        q=z[:7],
+        v=z[7:],
+        cost=float(res.cost[i]),
+        violations=viol,
+        binding=binding,
+        hit_board=np.asarray(res.hit_board[i]),
+        time=float(res.time[i]),
+        drag_hit_board=drag_hit,
+        aim=np.asarray(aim),
+        feasible_fraction=frac,
+        n_starts=n_starts,
+        message=msg,
+    )

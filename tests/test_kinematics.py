@@ -1,0 +1,55 @@
+"""JAX kinematics against C MuJoCo on the welded-dart arm model, and Jacobians against finite differences."""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from mjxdart import kinematics
+
+
+def test_forward_matches_mujoco(scene):
+    chain = kinematics.chain_from_scene(scene)
+    m = scene.arm_model
+    d = mujoco.MjData(m)
+    rng = np.random.default_rng(3)
+    fk = jax.jit(lambda q: kinematics.forward(chain, q))
+    with jax.enable_x64(True):
+        for _ in range(10):
+            q = rng.uniform(-2, 2, 7)
+            d.qpos[:7] = q
+            mujoco.mj_kinematics(m, d)
+            pose = fk(jnp.asarray(q))
+            np.testing.assert_allclose(pose.tool_pos, d.site_xpos[scene.arm_tool_site], atol=1e-12)
+            np.testing.assert_allclose(pose.dart_pos, d.xpos[scene.arm_dart_body], atol=1e-12)
+            np.testing.assert_allclose(pose.dart_rot, d.xmat[scene.arm_dart_body].reshape(3, 3), atol=1e-12)
+
+
+def test_jacobian_matches_mujoco_mj_jac(scene):
+    chain = kinematics.chain_from_scene(scene)
+    m = scene.arm_model
+    d = mujoco.MjData(m)
+    rng = np.random.default_rng(4)
+    with jax.enable_x64(True):
+        for _ in range(5):
+            q = rng.uniform(-2, 2, 7)
+            d.qpos[:7] = q
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_comPos(m, d)
+            jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+            mujoco.mj_jacSite(m, d, jp, jr, scene.arm_tool_site)
+            pose = kinematics.forward(chain, jnp.asarray(q))
+            J_p, J_r = kinematics.point_jacobian(pose, pose.tool_pos)
+            np.testing.assert_allclose(J_p, jp[:, :7], atol=1e-12)
+            np.testing.assert_allclose(J_r, jr[:, :7], atol=1e-12)
+
+
+def test_release_state_velocity_is_fk_derivative(scene):
+    chain = kinematics.chain_from_scene(scene)
+    with jax.enable_x64(True):
+        q = jnp.array([0.2, 0.4, -0.3, -1.1, 0.5, 0.9, -0.2])
+        v = jnp.array([1.0, -0.5, 0.3, 2.0, -1.0, 0.4, 0.7])
+        s = kinematics.dart_release_state(chain, q, v)
+        h = 1e-6
+        fd = (kinematics.forward(chain, q + h * v).dart_pos - kinematics.forward(chain, q - h * v).dart_pos) / (2 * h)
+        np.testing.assert_allclose(s.vel, fd, atol=1e-8)
