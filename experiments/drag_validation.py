@@ -30,8 +30,11 @@ OUT = pathlib.Path(__file__).resolve().parent / "figures" / "drag_validation.png
 def launch(speed: float, aoa_deg: float) -> flight.DartState:
     a = np.deg2rad(aoa_deg)
     return flight.state_from_tip_velocity(
-        flight.DartBody(), jnp.array([0.0, 0.0, 1.5]), jnp.array([np.cos(a), np.sin(a), 0.0]),
-        jnp.array([speed, 0.0, 0.0]))  # fmt: skip
+        flight.DartBody(),
+        jnp.array([0.0, 0.0, 1.5]),
+        jnp.array([np.cos(a), np.sin(a), 0.0]),
+        jnp.array([speed, 0.0, 0.0]),
+    )
 
 
 def yaw_aoa(states: flight.DartState) -> np.ndarray:
@@ -86,8 +89,10 @@ def main() -> None:
     vac = flight.simulate_flight(flight.DartBody(), drag.no_drag(), board, s0)
     for name, model in [("weathervane", weathervane), ("textbook Eq. (1)", drag.paper_textbook_matrix())]:
         r = flight.simulate_flight(flight.DartBody(), model, board, s0)
-        print(f"range loss vs vacuum, 6 m/s at 15 deg over 2.37 m, {name}: hit "
-              f"{(float(vac.hit_world[2] - r.hit_world[2])) * 100:.2f} cm lower")  # fmt: skip
+        print(
+            f"range loss vs vacuum, 6 m/s at 15 deg over 2.37 m, {name}: hit "
+            f"{(float(vac.hit_world[2] - r.hit_world[2])) * 100:.2f} cm lower"
+        )
     print(f"figure: {OUT}")
 
 

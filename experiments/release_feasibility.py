@@ -45,13 +45,23 @@ def main() -> None:
         res = jax.block_until_ready(solver(problem, target, z0))
         wall = time.perf_counter() - t
         i, ok, frac = release.pick_best(res, 1e-5)
-        row = dict(label=label, feasible=bool(ok), feasible_fraction=frac, best_cost=float(res.cost[i]),
-                   smallest_violation=float(res.max_violation[i]), max_joint_speed=float(np.max(np.abs(res.z[i, 7:]))),
-                   violations={k: float(v[i]) for k, v in res.violations.items()}, wall_s=wall,
-                   z=np.asarray(res.z[i]).tolist())  # fmt: skip
+        row = dict(
+            label=label,
+            feasible=bool(ok),
+            feasible_fraction=frac,
+            best_cost=float(res.cost[i]),
+            smallest_violation=float(res.max_violation[i]),
+            max_joint_speed=float(np.max(np.abs(res.z[i, 7:]))),
+            violations={k: float(v[i]) for k, v in res.violations.items()},
+            wall_s=wall,
+            z=np.asarray(res.z[i]).tolist(),
+        )
         rows.append(row)
-        print(f"{label:48s} feasible={ok!s:5s} frac={frac:6.2%} |v|^2={row['best_cost']:8.3f} "
-              f"max|v|={row['max_joint_speed']:.3f} minviol={row['smallest_violation']:.3g} ({wall:.1f} s)", flush=True)
+        print(
+            f"{label:48s} feasible={ok!s:5s} frac={frac:6.2%} |v|^2={row['best_cost']:8.3f} "
+            f"max|v|={row['max_joint_speed']:.3f} minviol={row['smallest_violation']:.3g} ({wall:.1f} s)",
+            flush=True,
+        )
         return ok
 
     paper = release.ReleaseProblem.from_limits(get_limits("paper"))
@@ -68,10 +78,14 @@ def main() -> None:
     for om in (1.0, 2.0, 4.0):
         solve(f"paper 5 rad/s, omega_max {om}", paper.replace(omega_max=om), board)
     for grow in (0.1, 0.25, 0.5):
-        solve(f"paper 5 rad/s, box grown {grow} m", paper.replace(bb_min=np.array(release.PAPER_BB_MIN) - grow,
-                                                                  bb_max=np.array(release.PAPER_BB_MAX) + grow), board)  # fmt: skip
-    iiwa = release.ReleaseProblem.from_limits(get_limits("iiwa14"), bb_min=np.array([-1.5, -1.5, 0.0]),
-                                              bb_max=np.array([1.5, 1.5, 2.0]))  # fmt: skip
+        solve(
+            f"paper 5 rad/s, box grown {grow} m",
+            paper.replace(bb_min=np.array(release.PAPER_BB_MIN) - grow, bb_max=np.array(release.PAPER_BB_MAX) + grow),
+            board,
+        )
+    iiwa = release.ReleaseProblem.from_limits(
+        get_limits("iiwa14"), bb_min=np.array([-1.5, -1.5, 0.0]), bb_max=np.array([1.5, 1.5, 2.0])
+    )
     solve("iiwa14, default board, box open", iiwa, board)
     for x in (0.8, 1.0, 1.25, 1.5, 2.0):
         solve(f"iiwa14, board at x={x} m", iiwa, board_mod.facing_robot([x, -0.3, 1.5]))

@@ -29,8 +29,14 @@ SECTORS = np.array([20, 1, 18, 4, 13, 6, 10, 15, 2, 17, 3, 19, 7, 16, 8, 11, 14,
 
 # Ring codes of `score`.
 MISS, SINGLE, DOUBLE, TREBLE, OUTER_BULL, INNER_BULL = 0, 1, 2, 3, 4, 5
-RING_NAMES = {MISS: "miss", SINGLE: "single", DOUBLE: "double", TREBLE: "treble",
-              OUTER_BULL: "outer bull", INNER_BULL: "inner bull"}  # fmt: skip
+RING_NAMES = {
+    MISS: "miss",
+    SINGLE: "single",
+    DOUBLE: "double",
+    TREBLE: "treble",
+    OUTER_BULL: "outer bull",
+    INNER_BULL: "inner bull",
+}
 
 # The seed paper's setup: 2 m in front of the robot, 0.3 m to its right, centre 1.5 m high.
 DEFAULT_CENTRE = (2.0, -0.3, 1.5)
@@ -107,11 +113,17 @@ def score(hit_xy: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
     clockwise_from_top = jnp.mod(jnp.degrees(jnp.arctan2(x, y)) + 9.0, 360.0)
     sector = jnp.asarray(SECTORS)[jnp.clip(jnp.floor(clockwise_from_top / 18.0).astype(jnp.int32), 0, 19)]
     ring = jnp.select(
-        [r <= INNER_BULL_R, r <= OUTER_BULL_R, r <= TREBLE_INNER_R, r <= TREBLE_OUTER_R,
-         r <= DOUBLE_INNER_R, r <= DOUBLE_OUTER_R],
+        [
+            r <= INNER_BULL_R,
+            r <= OUTER_BULL_R,
+            r <= TREBLE_INNER_R,
+            r <= TREBLE_OUTER_R,
+            r <= DOUBLE_INNER_R,
+            r <= DOUBLE_OUTER_R,
+        ],
         [INNER_BULL, OUTER_BULL, SINGLE, TREBLE, SINGLE, DOUBLE],
         MISS,
-    )  # fmt: skip
+    )
     finite = jnp.isfinite(r)
     ring = jnp.where(finite, ring, MISS).astype(jnp.int32)
     multiplier = jnp.select([ring == DOUBLE, ring == TREBLE, ring == SINGLE], [2, 3, 1], 0)

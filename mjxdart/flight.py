@@ -89,8 +89,9 @@ def dart_body_from_scene(scene) -> DartBody:
     """The scene's dart mass, inertia and COM-tip distance."""
     m, ix = scene.mj_model, scene.index
     tip = float(m.site_pos[ix.tip_site][2])
-    return DartBody(mass=float(m.body_mass[ix.dart_body]), inertia=np.array(m.body_inertia[ix.dart_body]),
-                    tip_offset=tip)  # fmt: skip
+    return DartBody(
+        mass=float(m.body_mass[ix.dart_body]), inertia=np.array(m.body_inertia[ix.dart_body]), tip_offset=tip
+    )
 
 
 def quat_to_mat(q: jax.Array) -> jax.Array:
@@ -256,9 +257,7 @@ def vacuum_hit(body: DartBody, board: board_mod.BoardPose, state: DartState) -> 
     )
 
 
-def flight_series(
-    body: DartBody, drag: drag_mod.DragModel, state: DartState, dt: float, steps: int
-) -> DartState:
+def flight_series(body: DartBody, drag: drag_mod.DragModel, state: DartState, dt: float, steps: int) -> DartState:
     """The dart's free flight (no board) sampled every dt: a DartState with leading axis steps + 1."""
 
     def step(s, _):
@@ -269,9 +268,7 @@ def flight_series(
     return jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), state, states)
 
 
-def state_from_tip_velocity(
-    body: DartBody, tip: jax.Array, axis: jax.Array, vel: jax.Array, omega=None
-) -> DartState:
+def state_from_tip_velocity(body: DartBody, tip: jax.Array, axis: jax.Array, vel: jax.Array, omega=None) -> DartState:
     """A DartState with its tip at `tip` (3,), its axis along `axis` (3,), COM velocity `vel` (3,)."""
     z = axis / jnp.linalg.norm(axis)
     ref = jnp.where(jnp.abs(z[2]) < 0.9, jnp.array([0.0, 0.0, 1.0]), jnp.array([1.0, 0.0, 0.0]))
@@ -288,12 +285,14 @@ def mat_to_quat(R: jax.Array) -> jax.Array:
     """(4,) w x y z unit quaternion of a rotation matrix (branch-free, Shepperd's method)."""
     m00, m11, m22 = R[0, 0], R[1, 1], R[2, 2]
     tr = m00 + m11 + m22
-    cands = jnp.stack([
-        jnp.array([1 + tr, R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]),
-        jnp.array([R[2, 1] - R[1, 2], 1 + m00 - m11 - m22, R[0, 1] + R[1, 0], R[0, 2] + R[2, 0]]),
-        jnp.array([R[0, 2] - R[2, 0], R[0, 1] + R[1, 0], 1 - m00 + m11 - m22, R[1, 2] + R[2, 1]]),
-        jnp.array([R[1, 0] - R[0, 1], R[0, 2] + R[2, 0], R[1, 2] + R[2, 1], 1 - m00 - m11 + m22]),
-    ])  # fmt: skip
+    cands = jnp.stack(
+        [
+            jnp.array([1 + tr, R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]),
+            jnp.array([R[2, 1] - R[1, 2], 1 + m00 - m11 - m22, R[0, 1] + R[1, 0], R[0, 2] + R[2, 0]]),
+            jnp.array([R[0, 2] - R[2, 0], R[0, 1] + R[1, 0], 1 - m00 + m11 - m22, R[1, 2] + R[2, 1]]),
+            jnp.array([R[1, 0] - R[0, 1], R[0, 2] + R[2, 0], R[1, 2] + R[2, 1], 1 - m00 - m11 + m22]),
+        ]
+    )
     k = jnp.argmax(jnp.array([tr, m00, m11, m22]))
     q = cands[k]
     q = q / jnp.linalg.norm(q)

@@ -82,8 +82,11 @@ class ReleaseProblem:
     @staticmethod
     def from_limits(limits: JointLimits, **overrides) -> ReleaseProblem:
         """The problem for a limits preset (omega_max from the preset); keyword overrides any field."""
-        fields = dict(q_max=np.asarray(limits.position, float), v_max=np.asarray(limits.velocity, float),
-                      omega_max=float(limits.omega_max))  # fmt: skip
+        fields = dict(
+            q_max=np.asarray(limits.position, float),
+            v_max=np.asarray(limits.velocity, float),
+            omega_max=float(limits.omega_max),
+        )
         fields.update(overrides)
         return ReleaseProblem(**fields)
 
@@ -141,14 +144,18 @@ def constraint_rows(
     au = jnp.dot(a, u)
     speed = jnp.sqrt(jnp.sum(u**2) + 1e-12)
     omega2 = jnp.sum(w**2)
-    g = jnp.concatenate([
-        jnp.array([(omega2 - problem.omega_max**2) / problem.omega_max**2]),
-        jnp.array([(problem.min_speed - au) / problem.min_speed]),
-        (pose.tool_pos - jnp.asarray(problem.bb_max, z.dtype)) / _BOX_SCALE,
-        (jnp.asarray(problem.bb_min, z.dtype) - pose.tool_pos) / _BOX_SCALE,
-        jnp.array([(problem.min_time - jnp.where(hit.crossed, hit.time, -1.0)) / problem.min_time]),
-    ])  # fmt: skip
-    h = jnp.concatenate([(u - au * a) / jnp.maximum(speed, problem.min_speed), (hit.hit_board - target.aim) / _HIT_SCALE])
+    g = jnp.concatenate(
+        [
+            jnp.array([(omega2 - problem.omega_max**2) / problem.omega_max**2]),
+            jnp.array([(problem.min_speed - au) / problem.min_speed]),
+            (pose.tool_pos - jnp.asarray(problem.bb_max, z.dtype)) / _BOX_SCALE,
+            (jnp.asarray(problem.bb_min, z.dtype) - pose.tool_pos) / _BOX_SCALE,
+            jnp.array([(problem.min_time - jnp.where(hit.crossed, hit.time, -1.0)) / problem.min_time]),
+        ]
+    )
+    h = jnp.concatenate(
+        [(u - au * a) / jnp.maximum(speed, problem.min_speed), (hit.hit_board - target.aim) / _HIT_SCALE]
+    )
     return g, h
 
 
@@ -289,8 +296,8 @@ def _polish(problem, options, chain, body, target, z):
             trial = _gauss_newton(problem, chain, body, target, trial, lo, hi)
         better = jnp.logical_and(
             cost(problem, trial) < cost(problem, z),
-            _infeasibility(problem, chain, body, target, trial) <= jnp.maximum(
-                _infeasibility(problem, chain, body, target, z), 1e-10),
+            _infeasibility(problem, chain, body, target, trial)
+            <= jnp.maximum(_infeasibility(problem, chain, body, target, z), 1e-10),
         )
         return (jnp.where(better, trial, z), jnp.where(better, step * 1.5, step * 0.5)), None
 
@@ -343,8 +350,16 @@ def informed_start(problem: ReleaseProblem, chain: kinematics.ArmChain, target: 
     return jnp.concatenate([q, jnp.clip(v, -vmax, vmax)])
 
 
-def starts(key: jax.Array, problem: ReleaseProblem, chain: kinematics.ArmChain, target: ReleaseTarget, n: int,
-           informed_share: float = 0.75, pool_factor: int = 16, dtype=jnp.float32) -> jax.Array:  # fmt: skip
+def starts(
+    key: jax.Array,
+    problem: ReleaseProblem,
+    chain: kinematics.ArmChain,
+    target: ReleaseTarget,
+    n: int,
+    informed_share: float = 0.75,
+    pool_factor: int = 16,
+    dtype=jnp.float32,
+) -> jax.Array:
     """(n, 14) multi-starts.
 
     `informed_share` of them: from a pool of pool_factor x n random configurations, those whose tool
@@ -397,8 +412,9 @@ def evaluate(problem, chain, body, target, z) -> StartResults:
     hit, _, _, _ = predict(chain, body, target, z)
     mv = jnp.max(jnp.stack(list(viol.values())))
     mv = jnp.where(jnp.all(jnp.isfinite(z)), mv, jnp.inf)
-    return StartResults(z=z, cost=raw_cost(z), max_violation=mv, violations=viol, hit_board=hit.hit_board,
-                        time=hit.time)  # fmt: skip
+    return StartResults(
+        z=z, cost=raw_cost(z), max_violation=mv, violations=viol, hit_board=hit.hit_board, time=hit.time
+    )
 
 
 def make_solver(chain: kinematics.ArmChain, body: flight.DartBody, options: SolverOptions = SolverOptions()):
@@ -491,8 +507,9 @@ def solve_release(
     drag_hit = None
     if flight_model == "drag":
         model = drag if drag is not None else drag_mod.WeathervaneDrag()
-        dragged = jax.jit(lambda z, b: flight.simulate_flight(body, model, b,
-                                                              kinematics.dart_release_state(chain, z[:7], z[7:])))  # fmt: skip
+        dragged = jax.jit(
+            lambda z, b: flight.simulate_flight(body, model, b, kinematics.dart_release_state(chain, z[:7], z[7:]))
+        )
         # Warm-start the aim-off rounds from the best few solutions.
         mv = np.nan_to_num(np.asarray(res.max_violation), nan=np.inf, posinf=1e30)
         order = np.argsort(np.where(mv <= options.feasibility_tol, np.asarray(res.cost), 1e6 + mv))
@@ -513,10 +530,12 @@ def solve_release(
         ok, binding = False, ("hit_with_drag",)
     z = np.asarray(res.z[i], dtype=np.float64)
     status = "feasible" if ok else "infeasible"
-    msg = (f"{status}: |v|^2 = {float(res.cost[i]):.4f} (rad/s)^2, max joint speed {np.max(np.abs(z[7:])):.3f} rad/s"
-           if ok else
-           f"infeasible: no start met every constraint; smallest violation {float(res.max_violation[i]):.3g}, "
-           f"binding: {', '.join(binding) or 'none'}")  # fmt: skip
+    msg = (
+        f"{status}: |v|^2 = {float(res.cost[i]):.4f} (rad/s)^2, max joint speed {np.max(np.abs(z[7:])):.3f} rad/s"
+        if ok
+        else f"infeasible: no start met every constraint; smallest violation {float(res.max_violation[i]):.3g}, "
+        f"binding: {', '.join(binding) or 'none'}"
+    )
     return ReleaseSolution(
         status=status,
         q=z[:7],

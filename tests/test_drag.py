@@ -56,8 +56,9 @@ def test_world_wrench_matches_numpy_eq1():
             A = rng.normal(size=(6, 6)) * 1e-3
             R = _random_rotation(rng)
             v, w = rng.normal(size=3) * 5, rng.normal(size=3) * 2
-            got = drag.xfrc_applied_world(drag.MatrixDrag(matrix=jnp.asarray(A)), jnp.asarray(R),
-                                          jnp.asarray(v), jnp.asarray(w))  # fmt: skip
+            got = drag.xfrc_applied_world(
+                drag.MatrixDrag(matrix=jnp.asarray(A)), jnp.asarray(R), jnp.asarray(v), jnp.asarray(w)
+            )
             np.testing.assert_allclose(got, _numpy_eq1_world(A, R, v, w), rtol=1e-12, atol=1e-15)
 
 
@@ -68,8 +69,9 @@ _vec = st.lists(st.floats(-20, 20, allow_nan=False), min_size=6, max_size=6)
 @settings(max_examples=200, deadline=None)
 @given(rho=_pos, ca=_pos, cn=_pos, l=st.floats(-0.2, 0.2), rr=_pos, V=_vec)
 def test_weathervane_is_dissipative(rho, ca, cn, l, rr, V):
-    p = drag.WeathervaneDrag(air_density=rho, axial_area=ca * 1e-3, normal_area=cn * 1e-3, cp_offset=l,
-                             roll_radius=rr * 1e-2)  # fmt: skip
+    p = drag.WeathervaneDrag(
+        air_density=rho, axial_area=ca * 1e-3, normal_area=cn * 1e-3, cp_offset=l, roll_radius=rr * 1e-2
+    )
     with jax.enable_x64(True):
         assert float(drag.drag_power(p, jnp.asarray(V, jnp.float64))) <= 1e-12
 
@@ -95,8 +97,7 @@ def _launch(speed, aoa_deg=0.0, yaw_plane=True, elevation_deg=0.0):
     a = np.deg2rad(aoa_deg)
     axis = np.array([np.cos(el) * np.cos(a), np.sin(a), np.sin(el) * np.cos(a)]) if yaw_plane else vel
     body = flight.DartBody()
-    return body, flight.state_from_tip_velocity(body, jnp.array([0.0, 0.0, 1.5]), jnp.asarray(axis),
-                                                jnp.asarray(vel))  # fmt: skip
+    return body, flight.state_from_tip_velocity(body, jnp.array([0.0, 0.0, 1.5]), jnp.asarray(axis), jnp.asarray(vel))
 
 
 def test_zero_drag_is_the_vacuum_parabola():
@@ -110,8 +111,11 @@ def test_zero_drag_is_the_vacuum_parabola():
         assert float(jnp.linalg.norm(res.hit_world - ref.hit_world)) <= 1e-4
         assert abs(float(res.time - ref.time)) <= 1e-5
         t = np.arange(res.path.shape[0]) * 1e-3
-        closed = np.asarray(s0.pos)[None] + np.asarray(s0.vel)[None] * t[:, None] \
-            + 0.5 * flight.GRAVITY[None] * t[:, None] ** 2  # fmt: skip
+        closed = (
+            np.asarray(s0.pos)[None]
+            + np.asarray(s0.vel)[None] * t[:, None]
+            + 0.5 * flight.GRAVITY[None] * t[:, None] ** 2
+        )
         n = int(float(res.time) / 1e-3)
         assert np.max(np.linalg.norm(np.asarray(res.path[:n]) - closed[:n], axis=1)) <= 1e-4
 
@@ -161,8 +165,10 @@ def test_range_loss_is_centimetres_not_decimetres():
     wv = flight.simulate_flight(body, drag.WeathervaneDrag(), board, s0)
     textbook = flight.simulate_flight(body, drag.paper_textbook_matrix(), board, s0)
     loss = float(vac.hit_world[2] - wv.hit_world[2])
-    print(f"hit drop from drag over 2.37 m at 6 m/s: weathervane {loss * 100:.2f} cm, "
-          f"textbook Eq.(1) {float(vac.hit_world[2] - textbook.hit_world[2]) * 100:.2f} cm")  # fmt: skip
+    print(
+        f"hit drop from drag over 2.37 m at 6 m/s: weathervane {loss * 100:.2f} cm, "
+        f"textbook Eq.(1) {float(vac.hit_world[2] - textbook.hit_world[2]) * 100:.2f} cm"
+    )
     assert 0.0 < loss < 0.05
 
 
