@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjxdart import board as board_mod
-from mjxdart import flight, kinematics, release, scene
+from mjxdart import flight, kinematics, release, rollout, scene
 from mjxdart.limits import get_limits
 
 
@@ -69,7 +69,7 @@ def main() -> None:
     solve("paper, 5 rad/s (compile included)", paper, board)
     solve("paper, 5 rad/s", paper, board)
     lo, hi = 5.0, 8.0
-    for _ in range(5):
+    for _ in range(4):
         mid = 0.5 * (lo + hi)
         if solve(f"paper, v_max {mid:.3f} rad/s", paper.replace(v_max=np.full(7, mid)), board):
             hi = mid
@@ -83,12 +83,19 @@ def main() -> None:
             paper.replace(bb_min=np.array(release.PAPER_BB_MIN) - grow, bb_max=np.array(release.PAPER_BB_MAX) + grow),
             board,
         )
-    iiwa = release.ReleaseProblem.from_limits(
-        get_limits("iiwa14"), bb_min=np.array([-1.5, -1.5, 0.0]), bb_max=np.array([1.5, 1.5, 2.0])
-    )
-    solve("iiwa14, default board, box open", iiwa, board)
+    open_box = dict(bb_min=np.array([-0.5, -1.5, 0.3]), bb_max=np.array([1.2, 0.8, 2.0]))
+    a_paper = rollout.torque_limited_acceleration(sc, get_limits("paper"))
+    for v in (5.0, 6.0, 8.0):
+        solve(
+            f"paper box, ramp room (torque-limited a), v_max {v}",
+            paper.replace(v_max=np.full(7, v), a_max=a_paper),
+            board,
+        )
+        solve(f"open box, ramp room, v_max {v}", paper.replace(v_max=np.full(7, v), a_max=a_paper, **open_box), board)
+    iiwa = release.ReleaseProblem.from_limits(get_limits("iiwa14"), **open_box)
+    solve("iiwa14 limits, open box, default board", iiwa, board)
     for x in (0.8, 1.0, 1.25, 1.5, 2.0):
-        solve(f"iiwa14, board at x={x} m", iiwa, board_mod.facing_robot([x, -0.3, 1.5]))
+        solve(f"iiwa14 limits, open box, board at x={x} m", iiwa, board_mod.facing_robot([x, -0.3, 1.5]))
     result = dict(device=jax.devices()[0].device_kind, starts=args.starts, v_max_feasible_bracket=[lo, hi], rows=rows)
     (out / "release_feasibility.json").write_text(json.dumps(result, indent=1))
     print(f"smallest feasible speed limit in [{lo:.3f}, {hi:.3f}] rad/s; written {out / 'release_feasibility.json'}")

@@ -1,10 +1,192 @@
-"""The `mjxdart` command line."""
+"""The `mjxdart` command line: throw, simulate, scene.
+
+Every command validates its options on the host before any jit and exits with code 2 and a one-line
+message naming the field, the value and what is allowed (no traceback) on bad input.
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import pathlib
 import sys
+import time
+
+
+class UserError(ValueError):
+    """Bad user input: printed as one line, exit code 2."""
+
+
+def _finite_floats(values, name: str, n: int) -> list[float]:
+    if values is None or len(values) != n:
+        raise UserError(f"{name}: expected {n} numbers")
+    out = []
+    for v in values:
+        try:
+            f = float(v)
+        except ValueError:
+            raise UserError(f"{name}: {v!r} is not a number") from None
+        if not math.isfinite(f):
+            raise UserError(f"{name}: {v!r} must be finite")
+        out.append(f)
+    return out
+
+
+def validate_board(centre: list[float]) -> list[float]:
+    """A board centre the arm could face: in front of the base (x >= 0.5 m), <= 10 m, 0-3 m high."""
+    x, y, z = _finite_floats(centre, "--board", 3)
+    dist = math.hypot(x, y)
+    if x < 0.5:
+        raise UserError(f"--board: x = {x} m puts the board behind or inside the robot; allowed x >= 0.5 m")
+    if dist > 10.0:
+        raise UserError(f"--board: {dist:.2f} m away; allowed at most 10 m (no arm throw reaches farther)")
+    if not 0.0 <= z <= 3.0:
+        raise UserError(f"--board: height z = {z} m; allowed 0 .. 3 m")
+    return [x, y, z]
+
+
+def _positive_int(name: str, lo: int, hi: int):
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name}: {text!r} is not an integer") from None
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"{name}: {v}, allowed {lo} .. {hi}")
+        return v
+
+    return parse
+
+
+def _bounded_float(name: str, lo: float, hi: float):
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name}: {text!r} is not a number") from None
+        if not (math.isfinite(v) and lo <= v <= hi):
+            raise argparse.ArgumentTypeError(f"{name}: {v}, allowed {lo} .. {hi}")
+        return v
+
+    return parse
+
+
+def _summary(plan, result, stats, board_centre) -> dict:
+    from mjxdart import board as board_mod
+
+    hit = [float(v) for v in result.hit_board]
+    return {
+        "target_m": board_centre,
+        "hit_board_m": hit,
+        "error_mm": float(result.error) * 1e3,
+        "score": board_mod.describe(int(result.points), int(result.sector), int(result.ring)),
+        "method": "release NLP (drag aim-off) + smooth ramp + MJX rollout + aim-off refinement",
+        "release_nlp": plan.release.status,
+        "flags": {
+            k: bool(getattr(result, k))
+            for k in ("missed_board", "contact_after_release", "not_released", "diverged", "torque_saturated")
+        },
+        "limits_violated": list(plan.limit_report.violated),
+        "rollouts": stats["rollouts"],
+        "nlp_solves": stats["nlp_solves"],
+        "wall_s": round(stats["wall_s"], 1),
+        "device": stats["device"],
+    }
+
+
+def _cmd_throw(args: argparse.Namespace) -> int:
+    centre = validate_board(args.board)
+    from mjxdart import limits as limits_mod
+
+    try:
+        limits = limits_mod.get_limits(args.preset)
+    except ValueError as e:
+        raise UserError(f"--preset: {e}") from None
+    out = pathlib.Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out: {str(out)!r} exists and is not a directory")
+    import jax
+
+    from mjxdart import board as board_mod
+    from mjxdart import drag as drag_mod
+    from mjxdart import plan_io, search
+    from mjxdart import scene as scene_mod
+
+    log = (lambda s: None) if args.json else (lambda s: print(f"[{time.strftime('%H:%M:%S')}] {s}", flush=True))
+    board = board_mod.facing_robot(centre) if args.board != [2.0, -0.3, 1.5] else board_mod.default_board()
+    options = search.SearchOptions(n_starts=args.starts, refine_iterations=args.refine, kind=args.kind,
+                                   speed_limit=args.speed_limit)  # fmt: skip
+    scene = scene_mod.load_scene()
+    drag = drag_mod.WeathervaneDrag()
+    plan, result, stats = search.solve_throw(jax.random.PRNGKey(args.seed), board, limits, options, drag, scene, log)
+    out.mkdir(parents=True, exist_ok=True)
+    plan_io.write_plan(out / "plan.json", plan, result, scene, drag)
+    summary = _summary(plan, result, stats, centre)
+    summary["plan"] = str(out / "plan.json")
+    plan_io.atomic_write_text(out / "summary.json", json.dumps(summary, indent=1))
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(
+            f"target {centre} m | hit ({summary['hit_board_m'][0] * 1e3:+.1f}, {summary['hit_board_m'][1] * 1e3:+.1f}) mm"
+            f" | error {summary['error_mm']:.1f} mm | {summary['score']} | NLP {summary['release_nlp']}"
+            f" | {stats['rollouts']} rollouts, {stats['wall_s']:.0f} s on {stats['device']}"
+        )
+        bad = [k for k, v in summary["flags"].items() if v] + summary["limits_violated"]
+        if bad:
+            print(f"flags: {', '.join(bad)}")
+        print(f"plan: {out / 'plan.json'}")
+    return 0
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from mjxdart import plan_io
+
+    try:
+        d = plan_io.read_plan(args.plan)
+    except plan_io.PlanError as e:
+        raise UserError(str(e)) from None
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from mjxdart import board as board_mod
+    from mjxdart import drag as drag_mod
+    from mjxdart import kinematics, rollout, search, trajectory
+    from mjxdart import scene as scene_mod
+
+    scene = scene_mod.load_scene()
+    chain = kinematics.chain_from_scene(scene)
+    tp = d["trajectory"]["params"]
+    params = trajectory.ThrowParams(
+        q_release=jnp.asarray(tp["q_release"], jnp.float32),
+        v_release=jnp.asarray(tp["v_release"], jnp.float32),
+        t_up=float(tp["t_up"]),
+        t_coast=float(tp["t_coast"]),
+        t_down=float(tp["t_down"]),
+        open_lead=float(tp["open_lead"]),
+    )
+    cfg = search.rollout_config(params, d["trajectory"]["kind"], float(d["scene"]["timestep"]))
+    board = board_mod.BoardPose(centre=jnp.asarray(d["board"]["centre"]), rot=jnp.asarray(d["board"]["rot"]))
+    drag = drag_mod.WeathervaneDrag()
+    noise = None
+    key = None
+    if args.noise_timing or args.noise_velocity:
+        noise = rollout.ThrowNoise(release_timing=args.noise_timing, joint_velocity=args.noise_velocity)
+        key = jax.random.PRNGKey(args.seed)
+    r = jax.jit(lambda p, b: rollout.simulate_throw(scene, chain, cfg, p, b, drag, key, noise))(params, board)
+    out = {
+        "hit_board_m": [float(v) for v in r.hit_board],
+        "error_mm": float(r.error) * 1e3,
+        "score": board_mod.describe(int(r.points), int(r.sector), int(r.ring)),
+        "recorded_hit_board_m": d.get("simulated", {}).get("hit_board"),
+    }
+    rec = out["recorded_hit_board_m"]
+    if rec is not None and noise is None:
+        out["reproduces_recorded_hit"] = bool(np.allclose(out["hit_board_m"], rec, atol=1e-4))
+    print(json.dumps(out) if args.json else "\n".join(f"{k}: {v}" for k, v in out.items()))
+    return 0
 
 
 def _cmd_scene(args: argparse.Namespace) -> int:
@@ -13,7 +195,10 @@ def _cmd_scene(args: argparse.Namespace) -> int:
 
     from mjxdart import scene as scene_mod
 
-    s = scene_mod.load_scene(args.scene)
+    try:
+        s = scene_mod.load_scene(args.scene)
+    except (FileNotFoundError, ValueError) as e:
+        raise UserError(f"--scene: {e}") from None
     d = mujoco.MjData(s.mj_model)
     mujoco.mj_kinematics(s.mj_model, d)
     info = {
@@ -29,8 +214,33 @@ def _cmd_scene(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="mjxdart", description=__doc__)
+    p = argparse.ArgumentParser(prog="mjxdart", description="GPU-batched dart throwing with an iiwa 14 in MJX.")
     sub = p.add_subparsers(dest="command", required=True)
+
+    th = sub.add_parser("throw", help="find a throw that hits the board (the main job)")
+    th.add_argument("--board", nargs=3, default=[2.0, -0.3, 1.5], metavar=("X", "Y", "Z"),
+                    help="board face centre, m (default: the seed paper's 2.0 -0.3 1.5)")  # fmt: skip
+    th.add_argument("--preset", default="paper", help="limits preset: paper, iiwa14, iiwa7 (default paper)")
+    th.add_argument("--speed-limit", type=_bounded_float("--speed-limit", 0.1, 20.0), default=6.5,
+                    help="joint-speed bound of the release NLP, rad/s (default 6.5: the paper's 5 is infeasible)")  # fmt: skip
+    th.add_argument("--kind", choices=["smooth", "paper_linear"], default="smooth", help="ramp kind")
+    th.add_argument("--starts", type=_positive_int("--starts", 1, 1_000_000), default=256, help="NLP multi-starts")
+    th.add_argument("--refine", type=_positive_int("--refine", 0, 100), default=4, help="closed-loop refinements")
+    th.add_argument("--seed", type=_positive_int("--seed", 0, 2**31 - 1), default=0)
+    th.add_argument("--out", default="out", help="output directory (default ./out)")
+    th.add_argument("--json", action="store_true", help="print one JSON summary line")
+    th.set_defaults(func=_cmd_throw)
+
+    si = sub.add_parser("simulate", help="re-simulate a saved plan.json")
+    si.add_argument("plan")
+    si.add_argument("--noise-timing", type=_bounded_float("--noise-timing", 0.0, 0.1), default=0.0,
+                    help="release-timing noise std, s")  # fmt: skip
+    si.add_argument("--noise-velocity", type=_bounded_float("--noise-velocity", 0.0, 0.5), default=0.0,
+                    help="relative joint-velocity noise std")  # fmt: skip
+    si.add_argument("--seed", type=_positive_int("--seed", 0, 2**31 - 1), default=0)
+    si.add_argument("--json", action="store_true")
+    si.set_defaults(func=_cmd_simulate)
+
     sc = sub.add_parser("scene", help="load the scene and print a summary")
     sc.add_argument("--scene", default=None, help="MJCF file (default: the bundled scene)")
     sc.add_argument("--json", action="store_true", help="print JSON")
@@ -39,8 +249,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    return int(args.func(args))
+    parser = build_parser()
+    args = parser.parse_args(argv)  # argparse errors exit 2 with a one-line message
+    try:
+        return int(args.func(args))
+    except UserError as e:
+        print(f"mjxdart {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"mjxdart {args.command}: interrupted; files already written are complete", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

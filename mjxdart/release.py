@@ -49,7 +49,7 @@ PAPER_BB_MIN = (0.125, -1.5, 0.4)
 PAPER_BB_MAX = (0.5, 0.0, 0.875)
 
 # Constraint groups, in the order of `constraint_rows`; each row is scaled to O(1) at violation 1.
-INEQ_GROUPS = ("omega", "forward", "box", "time")
+INEQ_GROUPS = ("omega", "forward", "box", "time", "ramp_room")
 EQ_GROUPS = ("parallel", "hit")
 _HIT_SCALE = 0.01  # m: a 1 cm miss is a unit violation
 _BOX_SCALE = 0.01  # m
@@ -68,6 +68,13 @@ class ReleaseProblem:
       err_max: allowed predicted miss distance, m.
       min_speed: smallest tool speed along the dart axis, m/s (the strict a.u > 0).
       min_time: smallest time of flight, s (the strict t > 0).
+      a_max: (7,) joint accelerations a ramp may use, rad/s^2 (mjxdart's addition; None: no ramp
+        room rows). With them the NLP only returns release states that a smooth ramp can reach from
+        rest and leave to rest INSIDE the joint range: the ramp takes t_up = max_i 1.5 |v_i| / a_i
+        (peak acceleration of the quintic), a coast t_coast, and moves each joint 0.5 v_i (t_up +
+        t_coast) before and after the release configuration. The paper's endpoint search found ramps
+        that left the range or had no room (section III-E); here that is a constraint.
+      t_coast: the smooth ramp's constant-velocity segment, s.
     """
 
     q_max: jax.Array
@@ -78,6 +85,8 @@ class ReleaseProblem:
     err_max: jax.Array | float = 1e-3
     min_speed: jax.Array | float = 0.5
     min_time: jax.Array | float = 0.02
+    a_max: jax.Array | None = None
+    t_coast: jax.Array | float = 0.04
 
     @staticmethod
     def from_limits(limits: JointLimits, **overrides) -> ReleaseProblem:
@@ -135,11 +144,13 @@ def predict(chain: kinematics.ArmChain, body: flight.DartBody, target: ReleaseTa
 def constraint_rows(
     problem: ReleaseProblem, chain: kinematics.ArmChain, body: flight.DartBody, target: ReleaseTarget, z: jax.Array
 ) -> tuple[jax.Array, jax.Array]:
-    """(g (9,) <= 0, h (5,) == 0), scaled rows of Eq. (2) at z (14,).
+    """(g (23,) <= 0, h (5,) == 0), scaled rows of Eq. (2) at z (14,).
 
-    g: [omega (1), forward (1), box (6), time (1)];  h: [parallel (3), hit (2)].
+    g: [omega (1), forward (1), box (6), time (1), ramp room (14, rad)];  h: [parallel (3), hit (2)].
     """
     hit, pose, u, w = predict(chain, body, target, z)
+    q, v = _split(z)
+    excursion = ramp_excursion(problem, v)
     a = pose.tool_rot[:, 1]
     au = jnp.dot(a, u)
     speed = jnp.sqrt(jnp.sum(u**2) + 1e-12)
@@ -151,12 +162,29 @@ def constraint_rows(
             (pose.tool_pos - jnp.asarray(problem.bb_max, z.dtype)) / _BOX_SCALE,
             (jnp.asarray(problem.bb_min, z.dtype) - pose.tool_pos) / _BOX_SCALE,
             jnp.array([(problem.min_time - jnp.where(hit.crossed, hit.time, -1.0)) / problem.min_time]),
+            jnp.abs(q - excursion) - problem.q_max,
+            jnp.abs(q + excursion) - problem.q_max,
         ]
     )
     h = jnp.concatenate(
         [(u - au * a) / jnp.maximum(speed, problem.min_speed), (hit.hit_board - target.aim) / _HIT_SCALE]
     )
     return g, h
+
+
+def ramp_time(problem: ReleaseProblem, v: jax.Array) -> jax.Array:
+    """Smooth-ramp duration (s) from rest to v: a soft max (8-norm) over joints of 1.5 |v_i| / a_i."""
+    if problem.a_max is None:
+        return jnp.zeros((), v.dtype)
+    r = 1.5 * jnp.abs(v) / jnp.asarray(problem.a_max, v.dtype)
+    return jnp.sum(r**8 + 1e-24) ** 0.125
+
+
+def ramp_excursion(problem: ReleaseProblem, v: jax.Array) -> jax.Array:
+    """(7,) joint travel, rad, of the ramp up to (and down from) the release configuration."""
+    if problem.a_max is None:
+        return jnp.zeros_like(v)
+    return 0.5 * v * (ramp_time(problem, v) + problem.t_coast)
 
 
 def _box(problem: ReleaseProblem, dtype) -> tuple[jax.Array, jax.Array]:
@@ -189,6 +217,7 @@ def violation(problem, chain, body, target, z) -> dict[str, jax.Array]:
         "forward": pos(g[1]) * problem.min_speed,
         "box": jnp.max(pos(g[2:8])) * _BOX_SCALE,
         "time": pos(g[8]) * problem.min_time,
+        "ramp_room": jnp.max(pos(g[9:23])),  # rad beyond the joint range
         "parallel": jnp.max(jnp.abs(h[:3])),
         "hit": pos(jnp.linalg.norm(h[3:5]) * _HIT_SCALE - problem.err_max),
     }
@@ -226,7 +255,7 @@ def _al_solve_one(problem, options, chain, body, target, z0):
     lo, hi = _box(problem, z0.dtype)
     to_z = lambda y: hi * jnp.sin(y)  # noqa: E731
     y0 = jnp.arcsin(jnp.clip(z0 / hi, -0.999, 0.999))
-    n_g, n_h = 9, 5  # rows of constraint_rows
+    n_g, n_h = 23, 5  # rows of constraint_rows
 
     def rows(y):
         return constraint_rows(problem, chain, body, target, to_z(y))
@@ -259,14 +288,14 @@ def _al_solve_one(problem, options, chain, body, target, z0):
 
 
 def _active_jacobian(problem, chain, body, target, z, lo, hi):
-    """(rows (14,), J (14, 14)) of the equality and near-active inequality rows; bound-active columns zeroed."""
+    """(rows (28,), J (28, 14)) of the equality and near-active inequality rows; bound-active columns zeroed."""
 
     def rows(z):
         g, h = constraint_rows(problem, chain, body, target, z)
         return jnp.concatenate([g, h])
 
     c = rows(z)
-    active = jnp.concatenate([c[:9] > -1e-3, jnp.ones(5, bool)])
+    active = jnp.concatenate([c[:23] > -1e-3, jnp.ones(5, bool)])
     free = jnp.logical_and(z > lo + 1e-7, z < hi - 1e-7)
     J = jax.jacfwd(rows)(z) * active[:, None] * free[None, :]
     return jnp.where(active, c, 0.0), J
@@ -505,21 +534,19 @@ def solve_release(
     if progress:
         progress(f"release NLP: {n_starts} starts, {frac:.1%} feasible, best |v|^2 {float(res.cost[i]):.3f}")
     drag_hit = None
-    if flight_model == "drag":
+    if flight_model == "drag" and ok:
         model = drag if drag is not None else drag_mod.WeathervaneDrag()
         dragged = jax.jit(
             lambda z, b: flight.simulate_flight(body, model, b, kinematics.dart_release_state(chain, z[:7], z[7:]))
         )
-        # Warm-start the aim-off rounds from the best few solutions.
-        mv = np.nan_to_num(np.asarray(res.max_violation), nan=np.inf, posinf=1e30)
-        order = np.argsort(np.where(mv <= options.feasibility_tol, np.asarray(res.cost), 1e6 + mv))
-        warm = jnp.asarray(np.asarray(res.z)[order[: min(64, n_starts)]])
+        # Aim-off: re-solve from the best solution alone, so the drag offset is that of the solution
+        # being corrected (re-picking among many starts would chase a different throw each round).
         for r in range(aim_off_rounds):
             d = dragged(res.z[i], board)
-            aim = aim - (d.hit_board - jnp.zeros(2))
+            aim = aim - d.hit_board
+            warm = res.z[i][None]
             res = solver(problem, ReleaseTarget(board, aim), warm)
             i, ok, _ = pick_best(res, options.feasibility_tol)
-            warm = res.z
             if progress:
                 progress(f"aim-off round {r + 1}: drag miss before {float(jnp.linalg.norm(d.hit_board)) * 1e3:.2f} mm")
         drag_hit = np.asarray(dragged(res.z[i], board).hit_board)

@@ -85,17 +85,21 @@ class Scene:
 
     @functools.cached_property
     def mjx_model(self):
-        """The full throw scene on the default jax device."""
+        """The full throw scene on the default jax device (concrete even when first used under jit)."""
+        import jax
         from mujoco import mjx
 
-        return mjx.put_model(self.mj_model)
+        with jax.ensure_compile_time_eval():
+            return mjx.put_model(self.mj_model)
 
     @functools.cached_property
     def mjx_arm_model(self):
         """The welded-dart kinematic/inverse-dynamics model on the default jax device."""
+        import jax
         from mujoco import mjx
 
-        return mjx.put_model(self.arm_model)
+        with jax.ensure_compile_time_eval():
+            return mjx.put_model(self.arm_model)
 
     @property
     def timestep(self) -> float:
@@ -175,6 +179,8 @@ def _arm_spec(path: pathlib.Path) -> mujoco.MjSpec:
     held.inertia = inertia
     held.explicitinertial = True
     held.add_site(name="dart_tip", pos=[0, 0, DART_TIP_OFFSET])
+    # Inverse dynamics of a plan must not include joint-limit forces: limits are checked, not pushed.
+    spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
     return spec
 
 
@@ -296,3 +302,26 @@ def load_dart_only_model(path: str | None = None) -> mujoco.MjModel:
     spec.delete(spec.body("board"))
     spec.delete(spec.geom("floor"))
     return spec.compile()
+
+
+REFERENCE_ARM_Q = np.array([0.0, 0.6, 0.0, -1.4, 0.0, 0.9, 0.0])  # rad, a neutral throw-ready pose
+
+
+@functools.lru_cache(maxsize=4)
+def _grasp_reference_cached(path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    scene = load_scene(path)
+    m, ix = scene.mj_model, scene.index
+    d = mujoco.MjData(m)
+    d.qpos[:] = settled_grasp(scene, REFERENCE_ARM_Q)
+    mujoco.mj_kinematics(m, d)
+    b7 = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "iiwa_link_7")
+    R7, p7 = d.xmat[b7].reshape(3, 3), d.xpos[b7]
+    rel_pos = R7.T @ (d.xpos[ix.dart_body] - p7)
+    rel_rot = R7.T @ d.xmat[ix.dart_body].reshape(3, 3)
+    return rel_pos, rel_rot, d.qpos[ix.finger_qpos].copy()
+
+
+def grasp_reference(scene: Scene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(dart COM in the link 7 frame (3,) m, dart rotation in link 7 (3, 3), finger qpos (2,) m) of the
+    settled grasp: the held-dart equilibrium that every rollout starts from, whatever the arm pose."""
+    return _grasp_reference_cached(str(scene.path))

@@ -1,0 +1,159 @@
+"""plan.json: the contract between `mjxdart throw` and `simulate`/`render` (and plain C MuJoCo users).
+
+Schema version 1 (SI units, radians; arrays as nested lists):
+  schema_version, scene {file, timestep}, board {centre, rot}, limits_preset, release_problem {...},
+  initial_state {qpos, qvel}, release_state {q, v, time}, trajectory {kind, steps, params {...}},
+  actuator_commands {actuators (names), ctrl (N x nu)}  <- replay these in C MuJoCo, one row per step,
+  drag {model, parameters}, predicted {hit_board, time}, simulated {hit_board, error, points, sector,
+  ring, score, flags {...}}, limit_report {...}, created_by.
+Files are written atomically (temporary file + rename): an interrupted write never leaves half a plan.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import tempfile
+
+import numpy as np
+
+SCHEMA_VERSION = 1
+
+
+class PlanError(ValueError):
+    """A plan file that cannot be used; the message names the field."""
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    """Writes `text` to `path` via a temporary file in the same folder and os.replace."""
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _tolist(x):
+    if isinstance(x, dict):
+        return {k: _tolist(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_tolist(v) for v in x]
+    if hasattr(x, "tolist"):
+        return np.asarray(x).tolist()
+    return x
+
+
+def plan_to_dict(plan, result, scene, drag_model) -> dict:
+    """The JSON-ready dict of a ThrowPlan and its ThrowResult."""
+    import dataclasses
+
+    from mjxdart import board as board_mod
+
+    m = scene.mj_model
+    names = [m.actuator(i).name for i in range(m.nu)]
+    p = plan.params
+    drag_fields = {f.name: _tolist(getattr(drag_model, f.name)) for f in dataclasses.fields(drag_model)}
+    res = {k: _tolist(v) for k, v in dataclasses.asdict(result).items() if k != "series"}
+    score = board_mod.describe(int(result.points), int(result.sector), int(result.ring))
+    return {
+        "schema_version": SCHEMA_VERSION,
+        "scene": {"file": scene.path.name, "timestep": plan.dt},
+        "board": {"centre": _tolist(plan.board.centre), "rot": _tolist(plan.board.rot)},
+        "limits_preset": plan.limits_name,
+        "release_problem": {f.name: _tolist(getattr(plan.problem, f.name)) for f in dataclasses.fields(plan.problem)},
+        "initial_state": {"qpos": _tolist(plan.qpos0), "qvel": [0.0] * int(m.nv)},
+        "release_state": {"q": _tolist(p.q_release), "v": _tolist(p.v_release), "status": plan.release.status},
+        "trajectory": {
+            "kind": plan.kind,
+            "steps": plan.steps,
+            "params": {f.name: _tolist(getattr(p, f.name)) for f in dataclasses.fields(p)},
+        },
+        "actuator_commands": {"actuators": names, "ctrl": _tolist(plan.ctrl)},
+        "drag": {"model": type(drag_model).__name__, "parameters": drag_fields},
+        "predicted": {
+            "hit_board": _tolist(
+                plan.release.drag_hit_board if plan.release.drag_hit_board is not None else plan.release.hit_board
+            ),
+            "time": plan.release.time,
+            "aim": _tolist(plan.aim),
+        },
+        "simulated": {**res, "score": score},
+        "limit_report": plan.limit_report.as_dict(),
+        "created_by": "mjxdart",
+    }
+
+
+def write_plan(path, plan, result, scene, drag_model) -> dict:
+    """Serialises and writes plan.json atomically; returns the dict."""
+    d = plan_to_dict(plan, result, scene, drag_model)
+    atomic_write_text(path, json.dumps(d, indent=1, allow_nan=True))
+    return d
+
+
+def _array(d: dict, key: str, shape: tuple, where: str) -> np.ndarray:
+    if key not in d:
+        raise PlanError(f"{where}.{key}: missing")
+    try:
+        a = np.asarray(d[key], dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise PlanError(f"{where}.{key}: not numeric ({e})") from None
+    if a.shape != shape:
+        raise PlanError(f"{where}.{key}: shape {a.shape}, expected {shape}")
+    if not np.all(np.isfinite(a)):
+        raise PlanError(f"{where}.{key}: contains NaN or infinity")
+    return a
+
+
+def read_plan(path) -> dict:
+    """Loads and validates plan.json; raises PlanError naming the offending field."""
+    try:
+        text = pathlib.Path(path).read_text()
+    except OSError as e:
+        raise PlanError(f"plan file {str(path)!r}: {e.strerror}") from None
+    try:
+        d = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise PlanError(f"plan file {str(path)!r} is not JSON: {e}") from None
+    if not isinstance(d, dict):
+        raise PlanError("plan: top level must be an object")
+    if d.get("schema_version") != SCHEMA_VERSION:
+        raise PlanError(f"schema_version: {d.get('schema_version')!r}, this mjxdart reads {SCHEMA_VERSION}")
+    for section in ("board", "trajectory", "release_state", "actuator_commands", "scene"):
+        if not isinstance(d.get(section), dict):
+            raise PlanError(f"{section}: missing or not an object")
+    _array(d["board"], "centre", (3,), "board")
+    R = _array(d["board"], "rot", (3, 3), "board")
+    if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+        raise PlanError("board.rot: not a rotation matrix")
+    tp = d["trajectory"].get("params")
+    if not isinstance(tp, dict):
+        raise PlanError("trajectory.params: missing or not an object")
+    _array(tp, "q_release", (7,), "trajectory.params")
+    _array(tp, "v_release", (7,), "trajectory.params")
+    for k, (lo, hi) in {
+        "t_up": (0.01, 5.0),
+        "t_coast": (0.0, 1.0),
+        "t_down": (0.01, 5.0),
+        "open_lead": (-0.5, 0.5),
+    }.items():
+        if k not in tp or not isinstance(tp[k], (int, float)) or not np.isfinite(tp[k]) or not lo <= tp[k] <= hi:
+            raise PlanError(f"trajectory.params.{k}: {tp.get(k)!r}, allowed {lo} .. {hi} s")
+    kind = d["trajectory"].get("kind")
+    if kind not in ("smooth", "paper_linear"):
+        raise PlanError(f"trajectory.kind: {kind!r}, allowed 'smooth', 'paper_linear'")
+    steps = d["trajectory"].get("steps")
+    if not isinstance(steps, int) or not 1 <= steps <= 100000:
+        raise PlanError(f"trajectory.steps: {steps!r}, allowed integer 1 .. 100000")
+    ts = d["scene"].get("timestep")
+    if not isinstance(ts, (int, float)) or not 1e-5 <= ts <= 0.01:
+        raise PlanError(f"scene.timestep: {ts!r}, allowed 1e-5 .. 0.01 s")
+    return d

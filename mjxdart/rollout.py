@@ -1,0 +1,357 @@
+"""One throw in MJX, end to end: arm tracking, contact grasp, gripper release, drag, board hit, score.
+
+`simulate_throw` is a pure function of one throw (unbatched); batch it with `jax.vmap` at the edge
+(`batched_throws`). Two phases:
+  1. the full scene in MJX for `RolloutConfig.steps` steps: servo commands from the plan's command
+     series, drag on the dart (`drag.apply_to_data`) before every `mjx.step`, the WSG opening on its
+     schedule, the dart leaving the fingers by contact;
+  2. from the dart's state at the end of phase 1 (after it has cleared the fingers), the constraint-
+     free dart-only flight of `mjxdart.flight` (RK4 + the same drag) to the board plane, where the
+     TIP's crossing of the plane is the hit (segment crossing: no tunnelling at any speed).
+Phase 2 is ~35x cheaper per step than the full scene and more accurate (RK4 vs semi-implicit Euler,
+whose O(dt) error drops a 0.4 s flight by ~2 mm at dt = 1 ms).
+
+Failure is data: a throw whose state goes non-finite is flagged `diverged`, its error is +inf and
+its score 0; nothing about it leaks into other throws of the batch (vmap lanes are independent).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from mujoco import mjx
+
+from mjxdart import board as board_mod
+from mjxdart import drag as drag_mod
+from mjxdart import flight, kinematics, trajectory
+from mjxdart import scene as scene_mod
+
+
+@dataclasses.dataclass(frozen=True)
+class RolloutConfig:
+    """Static rollout settings.
+
+    Attributes:
+      trajectory: ramp kind and time grid (its `steps` is the full-scene horizon).
+      flight_dt: RK4 step of the dart-only phase, s.
+      flight_horizon: longest dart-only flight, s.
+      record: also return per-step series (the paper's Figs. 5-7 data).
+    """
+
+    trajectory: trajectory.TrajectoryConfig = trajectory.TrajectoryConfig()
+    flight_dt: float = 1e-3
+    flight_horizon: float = 1.0
+    record: bool = False
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class ThrowNoise:
+    """Standard deviations of the execution noise of a robust evaluation (all >= 0).
+
+    Attributes:
+      release_timing: gripper-opening time jitter, s.
+      joint_velocity: relative error of the release joint velocities (1 = 100 %).
+      gripper_delay: extra (positive, half-normal) opening delay, s.
+    """
+
+    release_timing: jax.Array | float = 0.0
+    joint_velocity: jax.Array | float = 0.0
+    gripper_delay: jax.Array | float = 0.0
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class ThrowResult:
+    """Outcome of one throw (add a leading batch axis under vmap).
+
+    Attributes:
+      hit_board: (2,) tip crossing in board coordinates (x right, y up), m; NaN where diverged.
+      error: radial distance of the hit from the bull, m (+inf where diverged or not crossed).
+      points, sector, ring: int32 score (see mjxdart.board.score).
+      time_of_flight: from the physical release to the board, s.
+      release_time: first step after the opening command with no pad-dart contact, s (NaN: never).
+      crossed: bool, the tip reached the board plane.
+      missed_board: bool, the hit is off the 451 mm face (or no crossing).
+      contact_after_release: bool, a pad touched the dart again after release.
+      not_released: bool, the dart was still held at the end of the full-scene phase.
+      diverged: bool, non-finite state anywhere.
+      torque_saturated: bool, an arm servo reached its torque limit.
+      valid: bool, crossed and not diverged.
+      release_velocity_error: |dart velocity - planned dart velocity| at the planned release, m/s.
+      release_angle: angle between the dart axis and its velocity at release, rad.
+      slip_angle: largest rotation of the dart relative to the gripper before release, rad.
+      slip_translation: largest translation of the dart relative to the gripper before release, m.
+      tracking_error: largest |q - q_plan| over the ramp up to release, rad.
+      impact_angle_of_attack: at the board, rad.
+      series: dict of per-step arrays when `record` (t (N,), dart_pos (N, 3), slip_angle (N,),
+        slip_translation (N,), pad_dist (N, 4), flight_path (M, 3)), else empty.
+    """
+
+    hit_board: jax.Array
+    error: jax.Array
+    points: jax.Array
+    sector: jax.Array
+    ring: jax.Array
+    time_of_flight: jax.Array
+    release_time: jax.Array
+    crossed: jax.Array
+    missed_board: jax.Array
+    contact_after_release: jax.Array
+    not_released: jax.Array
+    diverged: jax.Array
+    torque_saturated: jax.Array
+    valid: jax.Array
+    release_velocity_error: jax.Array
+    release_angle: jax.Array
+    slip_angle: jax.Array
+    slip_translation: jax.Array
+    tracking_error: jax.Array
+    impact_angle_of_attack: jax.Array
+    series: dict
+
+
+def initial_data(scene: scene_mod.Scene, chain: kinematics.ArmChain, q_start: jax.Array) -> mjx.Data:
+    """mjx.Data at rest with the arm at q_start (7,) and the dart held in the settled grasp."""
+    ix = scene.index
+    rel_pos, rel_rot, finger_q = scene_mod.grasp_reference(scene)
+    mx = scene.mjx_model
+    d = mjx.make_data(mx)
+    dtype = d.qpos.dtype
+    pose = kinematics.forward(chain, q_start.astype(dtype))
+    dart_pos = pose.link7_pos + pose.link7_rot @ jnp.asarray(rel_pos, dtype)
+    dart_quat = flight.mat_to_quat(pose.link7_rot @ jnp.asarray(rel_rot, dtype))
+    qpos = d.qpos.at[ix.arm_qpos].set(q_start.astype(dtype)).at[ix.finger_qpos].set(jnp.asarray(finger_q, dtype))
+    qpos = qpos.at[ix.dart_qpos : ix.dart_qpos + 3].set(dart_pos).at[ix.dart_qpos + 3 : ix.dart_qpos + 7].set(dart_quat)
+    return d.replace(qpos=qpos)
+
+
+def _rel_pose(d: mjx.Data, ix: scene_mod.SceneIndex):
+    Rg = d.xmat[ix.gripper_body]
+    return Rg.T @ (d.xpos[ix.dart_body] - d.xpos[ix.gripper_body]), Rg.T @ d.xmat[ix.dart_body]
+
+
+def _angle_between(Ra: jax.Array, Rb: jax.Array) -> jax.Array:
+    c = 0.5 * (jnp.trace(Ra.T @ Rb) - 1.0)
+    return jnp.arccos(jnp.clip(c, -1.0, 1.0))
+
+
+def _pad_distances(d: mjx.Data, ix: scene_mod.SceneIndex) -> jax.Array:
+    """(4,) signed distances of the four pad-dart pairs (their contacts are the first ones: pairs only)."""
+    return d._impl.contact.dist[: len(ix.pad_pairs)]
+
+
+def simulate_throw(
+    scene: scene_mod.Scene,
+    chain: kinematics.ArmChain,
+    cfg: RolloutConfig,
+    params: trajectory.ThrowParams,
+    board: board_mod.BoardPose,
+    drag: drag_mod.DragModel,
+    noise_key: jax.Array | None = None,
+    noise: ThrowNoise | None = None,
+) -> ThrowResult:
+    """Simulates one throw. Args are one throw's (no batch axes); see the module docstring."""
+    ix = scene.index
+    mx = scene.mjx_model
+    body = flight.dart_body_from_scene(scene)
+    if noise_key is not None and noise is not None:
+        k_t, k_v, k_g = jax.random.split(noise_key, 3)
+        params = params.replace(
+            open_lead=params.open_lead
+            - noise.release_timing * jax.random.normal(k_t)
+            - noise.gripper_delay * jnp.abs(jax.random.normal(k_g)),
+            v_release=params.v_release * (1.0 + noise.joint_velocity * jax.random.normal(k_v, (7,))),
+        )
+    plan = trajectory.make_plan(params, cfg.trajectory)
+    ctrl, _ = trajectory.actuator_commands(scene, plan)
+    d0 = initial_data(scene, chain, plan.q_start)
+    dt = cfg.trajectory.dt
+    dtype = d0.qpos.dtype
+    ctrl = ctrl.astype(dtype)
+    rel0_pos, rel0_rot = scene_mod.grasp_reference(scene)[:2]
+    # Planned dart velocity at release (rigid grasp), for the release diagnostics.
+    planned = kinematics.dart_release_state(chain, params.q_release, params.v_release)
+    release_step_plan = jnp.round(plan.release_time / dt).astype(jnp.int32)
+    open_step = jnp.ceil(plan.open_time / dt).astype(jnp.int32)
+    torque_lim = jnp.asarray(ix.arm_torque_limit, dtype)
+    # mj_kinematics of the start state, so the first rel-pose reading is the grasp's.
+    d0 = mjx.kinematics(mx, d0)
+
+    carry0 = dict(
+        d=d0,
+        released=jnp.zeros((), bool),
+        release_step=jnp.full((), -1, jnp.int32),
+        recontact=jnp.zeros((), bool),
+        slip_angle=jnp.zeros((), dtype),
+        slip_translation=jnp.zeros((), dtype),
+        saturated=jnp.zeros((), bool),
+        tracking=jnp.zeros((), dtype),
+        vel_err=jnp.zeros((), dtype),
+        rel_angle=jnp.zeros((), dtype),
+        finite=jnp.ones((), bool),
+    )
+
+    def step(c, k):
+        d = c["d"].replace(ctrl=ctrl[k])
+        d = drag_mod.apply_to_data(drag, d, ix.dart_body, ix.dart_qpos, ix.dart_dof)
+        d = mjx.step(mx, d)
+        pad = _pad_distances(d, ix)
+        touching = jnp.any(pad < 0)
+        after_open = k >= open_step
+        newly = jnp.logical_and(jnp.logical_and(after_open, ~touching), ~c["released"])
+        released = jnp.logical_or(c["released"], newly)
+        rel_p, rel_R = _rel_pose(d, ix)
+        holding = ~released
+        slip_a = jnp.where(holding, _angle_between(jnp.asarray(rel0_rot, dtype), rel_R), 0.0)
+        slip_t = jnp.where(holding, jnp.linalg.norm(rel_p - jnp.asarray(rel0_pos, dtype)), 0.0)
+        qv = d.qvel[ix.dart_dof : ix.dart_dof + 6]
+        at_release = k == release_step_plan
+        R_dart = d.xmat[ix.dart_body]
+        axis = R_dart[:, 2]
+        ang = jnp.arccos(jnp.clip(jnp.dot(axis, qv[:3]) / (jnp.linalg.norm(qv[:3]) + 1e-9), -1.0, 1.0))
+        sat = jnp.any(jnp.abs(d.actuator_force[ix.arm_actuators]) >= torque_lim * (1 - 1e-6))
+        before_release = k <= release_step_plan
+        track = jnp.where(before_release, jnp.max(jnp.abs(d.qpos[ix.arm_qpos] - plan.q[k].astype(dtype))), 0.0)
+        finite = jnp.logical_and(c["finite"], jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel)))
+        out = dict(
+            d=d,
+            released=released,
+            release_step=jnp.where(newly, k, c["release_step"]),
+            recontact=jnp.logical_or(c["recontact"], jnp.logical_and(c["released"], touching)),
+            slip_angle=jnp.maximum(c["slip_angle"], slip_a),
+            slip_translation=jnp.maximum(c["slip_translation"], slip_t),
+            saturated=jnp.logical_or(c["saturated"], sat),
+            tracking=jnp.maximum(c["tracking"], track),
+            vel_err=jnp.where(at_release, jnp.linalg.norm(qv[:3] - planned.vel.astype(dtype)), c["vel_err"]),
+            rel_angle=jnp.where(at_release, ang, c["rel_angle"]),
+            finite=finite,
+        )
+        rec = None
+        if cfg.record:
+            rec = dict(dart_pos=d.qpos[ix.dart_qpos : ix.dart_qpos + 3], slip_angle=slip_a, slip_translation=slip_t,
+                       pad_dist=pad)  # fmt: skip
+        return out, rec
+
+    steps = cfg.trajectory.steps
+    c, rec = jax.lax.scan(step, carry0, jnp.arange(steps))
+    d = c["d"]
+    qv = d.qvel[ix.dart_dof : ix.dart_dof + 6]
+    q = d.qpos[ix.dart_qpos + 3 : ix.dart_qpos + 7]
+    state = flight.DartState(
+        pos=d.qpos[ix.dart_qpos : ix.dart_qpos + 3], quat=q / jnp.linalg.norm(q), vel=qv[:3], omega=qv[3:]
+    )
+    board = jax.tree.map(lambda x: jnp.asarray(x, dtype), board)
+    fl = flight.simulate_flight(body, drag, board, state, cfg.flight_dt, cfg.flight_horizon, record_path=cfg.record)
+    finite = c["finite"] & jnp.all(jnp.isfinite(fl.hit_board))
+    valid = finite & fl.crossed
+    hit = jnp.where(finite, fl.hit_board, jnp.nan)
+    error = jnp.where(valid, jnp.linalg.norm(fl.hit_board), jnp.inf)
+    points, sector, ring = board_mod.score(jnp.where(valid, fl.hit_board, jnp.inf))
+    release_time = jnp.where(c["release_step"] >= 0, (c["release_step"] + 1) * dt, jnp.nan)
+    t_end = steps * dt
+    series = {}
+    if cfg.record:
+        series = dict(t=(jnp.arange(steps) + 1) * dt, flight_path=fl.path, **rec)
+    return ThrowResult(
+        hit_board=hit,
+        error=error,
+        points=points,
+        sector=sector,
+        ring=ring,
+        time_of_flight=fl.time + t_end - jnp.where(jnp.isfinite(release_time), release_time, t_end),
+        release_time=release_time,
+        crossed=fl.crossed,
+        missed_board=~valid | (jnp.linalg.norm(jnp.where(valid, fl.hit_board, 1.0)) > board_mod.BOARD_RADIUS),
+        contact_after_release=c["recontact"],
+        not_released=~c["released"],
+        diverged=~finite,
+        torque_saturated=c["saturated"],
+        valid=valid,
+        release_velocity_error=c["vel_err"],
+        release_angle=c["rel_angle"],
+        slip_angle=c["slip_angle"],
+        slip_translation=c["slip_translation"],
+        tracking_error=c["tracking"],
+        impact_angle_of_attack=fl.angle_of_attack,
+        series=series,
+    )
+
+
+def batched_throws(scene, chain, cfg: RolloutConfig, drag: drag_mod.DragModel):
+    """jit(vmap(simulate_throw)) over (params, board): a batch of throws, each with its own board."""
+
+    def one(params, board):
+        return simulate_throw(scene, chain, cfg, params, board, drag)
+
+    return jax.jit(jax.vmap(one))
+
+
+_REPORT_SAMPLES = 400
+
+
+@functools.lru_cache(maxsize=8)
+def _plan_evaluator(scene, kind: str):
+    """jit: params -> (q, qd, qdd, tau) sampled at _REPORT_SAMPLES points over the whole ramp."""
+
+    def run(params):
+        total = 0.02 + params.t_up + params.t_coast + params.t_down + 0.02
+        t = jnp.linspace(0.0, 1.0, _REPORT_SAMPLES) * total
+        cfg = trajectory.TrajectoryConfig(kind=kind, steps=_REPORT_SAMPLES)
+        (q, qd, qdd), _, _ = trajectory.joint_trajectory(params, cfg, t)
+        return q, qd, qdd, trajectory.inverse_dynamics(scene, q, qd, qdd)
+
+    return jax.jit(run)
+
+
+def ramp_limit_report(scene, params: trajectory.ThrowParams, limits, kind: str = "smooth") -> trajectory.LimitReport:
+    """Limit use of the whole ramp (up, coast, down), sampled densely; one compile per (scene, kind)."""
+    q, qd, qdd, tau = _plan_evaluator(scene, kind)(params)
+    return trajectory.limit_report(trajectory.Plan(t=None, q=q, qd=qd, qdd=qdd, finger=None, release_time=None,
+                                                   open_time=None, q_start=None), tau, limits)  # fmt: skip
+
+
+def torque_limited_acceleration(scene, limits, margin: float = 0.6) -> np.ndarray:
+    """(7,) rad/s^2 each joint can reach on its own: margin * torque limit / M_ii at the reference pose
+    (M includes the armature: the reflected rotor inertia dominates J1-J4 and the wrist), capped by
+    the preset's acceleration. The margin leaves torque for gravity and the coupling terms."""
+    import mujoco
+
+    m = scene.arm_model
+    d = mujoco.MjData(m)
+    d.qpos[:7] = scene_mod.REFERENCE_ARM_Q
+    mujoco.mj_forward(m, d)
+    M = np.zeros((m.nv, m.nv))
+    mujoco.mj_fullM(m, d, M)
+    a = margin * np.asarray(limits.torque) / np.diag(M)[:7]
+    return np.minimum(a, np.asarray(limits.acceleration))
+
+
+def plan_ramp_times(scene, q_r, v_r, limits, kind: str = "smooth", t_coast: float = 0.04, a_max=None):
+    """ThrowParams for a release state: t_up = t_down = 1.1 max_i 1.5 |v_i| / a_i (>= 0.1 s), lengthened
+    by 25 % steps (at most 6) until the plan respects every limit of the preset; if none does, the
+    one whose worst limit ratio is smallest. Returns (params, LimitReport)."""
+    a_max = torque_limited_acceleration(scene, limits) if a_max is None else np.asarray(a_max)
+    t_up = max(0.1, 1.1 * float(np.max(1.5 * np.abs(np.asarray(v_r)) / a_max)))
+    best = None
+    for _ in range(7):
+        p = trajectory.ThrowParams(
+            q_release=jnp.asarray(q_r, jnp.float32),
+            v_release=jnp.asarray(v_r, jnp.float32),
+            t_up=jnp.float32(t_up),
+            t_coast=jnp.float32(t_coast if kind == "smooth" else 0.0),
+            t_down=jnp.float32(t_up),
+            open_lead=jnp.float32(0.02),
+        )
+        rep = ramp_limit_report(scene, p, limits, kind)
+        worst = max(rep.position, rep.velocity, rep.acceleration, rep.torque)
+        if best is None or worst < best[2]:
+            best = (p, rep, worst)
+        if not rep.violated:
+            return p, rep
+        t_up *= 1.25
+    return best[0], best[1]

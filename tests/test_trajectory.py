@@ -1,0 +1,122 @@
+"""Ramps pass through the release state, are continuous, keep the WSG's limits; the feed-forward
+torques match C MuJoCo's inverse dynamics."""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from mjxdart import trajectory
+from mjxdart.limits import get_limits
+
+Q_R = np.array([0.3, 0.7, -0.2, -1.2, 0.4, 0.9, -0.3])
+V_R = np.array([1.5, -2.0, 0.5, 2.5, -1.0, 3.0, 0.8])
+
+
+def _params(kind):
+    return trajectory.ThrowParams(
+        q_release=jnp.asarray(Q_R),
+        v_release=jnp.asarray(V_R),
+        t_up=0.3,
+        t_coast=0.04 if kind == "smooth" else 0.0,
+        t_down=0.25,
+        open_lead=0.02,
+    )
+
+
+@pytest.mark.parametrize("kind", trajectory.KINDS)
+def test_passes_through_release_state(kind):
+    with jax.enable_x64(True):
+        p = _params(kind)
+        cfg = trajectory.TrajectoryConfig(kind=kind, steps=700)
+        _, t_r, _ = trajectory.joint_trajectory(p, cfg, jnp.zeros(1))
+        (q, qd, _), _, _ = trajectory.joint_trajectory(p, cfg, jnp.array([t_r]))
+        np.testing.assert_allclose(q[0], Q_R, atol=1e-6)
+        np.testing.assert_allclose(qd[0], V_R, atol=1e-6)
+
+
+@pytest.mark.parametrize("kind", trajectory.KINDS)
+def test_continuous_and_at_rest_at_both_ends(kind):
+    with jax.enable_x64(True):
+        cfg = trajectory.TrajectoryConfig(kind=kind, dt=1e-4, steps=7000)
+        plan = trajectory.make_plan(_params(kind), cfg)
+        q, qd, qdd = np.asarray(plan.q), np.asarray(plan.qd), np.asarray(plan.qdd)
+        # jumps between consecutive samples bounded by the peak derivative times dt (continuity)
+        assert np.max(np.abs(np.diff(q, axis=0))) <= np.max(np.abs(qd)) * 1e-4 * 1.01
+        assert np.max(np.abs(np.diff(qd, axis=0))) <= np.max(np.abs(qdd)) * 1e-4 * 1.01 + 1e-12
+        np.testing.assert_allclose(qd[0], 0, atol=1e-12)
+        np.testing.assert_allclose(qd[-1], 0, atol=1e-12)
+        # qd is the derivative of q
+        fd = (q[2:] - q[:-2]) / 2e-4
+        np.testing.assert_allclose(fd, qd[1:-1], atol=5e-3)
+
+
+def test_smooth_ramp_has_zero_acceleration_in_the_coast():
+    with jax.enable_x64(True):
+        p = _params("smooth")
+        cfg = trajectory.TrajectoryConfig(kind="smooth", steps=1)
+        _, t_r, _ = trajectory.joint_trajectory(p, cfg, jnp.zeros(1))
+        t = t_r + jnp.linspace(-0.019, 0.019, 9)
+        (_, qd, qdd), _, _ = trajectory.joint_trajectory(p, cfg, t)
+        np.testing.assert_allclose(qdd, 0, atol=1e-9)
+        np.testing.assert_allclose(qd, np.broadcast_to(V_R, qd.shape), atol=1e-9)
+
+
+def test_peak_ramp_acceleration_formula():
+    with jax.enable_x64(True):
+        p = _params("smooth")
+        cfg = trajectory.TrajectoryConfig(kind="smooth", dt=1e-4, steps=4000)
+        plan = trajectory.make_plan(p, cfg)
+        t = np.asarray(plan.t)
+        up = (t > cfg.t_start) & (t < cfg.t_start + 0.3)
+        peak = np.max(np.abs(np.asarray(plan.qdd)[up]), axis=0)
+        np.testing.assert_allclose(peak, 1.5 * np.abs(V_R) / 0.3, rtol=1e-3)
+        accel = np.abs(V_R) * 1.5 / 0.3
+        assert trajectory.min_ramp_time(V_R, accel) == pytest.approx(0.3)
+
+
+def test_finger_schedule_respects_wsg_limits():
+    with jax.enable_x64(True):
+        dt = 1e-4
+        t = jnp.arange(4000) * dt
+        closed, opened = jnp.array([-0.0025, 0.0025]), jnp.array([-0.02, 0.02])
+        f = np.asarray(trajectory.finger_schedule(t, 0.05, closed, opened))
+        np.testing.assert_allclose(f[: int(0.05 / dt)], np.broadcast_to(closed, (int(0.05 / dt), 2)))
+        np.testing.assert_allclose(f[-1], opened, atol=1e-12)
+        v = np.diff(f, axis=0) / dt
+        a = np.diff(v, axis=0) / dt
+        assert np.max(np.abs(v)) <= 0.5 * trajectory.WSG_REL_SPEED * (1 + 1e-6)
+        assert np.max(np.abs(a)) <= 0.5 * trajectory.WSG_REL_ACCEL * (1 + 1e-3)
+        # opening 17.5 mm per finger takes the time it really takes (>= 2 sqrt(d/a) bound)
+        t_done = t[np.argmax(np.all(np.abs(f - opened) < 1e-9, axis=1))] - 0.05
+        assert float(t_done) >= 2 * np.sqrt(0.0175 / 2.5) - 1e-3
+
+
+def test_inverse_dynamics_matches_c_mujoco(scene):
+    with jax.enable_x64(True):
+        rng = np.random.default_rng(5)
+        q, qd, qdd = (rng.uniform(-1, 1, (4, 7)) for _ in range(3))
+        tau = np.asarray(trajectory.inverse_dynamics(scene, jnp.asarray(q), jnp.asarray(qd), jnp.asarray(qdd)))
+    m = scene.arm_model
+    d = mujoco.MjData(m)
+    for k in range(4):
+        d.qpos[:7], d.qvel[:7], d.qacc[:7] = q[k], qd[k], qdd[k]
+        d.qpos[7:9] = scene.index.finger_contact_q
+        d.qvel[7:], d.qacc[7:] = 0, 0
+        mujoco.mj_inverse(m, d)
+        np.testing.assert_allclose(tau[k], d.qfrc_inverse[:7], rtol=1e-9, atol=1e-9)
+
+
+def test_limit_report_names_violations(scene):
+    p = _params("smooth").replace(t_up=0.05, t_down=0.05)
+    cfg = trajectory.TrajectoryConfig(kind="smooth", steps=300)
+    plan = trajectory.make_plan(p, cfg)
+    _, tau = trajectory.actuator_commands(scene, plan)
+    rep = trajectory.limit_report(plan, tau, get_limits("iiwa14"))
+    assert "velocity" in rep.violated and "acceleration" in rep.violated and rep.velocity > 1
+
+
+def test_bad_kind_is_rejected():
+    with pytest.raises(ValueError, match="trajectory kind"):
+        trajectory.TrajectoryConfig(kind="rrt")
