@@ -153,7 +153,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
     from mjxdart import board as board_mod
     from mjxdart import drag as drag_mod
-    from mjxdart import kinematics, rollout, search, trajectory
+    from mjxdart import kinematics, rollout, trajectory
     from mjxdart import scene as scene_mod
 
     scene = scene_mod.load_scene()
@@ -167,7 +167,11 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         t_down=float(tp["t_down"]),
         open_lead=float(tp["open_lead"]),
     )
-    cfg = search.rollout_config(params, d["trajectory"]["kind"], float(d["scene"]["timestep"]))
+    cfg = rollout.RolloutConfig(
+        trajectory=trajectory.TrajectoryConfig(
+            kind=d["trajectory"]["kind"], dt=float(d["scene"]["timestep"]), steps=int(d["trajectory"]["steps"])
+        )
+    )
     board = board_mod.BoardPose(centre=jnp.asarray(d["board"]["centre"]), rot=jnp.asarray(d["board"]["rot"]))
     drag = drag_mod.WeathervaneDrag()
     noise = None

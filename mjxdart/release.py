@@ -86,7 +86,7 @@ class ReleaseProblem:
     min_speed: jax.Array | float = 0.5
     min_time: jax.Array | float = 0.02
     a_max: jax.Array | None = None
-    t_coast: jax.Array | float = 0.04
+    t_coast: jax.Array | float = 0.08
 
     @staticmethod
     def from_limits(limits: JointLimits, **overrides) -> ReleaseProblem:
@@ -117,7 +117,7 @@ class SolverOptions:
     polish_iterations: int = 8
     feasibility_tol: float = 1e-5
     phase1_iterations: int = 60  # steps on the violation alone, before the cost enters
-    descent_iterations: int = 150  # projected-gradient steps along the constraint manifold
+    descent_iterations: int = 500  # projected-gradient steps along the constraint manifold
 
 
 class ReleaseTarget(NamedTuple):
@@ -456,6 +456,22 @@ def make_solver(chain: kinematics.ArmChain, body: flight.DartBody, options: Solv
     return jax.jit(solve_all)
 
 
+def make_retargeter(chain: kinematics.ArmChain, body: flight.DartBody, iterations: int = 12, batched: bool = False):
+    """jit: (problem, target, z (14,)) -> StartResults of the minimal-norm Gauss-Newton move of z onto
+    the constraints for a new aim point (batched: target.aim (k, 2) and z (k, 14), one board). It is
+    used by the aim-off loops: a full re-solve could jump to another local minimum whose drag offset
+    differs, so the fixed point would not converge."""
+    opts = SolverOptions(polish_iterations=iterations, descent_iterations=0)
+
+    def run(problem, target, z):
+        z = _polish(problem, opts, chain, body, target, z)
+        return evaluate(problem, chain, body, target, z)
+
+    if batched:
+        return jax.jit(jax.vmap(lambda p, b, aim, z: run(p, ReleaseTarget(b, aim), z), in_axes=(None, None, 0, 0)))
+    return jax.jit(run)
+
+
 @dataclasses.dataclass(frozen=True)
 class ReleaseSolution:
     """The best start of a multi-start solve (host numpy values).
@@ -508,7 +524,7 @@ def solve_release(
     options: SolverOptions = SolverOptions(),
     flight_model: str = "vacuum",
     drag: drag_mod.DragModel | None = None,
-    aim_off_rounds: int = 3,
+    aim_off_rounds: int = 8,
     solver=None,
     progress=None,
 ) -> ReleaseSolution:
@@ -539,16 +555,23 @@ def solve_release(
         dragged = jax.jit(
             lambda z, b: flight.simulate_flight(body, model, b, kinematics.dart_release_state(chain, z[:7], z[7:]))
         )
-        # Aim-off: re-solve from the best solution alone, so the drag offset is that of the solution
-        # being corrected (re-picking among many starts would chase a different throw each round).
+        # Aim-off: move the best solution alone (Gauss-Newton, minimal change), so the drag offset
+        # is that of the solution being corrected.
+        retarget = make_retargeter(chain, body)
+        evaluate_jit = jax.jit(lambda p, t, z: evaluate(p, chain, body, t, z))
+        z = res.z[i]
         for r in range(aim_off_rounds):
-            d = dragged(res.z[i], board)
-            aim = aim - d.hit_board
-            warm = res.z[i][None]
-            res = solver(problem, ReleaseTarget(board, aim), warm)
-            i, ok, _ = pick_best(res, options.feasibility_tol)
+            d = dragged(z, board)
             if progress:
-                progress(f"aim-off round {r + 1}: drag miss before {float(jnp.linalg.norm(d.hit_board)) * 1e3:.2f} mm")
+                progress(f"aim-off round {r + 1}: drag miss {float(jnp.linalg.norm(d.hit_board)) * 1e3:.2f} mm")
+            if float(jnp.linalg.norm(d.hit_board)) < 0.25 * float(problem.err_max):
+                break
+            aim = aim - d.hit_board
+            one = retarget(problem, ReleaseTarget(board, aim), z)
+            z = one.z
+        res = jax.tree.map(lambda x: x[None], evaluate_jit(problem, ReleaseTarget(board, aim), z))
+        i = 0
+        ok = bool(res.max_violation[0] <= options.feasibility_tol)
         drag_hit = np.asarray(dragged(res.z[i], board).hit_board)
     viol = {k: float(v[i]) for k, v in res.violations.items()}
     tol = options.feasibility_tol

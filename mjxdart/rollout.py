@@ -18,7 +18,6 @@ its score 0; nothing about it leaks into other throws of the batch (vmap lanes a
 from __future__ import annotations
 
 import dataclasses
-import functools
 
 import jax
 import jax.numpy as jnp
@@ -88,6 +87,7 @@ class ThrowResult:
       slip_translation: largest translation of the dart relative to the gripper before release, m.
       tracking_error: largest |q - q_plan| over the ramp up to release, rad.
       impact_angle_of_attack: at the board, rad.
+      release_state: flight.DartState of the dart at the physical release (zeros if never released).
       series: dict of per-step arrays when `record` (t (N,), dart_pos (N, 3), slip_angle (N,),
         slip_translation (N,), pad_dist (N, 4), flight_path (M, 3)), else empty.
     """
@@ -112,6 +112,7 @@ class ThrowResult:
     slip_translation: jax.Array
     tracking_error: jax.Array
     impact_angle_of_attack: jax.Array
+    release_state: flight.DartState
     series: dict
 
 
@@ -131,8 +132,9 @@ def initial_data(scene: scene_mod.Scene, chain: kinematics.ArmChain, q_start: ja
 
 
 def _rel_pose(d: mjx.Data, ix: scene_mod.SceneIndex):
-    Rg = d.xmat[ix.gripper_body]
-    return Rg.T @ (d.xpos[ix.dart_body] - d.xpos[ix.gripper_body]), Rg.T @ d.xmat[ix.dart_body]
+    """Dart pose in the link 7 frame (the frame of scene.grasp_reference)."""
+    R7 = d.xmat[ix.link7_body]
+    return R7.T @ (d.xpos[ix.dart_body] - d.xpos[ix.link7_body]), R7.T @ d.xmat[ix.dart_body]
 
 
 def _angle_between(Ra: jax.Array, Rb: jax.Array) -> jax.Array:
@@ -194,6 +196,8 @@ def simulate_throw(
         vel_err=jnp.zeros((), dtype),
         rel_angle=jnp.zeros((), dtype),
         finite=jnp.ones((), bool),
+        rel_qpos=jnp.zeros(7, dtype),
+        rel_qvel=jnp.zeros(6, dtype),
     )
 
     def step(c, k):
@@ -230,6 +234,8 @@ def simulate_throw(
             vel_err=jnp.where(at_release, jnp.linalg.norm(qv[:3] - planned.vel.astype(dtype)), c["vel_err"]),
             rel_angle=jnp.where(at_release, ang, c["rel_angle"]),
             finite=finite,
+            rel_qpos=jnp.where(newly, d.qpos[ix.dart_qpos : ix.dart_qpos + 7], c["rel_qpos"]),
+            rel_qvel=jnp.where(newly, qv, c["rel_qvel"]),
         )
         rec = None
         if cfg.record:
@@ -278,6 +284,9 @@ def simulate_throw(
         slip_translation=c["slip_translation"],
         tracking_error=c["tracking"],
         impact_angle_of_attack=fl.angle_of_attack,
+        release_state=flight.DartState(
+            pos=c["rel_qpos"][:3], quat=c["rel_qpos"][3:], vel=c["rel_qvel"][:3], omega=c["rel_qvel"][3:]
+        ),
         series=series,
     )
 
@@ -294,7 +303,9 @@ def batched_throws(scene, chain, cfg: RolloutConfig, drag: drag_mod.DragModel):
 _REPORT_SAMPLES = 400
 
 
-@functools.lru_cache(maxsize=8)
+_EVALUATORS: dict = {}
+
+
 def _plan_evaluator(scene, kind: str):
     """jit: params -> (q, qd, qdd, tau) sampled at _REPORT_SAMPLES points over the whole ramp."""
 
@@ -305,7 +316,10 @@ def _plan_evaluator(scene, kind: str):
         (q, qd, qdd), _, _ = trajectory.joint_trajectory(params, cfg, t)
         return q, qd, qdd, trajectory.inverse_dynamics(scene, q, qd, qdd)
 
-    return jax.jit(run)
+    key = (str(scene.path), kind)
+    if key not in _EVALUATORS:
+        _EVALUATORS[key] = jax.jit(run)
+    return _EVALUATORS[key]
 
 
 def ramp_limit_report(scene, params: trajectory.ThrowParams, limits, kind: str = "smooth") -> trajectory.LimitReport:
@@ -331,7 +345,10 @@ def torque_limited_acceleration(scene, limits, margin: float = 0.6) -> np.ndarra
     return np.minimum(a, np.asarray(limits.acceleration))
 
 
-def plan_ramp_times(scene, q_r, v_r, limits, kind: str = "smooth", t_coast: float = 0.04, a_max=None):
+RELEASE_DELAY = 0.033  # s from the opening command to the loss of grip (measured, see ThrowParams)
+
+
+def plan_ramp_times(scene, q_r, v_r, limits, kind: str = "smooth", t_coast: float = 0.08, a_max=None):
     """ThrowParams for a release state: t_up = t_down = 1.1 max_i 1.5 |v_i| / a_i (>= 0.1 s), lengthened
     by 25 % steps (at most 6) until the plan respects every limit of the preset; if none does, the
     one whose worst limit ratio is smallest. Returns (params, LimitReport)."""
@@ -345,7 +362,7 @@ def plan_ramp_times(scene, q_r, v_r, limits, kind: str = "smooth", t_coast: floa
             t_up=jnp.float32(t_up),
             t_coast=jnp.float32(t_coast if kind == "smooth" else 0.0),
             t_down=jnp.float32(t_up),
-            open_lead=jnp.float32(0.02),
+            open_lead=jnp.float32((0.5 * t_coast if kind == "smooth" else 0.0) + RELEASE_DELAY),
         )
         rep = ramp_limit_report(scene, p, limits, kind)
         worst = max(rep.position, rep.velocity, rep.acceleration, rep.torque)
@@ -355,3 +372,33 @@ def plan_ramp_times(scene, q_r, v_r, limits, kind: str = "smooth", t_coast: floa
             return p, rep
         t_up *= 1.25
     return best[0], best[1]
+
+
+# A configuration whose tool points 18 deg up and forward, 1.13 m high, with a well-conditioned
+# Jacobian for that direction (found by a random search minimising the joint speeds of the throw).
+REFERENCE_THROW_Q = np.array([-0.737, -0.706, -0.247, -1.09, 1.022, 1.149, 1.569])
+
+
+def reference_throw(scene, chain, tool_speed: float = 2.0, distance: float = 0.8):
+    """A fixed, limit-respecting throw for tests and benchmarks (no NLP involved).
+
+    The arm at REFERENCE_THROW_Q moves its tool in pure translation along the dart axis at
+    `tool_speed` (v = J^+ [s a; 0]); smooth ramps of 0.3 s. The board is placed where the vacuum
+    predictor says this dart lands, `distance` metres ahead, facing back along the throw.
+    Returns (ThrowParams, BoardPose).
+    """
+    q_r = jnp.asarray(REFERENCE_THROW_Q, jnp.float32)
+    pose = kinematics.forward(chain, q_r)
+    a = pose.tool_rot[:, 1]
+    J_p, J_r = kinematics.point_jacobian(pose, pose.tool_pos)
+    J = jnp.concatenate([J_p, J_r])
+    v_r = J.T @ jnp.linalg.solve(J @ J.T, jnp.concatenate([tool_speed * a, jnp.zeros(3)]))
+    params = trajectory.ThrowParams(
+        q_release=q_r, v_release=v_r, t_up=0.3, t_coast=0.08, t_down=0.3, open_lead=0.04 + RELEASE_DELAY
+    )
+    body = flight.dart_body_from_scene(scene)
+    state = kinematics.dart_release_state(chain, q_r, v_r)
+    x0 = float(pose.tool_pos[0])
+    probe = board_mod.facing_robot([x0 + distance, 0.0, 1.0], base=(x0 - 1.0, 0.0))
+    hit = flight.vacuum_hit(body, jax.tree.map(jnp.asarray, probe), state)
+    return params, board_mod.facing_robot(np.asarray(hit.hit_world), base=(x0 - 1.0, 0.0))

@@ -63,6 +63,7 @@ class SceneIndex:
     tool_site: int
     flange_site: int
     gripper_body: int
+    link7_body: int
     board_body: int
     board_mocap: int
     arm_kp: np.ndarray  # (7,) servo stiffness, N m/rad
@@ -155,6 +156,7 @@ def build_index(m: mujoco.MjModel) -> SceneIndex:
         tool_site=site("tool"),
         flange_site=site("flange"),
         gripper_body=int(_ids(m, mujoco.mjtObj.mjOBJ_BODY, ["wsg_body"])[0]),
+        link7_body=int(_ids(m, mujoco.mjtObj.mjOBJ_BODY, ["iiwa_link_7"])[0]),
         board_body=board_body,
         board_mocap=int(m.body_mocapid[board_body]),
         arm_kp=m.actuator_gainprm[arm_act, 0].copy(),
@@ -304,7 +306,7 @@ def load_dart_only_model(path: str | None = None) -> mujoco.MjModel:
     return spec.compile()
 
 
-REFERENCE_ARM_Q = np.array([0.0, 0.6, 0.0, -1.4, 0.0, 0.9, 0.0])  # rad, a neutral throw-ready pose
+REFERENCE_ARM_Q = np.array([0.0, 0.6, 0.0, -1.4, 0.0, 0.9, 0.0])  # rad, a neutral pose for the grasp settle
 
 
 @functools.lru_cache(maxsize=4)

@@ -37,6 +37,8 @@ class SearchOptions:
 
     Attributes:
       n_starts: release-NLP multi-starts.
+      candidates: cheapest feasible release states carried through aim-off, ramps and one batched
+        rollout; the best simulated one is refined.
       refine_iterations: closed-loop corrections against the full simulation.
       tol: stop when the simulated radial error is below this, m.
       kind: trajectory kind ('smooth' or 'paper_linear').
@@ -51,6 +53,7 @@ class SearchOptions:
     """
 
     n_starts: int = 256
+    candidates: int = 8
     refine_iterations: int = 4
     tol: float = 1e-3
     kind: str = "smooth"
@@ -109,47 +112,102 @@ def solve_throw(
     if options.bb_max is not None:
         overrides["bb_max"] = np.asarray(options.bb_max, float)
     problem = release.ReleaseProblem.from_limits(limits, **overrides)
-    plan_limits = limits.replace(velocity=np.asarray(problem.v_max))
-    solver = release.make_solver(chain, body)
-    k_nlp, _ = jax.random.split(key)
-    sol = release.solve_release(k_nlp, problem, chain, body, board, options.n_starts, flight_model="drag",
-                                drag=drag, solver=solver, progress=progress)  # fmt: skip
-    stats = dict(nlp_status=sol.status, rollouts=0, nlp_solves=1)
-    if sol.status != "feasible":
-        progress(f"release NLP: {sol.message}")
-    params, rep = rollout.plan_ramp_times(
-        scene, sol.q, sol.v, plan_limits, options.kind, a_max=np.asarray(problem.a_max)
-    )
-    cfg = rollout_config(params, options.kind, scene.timestep)
-    board_j = jax.tree.map(jnp.asarray, board)
-    sim = jax.jit(lambda p, b: rollout.simulate_throw(scene, chain, cfg, p, b, drag))
-    result = sim(params, board_j)
-    stats["rollouts"] += 1
-    aim = jnp.asarray(sol.aim, jnp.float32)
-    best = (float(result.error), params, result, sol, rep, aim)
-    progress(f"rollout 0: error {float(result.error) * 1e3:.1f} mm")
-    target_solver = jax.jit(lambda p, t, z: solver(p, t, z))
     problem_j = jax.tree.map(jnp.asarray, problem)
+    plan_limits = limits.replace(velocity=np.asarray(problem.v_max))
+    board_j = jax.tree.map(jnp.asarray, board)
+    stats = dict(rollouts=0, nlp_solves=0)
+
+    # 1. Release NLP over many starts (vacuum flight, aim at the bull).
+    solver = release.make_solver(chain, body)
+    target0 = release.ReleaseTarget(board_j, jnp.zeros(2))
+    res = solver(problem_j, target0, release.starts(key, problem_j, chain, target0, options.n_starts))
+    stats["nlp_solves"] += options.n_starts
+    mv = np.nan_to_num(np.asarray(res.max_violation), nan=np.inf)
+    feasible = np.nonzero(mv <= 1e-5)[0]
+    progress(f"release NLP: {options.n_starts} starts, {len(feasible) / options.n_starts:.1%} feasible")
+    k = options.candidates
+    if len(feasible):
+        order = feasible[np.argsort(np.asarray(res.cost)[feasible])]
+    else:
+        order = np.argsort(mv)
+        progress(
+            f"release NLP: no start feasible; smallest violation {mv[order[0]]:.3g}: simulating the least violating"
+        )
+    idx = np.resize(order[:k], k)  # k lanes (repeats if fewer candidates)
+    Z = res.z[idx]
+
+    # 2. Drag aim-off of every candidate (Gauss-Newton retargeting, batched).
+    retarget = release.make_retargeter(chain, body, batched=True)
+    dragged = jax.jit(jax.vmap(lambda z: flight.simulate_flight(
+        body, drag, board_j, kinematics.dart_release_state(chain, z[:7], z[7:])).hit_board))  # fmt: skip
+    aims = jnp.zeros((k, 2))
+    for _ in range(6):
+        miss = dragged(Z)
+        aims = aims - miss
+        Z = retarget(problem_j, board_j, aims, Z).z
+    ev = retarget(problem_j, board_j, aims, Z)
+    progress(f"drag aim-off: predicted misses {np.round(np.linalg.norm(np.asarray(dragged(Z)), axis=1) * 1e3, 2)} mm")
+
+    # 3. Ramps within the limits, then all candidates simulated in one batch (common horizon).
+    plans = [rollout.plan_ramp_times(scene, np.asarray(Z[j, :7]), np.asarray(Z[j, 7:]), plan_limits, options.kind,
+                                     a_max=np.asarray(problem.a_max)) for j in range(k)]  # fmt: skip
+    params_k = jax.tree.map(lambda *xs: jnp.stack(xs), *[p for p, _ in plans])
+    horizon = max(float(p.t_up) + float(p.t_coast) for p, _ in plans)
+    cfg = rollout_config(plans[0][0].replace(t_up=horizon, t_coast=0.0), options.kind, scene.timestep)
+    boards = jax.tree.map(lambda x: jnp.broadcast_to(x, (k,) + x.shape), board_j)
+    sim = jax.jit(jax.vmap(lambda p, b: rollout.simulate_throw(scene, chain, cfg, p, b, drag)))
+    results = sim(params_k, boards)
+    stats["rollouts"] += k
+    err = np.asarray(results.error)
+    clean = np.array([not r.violated for _, r in plans]) & ~np.asarray(results.torque_saturated)
+    score = np.where(clean, err, err + 10.0)  # prefer throws that keep every limit
+    j = int(np.argmin(score))
+    progress(f"{k} candidate throws simulated: errors {np.round(err * 1e3, 1)} mm; best #{j}")
+    pick = lambda tree, i: jax.tree.map(lambda x: x[i], tree)  # noqa: E731
+    params, rep = plans[j]
+    params = pick(params_k, j)
+    result = pick(results, j)
+    aim = aims[j]
+    z = Z[j]
+    feasible_j = bool(np.asarray(ev.max_violation)[j] <= 1e-5)
+    best = (float(result.error), params, result, z, rep, aim)
+
+    # 4. Closed loop on the full simulation: move the aim by the simulated miss (batched lanes reused).
     for it in range(options.refine_iterations):
         if not bool(result.valid) or float(result.error) < options.tol:
             break
         aim = aim - result.hit_board.astype(aim.dtype)
-        z = jnp.concatenate([jnp.asarray(sol.q), jnp.asarray(sol.v)]).astype(jnp.float32)[None]
-        res = target_solver(problem_j, release.ReleaseTarget(board_j, aim), z)
-        stats["nlp_solves"] += 1
-        if float(res.max_violation[0]) > 1e-4:
-            progress(f"refine {it + 1}: NLP could not move the aim point (violation {float(res.max_violation[0]):.2g})")
+        one = pick(retarget(problem_j, board_j, jnp.broadcast_to(aim, (k, 2)), jnp.broadcast_to(z, (k, 14))), 0)
+        if float(one.max_violation) > 1e-4:
+            progress(f"refine {it + 1}: the NLP cannot move the aim point (violation {float(one.max_violation):.2g})")
             break
-        q, v = np.asarray(res.z[0, :7], float), np.asarray(res.z[0, 7:], float)
-        sol = dataclasses.replace(sol, q=q, v=v, aim=np.asarray(aim), cost=float(res.cost[0]))
-        # Same ramp durations, so the same horizon: the compiled rollout is reused.
-        params = params.replace(q_release=jnp.asarray(q, jnp.float32), v_release=jnp.asarray(v, jnp.float32))
-        rep = rollout.ramp_limit_report(scene, params, plan_limits, options.kind)
-        result = sim(params, board_j)
+        z = one.z
+        params = params.replace(q_release=z[:7], v_release=z[7:])
+        result = pick(sim(jax.tree.map(lambda x: jnp.broadcast_to(x, (k,) + x.shape), params), boards), 0)
         stats["rollouts"] += 1
         progress(f"refine {it + 1}: error {float(result.error) * 1e3:.1f} mm")
         if float(result.error) < best[0]:
-            best = (float(result.error), params, result, sol, rep, aim)
+            best = (float(result.error), params, result, z, rollout.ramp_limit_report(scene, params, plan_limits,
+                                                                                      options.kind), aim)  # fmt: skip
+    _, params, result, z, rep, aim = best
+    hit_pred = dragged(jnp.broadcast_to(z, (k, 14)))[0]
+    sol = release.ReleaseSolution(
+        status="feasible" if feasible_j else "infeasible",
+        q=np.asarray(z[:7], float),
+        v=np.asarray(z[7:], float),
+        cost=float(jnp.sum(z[7:] ** 2)),
+        violations={},
+        binding=(),
+        hit_board=np.asarray(hit_pred),
+        time=0.0,
+        drag_hit_board=np.asarray(hit_pred),
+        aim=np.asarray(aim),
+        feasible_fraction=len(feasible) / options.n_starts,
+        n_starts=options.n_starts,
+        message="",
+    )
+    stats["nlp_status"] = sol.status
+    best = (best[0], params, result, sol, rep, aim)
     _, params, result, sol, rep, aim = best
     plan = trajectory.make_plan(params, cfg.trajectory)
     ctrl, _ = trajectory.actuator_commands(scene, plan)

@@ -47,15 +47,18 @@ class ThrowParams:
       t_up: ramp-up duration (rest -> release state), s.
       t_coast: constant-velocity segment centred on the release configuration, s (smooth only).
       t_down: ramp-down duration (release -> rest), s.
-      open_lead: how long before the release time the gripper opening is commanded, s.
+      open_lead: how long before the release time the gripper opening is commanded, s. The WSG's
+        fingers lose the dart ~33 ms after the opening command (measured in this scene: the squeeze
+        of GRASP_FORCE / kp has to be undone at 2.5 m/s^2 per finger), so the default
+        t_coast / 2 + 0.033 lets go at the start of the coast.
     """
 
     q_release: jax.Array
     v_release: jax.Array
     t_up: jax.Array | float = 0.35
-    t_coast: jax.Array | float = 0.04
+    t_coast: jax.Array | float = 0.08
     t_down: jax.Array | float = 0.25
-    open_lead: jax.Array | float = 0.02
+    open_lead: jax.Array | float = 0.073
 
     def replace(self, **changes) -> ThrowParams:
         return dataclasses.replace(self, **changes)

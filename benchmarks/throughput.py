@@ -1,0 +1,142 @@
+"""Full-throw throughput: MJX batched rollouts against C MuJoCo `mujoco.rollout` on all CPU cores.
+
+The work: `mjxdart.rollout.reference_throw` (a fixed, limit-respecting throw: 0.3 s ramp, WSG
+release, 0.46 s of full scene, then the dart-only RK4 flight to the board). MJX runs whole throws
+(full scene + flight + scoring); the baseline runs the SAME command series for the SAME number of
+full-scene steps in `mujoco.rollout` (threads = all cores), without drag (rollout has no per-step
+callback; the held dart's drag is negligible) and without the flight phase, so the ratio is if
+anything flattering to the baseline. Compile time is reported separately; runs are timed after
+`block_until_ready`, median of repeats.
+
+Run: python benchmarks/throughput.py [--batches 256 1024 ...] [--repeats 3]
+Appends one row per batch to benchmarks/results.csv (date, commit, device kind, ...).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import datetime
+import os
+import pathlib
+import statistics
+import subprocess
+import time
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import rollout as mj_rollout
+
+from mjxdart import drag as drag_mod
+from mjxdart import kinematics, rollout, trajectory
+from mjxdart import scene as scene_mod
+
+RESULTS = pathlib.Path(__file__).resolve().parent / "results.csv"
+STEPS = 460
+
+
+def _commit() -> str:
+    try:
+        return subprocess.check_output(["git", "rev-parse", "--short", "HEAD"], text=True).strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def c_mujoco_baseline(scene, ctrl: np.ndarray, qpos0: np.ndarray, batch: int, repeats: int) -> float:
+    """Seconds for `batch` open-loop rollouts of STEPS steps in mujoco.rollout on all cores."""
+    m = scene.mj_model
+    nthread = os.cpu_count() or 1
+    datas = [mujoco.MjData(m) for _ in range(nthread)]
+    d = mujoco.MjData(m)
+    d.qpos[:] = qpos0
+    state = np.zeros(mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_FULLPHYSICS))
+    mujoco.mj_getState(m, d, state, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    init = np.tile(state, (batch, 1))
+    control = np.tile(ctrl[None], (batch, 1, 1))
+    mj_rollout.rollout(m, datas, init[:2], control[:2])  # warm the pool
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        mj_rollout.rollout(m, datas, init, control, persistent_pool=True)
+        times.append(time.perf_counter() - t)
+    return statistics.median(times)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--batches", type=int, nargs="+", default=None)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--baseline-batch", type=int, default=None, help="C MuJoCo batch (default: each batch, <= 4096)")
+    ap.add_argument("--out", default=str(RESULTS))
+    args = ap.parse_args()
+    device = jax.devices()[0]
+    batches = args.batches or ([256, 1024, 4096, 8192, 16384] if device.platform == "gpu" else [16, 64])
+    scene = scene_mod.load_scene()
+    chain = kinematics.chain_from_scene(scene)
+    params, board = rollout.reference_throw(scene, chain)
+    cfg = rollout.RolloutConfig(trajectory=trajectory.TrajectoryConfig(kind="smooth", steps=STEPS))
+    drag = drag_mod.WeathervaneDrag()
+    plan = trajectory.make_plan(params, cfg.trajectory)
+    ctrl, _ = trajectory.actuator_commands(scene, plan)
+    qpos0 = np.asarray(rollout.initial_data(scene, chain, plan.q_start).qpos, np.float64)
+    ctrl = np.asarray(ctrl, np.float64)
+    sim = jax.jit(jax.vmap(lambda p, b: rollout.simulate_throw(scene, chain, cfg, p, b, drag)))
+    rows = []
+    for B in batches:
+        key = jax.random.PRNGKey(B)
+        # Distinct throws: small random perturbations of the release velocity.
+        pert = 1.0 + 0.01 * jax.random.normal(key, (B, 7))
+        pb = jax.tree.map(lambda x, B=B: jnp.broadcast_to(x, (B,) + jnp.shape(x)), params)
+        pb = pb.replace(v_release=pb.v_release * pert)
+        bb = jax.tree.map(lambda x, B=B: jnp.broadcast_to(jnp.asarray(x, jnp.float32), (B,) + np.shape(x)), board)
+        t = time.perf_counter()
+        lowered = sim.lower(pb, bb)
+        compiled = lowered.compile()
+        compile_s = time.perf_counter() - t
+        out = jax.block_until_ready(compiled(pb, bb))
+        times = []
+        for _ in range(args.repeats):
+            t = time.perf_counter()
+            out = jax.block_until_ready(compiled(pb, bb))
+            times.append(time.perf_counter() - t)
+        run_s = statistics.median(times)
+        mem = None
+        try:
+            stats = device.memory_stats() or {}
+            mem = stats.get("peak_bytes_in_use")
+        except Exception:  # noqa: BLE001 - CPU devices have no memory stats
+            pass
+        nb = min(B, args.baseline_batch or 4096)
+        base_s = c_mujoco_baseline(scene, ctrl, qpos0, nb, args.repeats) * (B / nb)
+        row = dict(
+            date=datetime.date.today().isoformat(),
+            commit=_commit(),
+            device=device.device_kind,
+            batch=B,
+            full_scene_steps=STEPS,
+            compile_s=round(compile_s, 2),
+            run_s=round(run_s, 4),
+            throws_per_s=round(B / run_s, 1),
+            full_scene_steps_per_s=round(B * STEPS / run_s),
+            c_mujoco_threads=os.cpu_count(),
+            c_mujoco_throws_per_s=round(B / base_s, 1),
+            ratio_vs_c_mujoco=round(base_s / run_s, 2),
+            peak_device_bytes_per_throw=(round(mem / B) if mem else ""),
+            valid_fraction=float(np.mean(np.asarray(out.valid))),
+        )
+        rows.append(row)
+        print(row, flush=True)
+    path = pathlib.Path(args.out)
+    new = not path.exists()
+    with path.open("a", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        if new:
+            w.writeheader()
+        w.writerows(rows)
+    print(f"appended {len(rows)} rows to {path}")
+
+
+if __name__ == "__main__":
+    main()

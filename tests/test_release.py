@@ -1,0 +1,77 @@
+"""Release NLP against a reference optimiser (SciPy SLSQP) from the same starts, and the flight
+predictor's gradients against central finite differences."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjxdart import board as board_mod
+from mjxdart import drag as drag_mod
+from mjxdart import flight, kinematics, release
+from mjxdart.limits import get_limits
+
+
+@pytest.fixture(scope="module")
+def problem_setup(scene):
+    chain, body = kinematics.chain_from_scene(scene), flight.dart_body_from_scene(scene)
+    return chain, body
+
+
+def test_flight_gradients_match_finite_differences(problem_setup):
+    chain, body = problem_setup
+    with jax.enable_x64(True):
+        board = jax.tree.map(lambda x: jnp.asarray(x, jnp.float64), board_mod.default_board())
+        model = drag_mod.WeathervaneDrag()
+
+        def hit(z):
+            s = kinematics.dart_release_state(chain, z[:7], z[7:])
+            return flight.simulate_flight(body, model, board, s, dt=2e-3, horizon=0.8).hit_board
+
+        z = jnp.array([0.3, 0.9, -0.2, -1.0, 0.4, 1.1, 0.2, 1.5, -2.5, 0.5, 3.0, -0.5, 2.0, 0.1])
+        J = jax.jacfwd(hit)(z)
+        Jr = jax.jacrev(hit)(z)
+        h = 1e-6
+        fd = jnp.stack([(hit(z + h * e) - hit(z - h * e)) / (2 * h) for e in jnp.eye(14)], axis=1)
+        assert np.all(np.isfinite(np.asarray(J)))
+        np.testing.assert_allclose(J, fd, rtol=1e-5, atol=1e-7)
+        np.testing.assert_allclose(Jr, J, rtol=1e-10, atol=1e-12)
+
+
+def test_release_nlp_matches_slsqp_from_the_same_starts(problem_setup):
+    """20 starts, the paper's problem with the speed bound relaxed to 8 rad/s (5 is infeasible)."""
+    scipy_optimize = pytest.importorskip("scipy.optimize", reason="scipy is a test dependency")
+    chain, body = problem_setup
+    lim = get_limits("paper")
+    with jax.enable_x64(True):
+        prob = jax.tree.map(jnp.asarray, release.ReleaseProblem.from_limits(lim, v_max=np.full(7, 8.0)))
+        target = release.ReleaseTarget(jax.tree.map(jnp.asarray, board_mod.default_board()), jnp.zeros(2))
+        z0 = release.starts(jax.random.PRNGKey(1), prob, chain, target, 20, dtype=jnp.float64)
+        res = release.make_solver(chain, body)(prob, target, z0)
+        i, ok, _ = release.pick_best(res, 1e-5)
+        rows = jax.jit(lambda z: jnp.concatenate(release.constraint_rows(prob, chain, body, target, z)))
+        jrows = jax.jit(jax.jacfwd(lambda z: jnp.concatenate(release.constraint_rows(prob, chain, body, target, z))))
+        ev = jax.jit(lambda z: release.evaluate(prob, chain, body, target, z))
+        hi = np.concatenate([lim.position, np.full(7, 8.0)])
+        n_g = 23
+        cons = [
+            {"type": "ineq", "fun": lambda z: -np.asarray(rows(z))[:n_g], "jac": lambda z: -np.asarray(jrows(z))[:n_g]},
+            {"type": "eq", "fun": lambda z: np.asarray(rows(z))[n_g:], "jac": lambda z: np.asarray(jrows(z))[n_g:]},
+        ]
+        best = np.inf
+        for z in np.asarray(z0):
+            r = scipy_optimize.minimize(
+                lambda z: float(np.sum(z[7:] ** 2)),
+                z,
+                jac=lambda z: np.concatenate([np.zeros(7), 2 * z[7:]]),
+                bounds=list(zip(-hi, hi, strict=True)),
+                constraints=cons,
+                method="SLSQP",
+                options=dict(maxiter=500, ftol=1e-10),
+            )
+            e = ev(jnp.asarray(r.x))
+            if float(e.max_violation) <= 1e-5:
+                best = min(best, float(e.cost))
+    print(f"mjxdart best |v|^2 {float(res.cost[i]):.3f} (feasible {ok}), SLSQP best {best:.3f}")
+    assert np.isfinite(best), "SLSQP found no feasible point from the 20 starts"
+    assert ok and float(res.cost[i]) <= 1.01 * best

@@ -1,0 +1,175 @@
+"""The MJX throw against references: per-throw vs batched, the flight predictor at release, a C MuJoCo
+replay of the same command series with an independent NumPy drag, NaN isolation, grasp under load.
+
+One gentle throw (3 m/s tool speed, no torque saturation) compiled once per session on the CPU.
+"""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from mjxdart import board as board_mod
+from mjxdart import drag as drag_mod
+from mjxdart import flight, kinematics, release, rollout, trajectory
+
+DT = 1e-3
+
+
+@pytest.fixture(scope="session")
+def throw_setup(scene):
+    chain = kinematics.chain_from_scene(scene)
+    body = flight.dart_body_from_scene(scene)
+    params, board = rollout.reference_throw(scene, chain)
+    cfg = rollout.RolloutConfig(trajectory=trajectory.TrajectoryConfig(kind="smooth", steps=500), record=True)
+    drag = drag_mod.WeathervaneDrag()
+    one = jax.jit(lambda p, b, dm: rollout.simulate_throw(scene, chain, cfg, p, b, dm))
+    return dict(chain=chain, body=body, params=params, board=board, cfg=cfg, drag=drag, one=one)
+
+
+@pytest.fixture(scope="session")
+def throw_result(throw_setup):
+    s = throw_setup
+    return s["one"](s["params"], jax.tree.map(jnp.asarray, s["board"]), s["drag"])
+
+
+def test_throw_releases_cleanly(throw_result):
+    r = throw_result
+    assert bool(r.valid) and not bool(r.diverged)
+    assert not bool(r.not_released)
+    assert not bool(r.torque_saturated)
+    # The board sits where the rigid-release prediction lands. The contact release is not rigid: the
+    # dart grazes the slow-opening left pads while the tool path curves during the coast (measured
+    # 0.8-37 mm from the prediction for opening times 3 ms apart), so this is a bound, not a target.
+    assert float(r.error) < 0.05
+    assert float(r.slip_translation) < 1e-3 and float(r.slip_angle) < np.deg2rad(1.0)
+    assert float(r.tracking_error) < 5e-3
+    print(
+        f"hit {np.asarray(r.hit_board) * 1e3} mm, slip {float(r.slip_translation) * 1e3:.3f} mm / "
+        f"{np.degrees(float(r.slip_angle)):.3f} deg, release velocity error {float(r.release_velocity_error):.3f} m/s, "
+        f"contact after release: {bool(r.contact_after_release)}"
+    )
+
+
+def test_predictor_from_simulated_release_matches_rollout(throw_setup):
+    """No drag: the vacuum/RK4 predictor from the dart's simulated state at release vs the rollout."""
+    s = throw_setup
+    board = jax.tree.map(jnp.asarray, s["board"])
+    r = s["one"](s["params"], board, drag_mod.no_drag())
+    pred = flight.simulate_flight(s["body"], drag_mod.no_drag(), board, r.release_state)
+    err = float(jnp.linalg.norm(pred.hit_board - r.hit_board))
+    print(
+        f"predictor vs rollout from the simulated release state: {err * 1e3:.3f} mm "
+        f"(contact after release: {bool(r.contact_after_release)})"
+    )
+    if not bool(r.contact_after_release):
+        assert err <= 1e-3  # a clean release: only ~0.1 s of MJX Euler flight differs from RK4
+    else:
+        assert err <= 0.05  # the pads touch the dart again after it left: measured, not ideal
+    planned = kinematics.dart_release_state(s["chain"], s["params"].q_release, s["params"].v_release)
+    pred_plan = flight.simulate_flight(s["body"], drag_mod.no_drag(), board, planned)
+    print(
+        f"predictor from the PLANNED release state vs rollout: "
+        f"{float(jnp.linalg.norm(pred_plan.hit_board - r.hit_board)) * 1e3:.1f} mm"
+    )
+
+
+def _numpy_weathervane(p, R, v_world, w_body):
+    """The weathervane drag written again in NumPy (world [F; tau])."""
+    v = R.T @ v_world
+    speed = np.sqrt(v @ v + 1e-12)
+    q = 0.5 * p.air_density * speed
+    r_cp = np.array([0, 0, -p.cp_offset])
+    v_cp = v + np.cross(w_body, r_cp)
+    normal = -q * p.normal_area * np.array([v_cp[0], v_cp[1], 0.0])
+    force = normal + np.array([0, 0, -q * p.axial_area * v[2]])
+    torque = np.cross(r_cp, normal) + np.array([0, 0, -q * p.normal_area * p.roll_radius**2 * w_body[2]])
+    return np.concatenate([R @ force, R @ torque])
+
+
+def test_c_mujoco_replay_lands_within_5mm(scene, throw_setup, throw_result):
+    s = throw_setup
+    m, ix = scene.mj_model, scene.index
+    plan = trajectory.make_plan(s["params"], s["cfg"].trajectory)
+    ctrl, _ = trajectory.actuator_commands(scene, plan)
+    ctrl = np.asarray(ctrl, np.float64)
+    d = mujoco.MjData(m)
+    d.qpos[:] = np.asarray(rollout.initial_data(scene, s["chain"], plan.q_start).qpos, np.float64)
+    b = s["board"]
+    n = np.asarray(b.rot)[:, 2]
+    tip = lambda: d.site_xpos[ix.tip_site].copy()  # noqa: E731
+    mujoco.mj_forward(m, d)
+    prev, hit = tip(), None
+    for k in range(2000):
+        d.ctrl[:] = ctrl[min(k, len(ctrl) - 1)]
+        R = d.xmat[ix.dart_body].reshape(3, 3)
+        qv = d.qvel[ix.dart_dof : ix.dart_dof + 6]
+        d.xfrc_applied[ix.dart_body] = _numpy_weathervane(s["drag"], R, qv[:3], qv[3:])
+        mujoco.mj_step(m, d)
+        mujoco.mj_kinematics(m, d)
+        cur = tip()
+        s0, s1 = n @ (prev - b.centre), n @ (cur - b.centre)
+        if s0 > 0 >= s1:
+            p = prev + (cur - prev) * s0 / (s0 - s1)
+            hit = (np.asarray(b.rot).T @ (p - b.centre))[:2]
+            break
+        prev = cur
+    assert hit is not None, "C MuJoCo replay never reached the board plane"
+    err = np.linalg.norm(hit - np.asarray(throw_result.hit_board))
+    print(f"C MuJoCo replay vs MJX: {err * 1e3:.2f} mm")
+    assert err <= 5e-3
+
+
+def test_batched_equals_per_throw_and_nan_is_isolated(scene, throw_setup, throw_result):
+    s = throw_setup
+    p = s["params"]
+    v_bad = p.v_release.at[3].set(jnp.nan)
+    batch = jax.tree.map(lambda *xs: jnp.stack(xs), p, p.replace(v_release=v_bad), p.replace(open_lead=0.03))
+    boards = jax.tree.map(lambda x: jnp.stack([jnp.asarray(x, jnp.float32)] * 3), s["board"])
+    cfg = rollout.RolloutConfig(trajectory=s["cfg"].trajectory, record=False)
+    run = jax.jit(jax.vmap(lambda pp, bb: rollout.simulate_throw(scene, s["chain"], cfg, pp, bb, s["drag"])))
+    out = run(batch, boards)
+    # vmapped and unbatched programs round differently in float32; the contact release amplifies that
+    # to ~40 um (measured), far below anything that matters for a 451 mm board.
+    np.testing.assert_allclose(np.asarray(out.hit_board[0]), np.asarray(throw_result.hit_board), atol=1e-4)
+    assert bool(out.diverged[1]) and not bool(out.valid[1])
+    assert np.isinf(float(out.error[1])) and int(out.points[1]) == 0
+    assert not bool(out.diverged[0]) and not bool(out.diverged[2])
+    # the NaN lane changes nothing in its neighbours: rerun without it, bit-identical
+    clean = jax.tree.map(lambda x: x.at[1].set(x[0]), batch)
+    out2 = run(clean, boards)
+    assert np.array_equal(np.asarray(out.hit_board)[[0, 2]], np.asarray(out2.hit_board)[[0, 2]])
+
+
+def test_grasp_holds_during_the_ramp(throw_result):
+    """Under the throw's ramp (peak tool acceleration ~15 m/s^2) the dart moves < 1 mm / 1 deg in the grasp."""
+    r = throw_result
+    assert float(np.max(np.asarray(r.series["slip_translation"]))) < 1e-3
+    assert float(np.max(np.asarray(r.series["slip_angle"]))) < np.deg2rad(1.0)
+
+
+def test_fast_dart_is_never_missed_by_hit_detection():
+    """10 m/s at the scene timestep: the segment crossing catches it, at the closed-form point."""
+    body = flight.DartBody()
+    board = jax.tree.map(jnp.asarray, board_mod.facing_robot([2.0, 0.0, 1.5]))
+    for y0 in np.linspace(-0.05, 0.05, 7):
+        s0 = flight.state_from_tip_velocity(body, jnp.array([0.0, y0, 1.5]), jnp.array([1.0, 0, 0.05]),
+                                            jnp.array([10.0, 0.0, 0.5]))  # fmt: skip
+        r = flight.simulate_flight(body, drag_mod.no_drag(), board, s0, dt=DT)
+        ref = flight.vacuum_hit(body, board, s0)
+        assert bool(r.crossed)
+        assert float(jnp.linalg.norm(r.hit_board - ref.hit_board)) < 1e-4
+
+
+def test_release_solver_handles_unreachable_board(scene):
+    chain, body = kinematics.chain_from_scene(scene), flight.dart_body_from_scene(scene)
+    from mjxdart.limits import get_limits
+
+    problem = release.ReleaseProblem.from_limits(get_limits("iiwa14"))
+    opts = release.SolverOptions(outer_iterations=2, inner_iterations=5, phase1_iterations=5, descent_iterations=2)
+    sol = release.solve_release(jax.random.PRNGKey(0), problem, chain, body, board_mod.facing_robot([8.0, 0, 1.5]),
+                                n_starts=8, options=opts)  # fmt: skip
+    assert sol.status == "infeasible"
+    assert sol.binding and "infeasible" in sol.message
+    assert np.all(np.isfinite(sol.q)) and np.all(np.isfinite(sol.v))
