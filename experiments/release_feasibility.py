@@ -64,7 +64,7 @@ def main() -> None:
         )
         return ok
 
-    paper = release.ReleaseProblem.from_limits(get_limits("paper"))
+    paper = release.ReleaseProblem.from_limits(get_limits("paper_strict"))
     board = board_mod.default_board()
     solve("paper, 5 rad/s (compile included)", paper, board)
     solve("paper, 5 rad/s", paper, board)

@@ -217,14 +217,23 @@ def _cmd_scene(args: argparse.Namespace) -> int:
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (the usage is one `--help` away)."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="mjxdart", description="GPU-batched dart throwing with an iiwa 14 in MJX.")
+    p = _Parser(prog="mjxdart", description="GPU-batched dart throwing with an iiwa 14 in MJX.")
     sub = p.add_subparsers(dest="command", required=True)
 
     th = sub.add_parser("throw", help="find a throw that hits the board (the main job)")
     th.add_argument("--board", nargs=3, default=[2.0, -0.3, 1.5], metavar=("X", "Y", "Z"),
                     help="board face centre, m (default: the seed paper's 2.0 -0.3 1.5)")  # fmt: skip
-    th.add_argument("--preset", default="paper", help="limits preset: paper, iiwa14, iiwa7 (default paper)")
+    th.add_argument(
+        "--preset", default="paper", help="limits preset: paper, paper_strict, iiwa14, iiwa7 (default paper)"
+    )
     th.add_argument("--speed-limit", type=_bounded_float("--speed-limit", 0.1, 20.0), default=6.5,
                     help="joint-speed bound of the release NLP, rad/s (default 6.5: the paper's 5 is infeasible)")  # fmt: skip
     th.add_argument("--kind", choices=["smooth", "paper_linear"], default="smooth", help="ramp kind")

@@ -51,13 +51,24 @@ _IIWA7_TORQUE = np.array([176.0, 176.0, 110.0, 110.0, 110.0, 40.0, 40.0])
 _PAPER_POSITION = np.array([2.86706, 1.9944, 2.86706, 1.9944, 2.86706, 1.9944, 2.95433])
 
 PRESETS: dict[str, JointLimits] = {
-    # The paper states no acceleration or torque bound; the scene's actuators still clamp to the
-    # iiwa 14 torques, and the trajectory planner uses the 'paper' acceleration below (10x the
-    # datasheet's, so that a 5 rad/s throw can be reached within the workspace).
+    # The seed paper's numbers exactly: its Eq. (2) is INFEASIBLE with them for this arm (4096 starts
+    # on an H100, smallest violation 0.34; experiments/release_feasibility.py).
+    "paper_strict": JointLimits(
+        name="paper_strict",
+        position=_PAPER_POSITION,
+        velocity=np.full(7, 5.0),
+        acceleration=_IIWA14_ACCEL * 10.0,
+        torque=_IIWA14_TORQUE,
+        omega_max=0.5,
+    ),
+    # The paper's limits with the smallest measured relaxation that makes Eq. (2) feasible: joint
+    # speed 5.2 rad/s (first feasible at 5.19 rad/s, 0.17 % of 4096 starts; 5.00 infeasible). The
+    # paper states no acceleration or torque bound; the scene's actuators clamp to the iiwa 14
+    # torques and the planner uses 10x the datasheet accelerations as a cap.
     "paper": JointLimits(
         name="paper",
         position=_PAPER_POSITION,
-        velocity=np.full(7, 5.0),
+        velocity=np.full(7, 5.2),
         acceleration=_IIWA14_ACCEL * 10.0,
         torque=_IIWA14_TORQUE,
         omega_max=0.5,

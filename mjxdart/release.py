@@ -601,3 +601,44 @@ def solve_release(
         n_starts=n_starts,
         message=msg,
     )
+
+
+def make_cmaes_solver(
+    chain: kinematics.ArmChain,
+    body: flight.DartBody,
+    popsize: int = 32,
+    generations: int = 300,
+    penalty: float = 1e3,
+    options: SolverOptions = SolverOptions(),
+):
+    """Eq. (2) by CMA-ES, the second method: jit(vmap over restarts) of (problem, target, starts (r, 14),
+    key) -> StartResults.
+
+    Each restart is an independent CMA-ES run from one start on the penalty function
+    cost + penalty * (sum max(g, 0)^2 + sum h^2 + |x - clip(x)|^2), evaluated at the clipped point; its best point is
+    then polished (manifold descent + Gauss-Newton) exactly like the gradient solver's, so both report
+    the same constraint tolerance. vmap over targets by vmapping the returned function.
+    """
+    from mjxdart import cmaes
+
+    cfg = cmaes.CMAConfig.default(14, popsize)
+
+    def one(problem, target, z0, key):
+        lo, hi = _box(problem, z0.dtype)
+
+        def penalised(x):
+            z = jnp.clip(x, lo, hi)
+            g, h = constraint_rows(problem, chain, body, target, z)
+            outside = jnp.sum((x - z) ** 2)  # no flat plateau outside the box for the mean to drift on
+            val = cost(problem, z) + penalty * (jnp.sum(jnp.maximum(g, 0.0) ** 2) + jnp.sum(h**2) + outside)
+            return jnp.where(jnp.isfinite(val), val, jnp.inf)
+
+        state = cmaes.minimize(cfg, jax.vmap(penalised), key, z0, 0.1, generations)
+        z = _polish(problem, options, chain, body, target, jnp.clip(state.best_x, lo, hi))
+        return evaluate(problem, chain, body, target, z)
+
+    def run(problem, target, starts, key):
+        keys = jax.random.split(key, starts.shape[0])
+        return jax.vmap(one, in_axes=(None, None, 0, 0))(problem, target, starts, keys)
+
+    return jax.jit(run)

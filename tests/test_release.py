@@ -75,3 +75,16 @@ def test_release_nlp_matches_slsqp_from_the_same_starts(problem_setup):
     print(f"mjxdart best |v|^2 {float(res.cost[i]):.3f} (feasible {ok}), SLSQP best {best:.3f}")
     assert np.isfinite(best), "SLSQP found no feasible point from the 20 starts"
     assert ok and float(res.cost[i]) <= 1.01 * best
+
+
+def test_cmaes_second_method_finds_a_feasible_release(problem_setup):
+    """CMA-ES (16 restarts, penalty + the same polish) returns a feasible solution and its report."""
+    chain, body = problem_setup
+    prob = jax.tree.map(jnp.asarray, release.ReleaseProblem.from_limits(get_limits("paper"), v_max=np.full(7, 8.0)))
+    target = release.ReleaseTarget(jax.tree.map(jnp.asarray, board_mod.default_board()), jnp.zeros(2))
+    z0 = release.starts(jax.random.PRNGKey(1), prob, chain, target, 16)
+    res = release.make_cmaes_solver(chain, body)(prob, target, z0, jax.random.PRNGKey(0))
+    i, ok, frac = release.pick_best(res, 1e-5)
+    print(f"CMA-ES: {frac:.0%} of restarts feasible, best |v|^2 {float(res.cost[i]):.1f}")
+    assert ok
+    assert all(float(v[i]) <= 1e-5 for v in res.violations.values())

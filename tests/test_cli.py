@@ -1,0 +1,194 @@
+"""Bad input gets one clear line and exit code 2, nothing is written; plan files round-trip."""
+
+import json
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from mjxdart import cli, plan_io
+
+BAD_THROW_ARGS = [
+    (["--board", "0.1", "0", "1.5"], "--board"),  # behind / inside the robot
+    (["--board", "-2", "0", "1.5"], "--board"),
+    (["--board", "20", "0", "1.5"], "--board"),  # beyond any throw
+    (["--board", "2", "0", "-1"], "--board"),  # underground
+    (["--board", "2", "0", "9"], "--board"),
+    (["--board", "nan", "0", "1.5"], "--board"),
+    (["--board", "inf", "0", "1.5"], "--board"),
+    (["--board", "two", "0", "1.5"], "--board"),
+    (["--preset", "iiwa15"], "--preset"),
+    (["--preset", ""], "--preset"),
+    (["--starts", "0"], "--starts"),
+    (["--starts", "-5"], "--starts"),
+    (["--starts", "many"], "--starts"),
+    (["--starts", "99999999"], "--starts"),
+    (["--speed-limit", "0"], "--speed-limit"),
+    (["--speed-limit", "nan"], "--speed-limit"),
+    (["--speed-limit", "100"], "--speed-limit"),
+    (["--refine", "-1"], "--refine"),
+    (["--seed", "-1"], "--seed"),
+    (["--kind", "rrt"], "--kind"),
+]
+
+
+@pytest.mark.parametrize(("args", "field"), BAD_THROW_ARGS)
+def test_throw_rejects_bad_input(tmp_path, capsys, args, field):
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit) as e:
+        code = cli.main(["throw", "--out", str(out), *args])
+        raise SystemExit(code)
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert field in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) <= 2
+    assert not out.exists()
+
+
+def test_out_that_is_a_file_is_rejected(tmp_path, capsys):
+    f = tmp_path / "file"
+    f.write_text("x")
+    assert cli.main(["throw", "--out", str(f)]) == 2
+    assert "--out" in capsys.readouterr().err
+
+
+def _valid_plan() -> dict:
+    return {
+        "schema_version": 1,
+        "scene": {"file": "iiwa14_wsg50_dart.xml", "timestep": 0.001},
+        "board": {"centre": [2.0, -0.3, 1.5], "rot": np.column_stack([[0, -1, 0], [0, 0, 1], [-1, 0, 0]]).tolist()},
+        "trajectory": {
+            "kind": "smooth",
+            "steps": 500,
+            "params": {"q_release": [0.0] * 7, "v_release": [0.0] * 7, "t_up": 0.3, "t_coast": 0.08,
+                       "t_down": 0.3, "open_lead": 0.073},
+        },
+        "release_state": {"q": [0.0] * 7, "v": [0.0] * 7},
+        "actuator_commands": {"actuators": [], "ctrl": []},
+    }  # fmt: skip
+
+
+BAD_PLANS = [
+    (lambda d: d.update(schema_version=2), "schema_version"),
+    (lambda d: d.pop("board"), "board"),
+    (lambda d: d["board"].update(centre=[1, 2]), "board.centre"),
+    (lambda d: d["board"].update(centre=[1, "x", 2]), "board.centre"),
+    (lambda d: d["board"].update(centre=[float("nan"), 0, 1]), "board.centre"),
+    (lambda d: d["board"].update(rot=np.eye(3).tolist() and (2 * np.eye(3)).tolist()), "board.rot"),
+    (lambda d: d["board"].update(rot=np.diag([1, 1, -1]).tolist()), "board.rot"),
+    (lambda d: d["trajectory"]["params"].update(q_release=[0.0] * 6), "q_release"),
+    (lambda d: d["trajectory"]["params"].update(v_release=[1e400] * 7), "v_release"),
+    (lambda d: d["trajectory"]["params"].update(t_up=0.0), "t_up"),
+    (lambda d: d["trajectory"]["params"].update(t_up="fast"), "t_up"),
+    (lambda d: d["trajectory"]["params"].update(t_down=99.0), "t_down"),
+    (lambda d: d["trajectory"]["params"].update(t_coast=-1.0), "t_coast"),
+    (lambda d: d["trajectory"]["params"].update(open_lead=3.0), "open_lead"),
+    (lambda d: d["trajectory"]["params"].pop("open_lead"), "open_lead"),
+    (lambda d: d["trajectory"].update(kind="rrt"), "trajectory.kind"),
+    (lambda d: d["trajectory"].update(steps=0), "trajectory.steps"),
+    (lambda d: d["trajectory"].update(steps=1.5), "trajectory.steps"),
+    (lambda d: d["scene"].update(timestep=1.0), "scene.timestep"),
+    (lambda d: d["trajectory"].pop("params"), "trajectory.params"),
+    (lambda d: d.update(scene=[]), "scene"),
+]
+
+
+@pytest.mark.parametrize(("mutate", "field"), BAD_PLANS)
+def test_plan_loader_names_the_field(tmp_path, mutate, field):
+    d = _valid_plan()
+    mutate(d)
+    p = tmp_path / "plan.json"
+    p.write_text(json.dumps(d))
+    with pytest.raises(plan_io.PlanError, match=field.replace(".", r"\.")):
+        plan_io.read_plan(p)
+
+
+def test_plan_loader_rejects_non_json_and_missing_files(tmp_path):
+    p = tmp_path / "plan.json"
+    p.write_text("{not json")
+    with pytest.raises(plan_io.PlanError, match="not JSON"):
+        plan_io.read_plan(p)
+    with pytest.raises(plan_io.PlanError, match="No such file"):
+        plan_io.read_plan(tmp_path / "absent.json")
+    p.write_text("[1, 2]")
+    with pytest.raises(plan_io.PlanError, match="top level"):
+        plan_io.read_plan(p)
+
+
+_json = st.recursive(
+    st.none() | st.booleans() | st.floats(allow_nan=True) | st.integers() | st.text(max_size=5),
+    lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=8), c, max_size=4),
+    max_leaves=20,
+)
+
+
+@settings(max_examples=150, deadline=None)
+@given(section=st.sampled_from(["board", "trajectory", "scene", "release_state", "schema_version"]), value=_json)
+def test_plan_loader_never_crashes_on_garbage(tmp_path_factory, section, value):
+    d = _valid_plan()
+    d[section] = value
+    p = tmp_path_factory.mktemp("p") / "plan.json"
+    p.write_text(json.dumps(d))
+    try:
+        plan_io.read_plan(p)
+    except plan_io.PlanError:
+        pass
+
+
+def test_simulate_rejects_bad_plan_with_one_line(tmp_path, capsys):
+    p = tmp_path / "plan.json"
+    d = _valid_plan()
+    d["trajectory"]["kind"] = "rrt"
+    p.write_text(json.dumps(d))
+    assert cli.main(["simulate", str(p)]) == 2
+    err = capsys.readouterr().err
+    assert "trajectory.kind" in err and "Traceback" not in err
+
+
+def test_atomic_write_keeps_the_old_file_on_failure(tmp_path, monkeypatch):
+    p = tmp_path / "plan.json"
+    plan_io.atomic_write_text(p, "old")
+
+    def boom(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(os, "replace", boom)
+    with pytest.raises(KeyboardInterrupt):
+        plan_io.atomic_write_text(p, "new")
+    assert p.read_text() == "old"
+    assert [f.name for f in tmp_path.iterdir()] == ["plan.json"]  # no temporary left behind
+
+
+def test_saved_plan_resimulates_to_its_recorded_hit(scene, tmp_path, capsys):
+    """simulate reads plan.json and reproduces the hit recorded in it (reference throw, no NLP)."""
+    from mjxdart import drag as drag_mod
+    from mjxdart import kinematics, release, rollout, search, trajectory
+    from mjxdart.limits import get_limits
+
+    chain = kinematics.chain_from_scene(scene)
+    params, board = rollout.reference_throw(scene, chain)
+    cfg = rollout.RolloutConfig(trajectory=trajectory.TrajectoryConfig(kind="smooth", steps=500))
+    drag = drag_mod.WeathervaneDrag()
+    result = jax.jit(lambda p, b: rollout.simulate_throw(scene, chain, cfg, p, b, drag))(
+        params, jax.tree.map(jnp.asarray, board)
+    )
+    plan = trajectory.make_plan(params, cfg.trajectory)
+    ctrl, _ = trajectory.actuator_commands(scene, plan)
+    lim = get_limits("paper")
+    sol = release.ReleaseSolution("feasible", np.asarray(params.q_release), np.asarray(params.v_release), 0.0, {}, (),
+                                  np.zeros(2), 0.0, None, np.zeros(2), 1.0, 1, "")  # fmt: skip
+    tp = search.ThrowPlan(params=params, kind="smooth", steps=500, dt=scene.timestep, board=board, limits_name="paper",
+                          problem=release.ReleaseProblem.from_limits(lim), release=sol,
+                          limit_report=rollout.ramp_limit_report(scene, params, lim), ctrl=np.asarray(ctrl),
+                          qpos0=np.asarray(rollout.initial_data(scene, chain, plan.q_start).qpos), aim=np.zeros(2))  # fmt: skip
+    path = tmp_path / "plan.json"
+    plan_io.write_plan(path, tp, result, scene, drag)
+    d = plan_io.read_plan(path)
+    assert len(d["actuator_commands"]["ctrl"]) == 500
+    assert cli.main(["simulate", str(path), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["reproduces_recorded_hit"] is True
