@@ -88,6 +88,16 @@ def rollout_config(params: trajectory.ThrowParams, kind: str, dt: float, record:
     return rollout.RolloutConfig(trajectory=trajectory.TrajectoryConfig(kind=kind, dt=dt, steps=steps), record=record)
 
 
+_COMPILED: dict = {}
+
+
+def _cached(key, build):
+    """Jitted functions live across solve_throw calls, so a new target does not recompile."""
+    if key not in _COMPILED:
+        _COMPILED[key] = build()
+    return _COMPILED[key]
+
+
 def solve_throw(
     key: jax.Array,
     board: board_mod.BoardPose,
@@ -118,7 +128,7 @@ def solve_throw(
     stats = dict(rollouts=0, nlp_solves=0)
 
     # 1. Release NLP over many starts (vacuum flight, aim at the bull).
-    solver = release.make_solver(chain, body)
+    solver = _cached(("solver", str(scene.path)), lambda: release.make_solver(chain, body))
     target0 = release.ReleaseTarget(board_j, jnp.zeros(2))
     res = solver(problem_j, target0, release.starts(key, problem_j, chain, target0, options.n_starts))
     stats["nlp_solves"] += options.n_starts
@@ -137,9 +147,10 @@ def solve_throw(
     Z = res.z[idx]
 
     # 2. Drag aim-off of every candidate (Gauss-Newton retargeting, batched).
-    retarget = release.make_retargeter(chain, body, batched=True)
-    dragged = jax.jit(jax.vmap(lambda z: flight.simulate_flight(
-        body, drag, board_j, kinematics.dart_release_state(chain, z[:7], z[7:])).hit_board))  # fmt: skip
+    retarget = _cached(("retarget", str(scene.path)), lambda: release.make_retargeter(chain, body, batched=True))
+    dragged_fn = _cached(("dragged", str(scene.path)), lambda: jax.jit(jax.vmap(lambda z, b, dm: flight.simulate_flight(
+        body, dm, b, kinematics.dart_release_state(chain, z[:7], z[7:])).hit_board, in_axes=(0, None, None))))  # fmt: skip
+    dragged = lambda Z: dragged_fn(Z, board_j, drag)  # noqa: E731
     aims = jnp.zeros((k, 2))
     for _ in range(6):
         miss = dragged(Z)
@@ -152,10 +163,13 @@ def solve_throw(
     plans = [rollout.plan_ramp_times(scene, np.asarray(Z[j, :7]), np.asarray(Z[j, 7:]), plan_limits, options.kind,
                                      a_max=np.asarray(problem.a_max)) for j in range(k)]  # fmt: skip
     params_k = jax.tree.map(lambda *xs: jnp.stack(xs), *[p for p, _ in plans])
-    horizon = max(float(p.t_up) + float(p.t_coast) for p, _ in plans)
+    # The horizon is rounded up to 0.1 s so that new targets mostly reuse the compiled rollout.
+    horizon = float(np.ceil(max(float(p.t_up) + float(p.t_coast) for p, _ in plans) / 0.1) * 0.1)
     cfg = rollout_config(plans[0][0].replace(t_up=horizon, t_coast=0.0), options.kind, scene.timestep)
     boards = jax.tree.map(lambda x: jnp.broadcast_to(x, (k,) + x.shape), board_j)
-    sim = jax.jit(jax.vmap(lambda p, b: rollout.simulate_throw(scene, chain, cfg, p, b, drag)))
+    sim_fn = _cached(("sim", str(scene.path), cfg), lambda: jax.jit(jax.vmap(
+        lambda p, b, dm: rollout.simulate_throw(scene, chain, cfg, p, b, dm), in_axes=(0, 0, None))))  # fmt: skip
+    sim = lambda p, b: sim_fn(p, b, drag)  # noqa: E731
     results = sim(params_k, boards)
     stats["rollouts"] += k
     err = np.asarray(results.error)

@@ -1,0 +1,63 @@
+"""Time to solution: board pose -> verified plan, for the default board (compile included) and then
+for new targets in the same process (compiled functions reused).
+
+Run: python benchmarks/time_to_solution.py [--starts N] [--candidates K]; appends to time_to_solution.csv.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import datetime
+import pathlib
+import time
+
+import jax
+import numpy as np
+
+from mjxdart import board as board_mod
+from mjxdart import search
+from mjxdart.limits import get_limits
+
+RESULTS = pathlib.Path(__file__).resolve().parent / "time_to_solution.csv"
+TARGETS = [(2.0, -0.3, 1.5), (2.0, 0.0, 1.6), (2.2, -0.5, 1.4)]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--starts", type=int, default=None)
+    ap.add_argument("--candidates", type=int, default=None)
+    ap.add_argument("--out", default=str(RESULTS))
+    args = ap.parse_args()
+    gpu = jax.devices()[0].platform == "gpu"
+    opts = search.SearchOptions(
+        n_starts=args.starts or (4096 if gpu else 256), candidates=args.candidates or (32 if gpu else 8)
+    )
+    rows = []
+    for i, centre in enumerate(TARGETS):
+        board = board_mod.default_board() if i == 0 else board_mod.facing_robot(centre)
+        t = time.perf_counter()
+        plan, result, stats = search.solve_throw(
+            jax.random.PRNGKey(i), board, get_limits("paper"), opts, progress=lambda s: None
+        )
+        wall = time.perf_counter() - t
+        row = dict(date=datetime.date.today().isoformat(), device=jax.devices()[0].device_kind, target=str(centre),
+                   first=(i == 0), starts=opts.n_starts, candidates=opts.candidates, wall_s=round(wall, 2),
+                   error_mm=round(float(result.error) * 1e3, 2), rollouts=stats["rollouts"],
+                   flags=",".join(k for k in ("torque_saturated", "contact_after_release", "missed_board")
+                                  if bool(getattr(result, k))),
+                   limits_violated=",".join(plan.limit_report.violated))  # fmt: skip
+        rows.append(row)
+        print(row, flush=True)
+    path = pathlib.Path(args.out)
+    new = not path.exists()
+    with path.open("a", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        if new:
+            w.writeheader()
+        w.writerows(rows)
+    print("median error over targets (mm):", np.median([r["error_mm"] for r in rows]))
+
+
+if __name__ == "__main__":
+    main()
