@@ -11,16 +11,15 @@ Run: python benchmarks/release_nlp.py [--starts N] [--slsqp-starts M]; appends t
 from __future__ import annotations
 
 import argparse
-import csv
 import datetime
 import pathlib
 import statistics
-import subprocess
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from results_file import append_rows, git_commit  # noqa: I001 (benchmarks/ is the script dir)
 
 from mjxdart import board as board_mod
 from mjxdart import flight, kinematics, release
@@ -78,10 +77,7 @@ def main() -> None:
                      bounds=list(zip(-hi, hi, strict=True)), constraints=cons, method="SLSQP",
                      options=dict(maxiter=500, ftol=1e-10))  # fmt: skip
         slsqp_per_solve = (time.perf_counter() - t) / len(zs)
-    try:
-        commit = subprocess.check_output(["git", "rev-parse", "--short", "HEAD"], text=True).strip()
-    except (OSError, subprocess.CalledProcessError):
-        commit = "unknown"
+    commit = git_commit()
     row = dict(
         date=datetime.date.today().isoformat(),
         commit=commit,
@@ -96,12 +92,7 @@ def main() -> None:
         ratio_vs_slsqp=round((n / run_s) * slsqp_per_solve, 1),
     )
     print(row)
-    new = not RESULTS.exists()
-    with RESULTS.open("a", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(row))
-        if new:
-            w.writeheader()
-        w.writerow(row)
+    append_rows(RESULTS, [row])
 
 
 if __name__ == "__main__":

@@ -15,12 +15,10 @@ Appends one row per batch to benchmarks/results.csv (date, commit, device kind, 
 from __future__ import annotations
 
 import argparse
-import csv
 import datetime
 import os
 import pathlib
 import statistics
-import subprocess
 import time
 
 import jax
@@ -28,6 +26,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
+from results_file import append_rows, git_commit  # noqa: I001 (benchmarks/ is the script dir)
 
 from mjxdart import drag as drag_mod
 from mjxdart import kinematics, rollout, trajectory
@@ -35,13 +34,6 @@ from mjxdart import scene as scene_mod
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results.csv"
 STEPS = 460
-
-
-def _commit() -> str:
-    try:
-        return subprocess.check_output(["git", "rev-parse", "--short", "HEAD"], text=True).strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def c_mujoco_baseline(scene, ctrl: np.ndarray, qpos0: np.ndarray, batch: int, repeats: int) -> float:
@@ -112,7 +104,7 @@ def main() -> None:
         base_s = c_mujoco_baseline(scene, ctrl, qpos0, nb, args.repeats) * (B / nb)
         row = dict(
             date=datetime.date.today().isoformat(),
-            commit=_commit(),
+            commit=git_commit(),
             device=device.device_kind,
             batch=B,
             full_scene_steps=STEPS,
@@ -129,12 +121,7 @@ def main() -> None:
         rows.append(row)
         print(row, flush=True)
     path = pathlib.Path(args.out)
-    new = not path.exists()
-    with path.open("a", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        if new:
-            w.writeheader()
-        w.writerows(rows)
+    append_rows(path, rows)
     print(f"appended {len(rows)} rows to {path}")
 
 

@@ -7,13 +7,13 @@ Run: python benchmarks/time_to_solution.py [--starts N] [--candidates K]; append
 from __future__ import annotations
 
 import argparse
-import csv
 import datetime
 import pathlib
 import time
 
 import jax
 import numpy as np
+from results_file import append_rows  # noqa: I001 (benchmarks/ is the script dir)
 
 from mjxdart import board as board_mod
 from mjxdart import search
@@ -50,12 +50,7 @@ def main() -> None:
         rows.append(row)
         print(row, flush=True)
     path = pathlib.Path(args.out)
-    new = not path.exists()
-    with path.open("a", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        if new:
-            w.writeheader()
-        w.writerows(rows)
+    append_rows(path, rows)
     print("median error over targets (mm):", np.median([r["error_mm"] for r in rows]))
 
 

@@ -46,30 +46,29 @@ def validate_board(centre: list[float]) -> list[float]:
     return [x, y, z]
 
 
-def _positive_int(name: str, lo: int, hi: int):
-    def parse(text: str) -> int:
+def _ranged(name: str, cast, lo, hi):
+    """argparse type: `cast` the text and require lo <= value <= hi (finite), naming the option on failure."""
+
+    def parse(text: str):
         try:
-            v = int(text)
+            v = cast(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{name}: {text!r} is not an integer") from None
-        if not lo <= v <= hi:
-            raise argparse.ArgumentTypeError(f"{name}: {v}, allowed {lo} .. {hi}")
-        return v
-
-    return parse
-
-
-def _bounded_float(name: str, lo: float, hi: float):
-    def parse(text: str) -> float:
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name}: {text!r} is not a number") from None
+            raise argparse.ArgumentTypeError(
+                f"{name}: {text!r} is not {'an integer' if cast is int else 'a number'}"
+            ) from None
         if not (math.isfinite(v) and lo <= v <= hi):
             raise argparse.ArgumentTypeError(f"{name}: {v}, allowed {lo} .. {hi}")
         return v
 
     return parse
+
+
+def _positive_int(name: str, lo: int, hi: int):
+    return _ranged(name, int, lo, hi)
+
+
+def _bounded_float(name: str, lo: float, hi: float):
+    return _ranged(name, float, lo, hi)
 
 
 def _summary(plan, result, stats, board_centre) -> dict:
