@@ -349,11 +349,11 @@ RELEASE_DELAY = 0.033  # s from the opening command to the loss of grip (measure
 
 
 def plan_ramp_times(scene, q_r, v_r, limits, kind: str = "smooth", t_coast: float = 0.08, a_max=None):
-    """ThrowParams for a release state: t_up = t_down = 1.1 max_i 1.5 |v_i| / a_i (>= 0.1 s), lengthened
+    """ThrowParams for a release state: t_up = t_down = 1.1 trajectory.min_ramp_time (>= 0.1 s), lengthened
     by 25 % steps (at most 6) until the plan respects every limit of the preset; if none does, the
     one whose worst limit ratio is smallest. Returns (params, LimitReport)."""
     a_max = torque_limited_acceleration(scene, limits) if a_max is None else np.asarray(a_max)
-    t_up = max(0.1, 1.1 * float(np.max(1.5 * np.abs(np.asarray(v_r)) / a_max)))
+    t_up = max(0.1, 1.1 * trajectory.min_ramp_time(np.asarray(v_r), a_max, kind))
     best = None
     for _ in range(7):
         p = trajectory.ThrowParams(
