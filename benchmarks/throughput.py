@@ -74,7 +74,7 @@ def main() -> None:
     ctrl, _ = trajectory.actuator_commands(scene, plan)
     qpos0 = np.asarray(rollout.initial_data(scene, chain, plan.q_start).qpos, np.float64)
     ctrl = np.asarray(ctrl, np.float64)
-    sim = jax.jit(jax.vmap(lambda p, b: rollout.simulate_throw(scene, chain, cfg, p, b, drag)))
+    sim = rollout.batched_throws(scene, chain, cfg, drag)
     rows = []
     for B in batches:
         key = jax.random.PRNGKey(B)

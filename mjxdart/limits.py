@@ -61,18 +61,6 @@ PRESETS: dict[str, JointLimits] = {
         torque=_IIWA14_TORQUE,
         omega_max=0.5,
     ),
-    # The paper's limits with the smallest measured relaxation that makes Eq. (2) feasible: joint
-    # speed 5.2 rad/s (first feasible at 5.19 rad/s, 0.17 % of 4096 starts; 5.00 infeasible). The
-    # paper states no acceleration or torque bound; the scene's actuators clamp to the iiwa 14
-    # torques and the planner uses 10x the datasheet accelerations as a cap.
-    "paper": JointLimits(
-        name="paper",
-        position=_PAPER_POSITION,
-        velocity=np.full(7, 5.2),
-        acceleration=_IIWA14_ACCEL * 10.0,
-        torque=_IIWA14_TORQUE,
-        omega_max=0.5,
-    ),
     "iiwa14": JointLimits(
         name="iiwa14",
         position=_IIWA14_POSITION,
@@ -90,6 +78,13 @@ PRESETS: dict[str, JointLimits] = {
         omega_max=0.5,
     ),
 }
+
+
+# The paper's limits with the smallest measured relaxation that makes Eq. (2) feasible: joint speed
+# 5.2 rad/s (first feasible at 5.19 rad/s, 0.17 % of 4096 starts; 5.00 infeasible). The paper states
+# no acceleration or torque bound; the scene's actuators clamp to the iiwa 14 torques and the planner
+# uses 10x the datasheet accelerations as a cap.
+PRESETS["paper"] = PRESETS["paper_strict"].replace(name="paper", velocity=np.full(7, 5.2))
 
 
 def get_limits(name: str) -> JointLimits:

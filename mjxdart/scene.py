@@ -19,8 +19,6 @@ import pathlib
 import mujoco
 import numpy as np
 
-from mjxdart.limits import JointLimits, get_limits
-
 SCENE_DIR = pathlib.Path(__file__).resolve().parent / "scenes"
 if not SCENE_DIR.exists():  # running from a source checkout: scenes/ sits beside the package
     SCENE_DIR = pathlib.Path(__file__).resolve().parent.parent / "scenes"
@@ -225,11 +223,6 @@ def load_planning_model(path: str | None = None) -> mujoco.MjModel:
     m.geom_contype[col] = 1
     m.geom_conaffinity[col] = 1
     return m
-
-
-def limits_preset(name: str) -> JointLimits:
-    """Alias of mjxdart.limits.get_limits, for `scene.limits_preset('iiwa14')`."""
-    return get_limits(name)
 
 
 def finger_commands(open_width: float | None = None) -> tuple[np.ndarray, np.ndarray]:
