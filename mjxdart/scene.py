@@ -164,6 +164,14 @@ def build_index(m: mujoco.MjModel) -> SceneIndex:
     )
 
 
+def dart_quat_in_gripper() -> np.ndarray:
+    """(4,) quaternion of the held dart's frame in the gripper body frame (from DART_XYAXES_IN_GRIPPER)."""
+    x, y = DART_XYAXES_IN_GRIPPER[:3], DART_XYAXES_IN_GRIPPER[3:]
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, np.column_stack([x, y, np.cross(x, y)]).flatten())
+    return quat
+
+
 def _arm_spec(path: pathlib.Path) -> mujoco.MjSpec:
     """The scene with the dart welded to the gripper at its nominal grasp and no contacts."""
     spec = mujoco.MjSpec.from_file(str(path))
@@ -173,8 +181,9 @@ def _arm_spec(path: pathlib.Path) -> mujoco.MjSpec:
         spec.delete(p)
     spec.delete(dart)
     grip = spec.body("wsg_body")
-    held = grip.add_body(name="dart_held", pos=DART_COM_IN_GRIPPER)
-    held.alt.xyaxes = DART_XYAXES_IN_GRIPPER
+    # An explicit quaternion: MjSpec ignores `alt.xyaxes` unless its orientation type is set too, which
+    # silently left the welded dart in the gripper's orientation (found by test_scene's grasp check).
+    held = grip.add_body(name="dart_held", pos=DART_COM_IN_GRIPPER, quat=dart_quat_in_gripper())
     held.mass = mass
     held.inertia = inertia
     held.explicitinertial = True
@@ -247,10 +256,10 @@ def grasp_state(scene: Scene, arm_q: np.ndarray) -> np.ndarray:
     d.qpos[ix.dart_qpos : ix.dart_qpos + 3] = 0.0
     mujoco.mj_kinematics(m, d)
     R_g = d.xmat[ix.gripper_body].reshape(3, 3)
-    x, y = DART_XYAXES_IN_GRIPPER[:3], DART_XYAXES_IN_GRIPPER[3:]
-    R_dg = np.column_stack([x, y, np.cross(x, y)])
+    R_dg = np.zeros(9)
+    mujoco.mju_quat2Mat(R_dg, dart_quat_in_gripper())
     quat = np.zeros(4)
-    mujoco.mju_mat2Quat(quat, (R_g @ R_dg).flatten())
+    mujoco.mju_mat2Quat(quat, (R_g @ R_dg.reshape(3, 3)).flatten())
     qpos = d.qpos.copy()
     qpos[ix.dart_qpos : ix.dart_qpos + 3] = d.xpos[ix.gripper_body] + R_g @ DART_COM_IN_GRIPPER
     qpos[ix.dart_qpos + 3 : ix.dart_qpos + 7] = quat

@@ -53,3 +53,15 @@ def test_release_state_velocity_is_fk_derivative(scene):
         h = 1e-6
         fd = (kinematics.forward(chain, q + h * v).dart_pos - kinematics.forward(chain, q - h * v).dart_pos) / (2 * h)
         np.testing.assert_allclose(s.vel, fd, atol=1e-8)
+
+
+def test_chain_dart_pose_equals_the_settled_grasp(scene):
+    """The welded dart of the kinematic chain (all rigid-release predictions) sits where the contact
+    grasp of the full scene holds it: 0.1 mm, 0.1 deg (the settled squeeze moves it by microns)."""
+    from mjxdart import scene as scene_mod
+
+    chain = kinematics.chain_from_scene(scene)
+    rel_pos, rel_rot, _ = scene_mod.grasp_reference(scene)
+    np.testing.assert_allclose(chain.dart_pos, rel_pos, atol=1e-4)
+    angle = np.arccos(np.clip(0.5 * (np.trace(chain.dart_rot.T @ rel_rot) - 1.0), -1.0, 1.0))
+    assert angle < np.deg2rad(0.1)
