@@ -31,13 +31,13 @@ def main() -> None:
     chain, body = kinematics.chain_from_scene(scene), flight.dart_body_from_scene(scene)
     params, board = rollout.reference_throw(scene, chain)
     drag = drag_mod.WeathervaneDrag()
-    cfg = rollout.RolloutConfig(trajectory=trajectory.TrajectoryConfig(kind="smooth", steps=500), record=True)
+    cfg = rollout.RolloutConfig(trajectory=trajectory.TrajectoryConfig(kind="ballistic", steps=500), record=True)
     r = jax.jit(lambda p, b: rollout.simulate_throw(scene, chain, cfg, p, b, drag))(
         params, jax.tree.map(jnp.asarray, board)
     )
     t = np.asarray(r.series["t"])
     t_rel = float(r.release_time)
-    plan = trajectory.make_plan(params, cfg.trajectory)
+    plan = trajectory.make_plan(params, cfg.trajectory, chain=chain)
     # Simulated dart COM path from the PLANNED release time (the predictor's start): MJX steps, then RK4.
     sim_mjx = np.asarray(r.series["dart_pos"])[t >= float(plan.release_time) - 1e-9]
     sim = np.concatenate([sim_mjx, np.asarray(r.series["flight_path"])[1:]])

@@ -13,6 +13,8 @@ import pathlib
 import sys
 import time
 
+from mjxdart import plan_io as _plan_io
+
 
 class UserError(ValueError):
     """Bad user input: printed as one line, exit code 2."""
@@ -80,11 +82,12 @@ def _summary(plan, result, stats, board_centre) -> dict:
         "hit_board_m": hit,
         "error_mm": float(result.error) * 1e3,
         "score": board_mod.describe(int(result.points), int(result.sector), int(result.ring)),
-        "method": "release NLP (drag aim-off) + smooth ramp + MJX rollout + aim-off refinement",
+        "method": f"release NLP (drag aim-off) + {plan.kind} ramp + MJX rollout + aim-off refinement",
         "release_nlp": plan.release.status,
         "flags": {
             k: bool(getattr(result, k))
-            for k in ("missed_board", "contact_after_release", "not_released", "diverged", "torque_saturated")
+            for k in ("missed_board", "contact_after_release", "not_released", "diverged", "torque_saturated",
+                      "saturated_before_release")
         },
         "limits_violated": list(plan.limit_report.violated),
         "rollouts": stats["rollouts"],
@@ -165,6 +168,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         t_coast=float(tp["t_coast"]),
         t_down=float(tp["t_down"]),
         open_lead=float(tp["open_lead"]),
+        **{k: float(tp[k]) for k in ("sep_accel", "sep_distance") if k in tp},
     )
     cfg = rollout.RolloutConfig(
         trajectory=trajectory.TrajectoryConfig(
@@ -235,7 +239,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     th.add_argument("--speed-limit", type=_bounded_float("--speed-limit", 0.1, 20.0), default=6.5,
                     help="joint-speed bound of the release NLP, rad/s (default 6.5: the paper's 5 is infeasible)")  # fmt: skip
-    th.add_argument("--kind", choices=["smooth", "paper_linear"], default="smooth", help="ramp kind")
+    th.add_argument("--kind", choices=list(_plan_io.TRAJECTORY_KINDS), default="ballistic", help="ramp kind (mjxdart.trajectory)")
     th.add_argument("--starts", type=_positive_int("--starts", 1, 1_000_000), default=256, help="NLP multi-starts")
     th.add_argument("--refine", type=_positive_int("--refine", 0, 100), default=4, help="closed-loop refinements")
     th.add_argument("--seed", type=_positive_int("--seed", 0, 2**31 - 1), default=0)

@@ -32,6 +32,10 @@ class ArmChain:
         body frame: x finger travel, y approach (= dart axis), z = x cross y.
       dart_pos, dart_rot: held dart's COM frame in the link 7 frame (m; 3x3); dart z = its axis.
       flange_pos: (3,) flange site in the link 7 frame, m.
+      effort_weight: (7,) (M_ii / tau_max_i)^2 at scene.REFERENCE_ARM_Q, normalised to mean 1: the
+        cost of a unit joint acceleration in squared fractions of that joint's torque limit (M with
+        the armature). Differential IK (mjxdart.task_space) minimises joint motion in this metric, so
+        it spares the wrist, whose 40 N m servo carries a 1.16 kg m^2 reflected rotor.
     """
 
     link_pos: np.ndarray
@@ -44,6 +48,7 @@ class ArmChain:
     dart_pos: np.ndarray
     dart_rot: np.ndarray
     flange_pos: np.ndarray
+    effort_weight: np.ndarray = dataclasses.field(default_factory=lambda: np.ones(7))
 
 
 def chain_from_scene(scene: Scene) -> ArmChain:
@@ -64,6 +69,15 @@ def chain_from_scene(scene: Scene) -> ArmChain:
     grip = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "wsg_body")
     _, tool_rot = rel(d.xpos[grip], d.xmat[grip].reshape(3, 3))
     dart_pos, dart_rot = rel(d.xpos[scene.arm_dart_body], d.xmat[scene.arm_dart_body].reshape(3, 3))
+    from mjxdart.scene import REFERENCE_ARM_Q
+
+    dq = mujoco.MjData(m)
+    dq.qpos[:7] = REFERENCE_ARM_Q
+    mujoco.mj_forward(m, dq)
+    M = np.zeros((m.nv, m.nv))
+    mujoco.mj_fullM(m, dq, M)
+    tau_max = np.asarray(scene.index.arm_torque_limit, float)
+    w = (np.diag(M)[:7] / tau_max) ** 2
     flange = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "flange")
     base = m.body_parentid[bodies[0]]
     return ArmChain(
@@ -77,6 +91,7 @@ def chain_from_scene(scene: Scene) -> ArmChain:
         dart_pos=dart_pos,
         dart_rot=dart_rot,
         flange_pos=m.site_pos[flange].copy(),
+        effort_weight=w / np.mean(w),
     )
 
 

@@ -19,6 +19,8 @@ import tempfile
 import numpy as np
 
 SCHEMA_VERSION = 1
+# = mjxdart.trajectory.KINDS, repeated here so that validating a plan needs no jax (tests check it).
+TRAJECTORY_KINDS = ("ballistic", "smooth", "paper_linear", "task_linear")
 
 
 class PlanError(ValueError):
@@ -147,9 +149,12 @@ def read_plan(path) -> dict:
     }.items():
         if k not in tp or not isinstance(tp[k], (int, float)) or not np.isfinite(tp[k]) or not lo <= tp[k] <= hi:
             raise PlanError(f"trajectory.params.{k}: {tp.get(k)!r}, allowed {lo} .. {hi} s")
+    for k, (lo, hi, unit) in {"sep_accel": (1.0, 200.0, "m/s^2"), "sep_distance": (0.0, 0.5, "m")}.items():
+        if k in tp and (not isinstance(tp[k], (int, float)) or not np.isfinite(tp[k]) or not lo <= tp[k] <= hi):
+            raise PlanError(f"trajectory.params.{k}: {tp.get(k)!r}, allowed {lo} .. {hi} {unit}")
     kind = d["trajectory"].get("kind")
-    if kind not in ("smooth", "paper_linear"):
-        raise PlanError(f"trajectory.kind: {kind!r}, allowed 'smooth', 'paper_linear'")
+    if kind not in TRAJECTORY_KINDS:
+        raise PlanError(f"trajectory.kind: {kind!r}, allowed {', '.join(repr(k) for k in TRAJECTORY_KINDS)}")
     steps = d["trajectory"].get("steps")
     if not isinstance(steps, int) or not 1 <= steps <= 100000:
         raise PlanError(f"trajectory.steps: {steps!r}, allowed integer 1 .. 100000")

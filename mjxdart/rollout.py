@@ -79,7 +79,8 @@ class ThrowResult:
       contact_after_release: bool, a pad touched the dart again after release.
       not_released: bool, the dart was still held at the end of the full-scene phase.
       diverged: bool, non-finite state anywhere.
-      torque_saturated: bool, an arm servo reached its torque limit.
+      torque_saturated: bool, an arm servo reached its torque limit (at any time).
+      saturated_before_release: bool, ... before the dart left the fingers (it changed the throw).
       valid: bool, crossed and not diverged.
       release_velocity_error: |dart velocity - planned dart velocity| at the planned release, m/s.
       release_angle: angle between the dart axis and its velocity at release, rad.
@@ -105,6 +106,7 @@ class ThrowResult:
     not_released: jax.Array
     diverged: jax.Array
     torque_saturated: jax.Array
+    saturated_before_release: jax.Array
     valid: jax.Array
     release_velocity_error: jax.Array
     release_angle: jax.Array
@@ -169,7 +171,7 @@ def simulate_throw(
             - noise.gripper_delay * jnp.abs(jax.random.normal(k_g)),
             v_release=params.v_release * (1.0 + noise.joint_velocity * jax.random.normal(k_v, (7,))),
         )
-    plan = trajectory.make_plan(params, cfg.trajectory)
+    plan = trajectory.make_plan(params, cfg.trajectory, chain=chain)
     ctrl, _ = trajectory.actuator_commands(scene, plan)
     d0 = initial_data(scene, chain, plan.q_start)
     dt = cfg.trajectory.dt
@@ -192,6 +194,7 @@ def simulate_throw(
         slip_angle=jnp.zeros((), dtype),
         slip_translation=jnp.zeros((), dtype),
         saturated=jnp.zeros((), bool),
+        saturated_early=jnp.zeros((), bool),
         tracking=jnp.zeros((), dtype),
         vel_err=jnp.zeros((), dtype),
         rel_angle=jnp.zeros((), dtype),
@@ -230,6 +233,7 @@ def simulate_throw(
             slip_angle=jnp.maximum(c["slip_angle"], slip_a),
             slip_translation=jnp.maximum(c["slip_translation"], slip_t),
             saturated=jnp.logical_or(c["saturated"], sat),
+            saturated_early=jnp.logical_or(c["saturated_early"], sat & ~c["released"]),
             tracking=jnp.maximum(c["tracking"], track),
             vel_err=jnp.where(at_release, jnp.linalg.norm(qv[:3] - planned.vel.astype(dtype)), c["vel_err"]),
             rel_angle=jnp.where(at_release, ang, c["rel_angle"]),
@@ -277,6 +281,7 @@ def simulate_throw(
         not_released=~c["released"],
         diverged=~finite,
         torque_saturated=c["saturated"],
+        saturated_before_release=c["saturated_early"],
         valid=valid,
         release_velocity_error=c["vel_err"],
         release_angle=c["rel_angle"],
@@ -309,11 +314,14 @@ _EVALUATORS: dict = {}
 def _plan_evaluator(scene, kind: str):
     """jit: params -> (q, qd, qdd, tau) sampled at _REPORT_SAMPLES points over the whole ramp."""
 
+    chain = kinematics.chain_from_scene(scene)
+
     def run(params):
-        total = 0.02 + params.t_up + params.t_coast + params.t_down + 0.02
+        sep = trajectory.separation_time(params) if kind == "ballistic" else 0.0
+        total = 0.02 + params.t_up + params.t_coast + sep + params.t_down + 0.02
         t = jnp.linspace(0.0, 1.0, _REPORT_SAMPLES) * total
         cfg = trajectory.TrajectoryConfig(kind=kind, steps=_REPORT_SAMPLES)
-        (q, qd, qdd), _, _ = trajectory.joint_trajectory(params, cfg, t)
+        (q, qd, qdd), _, _ = trajectory.joint_trajectory(params, cfg, t, chain)
         return q, qd, qdd, trajectory.inverse_dynamics(scene, q, qd, qdd)
 
     key = (str(scene.path), kind)
@@ -322,7 +330,7 @@ def _plan_evaluator(scene, kind: str):
     return _EVALUATORS[key]
 
 
-def ramp_limit_report(scene, params: trajectory.ThrowParams, limits, kind: str = "smooth") -> trajectory.LimitReport:
+def ramp_limit_report(scene, params: trajectory.ThrowParams, limits, kind: str = "ballistic") -> trajectory.LimitReport:
     """Limit use of the whole ramp (up, coast, down), sampled densely; one compile per (scene, kind)."""
     q, qd, qdd, tau = _plan_evaluator(scene, kind)(params)
     return trajectory.limit_report(trajectory.Plan(t=None, q=q, qd=qd, qdd=qdd, finger=None, release_time=None,
@@ -345,10 +353,20 @@ def torque_limited_acceleration(scene, limits, margin: float = 0.6) -> np.ndarra
     return np.minimum(a, np.asarray(limits.acceleration))
 
 
+COAST_KINDS = ("smooth", "ballistic")
 RELEASE_DELAY = 0.033  # s from the opening command to the loss of grip (measured, see ThrowParams)
+RELEASE_MARGIN = 0.01  # s: the grip is lost this far inside the coast, not at its junction with the ramp
 
 
-def plan_ramp_times(scene, q_r, v_r, limits, kind: str = "smooth", t_coast: float = 0.08, a_max=None):
+def default_open_lead(t_coast: float, kind: str) -> float:
+    """Opening-command lead (s before the planned release) so that the grip is lost RELEASE_MARGIN into
+    the coast (coast kinds), or at the release (paper kinds)."""
+    if kind in COAST_KINDS:
+        return 0.5 * t_coast + RELEASE_DELAY - RELEASE_MARGIN
+    return RELEASE_DELAY
+
+
+def plan_ramp_times(scene, q_r, v_r, limits, kind: str = "ballistic", t_coast: float = 0.08, a_max=None):
     """ThrowParams for a release state: t_up = t_down = 1.1 trajectory.min_ramp_time (>= 0.1 s), lengthened
     by 25 % steps (at most 6) until the plan respects every limit of the preset; if none does, the
     one whose worst limit ratio is smallest. Returns (params, LimitReport)."""
@@ -360,9 +378,9 @@ def plan_ramp_times(scene, q_r, v_r, limits, kind: str = "smooth", t_coast: floa
             q_release=jnp.asarray(q_r, jnp.float32),
             v_release=jnp.asarray(v_r, jnp.float32),
             t_up=jnp.float32(t_up),
-            t_coast=jnp.float32(t_coast if kind == "smooth" else 0.0),
+            t_coast=jnp.float32(t_coast if kind in COAST_KINDS else 0.0),
             t_down=jnp.float32(t_up),
-            open_lead=jnp.float32((0.5 * t_coast if kind == "smooth" else 0.0) + RELEASE_DELAY),
+            open_lead=jnp.float32(default_open_lead(t_coast, kind)),
         )
         rep = ramp_limit_report(scene, p, limits, kind)
         worst = max(rep.position, rep.velocity, rep.acceleration, rep.torque)
@@ -394,7 +412,7 @@ def reference_throw(scene, chain, tool_speed: float = 2.0, distance: float = 0.8
     J = jnp.concatenate([J_p, J_r])
     v_r = J.T @ jnp.linalg.solve(J @ J.T, jnp.concatenate([tool_speed * a, jnp.zeros(3)]))
     params = trajectory.ThrowParams(
-        q_release=q_r, v_release=v_r, t_up=0.3, t_coast=0.08, t_down=0.3, open_lead=0.04 + RELEASE_DELAY
+        q_release=q_r, v_release=v_r, t_up=0.3, t_coast=0.08, t_down=0.3, open_lead=default_open_lead(0.08, "ballistic")
     )
     body = flight.dart_body_from_scene(scene)
     state = kinematics.dart_release_state(chain, q_r, v_r)

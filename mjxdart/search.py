@@ -41,7 +41,7 @@ class SearchOptions:
         rollout; the best simulated one is refined.
       refine_iterations: closed-loop corrections against the full simulation.
       tol: stop when the simulated radial error is below this, m.
-      kind: trajectory kind ('smooth' or 'paper_linear').
+      kind: trajectory kind (mjxdart.trajectory.KINDS; 'ballistic' releases without finger recontact).
       method: refinement method.
       speed_limit: overrides the preset's joint-speed bound for the NLP (rad/s; None keeps it). The
         paper's Eq. (2) is infeasible at its 5 rad/s (H100, 4096 starts: smallest violation 0.34) and
@@ -56,7 +56,7 @@ class SearchOptions:
     candidates: int = 8
     refine_iterations: int = 4
     tol: float = 1e-3
-    kind: str = "smooth"
+    kind: str = "ballistic"
     method: str = "aim-off"
     speed_limit: float | None = 6.5
     accel_margin: float = 1.2
@@ -82,9 +82,11 @@ class ThrowPlan:
     aim: np.ndarray  # (2,) final NLP aim point, m
 
 
-def rollout_config(params: trajectory.ThrowParams, kind: str, dt: float, record: bool = False) -> rollout.RolloutConfig:
-    """Full-scene horizon: the ramp up, the coast and 0.12 s for the fingers to clear the dart."""
-    steps = int(np.ceil((0.02 + float(params.t_up) + float(params.t_coast) + 0.12) / dt))
+def rollout_config(clear_time: float, kind: str, dt: float, record: bool = False) -> rollout.RolloutConfig:
+    """Full-scene horizon: the ramp up and release segments (`trajectory.release_clear_time`, s), then
+    0.04 s (ballistic: the dart has already slid out of the jaws) or 0.12 s for the fingers to clear."""
+    tail = 0.04 if kind == "ballistic" else 0.12
+    steps = int(np.ceil((0.02 + clear_time + tail) / dt))
     return rollout.RolloutConfig(trajectory=trajectory.TrajectoryConfig(kind=kind, dt=dt, steps=steps), record=record)
 
 
@@ -164,8 +166,8 @@ def solve_throw(
                                      a_max=np.asarray(problem.a_max)) for j in range(k)]  # fmt: skip
     params_k = jax.tree.map(lambda *xs: jnp.stack(xs), *[p for p, _ in plans])
     # The horizon is rounded up to 0.1 s so that new targets mostly reuse the compiled rollout.
-    horizon = float(np.ceil(max(float(p.t_up) + float(p.t_coast) for p, _ in plans) / 0.1) * 0.1)
-    cfg = rollout_config(plans[0][0].replace(t_up=horizon, t_coast=0.0), options.kind, scene.timestep)
+    horizon = max(trajectory.release_clear_time(p, options.kind) for p, _ in plans)
+    cfg = rollout_config(float(np.ceil(horizon / 0.1) * 0.1), options.kind, scene.timestep)
     boards = jax.tree.map(lambda x: jnp.broadcast_to(x, (k,) + x.shape), board_j)
     sim_fn = _cached(("sim", str(scene.path), cfg), lambda: jax.jit(jax.vmap(
         lambda p, b, dm: rollout.simulate_throw(scene, chain, cfg, p, b, dm), in_axes=(0, 0, None))))  # fmt: skip
@@ -223,7 +225,7 @@ def solve_throw(
     stats["nlp_status"] = sol.status
     best = (best[0], params, result, sol, rep, aim)
     _, params, result, sol, rep, aim = best
-    plan = trajectory.make_plan(params, cfg.trajectory)
+    plan = trajectory.make_plan(params, cfg.trajectory, chain=chain)
     ctrl, _ = trajectory.actuator_commands(scene, plan)
     qpos0 = rollout.initial_data(scene, chain, plan.q_start).qpos
     stats["wall_s"] = time.perf_counter() - t0

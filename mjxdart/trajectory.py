@@ -1,6 +1,6 @@
 """Throw trajectories through a release state (q_r, v_r), as pure JAX functions of their parameters.
 
-Two ramps, both sampled on a fixed time grid t_k = k dt and returning q, qd, qdd (N, 7):
+Four ramp kinds, all sampled on a fixed time grid t_k = k dt and returning q, qd, qdd (N, 7):
 
 * `paper_linear` -- the seed paper's final method (section III-E3): a straight line in configuration
   space along v_r with constant acceleration up to the release (Eq. 3) and constant deceleration
@@ -11,6 +11,20 @@ Two ramps, both sampled on a fixed time grid t_k = k dt and returning q, qd, qdd
   to rest. Velocity is at its peak and acceleration is zero throughout the coast, so a release
   anywhere in it leaves at ~v_r: a timing error of dt moves the hit by ~|v| dt along the flight path
   instead of by the ramp's acceleration times dt (see the dart-physics facts, 0.8-3.9 cm/ms).
+  But a constant joint velocity is a CURVED tool path: the gripper accelerates sideways (~v^2/r)
+  while the dart, once let go, flies straight, so the dart drifts onto the slowly opening pads.
+* `ballistic` -- mjxdart's default: the smooth ramp with its coast replaced by a task-space segment
+  (mjxdart.task_space) in which the gripper moves exactly as the free dart would (COM on the
+  gravity parabola, orientation turning at the release angular velocity). Pads and dart then have
+  no relative motion while the WSG opens: the loss of grip may come at any instant of the coast and
+  the dart leaves with the same flight, and the pads part from the barrel instead of sweeping into
+  it. The quintics join the coast matching q, qd and qdd.
+* `task_linear` -- the seed paper's first method (section III-E1): the dart point on a straight
+  task-space line with constant acceleration to the release velocity and constant deceleration
+  after it, by differential IK (mjxdart.task_space). It may leave the joint range or collide: the
+  limit report and mjxdart.collision say so.
+
+`ballistic` and `task_linear` need the arm's kinematic chain (argument `chain`).
 
 The gripper schedule is the WSG's: closed (squeezing) until `t_open`, then a minimum-time
 trapezoidal profile to the open width at the WSG's relative speed/acceleration limits
@@ -30,10 +44,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjxdart import scene as scene_mod
+from mjxdart import task_space
 
 WSG_REL_SPEED = 0.42  # m/s between the fingers
 WSG_REL_ACCEL = 5.0  # m/s^2 between the fingers
-KINDS = ("smooth", "paper_linear")
+KINDS = ("ballistic", "smooth", "paper_linear", "task_linear")
+NEEDS_CHAIN = ("ballistic", "task_linear")
 
 
 @jax.tree_util.register_dataclass
@@ -45,12 +61,21 @@ class ThrowParams:
       q_release: (7,) joint angles at release, rad.
       v_release: (7,) joint velocities at release, rad/s.
       t_up: ramp-up duration (rest -> release state), s.
-      t_coast: constant-velocity segment centred on the release configuration, s (smooth only).
+      t_coast: constant-velocity (smooth) or free-dart (ballistic) segment centred on the release, s.
       t_down: ramp-down duration (release -> rest), s.
       open_lead: how long before the release time the gripper opening is commanded, s. The WSG's
         fingers lose the dart ~33 ms after the opening command (measured in this scene: the squeeze
         of GRASP_FORCE / kp has to be undone at 2.5 m/s^2 per finger), so the default
         t_coast / 2 + 0.033 lets go at the start of the coast.
+      sep_accel, sep_distance: (ballistic only) after the coast the gripper keeps falling with the dart
+        but decelerates along the release velocity, the deceleration ramping linearly from 0 to
+        sep_accel (m/s^2; no acceleration step), until the dart has slid sep_distance (m) out of the
+        open jaws along its own axis; only then does the joint-space quintic brake to rest. Without it
+        the braking quintic's curved path swept a pad into the barrel ~0.1 s after release (C MuJoCo
+        replay of the reference throw). Needs a release speed above sep_accel t_sep / 2 (1.1 m/s at
+        the defaults; t_sep = sqrt(6 sep_distance / sep_accel) = 0.12 s; 35 mm takes the barrel's
+        rear end past the front pads). Following gravity through the separation raises the joint
+        speeds of slow throws (the 2 m/s reference throw's elbow saturates in the follow-through).
     """
 
     q_release: jax.Array
@@ -59,6 +84,8 @@ class ThrowParams:
     t_coast: jax.Array | float = 0.08
     t_down: jax.Array | float = 0.25
     open_lead: jax.Array | float = 0.073
+    sep_accel: jax.Array | float = 15.0
+    sep_distance: jax.Array | float = 0.035
 
     def replace(self, **changes) -> ThrowParams:
         return dataclasses.replace(self, **changes)
@@ -69,16 +96,18 @@ class TrajectoryConfig:
     """Static settings of the time grid and the ramp kind.
 
     Attributes:
-      kind: 'smooth' or 'paper_linear'.
+      kind: one of KINDS.
       dt: grid step = scene timestep, s.
       steps: number of grid points N (the rollout horizon of the full scene).
       t_start: idle time at rest before the ramp starts, s.
+      nodes: differential-IK integration steps per side of the release (ballistic, task_linear).
     """
 
-    kind: str = "smooth"
+    kind: str = "ballistic"
     dt: float = 0.001
     steps: int = 600
     t_start: float = 0.02
+    nodes: int = 16
 
     def __post_init__(self):
         if self.kind not in KINDS:
@@ -110,15 +139,8 @@ class Plan:
 
 def _quintic(p0, v0, p1, v1, T, s):
     """Quintic from (p0, v0, a=0) to (p1, v1, a=0) over T, at times s in [0, T]: (p, v, a), vectorised."""
-    d = p1 - p0 - v0 * T
-    e = v1 - v0
-    c3 = (10 * d - 4 * e * T) / T**3
-    c4 = (-15 * d + 7 * e * T) / T**4
-    c5 = (6 * d - 3 * e * T) / T**5
-    p = p0 + v0 * s + c3 * s**3 + c4 * s**4 + c5 * s**5
-    v = v0 + 3 * c3 * s**2 + 4 * c4 * s**3 + 5 * c5 * s**4
-    a = 6 * c3 * s + 12 * c4 * s**2 + 20 * c5 * s**3
-    return p, v, a
+    zero = jnp.zeros_like(v0)
+    return task_space.quintic(p0, v0, zero, p1, v1, zero, T, s)
 
 
 def smooth_segments(params: ThrowParams):
@@ -133,12 +155,91 @@ def smooth_segments(params: ThrowParams):
     return q_cb - 0.5 * params.t_up * v_r, q_cb, q_ce, q_ce + 0.5 * params.t_down * v_r
 
 
-def joint_trajectory(params: ThrowParams, cfg: TrajectoryConfig, t: jax.Array):
-    """(q, qd, qdd) at times t (N,), each (N, 7), and (release_time, q_start)."""
+def _ballistic(params: ThrowParams, cfg: TrajectoryConfig, T: jax.Array, chain):
+    """Quintic up, free-dart coast (task space), quintic down; T = t - t_start (N, 1)."""
+    q_r, v_r = params.q_release, params.v_release
+    half = 0.5 * params.t_coast
+    t_sep = separation_time(params)
+    speed = jnp.linalg.norm(task_space.release_frame(chain, q_r, v_r)[2])
+    beta = params.sep_accel / jnp.maximum(speed, 1e-6) / t_sep  # 1/s^2: ramp of the arc-rate deceleration
+
+    def arc(tau):
+        late = jnp.maximum(tau - half, 0.0)
+        return tau - beta * late**3 / 6.0, 1.0 - 0.5 * beta * late**2
+
+    f = task_space.velocity_field(chain, q_r, v_r, arc, 1.0)
+    tn, qn, qdn, qddn = task_space.two_sided(f, q_r, half, half + t_sep, cfg.nodes, tau_breaks=(half,))
+    t1 = params.t_up
+    t2 = t1 + params.t_coast + t_sep
+    t3 = t2 + params.t_down
+    # Rest ends placed so that a quintic from rest with end (v, a) over T has no overshoot-prone bias:
+    # p1 - p0 = v T / 2 - a T^2 / 12 (the cubic-acceleration Hermite split).
+    qb, vb, ab = qn[0], qdn[0], qddn[0]
+    qe, ve, ae = qn[-1], qdn[-1], qddn[-1]
+    q0 = qb - 0.5 * vb * params.t_up + ab * params.t_up**2 / 12.0
+    q_end = qe + 0.5 * ve * params.t_down + ae * params.t_down**2 / 12.0
+    zero = jnp.zeros_like(v_r)
+    up = task_space.quintic(q0, zero, zero, qb, vb, ab, params.t_up, jnp.clip(T, 0.0, t1))
+    coast = task_space.hermite(tn, qn, qdn, qddn, T[:, 0] - t1 - half)
+    down = task_space.quintic(qe, ve, ae, q_end, zero, zero, params.t_down, jnp.clip(T - t2, 0.0, params.t_down))
+    rest0 = (q0 + 0 * T, zero + 0 * T, zero + 0 * T)
+    segs = [((T < 0), rest0), ((T < t1), up), ((T < t2), coast), ((T < t3), down)]
+    return segs, (q_end + 0 * T, zero + 0 * T, zero + 0 * T), cfg.t_start + t1 + half, q0
+
+
+def separation_time(params: ThrowParams) -> jax.Array:
+    """Duration of the ballistic kind's separation segment, s: sqrt(6 sep_distance / sep_accel) (the
+    deceleration ramps linearly to sep_accel, so the dart slides sep_accel t^2 / 6 out of the jaws)."""
+    return jnp.sqrt(6.0 * params.sep_distance / params.sep_accel)
+
+
+def duration(params: ThrowParams, kind: str) -> float:
+    """Host: time from the ramp start to rest, s (excluding TrajectoryConfig.t_start)."""
+    extra = float(separation_time(params)) if kind == "ballistic" else 0.0
+    coast = float(params.t_coast) if kind in ("smooth", "ballistic") else 0.0
+    return float(params.t_up) + coast + extra + float(params.t_down)
+
+
+def release_clear_time(params: ThrowParams, kind: str) -> float:
+    """Host: time from the ramp start to the end of the release segments (coast + separation), s."""
+    extra = float(separation_time(params)) if kind == "ballistic" else 0.0
+    coast = float(params.t_coast) if kind in ("smooth", "ballistic") else 0.0
+    return float(params.t_up) + coast + extra
+
+
+def _task_linear(params: ThrowParams, cfg: TrajectoryConfig, T: jax.Array, chain):
+    """The paper's task-space line: constant dart-point acceleration up, constant deceleration after."""
+    q_r, v_r = params.q_release, params.v_release
+    tu, td = params.t_up, params.t_down
+
+    def arc(tau):
+        before = tau < 0
+        s = jnp.where(before, tau + tau**2 / (2 * tu), tau - tau**2 / (2 * td))
+        ds = jnp.where(before, 1.0 + tau / tu, 1.0 - tau / td)
+        return s, ds
+
+    f = task_space.velocity_field(chain, q_r, v_r, arc, 0.0)
+    tn, qn, qdn, qddn = task_space.two_sided(f, q_r, tu, td, 4 * cfg.nodes)
+    zero = jnp.zeros_like(v_r)
+    path = task_space.hermite(tn, qn, qdn, qddn, T[:, 0] - tu)
+    segs = [((T < 0), (qn[0] + 0 * T, zero + 0 * T, zero + 0 * T)), ((T < tu + td), path)]
+    return segs, (qn[-1] + 0 * T, zero + 0 * T, zero + 0 * T), cfg.t_start + tu, qn[0]
+
+
+def joint_trajectory(params: ThrowParams, cfg: TrajectoryConfig, t: jax.Array, chain=None):
+    """(q, qd, qdd) at times t (N,), each (N, 7), and (release_time, q_start).
+
+    `chain` (mjxdart.kinematics.ArmChain) is required for the task-space kinds (NEEDS_CHAIN).
+    """
     q_r, v_r = params.q_release, params.v_release
     T = t[:, None] - cfg.t_start
     zero = jnp.zeros_like(v_r)
-    if cfg.kind == "paper_linear":
+    if cfg.kind in NEEDS_CHAIN:
+        if chain is None:
+            raise ValueError(f"trajectory kind {cfg.kind!r} needs the arm chain (pass chain=...)")
+        build = _ballistic if cfg.kind == "ballistic" else _task_linear
+        segs, default, release_time, q0 = build(params, cfg, T, chain)
+    elif cfg.kind == "paper_linear":
         # Eq. (3): q_start + a t_up^2 / 2 = q_r, v_r = a t_up;  Eq. (4): decelerate to rest in t_down.
         a_up, a_down = v_r / params.t_up, -v_r / params.t_down
         q0 = q_r - 0.5 * v_r * params.t_up
@@ -168,6 +269,7 @@ def joint_trajectory(params: ThrowParams, cfg: TrajectoryConfig, t: jax.Array):
         default = (q_end + 0 * T, zero + 0 * T, zero + 0 * T)
     out = default
     for cond, val in reversed(segs):
+        val = tuple(jnp.broadcast_to(v, T.shape[:1] + v_r.shape) for v in val)
         out = tuple(jnp.where(cond, v, o) for v, o in zip(val, out, strict=True))
     return out, release_time, q0
 
@@ -192,11 +294,11 @@ def finger_schedule(t: jax.Array, open_time: jax.Array, closed: jax.Array, opene
     return closed + jnp.sign(opened - closed) * s
 
 
-def make_plan(params: ThrowParams, cfg: TrajectoryConfig, open_width: float | None = None) -> Plan:
+def make_plan(params: ThrowParams, cfg: TrajectoryConfig, open_width: float | None = None, chain=None) -> Plan:
     """Samples the ramp and the gripper schedule on the grid t_k = k dt, k < cfg.steps."""
     t = jnp.arange(cfg.steps) * cfg.dt
     t = t.astype(jnp.asarray(params.q_release).dtype)
-    (q, qd, qdd), release_time, q0 = joint_trajectory(params, cfg, t)
+    (q, qd, qdd), release_time, q0 = joint_trajectory(params, cfg, t, chain)
     closed, opened = scene_mod.finger_commands(open_width)
     open_time = release_time - params.open_lead
     finger = finger_schedule(t, open_time, jnp.asarray(closed, t.dtype), jnp.asarray(opened, t.dtype))
@@ -265,5 +367,5 @@ def limit_report(plan: Plan, tau: jax.Array, limits) -> LimitReport:
 
 def min_ramp_time(v_release: np.ndarray, accel_limit: np.ndarray, kind: str = "smooth") -> float:
     """Shortest ramp (s) from rest to v_release within the acceleration limits (peak quintic accel = 1.5 v/T)."""
-    factor = 1.5 if kind == "smooth" else 1.0
+    factor = 1.0 if kind in ("paper_linear", "task_linear") else 1.5
     return float(np.max(factor * np.abs(v_release) / np.asarray(accel_limit)))

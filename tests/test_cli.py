@@ -171,24 +171,25 @@ def test_saved_plan_resimulates_to_its_recorded_hit(scene, tmp_path, capsys):
 
     chain = kinematics.chain_from_scene(scene)
     params, board = rollout.reference_throw(scene, chain)
-    cfg = rollout.RolloutConfig(trajectory=trajectory.TrajectoryConfig(kind="smooth", steps=500))
+    cfg = search.rollout_config(trajectory.release_clear_time(params, "ballistic"), "ballistic", scene.timestep)
+    steps = cfg.trajectory.steps
     drag = drag_mod.WeathervaneDrag()
     result = jax.jit(lambda p, b: rollout.simulate_throw(scene, chain, cfg, p, b, drag))(
         params, jax.tree.map(jnp.asarray, board)
     )
-    plan = trajectory.make_plan(params, cfg.trajectory)
+    plan = trajectory.make_plan(params, cfg.trajectory, chain=chain)
     ctrl, _ = trajectory.actuator_commands(scene, plan)
     lim = get_limits("paper")
     sol = release.ReleaseSolution("feasible", np.asarray(params.q_release), np.asarray(params.v_release), 0.0, {}, (),
                                   np.zeros(2), 0.0, None, np.zeros(2), 1.0, 1, "")  # fmt: skip
-    tp = search.ThrowPlan(params=params, kind="smooth", steps=500, dt=scene.timestep, board=board, limits_name="paper",
+    tp = search.ThrowPlan(params=params, kind="ballistic", steps=steps, dt=scene.timestep, board=board, limits_name="paper",
                           problem=release.ReleaseProblem.from_limits(lim), release=sol,
                           limit_report=rollout.ramp_limit_report(scene, params, lim), ctrl=np.asarray(ctrl),
                           qpos0=np.asarray(rollout.initial_data(scene, chain, plan.q_start).qpos), aim=np.zeros(2))  # fmt: skip
     path = tmp_path / "plan.json"
     plan_io.write_plan(path, tp, result, scene, drag)
     d = plan_io.read_plan(path)
-    assert len(d["actuator_commands"]["ctrl"]) == 500
+    assert len(d["actuator_commands"]["ctrl"]) == steps
     assert cli.main(["simulate", str(path), "--json"]) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert out["reproduces_recorded_hit"] is True

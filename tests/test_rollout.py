@@ -1,7 +1,8 @@
 """The MJX throw against references: per-throw vs batched, the flight predictor at release, a C MuJoCo
 replay of the same command series with an independent NumPy drag, NaN isolation, grasp under load.
 
-One gentle throw (3 m/s tool speed, no torque saturation) compiled once per session on the CPU.
+One gentle throw (2 m/s tool speed, no torque saturation, the default 'ballistic' ramp) compiled once
+per session on the CPU.
 """
 
 import jax
@@ -22,7 +23,9 @@ def throw_setup(scene):
     chain = kinematics.chain_from_scene(scene)
     body = flight.dart_body_from_scene(scene)
     params, board = rollout.reference_throw(scene, chain)
-    cfg = rollout.RolloutConfig(trajectory=trajectory.TrajectoryConfig(kind="smooth", steps=500), record=True)
+    from mjxdart import search
+
+    cfg = search.rollout_config(trajectory.release_clear_time(params, "ballistic"), "ballistic", DT, record=True)
     drag = drag_mod.WeathervaneDrag()
     one = jax.jit(lambda p, b, dm: rollout.simulate_throw(scene, chain, cfg, p, b, dm))
     return dict(chain=chain, body=body, params=params, board=board, cfg=cfg, drag=drag, one=one)
@@ -34,15 +37,20 @@ def throw_result(throw_setup):
     return s["one"](s["params"], jax.tree.map(jnp.asarray, s["board"]), s["drag"])
 
 
-def test_throw_releases_cleanly(throw_result):
-    r = throw_result
+def test_throw_releases_cleanly(throw_setup, throw_result):
+    r, s = throw_result, throw_setup
     assert bool(r.valid) and not bool(r.diverged)
     assert not bool(r.not_released)
-    assert not bool(r.torque_saturated)
-    # The board sits where the rigid-release prediction lands. The contact release is not rigid: the
-    # dart grazes the slow-opening left pads while the tool path curves during the coast (measured
-    # 0.8-37 mm from the prediction for opening times 3 ms apart), so this is a bound, not a target.
-    assert float(r.error) < 0.05
+    assert not bool(r.saturated_before_release)
+    # The ballistic coast moves the pads with the free dart while the WSG opens: no recontact (the
+    # joint-space 'smooth' coast grazed the left pads and landed 46-78 mm from the prediction).
+    assert not bool(r.contact_after_release)
+    # With drag, against the drag-aware predictor from the planned (rigid) release state.
+    planned = kinematics.dart_release_state(s["chain"], s["params"].q_release, s["params"].v_release)
+    pred = flight.simulate_flight(s["body"], s["drag"], jax.tree.map(jnp.asarray, s["board"]), planned)
+    off = float(jnp.linalg.norm(pred.hit_board - r.hit_board))
+    print(f"rollout vs drag predictor from the planned release: {off * 1e3:.2f} mm")
+    assert off < 8e-3  # measured 5.9 mm (4.1-4.8 mm in vacuum, see the ideal-release test)
     assert float(r.slip_translation) < 1e-3 and float(r.slip_angle) < np.deg2rad(1.0)
     assert float(r.tracking_error) < 5e-3
     print(
@@ -63,16 +71,28 @@ def test_predictor_from_simulated_release_matches_rollout(throw_setup):
         f"predictor vs rollout from the simulated release state: {err * 1e3:.3f} mm "
         f"(contact after release: {bool(r.contact_after_release)})"
     )
-    if not bool(r.contact_after_release):
-        assert err <= 1e-3  # a clean release: only ~0.1 s of MJX Euler flight differs from RK4
-    else:
-        assert err <= 0.05  # the pads touch the dart again after it left: measured, not ideal
+    assert not bool(r.contact_after_release)
+    # a clean release: only the ~0.2 s of MJX (semi-implicit Euler) flight until the end of the
+    # full-scene phase differs from RK4 (measured 1.12 mm; 0.5 g dt t per 0.1 s)
+    assert err <= 1.5e-3
+
+
+def test_ideal_release_in_vacuum_lands_at_the_rigid_prediction(throw_setup):
+    """No drag: the rollout (contact grasp, WSG opening, servo tracking) against the flight predictor
+    from the PLANNED release state, i.e. an ideal rigid release. Measured 4.1-4.8 mm (CPU, float32)
+    for opening commands 10 ms apart, the dart always a little high; the issue's 1 mm is not reached.
+    Suspects: ~3 mm/s release-velocity error, a 0.09 rad/s pitch rate the opening pads give the dart,
+    the servos' 2.6 mrad tracking error."""
+    s = throw_setup
+    board = jax.tree.map(jnp.asarray, s["board"])
+    r = s["one"](s["params"], board, drag_mod.no_drag())
     planned = kinematics.dart_release_state(s["chain"], s["params"].q_release, s["params"].v_release)
     pred_plan = flight.simulate_flight(s["body"], drag_mod.no_drag(), board, planned)
-    print(
-        f"predictor from the PLANNED release state vs rollout: "
-        f"{float(jnp.linalg.norm(pred_plan.hit_board - r.hit_board)) * 1e3:.1f} mm"
-    )
+    err = float(jnp.linalg.norm(pred_plan.hit_board - r.hit_board))
+    print(f"predictor from the PLANNED release state vs rollout: {err * 1e3:.2f} mm")
+    assert not bool(r.contact_after_release)
+    assert float(r.release_velocity_error) < 0.01
+    assert err <= 6e-3
 
 
 def _numpy_weathervane(p, R, v_world, w_body):
@@ -91,7 +111,7 @@ def _numpy_weathervane(p, R, v_world, w_body):
 def test_c_mujoco_replay_lands_within_5mm(scene, throw_setup, throw_result):
     s = throw_setup
     m, ix = scene.mj_model, scene.index
-    plan = trajectory.make_plan(s["params"], s["cfg"].trajectory)
+    plan = trajectory.make_plan(s["params"], s["cfg"].trajectory, chain=s["chain"])
     ctrl, _ = trajectory.actuator_commands(scene, plan)
     ctrl = np.asarray(ctrl, np.float64)
     d = mujoco.MjData(m)

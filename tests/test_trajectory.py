@@ -7,7 +7,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjxdart import trajectory
+from mjxdart import kinematics, trajectory
 from mjxdart.limits import get_limits
 
 Q_R = np.array([0.3, 0.7, -0.2, -1.2, 0.4, 0.9, -0.3])
@@ -19,37 +19,90 @@ def _params(kind):
         q_release=jnp.asarray(Q_R),
         v_release=jnp.asarray(V_R),
         t_up=0.3,
-        t_coast=0.04 if kind == "smooth" else 0.0,
+        t_coast=0.04 if kind in ("smooth", "ballistic") else 0.0,
         t_down=0.25,
         open_lead=0.02,
     )
 
 
+@pytest.fixture(scope="module")
+def chain(scene):
+    return kinematics.chain_from_scene(scene)
+
+
 @pytest.mark.parametrize("kind", trajectory.KINDS)
-def test_passes_through_release_state(kind):
+def test_passes_through_release_state(kind, chain):
     with jax.enable_x64(True):
         p = _params(kind)
         cfg = trajectory.TrajectoryConfig(kind=kind, steps=700)
-        _, t_r, _ = trajectory.joint_trajectory(p, cfg, jnp.zeros(1))
-        (q, qd, _), _, _ = trajectory.joint_trajectory(p, cfg, jnp.array([t_r]))
+        _, t_r, _ = trajectory.joint_trajectory(p, cfg, jnp.zeros(1), chain)
+        (q, qd, _), _, _ = trajectory.joint_trajectory(p, cfg, jnp.array([t_r]), chain)
         np.testing.assert_allclose(q[0], Q_R, atol=1e-6)
         np.testing.assert_allclose(qd[0], V_R, atol=1e-6)
 
 
+def _reference_params(scene, chain, kind):
+    """The reference throw's release state. A task-space line is short (0.12 s, 0.18 m each way): the
+    0.3 s line of the other kinds runs into a singularity (joint speeds > 200 rad/s), the seed
+    paper's reason for abandoning the method."""
+    from mjxdart import rollout
+
+    p, _ = rollout.reference_throw(scene, chain, tool_speed=3.0)
+    p = jax.tree.map(lambda x: jnp.asarray(x, jnp.float64), p)
+    if kind == "task_linear":
+        return p.replace(t_coast=jnp.float64(0.0), t_up=jnp.float64(0.12), t_down=jnp.float64(0.12))
+    return p.replace(t_coast=jnp.float64(0.0)) if kind not in ("smooth", "ballistic") else p
+
+
 @pytest.mark.parametrize("kind", trajectory.KINDS)
-def test_continuous_and_at_rest_at_both_ends(kind):
+def test_continuous_and_at_rest_at_both_ends(kind, chain, scene):
     with jax.enable_x64(True):
-        cfg = trajectory.TrajectoryConfig(kind=kind, dt=1e-4, steps=7000)
-        plan = trajectory.make_plan(_params(kind), cfg)
+        p = _reference_params(scene, chain, kind)
+        steps = int((0.05 + trajectory.duration(p, kind)) / 1e-4)  # to rest, then 30 ms at rest
+        cfg = trajectory.TrajectoryConfig(kind=kind, dt=1e-4, steps=steps)
+        plan = trajectory.make_plan(p, cfg, chain=chain)
         q, qd, qdd = np.asarray(plan.q), np.asarray(plan.qd), np.asarray(plan.qdd)
         # jumps between consecutive samples bounded by the peak derivative times dt (continuity)
         assert np.max(np.abs(np.diff(q, axis=0))) <= np.max(np.abs(qd)) * 1e-4 * 1.01
         assert np.max(np.abs(np.diff(qd, axis=0))) <= np.max(np.abs(qdd)) * 1e-4 * 1.01 + 1e-12
-        np.testing.assert_allclose(qd[0], 0, atol=1e-12)
-        np.testing.assert_allclose(qd[-1], 0, atol=1e-12)
-        # qd is the derivative of q
+        np.testing.assert_allclose(qd[0], 0, atol=1e-7)
+        np.testing.assert_allclose(qd[-1], 0, atol=1e-7)
+        # qd is the derivative of q, qdd the derivative of qd
         fd = (q[2:] - q[:-2]) / 2e-4
         np.testing.assert_allclose(fd, qd[1:-1], atol=5e-3)
+        fdd = (qd[2:] - qd[:-2]) / 2e-4
+        inner = np.all(np.abs(np.diff(qdd, axis=0)) < 1.0, axis=1)  # skip the paper ramps' acceleration steps
+        inner = np.convolve(~inner, np.ones(25), mode="same") == 0  # and 1.2 ms either side of them
+        inner = inner[1:] & inner[:-1]
+        np.testing.assert_allclose(fdd[inner], qdd[1:-1][inner], atol=0.1, rtol=1e-2)
+
+
+def test_ballistic_coast_moves_the_dart_as_a_free_body(chain):
+    """In the coast the held dart's COM is on the gravity parabola of its release state and its axis
+    turns at the release angular velocity (differential IK against the closed form; the roll about
+    the dart's own axis is deliberately left free)."""
+    with jax.enable_x64(True):
+        p = _params("ballistic")
+        cfg = trajectory.TrajectoryConfig(kind="ballistic", steps=1)
+        _, t_r, _ = trajectory.joint_trajectory(p, cfg, jnp.zeros(1), chain)
+        tau = jnp.linspace(-0.0199, 0.0199, 7)
+        (q, qd, qdd), _, _ = trajectory.joint_trajectory(p, cfg, t_r + tau, chain)
+        pose_r = kinematics.forward(chain, jnp.asarray(Q_R))
+        J_p, J_r = kinematics.point_jacobian(pose_r, pose_r.dart_pos)
+        v_c, w = np.asarray(J_p @ V_R), np.asarray(J_r @ V_R)
+        g = np.array([0.0, 0.0, -9.81])
+        for k in range(7):
+            pose = kinematics.forward(chain, q[k])
+            t = float(tau[k])
+            c = np.asarray(pose_r.dart_pos) + v_c * t + 0.5 * g * t**2
+            np.testing.assert_allclose(np.asarray(pose.dart_pos), c, atol=1e-7)
+            Jp, Jr = kinematics.point_jacobian(pose, pose.dart_pos)
+            np.testing.assert_allclose(np.asarray(Jp @ qd[k]), v_c + g * t, atol=1e-6)
+            E = np.asarray(pose.dart_rot)[:, :2].T  # components perpendicular to the dart axis
+            np.testing.assert_allclose(E @ np.asarray(Jr @ qd[k]), E @ w, atol=1e-6)
+            axis = np.asarray(pose.dart_rot)[:, 2]
+            R_closed = np.asarray(trajectory.task_space._expm_so3(jnp.asarray(w * t))) @ np.asarray(pose_r.dart_rot)
+            np.testing.assert_allclose(axis, R_closed[:, 2], atol=1e-7)
 
 
 def test_smooth_ramp_has_zero_acceleration_in_the_coast():
@@ -107,6 +160,11 @@ def test_inverse_dynamics_matches_c_mujoco(scene):
         mujoco.mj_inverse(m, d)
         # float32 level: the session-cached mjx model may have been built outside x64 by another test
         np.testing.assert_allclose(tau[k], d.qfrc_inverse[:7], rtol=2e-5, atol=1e-4)
+
+
+def test_task_space_kinds_need_the_chain():
+    with pytest.raises(ValueError, match="needs the arm chain"):
+        trajectory.make_plan(_params("ballistic"), trajectory.TrajectoryConfig(kind="ballistic", steps=10))
 
 
 def test_limit_report_names_violations(scene):

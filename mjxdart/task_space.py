@@ -1,0 +1,162 @@
+"""Joint paths that make the held dart follow a prescribed rigid motion in task space (differential IK).
+
+The dart point c (the dart's centre of mass, held rigidly in the grasp) and the gripper's orientation
+R follow
+
+    c(tau) = c_r + v_c sigma(tau) + g_on * g tau^2 / 2,     R(tau) = exp([omega] sigma(tau)) R_r,
+
+around the release state (q_r, v_r) at tau = 0, where (c_r, R_r, v_c, omega) are the rigid release
+state of the dart, and sigma(tau) is a scalar "arc" profile with sigma(0) = 0, sigma'(0) = 1:
+
+* `ballistic` (sigma = tau, g_on = 1): the gripper moves exactly as the free dart would -- its COM on
+  the gravity parabola, its orientation turning at the release angular velocity. While the WSG opens
+  there is then no relative motion between pads and dart, so the loss of grip can happen at any
+  instant of this segment and the dart leaves with the same flight (timing-tolerant release), and
+  the pads move straight away from the barrel instead of sweeping into it.
+* `line` (sigma' = 1 + tau/T_up before release, 1 - tau/T_down after, g_on = 0): the seed paper's
+  first method, a straight task-space line with constant acceleration up to the release speed and
+  constant deceleration after it.
+
+The orientation task leaves the roll about the dart axis free (5 rows). The joint velocity field is
+closed-loop differential IK with the weighted minimum-norm pseudo-inverse
+J^+ = W^-1 J^T (J W^-1 J^T)^-1 (W = diag(chain.effort_weight): joint motion costed in fractions of
+each joint's torque limit) plus the release velocity's null-space part, scaled by sigma':
+
+    qd = f(q, tau) = J^+(q) [c'(tau) + K e_p(q, tau); omega sigma'(tau) + K e_R(q, tau)]
+                     + sigma'(tau) (I - J^+ J)(q) v_r,
+
+so f(q_r, 0) = v_r exactly. q is integrated by RK4 on a node grid; qdd at the nodes is the total
+derivative df/dtau = (df/dq) qd + df/dtau (one jvp), and `hermite` interpolates (q, qd, qdd) between
+nodes with quintics, so every path is a pure, differentiable JAX function of (q_r, v_r, durations).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from mjxdart import flight, kinematics
+
+CLIK_GAIN = 50.0  # 1/s, pose-error feedback of the differential IK (integration drift only)
+DAMPING = 1e-8  # Tikhonov term of J J^T (m^2), keeps J^+ finite at singular poses
+
+
+def _skew(w):
+    return jnp.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]], dtype=w.dtype)
+
+
+def _expm_so3(w):
+    """exp([w]) for a rotation vector w (3,), safe at w = 0."""
+    th2 = jnp.dot(w, w)
+    th = jnp.sqrt(th2 + 1e-30)
+    small = th2 < 1e-12
+    a = jnp.where(small, 1.0 - th2 / 6.0, jnp.sin(th) / th)
+    b = jnp.where(small, 0.5 - th2 / 24.0, (1.0 - jnp.cos(th)) / (th2 + 1e-30))
+    K = _skew(w)
+    return jnp.eye(3, dtype=w.dtype) + a * K + b * (K @ K)
+
+
+def _rot_error(R_des, R):
+    """Small rotation vector taking R to R_des (world frame), rad."""
+    E = R_des @ R.T
+    return 0.5 * jnp.array([E[2, 1] - E[1, 2], E[0, 2] - E[2, 0], E[1, 0] - E[0, 1]])
+
+
+def release_frame(chain: kinematics.ArmChain, q_r: jax.Array, v_r: jax.Array):
+    """(c_r (3,), R_r (3,3), v_c (3,), omega (3,)): the dart point's pose and rigid twist at release."""
+    pose = kinematics.forward(chain, q_r)
+    J_p, J_r = kinematics.point_jacobian(pose, pose.dart_pos)
+    return pose.dart_pos, pose.dart_rot, J_p @ v_r, J_r @ v_r
+
+
+def velocity_field(chain, q_r, v_r, arc, gravity_on: float):
+    """f(q, tau) -> qd (7,): see the module docstring. `arc(tau) -> (sigma, sigma')`."""
+    c_r, R_r, v_c, omega = release_frame(chain, q_r, v_r)
+    g = jnp.asarray(flight.GRAVITY, q_r.dtype) * gravity_on
+    w_inv = 1.0 / jnp.asarray(chain.effort_weight, q_r.dtype)
+
+    def f(q, tau):
+        s, ds = arc(tau)
+        c_des = c_r + v_c * s + 0.5 * g * tau**2
+        R_des = _expm_so3(omega * s) @ R_r
+        pose = kinematics.forward(chain, q)
+        J_p, J_r = kinematics.point_jacobian(pose, pose.dart_pos)
+        # Roll about the dart's own axis is left free (5 task rows): the barrel is round, so turning the
+        # pads around it changes nothing, and freeing it spares the wrist (J7) most of the work.
+        E = pose.dart_rot[:, :2].T  # (2, 3): the dart's x, y axes
+        J = jnp.concatenate([J_p, E @ J_r])
+        w_task = omega * ds + CLIK_GAIN * _rot_error(R_des, pose.dart_rot)
+        twist = jnp.concatenate([v_c * ds + g * tau + CLIK_GAIN * (c_des - pose.dart_pos), E @ w_task])
+        JWJt = (J * w_inv) @ J.T + DAMPING * jnp.eye(5, dtype=q.dtype)
+        y = jnp.linalg.solve(JWJt, twist - ds * (J @ v_r))
+        return ds * v_r + w_inv * (J.T @ y)
+
+    return f
+
+
+def integrate(f, q_r: jax.Array, tau_end: jax.Array, nodes: int, tau_start=0.0):
+    """RK4 from (q_r, tau_start) to tau_end (traced, either direction) in `nodes` steps.
+
+    Returns (tau (nodes+1,), q, qd, qdd (nodes+1, 7)) with tau[0] = tau_start.
+    """
+    tau_start = jnp.asarray(tau_start, q_r.dtype)
+    h = (tau_end - tau_start) / nodes
+
+    def step(q, i):
+        tau = tau_start + i * h
+        k1 = f(q, tau)
+        k2 = f(q + 0.5 * h * k1, tau + 0.5 * h)
+        k3 = f(q + 0.5 * h * k2, tau + 0.5 * h)
+        k4 = f(q + h * k3, tau + h)
+        q1 = q + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return q1, q1
+
+    _, qs = jax.lax.scan(step, q_r, jnp.arange(nodes, dtype=q_r.dtype))
+    q = jnp.concatenate([q_r[None], qs])
+    tau = tau_start + jnp.arange(nodes + 1, dtype=q_r.dtype) * h
+
+    def derivs(qi, ti):
+        qd, qdd = jax.jvp(f, (qi, ti), (f(qi, ti), jnp.ones_like(ti)))
+        return qd, qdd
+
+    qd, qdd = jax.vmap(derivs)(q, tau)
+    return tau, q, qd, qdd
+
+
+def two_sided(f, q_r, tau_before, tau_after, nodes: int, tau_breaks=()):
+    """Nodes from -tau_before to +tau_after (increasing tau), `nodes` RK4 steps per piece.
+
+    `tau_breaks` (increasing, in (0, tau_after)) split the forward side into pieces, so that a kink of
+    the arc profile (an acceleration step) falls on a node, where the Hermite interpolation keeps it.
+    """
+    tb, qb, qdb, qddb = integrate(f, q_r, -tau_before, nodes)
+    parts = [(tb[::-1], qb[::-1], qdb[::-1], qddb[::-1])]
+    q0, t0 = q_r, 0.0
+    for t1 in (*tau_breaks, tau_after):
+        ta, qa, qda, qdda = integrate(f, q0, t1, nodes, tau_start=t0)
+        parts.append((ta[1:], qa[1:], qda[1:], qdda[1:]))
+        q0, t0 = qa[-1], t1
+    return tuple(jnp.concatenate([p[i] for p in parts]) for i in range(4))
+
+
+def quintic(p0, v0, a0, p1, v1, a1, T, s):
+    """Quintic through (p0, v0, a0) at s = 0 and (p1, v1, a1) at s = T, evaluated at s: (p, v, a)."""
+    d = p1 - p0
+    c3 = (20 * d - (8 * v1 + 12 * v0) * T - (3 * a0 - a1) * T**2) / (2 * T**3)
+    c4 = (-30 * d + (14 * v1 + 16 * v0) * T + (3 * a0 - 2 * a1) * T**2) / (2 * T**4)
+    c5 = (12 * d - 6 * (v1 + v0) * T + (a1 - a0) * T**2) / (2 * T**5)
+    p = p0 + v0 * s + 0.5 * a0 * s**2 + c3 * s**3 + c4 * s**4 + c5 * s**5
+    v = v0 + a0 * s + 3 * c3 * s**2 + 4 * c4 * s**3 + 5 * c5 * s**4
+    a = a0 + 6 * c3 * s + 12 * c4 * s**2 + 20 * c5 * s**3
+    return p, v, a
+
+
+def hermite(tau_nodes, q, qd, qdd, tau):
+    """Quintic Hermite interpolation of node data (increasing tau_nodes) at query times tau (N,):
+    (q, qd, qdd) each (N, 7). Queries outside the node range are clamped to it."""
+    n = tau_nodes.shape[0] - 1
+    x = jnp.clip(tau, tau_nodes[0], tau_nodes[-1])
+    i = jnp.clip(jnp.searchsorted(tau_nodes, x, side="right") - 1, 0, n - 1)
+    h = (tau_nodes[i + 1] - tau_nodes[i])[:, None]
+    s = (x - tau_nodes[i])[:, None]
+    return quintic(q[i], qd[i], qdd[i], q[i + 1], qd[i + 1], qdd[i + 1], h, s)
