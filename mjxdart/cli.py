@@ -172,7 +172,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     )
     cfg = rollout.RolloutConfig(
         trajectory=trajectory.TrajectoryConfig(
-            kind=d["trajectory"]["kind"], dt=float(d["scene"]["timestep"]), steps=int(d["trajectory"]["steps"])
+            kind=d["trajectory"]["kind"], dt=float(d["scene"]["timestep"]), steps=int(d["trajectory"]["steps"]),
+            position_limit=None if d["trajectory"].get("position_limit") is None
+            else tuple(float(x) for x in d["trajectory"]["position_limit"]),
         )
     )
     board = board_mod.BoardPose(centre=jnp.asarray(d["board"]["centre"]), rot=jnp.asarray(d["board"]["rot"]))
@@ -239,7 +241,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     th.add_argument("--speed-limit", type=_bounded_float("--speed-limit", 0.1, 20.0), default=6.5,
                     help="joint-speed bound of the release NLP, rad/s (default 6.5: the paper's 5 is infeasible)")  # fmt: skip
-    th.add_argument("--kind", choices=list(_plan_io.TRAJECTORY_KINDS), default="ballistic", help="ramp kind (mjxdart.trajectory)")
+    th.add_argument("--kind", choices=list(_plan_io.TRAJECTORY_KINDS), default="smooth", help="ramp kind (mjxdart.trajectory)")
     th.add_argument("--starts", type=_positive_int("--starts", 1, 1_000_000), default=256, help="NLP multi-starts")
     th.add_argument("--refine", type=_positive_int("--refine", 0, 100), default=4, help="closed-loop refinements")
     th.add_argument("--seed", type=_positive_int("--seed", 0, 2**31 - 1), default=0)

@@ -75,6 +75,11 @@ class ReleaseProblem:
         t_coast) before and after the release configuration. The paper's endpoint search found ramps
         that left the range or had no room (section III-E); here that is a constraint.
       t_coast: the smooth ramp's constant-velocity segment, s.
+      coast_accel: (7,) rad/s^2 or None. With it, 7 more rows bound the joint accelerations that the
+        ballistic coast (mjxdart.task_space: the gripper moving as the free dart) needs AT the
+        release: qdd = J^+ (g - Jdot v) per joint <= coast_accel. Without them the minimum-speed
+        optimum is a whip-like state whose tool path is strongly curved, and keeping the gripper on
+        the dart's parabola there needs 1e5 rad/s^2 (measured on the default board).
     """
 
     q_max: jax.Array
@@ -87,6 +92,7 @@ class ReleaseProblem:
     min_time: jax.Array | float = 0.02
     a_max: jax.Array | None = None
     t_coast: jax.Array | float = 0.08
+    coast_accel: jax.Array | None = None
 
     @staticmethod
     def from_limits(limits: JointLimits, **overrides) -> ReleaseProblem:
@@ -144,9 +150,10 @@ def predict(chain: kinematics.ArmChain, body: flight.DartBody, target: ReleaseTa
 def constraint_rows(
     problem: ReleaseProblem, chain: kinematics.ArmChain, body: flight.DartBody, target: ReleaseTarget, z: jax.Array
 ) -> tuple[jax.Array, jax.Array]:
-    """(g (23,) <= 0, h (5,) == 0), scaled rows of Eq. (2) at z (14,).
+    """(g (N_G,) <= 0, h (N_H,) == 0), scaled rows of Eq. (2) at z (14,).
 
-    g: [omega (1), forward (1), box (6), time (1), ramp room (14, rad)];  h: [parallel (3), hit (2)].
+    g: [omega (1), forward (1), box (6), time (1), ramp room (14, rad), ballistic coast (7)];
+    h: [parallel (3), hit (2)].
     """
     hit, pose, u, w = predict(chain, body, target, z)
     q, v = _split(z)
@@ -164,12 +171,26 @@ def constraint_rows(
             jnp.array([(problem.min_time - jnp.where(hit.crossed, hit.time, -1.0)) / problem.min_time]),
             jnp.abs(q - excursion) - problem.q_max,
             jnp.abs(q + excursion) - problem.q_max,
+            coast_rows(problem, chain, q, v),
         ]
     )
     h = jnp.concatenate(
         [(u - au * a) / jnp.maximum(speed, problem.min_speed), (hit.hit_board - target.aim) / _HIT_SCALE]
     )
     return g, h
+
+
+N_G, N_H = 30, 5  # rows of constraint_rows
+
+
+def coast_rows(problem: ReleaseProblem, chain: kinematics.ArmChain, q: jax.Array, v: jax.Array) -> jax.Array:
+    """(7,) |qdd_i| / coast_accel_i - 1 of the ballistic coast at the release (all -1 without coast_accel)."""
+    if problem.coast_accel is None:
+        return -jnp.ones(7, q.dtype)
+    from mjxdart import task_space
+
+    qdd = task_space.release_acceleration(chain, q, v)
+    return jnp.sqrt(qdd**2 + 1e-12) / jnp.asarray(problem.coast_accel, q.dtype) - 1.0
 
 
 def ramp_time(problem: ReleaseProblem, v: jax.Array) -> jax.Array:
@@ -218,6 +239,7 @@ def violation(problem, chain, body, target, z) -> dict[str, jax.Array]:
         "box": jnp.max(pos(g[2:8])) * _BOX_SCALE,
         "time": pos(g[8]) * problem.min_time,
         "ramp_room": jnp.max(pos(g[9:23])),  # rad beyond the joint range
+        "coast_accel": jnp.max(pos(g[23:30])),  # fraction beyond the coast's acceleration bound
         "parallel": jnp.max(jnp.abs(h[:3])),
         "hit": pos(jnp.linalg.norm(h[3:5]) * _HIT_SCALE - problem.err_max),
     }
@@ -255,7 +277,7 @@ def _al_solve_one(problem, options, chain, body, target, z0):
     lo, hi = _box(problem, z0.dtype)
     to_z = lambda y: hi * jnp.sin(y)  # noqa: E731
     y0 = jnp.arcsin(jnp.clip(z0 / hi, -0.999, 0.999))
-    n_g, n_h = 23, 5  # rows of constraint_rows
+    n_g, n_h = N_G, N_H
 
     def rows(y):
         return constraint_rows(problem, chain, body, target, to_z(y))
@@ -288,14 +310,14 @@ def _al_solve_one(problem, options, chain, body, target, z0):
 
 
 def _active_jacobian(problem, chain, body, target, z, lo, hi):
-    """(rows (28,), J (28, 14)) of the equality and near-active inequality rows; bound-active columns zeroed."""
+    """(rows (N_G + N_H,), J (N_G + N_H, 14)) of the equality and near-active inequality rows; bound-active columns zeroed."""
 
     def rows(z):
         g, h = constraint_rows(problem, chain, body, target, z)
         return jnp.concatenate([g, h])
 
     c = rows(z)
-    active = jnp.concatenate([c[:23] > -1e-3, jnp.ones(5, bool)])
+    active = jnp.concatenate([c[:N_G] > -1e-3, jnp.ones(N_H, bool)])
     free = jnp.logical_and(z > lo + 1e-7, z < hi - 1e-7)
     J = jax.jacfwd(rows)(z) * active[:, None] * free[None, :]
     return jnp.where(active, c, 0.0), J

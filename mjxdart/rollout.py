@@ -311,7 +311,7 @@ _REPORT_SAMPLES = 400
 _EVALUATORS: dict = {}
 
 
-def _plan_evaluator(scene, kind: str):
+def _plan_evaluator(scene, kind: str, position_limit=None):
     """jit: params -> (q, qd, qdd, tau) sampled at _REPORT_SAMPLES points over the whole ramp."""
 
     chain = kinematics.chain_from_scene(scene)
@@ -320,36 +320,53 @@ def _plan_evaluator(scene, kind: str):
         sep = trajectory.separation_time(params) if kind == "ballistic" else 0.0
         total = 0.02 + params.t_up + params.t_coast + sep + params.t_down + 0.02
         t = jnp.linspace(0.0, 1.0, _REPORT_SAMPLES) * total
-        cfg = trajectory.TrajectoryConfig(kind=kind, steps=_REPORT_SAMPLES)
+        cfg = trajectory.TrajectoryConfig(kind=kind, steps=_REPORT_SAMPLES, position_limit=position_limit)
         (q, qd, qdd), _, _ = trajectory.joint_trajectory(params, cfg, t, chain)
         return q, qd, qdd, trajectory.inverse_dynamics(scene, q, qd, qdd)
 
-    key = (str(scene.path), kind)
+    key = (str(scene.path), kind, position_limit)
     if key not in _EVALUATORS:
         _EVALUATORS[key] = jax.jit(run)
     return _EVALUATORS[key]
 
 
-def ramp_limit_report(scene, params: trajectory.ThrowParams, limits, kind: str = "ballistic") -> trajectory.LimitReport:
-    """Limit use of the whole ramp (up, coast, down), sampled densely; one compile per (scene, kind)."""
-    q, qd, qdd, tau = _plan_evaluator(scene, kind)(params)
+def ramp_limit_report(
+    scene, params: trajectory.ThrowParams, limits, kind: str = "smooth", position_limit=None
+) -> trajectory.LimitReport:
+    """Limit use of the whole ramp (up, coast, down), sampled densely; one compile per (scene, kind,
+    position_limit: TrajectoryConfig.position_limit)."""
+    q, qd, qdd, tau = _plan_evaluator(scene, kind, position_limit)(params)
     return trajectory.limit_report(trajectory.Plan(t=None, q=q, qd=qd, qdd=qdd, finger=None, release_time=None,
                                                    open_time=None, q_start=None), tau, limits)  # fmt: skip
 
 
-def torque_limited_acceleration(scene, limits, margin: float = 0.6) -> np.ndarray:
-    """(7,) rad/s^2 each joint can reach on its own: margin * torque limit / M_ii at the reference pose
-    (M includes the armature: the reflected rotor inertia dominates J1-J4 and the wrist), capped by
-    the preset's acceleration. The margin leaves torque for gravity and the coupling terms."""
+# The arm stretched out horizontally: the largest gravity torque each joint can carry.
+STRETCHED_Q = np.array([0.0, np.pi / 2, 0.0, 0.0, 0.0, 0.0, 0.0])
+
+
+def torque_limited_acceleration(scene, limits, margin: float = 0.6, gravity: bool = False) -> np.ndarray:
+    """(7,) rad/s^2 each joint can reach on its own: margin * (torque limit - worst gravity torque) / M_ii
+    at the reference pose (M includes the armature: the reflected rotor inertia dominates J1-J4 and
+    the wrist), capped by the preset's acceleration. The worst gravity torque is that of the arm
+    stretched horizontally (STRETCHED_Q), if `gravity`: without it the shoulder (J2), which holds the
+    arm up, is planned past its 320 N m (default board, 'paper' preset); with it the release NLP
+    found 1 feasible start of 256 instead of 7 on the CPU, so it is off by default for now. The
+    margin leaves torque for the coupling terms."""
     import mujoco
 
     m = scene.arm_model
+    g = np.zeros(7)
+    if gravity:
+        dg = mujoco.MjData(m)
+        dg.qpos[:7] = STRETCHED_Q
+        mujoco.mj_forward(m, dg)
+        g = np.abs(dg.qfrc_bias[:7])
     d = mujoco.MjData(m)
     d.qpos[:7] = scene_mod.REFERENCE_ARM_Q
     mujoco.mj_forward(m, d)
     M = np.zeros((m.nv, m.nv))
     mujoco.mj_fullM(m, d, M)
-    a = margin * np.asarray(limits.torque) / np.diag(M)[:7]
+    a = margin * np.maximum(np.asarray(limits.torque) - g, 0.0) / np.diag(M)[:7]
     return np.minimum(a, np.asarray(limits.acceleration))
 
 
@@ -366,10 +383,11 @@ def default_open_lead(t_coast: float, kind: str) -> float:
     return RELEASE_DELAY
 
 
-def plan_ramp_times(scene, q_r, v_r, limits, kind: str = "ballistic", t_coast: float = 0.08, a_max=None):
+def plan_ramp_times(scene, q_r, v_r, limits, kind: str = "smooth", t_coast: float = 0.08, a_max=None, position_limit=None):
     """ThrowParams for a release state: t_up = t_down = 1.1 trajectory.min_ramp_time (>= 0.1 s), lengthened
     by 25 % steps (at most 6) until the plan respects every limit of the preset; if none does, the
-    one whose worst limit ratio is smallest. Returns (params, LimitReport)."""
+    one whose worst limit ratio is smallest. `position_limit` as TrajectoryConfig's (the rollout must
+    use the same). Returns (params, LimitReport)."""
     a_max = torque_limited_acceleration(scene, limits) if a_max is None else np.asarray(a_max)
     t_up = max(0.1, 1.1 * trajectory.min_ramp_time(np.asarray(v_r), a_max, kind))
     best = None
@@ -382,7 +400,7 @@ def plan_ramp_times(scene, q_r, v_r, limits, kind: str = "ballistic", t_coast: f
             t_down=jnp.float32(t_up),
             open_lead=jnp.float32(default_open_lead(t_coast, kind)),
         )
-        rep = ramp_limit_report(scene, p, limits, kind)
+        rep = ramp_limit_report(scene, p, limits, kind, position_limit)
         worst = max(rep.position, rep.velocity, rep.acceleration, rep.torque)
         if best is None or worst < best[2]:
             best = (p, rep, worst)

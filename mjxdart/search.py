@@ -56,7 +56,7 @@ class SearchOptions:
     candidates: int = 8
     refine_iterations: int = 4
     tol: float = 1e-3
-    kind: str = "ballistic"
+    kind: str = "smooth"
     method: str = "aim-off"
     speed_limit: float | None = 6.5
     accel_margin: float = 1.2
@@ -80,14 +80,18 @@ class ThrowPlan:
     ctrl: np.ndarray  # (N, nu)
     qpos0: np.ndarray  # (nq,)
     aim: np.ndarray  # (2,) final NLP aim point, m
+    position_limit: tuple | None = None  # TrajectoryConfig.position_limit of the plan
 
 
-def rollout_config(clear_time: float, kind: str, dt: float, record: bool = False) -> rollout.RolloutConfig:
+def rollout_config(
+    clear_time: float, kind: str, dt: float, record: bool = False, position_limit=None
+) -> rollout.RolloutConfig:
     """Full-scene horizon: the ramp up and release segments (`trajectory.release_clear_time`, s), then
     0.04 s (ballistic: the dart has already slid out of the jaws) or 0.12 s for the fingers to clear."""
     tail = 0.04 if kind == "ballistic" else 0.12
     steps = int(np.ceil((0.02 + clear_time + tail) / dt))
-    return rollout.RolloutConfig(trajectory=trajectory.TrajectoryConfig(kind=kind, dt=dt, steps=steps), record=record)
+    traj = trajectory.TrajectoryConfig(kind=kind, dt=dt, steps=steps, position_limit=position_limit)
+    return rollout.RolloutConfig(trajectory=traj, record=record)
 
 
 _COMPILED: dict = {}
@@ -117,6 +121,8 @@ def solve_throw(
     chain, body = kinematics.chain_from_scene(scene), flight.dart_body_from_scene(scene)
     drag = drag if drag is not None else drag_mod.WeathervaneDrag()
     overrides = dict(a_max=rollout.torque_limited_acceleration(scene, limits, margin=options.accel_margin))
+    if options.kind == "ballistic":  # release states whose gripper can follow the free dart
+        overrides["coast_accel"] = overrides["a_max"]
     if options.speed_limit is not None:
         overrides["v_max"] = np.full(7, float(options.speed_limit))
     if options.bb_min is not None:
@@ -162,12 +168,13 @@ def solve_throw(
     progress(f"drag aim-off: predicted misses {np.round(np.linalg.norm(np.asarray(dragged(Z)), axis=1) * 1e3, 2)} mm")
 
     # 3. Ramps within the limits, then all candidates simulated in one batch (common horizon).
+    fit = tuple(float(x) for x in limits.position) if options.kind == "smooth" else None
     plans = [rollout.plan_ramp_times(scene, np.asarray(Z[j, :7]), np.asarray(Z[j, 7:]), plan_limits, options.kind,
-                                     a_max=np.asarray(problem.a_max)) for j in range(k)]  # fmt: skip
+                                     a_max=np.asarray(problem.a_max), position_limit=fit) for j in range(k)]  # fmt: skip
     params_k = jax.tree.map(lambda *xs: jnp.stack(xs), *[p for p, _ in plans])
     # The horizon is rounded up to 0.1 s so that new targets mostly reuse the compiled rollout.
     horizon = max(trajectory.release_clear_time(p, options.kind) for p, _ in plans)
-    cfg = rollout_config(float(np.ceil(horizon / 0.1) * 0.1), options.kind, scene.timestep)
+    cfg = rollout_config(float(np.ceil(horizon / 0.1) * 0.1), options.kind, scene.timestep, position_limit=fit)
     boards = jax.tree.map(lambda x: jnp.broadcast_to(x, (k,) + x.shape), board_j)
     sim_fn = _cached(("sim", str(scene.path), cfg), lambda: jax.jit(jax.vmap(
         lambda p, b, dm: rollout.simulate_throw(scene, chain, cfg, p, b, dm), in_axes=(0, 0, None))))  # fmt: skip
@@ -204,7 +211,7 @@ def solve_throw(
         progress(f"refine {it + 1}: error {float(result.error) * 1e3:.1f} mm")
         if float(result.error) < best[0]:
             best = (float(result.error), params, result, z, rollout.ramp_limit_report(scene, params, plan_limits,
-                                                                                      options.kind), aim)  # fmt: skip
+                                                                                      options.kind, fit), aim)  # fmt: skip
     _, params, result, z, rep, aim = best
     hit_pred = dragged(jnp.broadcast_to(z, (k, 14)))[0]
     sol = release.ReleaseSolution(
@@ -243,5 +250,6 @@ def solve_throw(
         ctrl=np.asarray(ctrl),
         qpos0=np.asarray(qpos0),
         aim=np.asarray(aim),
+        position_limit=fit,
     )
     return throw_plan, result, stats

@@ -94,6 +94,14 @@ def velocity_field(chain, q_r, v_r, arc, gravity_on: float):
     return f
 
 
+def release_acceleration(chain: kinematics.ArmChain, q_r: jax.Array, v_r: jax.Array) -> jax.Array:
+    """(7,) rad/s^2: the joint accelerations of the ballistic coast at its release state,
+    J^+ (g - Jdot v) with the weighted pseudo-inverse and the free roll (one jvp of the field)."""
+    f = velocity_field(chain, q_r, v_r, lambda tau: (tau, jnp.ones_like(tau)), 1.0)
+    tau0 = jnp.zeros((), q_r.dtype)
+    return jax.jvp(f, (q_r, tau0), (v_r, jnp.ones_like(tau0)))[1]
+
+
 def integrate(f, q_r: jax.Array, tau_end: jax.Array, nodes: int, tau_start=0.0):
     """RK4 from (q_r, tau_start) to tau_end (traced, either direction) in `nodes` steps.
 

@@ -13,12 +13,16 @@ Four ramp kinds, all sampled on a fixed time grid t_k = k dt and returning q, qd
   instead of by the ramp's acceleration times dt (see the dart-physics facts, 0.8-3.9 cm/ms).
   But a constant joint velocity is a CURVED tool path: the gripper accelerates sideways (~v^2/r)
   while the dart, once let go, flies straight, so the dart drifts onto the slowly opening pads.
-* `ballistic` -- mjxdart's default: the smooth ramp with its coast replaced by a task-space segment
+* `ballistic` -- the smooth ramp with its coast replaced by a task-space segment
   (mjxdart.task_space) in which the gripper moves exactly as the free dart would (COM on the
   gravity parabola, orientation turning at the release angular velocity). Pads and dart then have
   no relative motion while the WSG opens: the loss of grip may come at any instant of the coast and
   the dart leaves with the same flight, and the pads part from the barrel instead of sweeping into
-  it. The quintics join the coast matching q, qd and qdd.
+  it. The quintics join the coast matching q, qd and qdd. It releases cleanly where the arm can
+  afford it (the 2 m/s reference throw: no recontact, 4.3 mm from the rigid prediction), but the
+  fast release states of the default board would need ~10x the torque-limited joint accelerations
+  to keep the gripper on the dart's parabola (release NLP with ReleaseProblem.coast_accel: no
+  feasible start), so `smooth` stays the search default.
 * `task_linear` -- the seed paper's first method (section III-E1): the dart point on a straight
   task-space line with constant acceleration to the release velocity and constant deceleration
   after it, by differential IK (mjxdart.task_space). It may leave the joint range or collide: the
@@ -101,13 +105,18 @@ class TrajectoryConfig:
       steps: number of grid points N (the rollout horizon of the full scene).
       t_start: idle time at rest before the ramp starts, s.
       nodes: differential-IK integration steps per side of the release (ballistic, task_linear).
+      position_limit: (7,) tuple, rad, or None (smooth only). When given, the ramp's rest ends are
+        pulled in towards the coast so that they stay LIMIT_MARGIN inside the range: the quintic's
+        travel shrinks from v T / 2 to at most 0.8 v T / 2 (below that it would first move backwards),
+        at the price of a higher peak acceleration (the limit report checks torque).
     """
 
-    kind: str = "ballistic"
+    kind: str = "smooth"
     dt: float = 0.001
     steps: int = 600
     t_start: float = 0.02
     nodes: int = 16
+    position_limit: tuple | None = None
 
     def __post_init__(self):
         if self.kind not in KINDS:
@@ -143,16 +152,27 @@ def _quintic(p0, v0, p1, v1, T, s):
     return task_space.quintic(p0, v0, zero, p1, v1, zero, T, s)
 
 
-def smooth_segments(params: ThrowParams):
+LIMIT_MARGIN = 0.02  # rad kept free at the joint stops by the smooth ramp's rest ends
+
+
+def smooth_segments(params: ThrowParams, position_limit=None):
     """(q_start, q_coast_begin, q_coast_end, q_end) (7,) of the smooth ramp.
 
     Quintic ramp-up to velocity v over t_up from rest covers v t_up / 2 (the quintic from rest to v
-    with zero end accelerations has mean velocity v/2), and likewise the ramp-down.
+    with zero end accelerations has mean velocity v/2), and likewise the ramp-down. With a
+    position_limit (7,) the travel is shortened (down to 0.8 v T / 2) where the range ends sooner.
     """
     q_r, v_r = params.q_release, params.v_release
     q_cb = q_r - 0.5 * params.t_coast * v_r
     q_ce = q_r + 0.5 * params.t_coast * v_r
-    return q_cb - 0.5 * params.t_up * v_r, q_cb, q_ce, q_ce + 0.5 * params.t_down * v_r
+    up, down = 0.5 * params.t_up * v_r, 0.5 * params.t_down * v_r
+    if position_limit is not None:
+        lim = jnp.asarray(position_limit, v_r.dtype) - LIMIT_MARGIN
+        sgn = jnp.sign(v_r)
+        fit = lambda travel, room: sgn * jnp.clip(room, 0.8 * jnp.abs(travel), jnp.abs(travel))  # noqa: E731
+        up = fit(up, lim + sgn * q_cb)
+        down = fit(down, lim - sgn * q_ce)
+    return q_cb - up, q_cb, q_ce, q_ce + down
 
 
 def _ballistic(params: ThrowParams, cfg: TrajectoryConfig, T: jax.Array, chain):
@@ -252,7 +272,7 @@ def joint_trajectory(params: ThrowParams, cfg: TrajectoryConfig, t: jax.Array, c
         segs = [((T < 0), (q0 + 0 * T, zero + 0 * T, zero + 0 * T)), ((T < t_up_end), up), ((T < t_down_end), down)]
         default = end
     else:
-        q0, q_cb, q_ce, q_end = smooth_segments(params)
+        q0, q_cb, q_ce, q_end = smooth_segments(params, cfg.position_limit)
         t1 = params.t_up
         t2 = t1 + params.t_coast
         t3 = t2 + params.t_down
@@ -369,3 +389,40 @@ def min_ramp_time(v_release: np.ndarray, accel_limit: np.ndarray, kind: str = "s
     """Shortest ramp (s) from rest to v_release within the acceleration limits (peak quintic accel = 1.5 v/T)."""
     factor = 1.0 if kind in ("paper_linear", "task_linear") else 1.5
     return float(np.max(factor * np.abs(v_release) / np.asarray(accel_limit)))
+
+
+def linear_endpoints(
+    q_r: jax.Array,
+    v_r: jax.Array,
+    position_limit: jax.Array,
+    clearance_fn,
+    tool_speed: jax.Array | float = 1.0,
+    follow_cap: float | None = 0.3,
+    alpha_max: float = 0.5,
+    samples: int = 100,
+    margin: float = 0.01,
+):
+    """The seed paper's endpoint search for the configuration-space linear ramp, plus its proposed
+    follow-through cap (section III-E3).
+
+    Steps along the line q_r + alpha v_r (alpha in s, backwards for the ramp start, forwards for the
+    follow-through end) until a joint limit or a self-collision (clearance_fn(q (S, 7)) -> (S,) m below
+    `margin`); the last free alpha gives the durations t_up = 2 alpha_back and t_down = 2 alpha_fwd
+    (Eq. 3: q_start = q_r - v_r t_up / 2). The follow-through is also capped so that the tool travels
+    at most `follow_cap` m (alpha_fwd <= follow_cap / tool_speed), the paper's fix for the gripper
+    swinging into the dart. Jittable; vmap it over release states.
+
+    Returns (t_up, t_down) s; 0 where even the first step leaves the free space.
+    """
+    alphas = jnp.linspace(0.0, alpha_max, samples + 1)[1:].astype(q_r.dtype)
+
+    def room(sign):
+        q = q_r[None, :] + sign * alphas[:, None] * v_r[None, :]
+        ok = jnp.all(jnp.abs(q) <= position_limit, axis=1) & (clearance_fn(q) > margin)
+        first_bad = jnp.argmin(jnp.concatenate([ok, jnp.zeros(1, bool)]))  # index of the first False
+        return jnp.where(first_bad > 0, alphas[jnp.maximum(first_bad - 1, 0)], 0.0)
+
+    back, fwd = room(-1.0), room(1.0)
+    if follow_cap is not None:
+        fwd = jnp.minimum(fwd, follow_cap / jnp.maximum(tool_speed, 1e-6))
+    return 2.0 * back, 2.0 * fwd

@@ -179,3 +179,22 @@ def test_limit_report_names_violations(scene):
 def test_bad_kind_is_rejected():
     with pytest.raises(ValueError, match="trajectory kind"):
         trajectory.TrajectoryConfig(kind="rrt")
+
+
+def test_linear_endpoint_search_stops_at_limits_collisions_and_the_cap():
+    """The paper's endpoint search: back until a joint limit, forward until a (synthetic) collision,
+    the follow-through capped by tool travel; durations are twice the free step (Eq. 3)."""
+    with jax.enable_x64(True):
+        q_r = jnp.zeros(7)
+        v_r = jnp.array([1.0, 0, 0, 0, 0, 0, 0])
+        lim = jnp.full(7, 0.2)  # joint 1 reaches its limit 0.2 s back
+        wall = lambda q: 0.13 - q[:, 0]  # noqa: E731  "collides" beyond q1 = 0.12 (margin 0.01)
+        t_up, t_down = trajectory.linear_endpoints(q_r, v_r, lim, wall, tool_speed=1.0, follow_cap=None,
+                                                   alpha_max=0.5, samples=500)  # fmt: skip
+        assert float(t_up) == pytest.approx(0.4, abs=2e-3)
+        assert float(t_down) == pytest.approx(0.24, abs=2e-3)
+        _, capped = trajectory.linear_endpoints(q_r, v_r, lim, wall, tool_speed=2.0, follow_cap=0.1,
+                                                alpha_max=0.5, samples=500)  # fmt: skip
+        assert float(capped) == pytest.approx(0.1, abs=2e-3)  # 0.1 m at 2 m/s = 0.05 s of line
+        blocked = trajectory.linear_endpoints(q_r, v_r, lim, lambda q: -jnp.ones(q.shape[0]), follow_cap=None)
+        assert float(blocked[0]) == 0.0 and float(blocked[1]) == 0.0

@@ -1,0 +1,102 @@
+"""RRT* in configuration space (the seed paper's second trajectory method), as a bounded CPU baseline.
+
+The paper's RRT* ran out of memory and produced sudden turns before the release. This one keeps the
+tree in preallocated arrays of `max_nodes` (memory is O(max_nodes * dim), fixed before the search
+starts), samples the goal with probability `goal_bias`, and rewires within the shrinking RRT* radius.
+Edges are checked by sampling at `edge_step` spacing with a user `valid(q_batch) -> bool array`
+callback (batched, so the JAX self-collision check of mjxdart.collision is one call per edge).
+
+`plan(...)` returns an RRTResult with the path (K, dim) from start to goal, its length, the tree size
+and the planning time; `found` is False when max_nodes were spent without reaching the goal.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+
+
+@dataclasses.dataclass(frozen=True)
+class RRTResult:
+    """found: bool; path: (K, dim) rad (empty if not found); length: rad (inf if not found);
+    nodes: tree size used; seconds: wall time; memory_bytes: size of the preallocated tree arrays."""
+
+    found: bool
+    path: np.ndarray
+    length: float
+    nodes: int
+    seconds: float
+    memory_bytes: int
+
+
+def _edge_ok(valid, a, b, step):
+    n = max(2, int(np.ceil(np.linalg.norm(b - a) / step)) + 1)
+    s = np.linspace(0.0, 1.0, n)[:, None]
+    return bool(np.all(valid(a + s * (b - a))))
+
+
+def plan(
+    start: np.ndarray,
+    goal: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    valid,
+    rng: np.random.Generator,
+    max_nodes: int = 2000,
+    step: float = 0.3,
+    goal_bias: float = 0.1,
+    edge_step: float = 0.05,
+    gamma: float = 2.0,
+    goal_tol: float = 1e-9,
+) -> RRTResult:
+    """RRT* from start to goal inside the box [lower, upper] (dim,), steering at most `step` per edge."""
+    t0 = time.perf_counter()
+    start, goal = np.asarray(start, float), np.asarray(goal, float)
+    dim = start.size
+    nodes = np.zeros((max_nodes, dim))
+    parent = np.full(max_nodes, -1, np.int64)
+    cost = np.full(max_nodes, np.inf)
+    memory = nodes.nbytes + parent.nbytes + cost.nbytes
+    nodes[0], cost[0] = start, 0.0
+    n = 1
+    goal_node = -1
+    if not bool(np.all(valid(start[None]))) or not bool(np.all(valid(goal[None]))):
+        return RRTResult(False, np.zeros((0, dim)), np.inf, n, time.perf_counter() - t0, memory)
+    while n < max_nodes:
+        x = goal if rng.uniform() < goal_bias else rng.uniform(lower, upper)
+        d = np.linalg.norm(nodes[:n] - x, axis=1)
+        near_i = int(np.argmin(d))
+        direction = x - nodes[near_i]
+        dist = float(d[near_i])
+        new = x if dist <= step else nodes[near_i] + direction * (step / dist)
+        if not _edge_ok(valid, nodes[near_i], new, edge_step):
+            continue
+        radius = min(step * 1.5, gamma * (np.log(n + 1) / (n + 1)) ** (1.0 / dim) * np.linalg.norm(upper - lower))
+        dn = np.linalg.norm(nodes[:n] - new, axis=1)
+        near = np.nonzero(dn <= max(radius, 1e-12))[0]
+        best, best_cost = near_i, cost[near_i] + np.linalg.norm(new - nodes[near_i])
+        for j in near:
+            c = cost[j] + dn[j]
+            if c < best_cost and j != near_i and _edge_ok(valid, nodes[j], new, edge_step):
+                best, best_cost = j, c
+        nodes[n], parent[n], cost[n] = new, best, best_cost
+        for j in near:  # rewire
+            c = best_cost + dn[j]
+            if c < cost[j] and _edge_ok(valid, new, nodes[j], edge_step):
+                parent[j], cost[j] = n, c
+        if np.linalg.norm(new - goal) <= goal_tol and (goal_node < 0 or best_cost < cost[goal_node]):
+            goal_node = n
+        n += 1
+        if goal_node >= 0 and n >= min(max_nodes, 4 * goal_node + 50):
+            break  # found; a little extra rewiring, then stop (the bound is the node budget)
+    if goal_node < 0:
+        return RRTResult(False, np.zeros((0, dim)), np.inf, n, time.perf_counter() - t0, memory)
+    path, i = [], goal_node
+    while i >= 0:
+        path.append(nodes[i])
+        i = parent[i]
+    path = np.array(path[::-1])
+    length = float(np.sum(np.linalg.norm(np.diff(path, axis=0), axis=1)))
+    return RRTResult(True, path, length, n, time.perf_counter() - t0, memory)
