@@ -68,7 +68,7 @@ def main() -> None:
     scene = scene_mod.load_scene()
     chain = kinematics.chain_from_scene(scene)
     params, board = rollout.reference_throw(scene, chain)
-    cfg = rollout.RolloutConfig(trajectory=trajectory.TrajectoryConfig(kind="ballistic", steps=STEPS))
+    cfg = rollout.RolloutConfig(trajectory=trajectory.TrajectoryConfig(kind="smooth", steps=STEPS))
     drag = drag_mod.WeathervaneDrag()
     plan = trajectory.make_plan(params, cfg.trajectory, chain=chain)
     ctrl, _ = trajectory.actuator_commands(scene, plan)

@@ -184,7 +184,17 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     if args.noise_timing or args.noise_velocity:
         noise = rollout.ThrowNoise(release_timing=args.noise_timing, joint_velocity=args.noise_velocity)
         key = jax.random.PRNGKey(args.seed)
-    r = jax.jit(lambda p, b: rollout.simulate_throw(scene, chain, cfg, p, b, drag, key, noise))(params, board)
+    # The same vmap width as the rollout that recorded the result (1: unbatched): the same compiled
+    # program, so a replay is exact even for a chaotic (slipping, saturated) throw, where programs of
+    # other widths round differently and the contact amplifies it to ~0.1 mm or more.
+    width = int(d["trajectory"].get("sim_batch", 1))
+    one = lambda p, b: rollout.simulate_throw(scene, chain, cfg, p, b, drag, key, noise)  # noqa: E731
+    if width == 1 or noise is not None:
+        r = jax.jit(one)(params, board)
+    else:
+        wide = lambda tree: jax.tree.map(lambda x: jnp.broadcast_to(x, (width,) + jnp.shape(x)), tree)  # noqa: E731
+        out = rollout.throw_program(scene, chain, cfg)(wide(params), wide(board), drag)
+        r = jax.tree.map(lambda x: x[0], out)
     out = {
         "hit_board_m": [float(v) for v in r.hit_board],
         "error_mm": float(r.error) * 1e3,

@@ -76,6 +76,7 @@ def plan_to_dict(plan, result, scene, drag_model) -> dict:
         "release_state": {"q": _tolist(p.q_release), "v": _tolist(p.v_release), "status": plan.release.status},
         "trajectory": {
             "kind": plan.kind,
+            "sim_batch": int(getattr(plan, "sim_batch", 1)),
             "position_limit": None if plan.position_limit is None else list(plan.position_limit),
             "steps": plan.steps,
             "params": {f.name: _tolist(getattr(p, f.name)) for f in dataclasses.fields(p)},
@@ -161,6 +162,9 @@ def read_plan(path) -> dict:
         arr = np.asarray(pl, dtype=float) if isinstance(pl, list) and all(isinstance(x, (int, float)) for x in pl) else None
         if arr is None or arr.shape != (7,) or not np.all(np.isfinite(arr)) or not np.all((arr > 0) & (arr <= 4.0)):
             raise PlanError(f"trajectory.position_limit: {pl!r}, allowed null or 7 numbers in (0, 4] rad")
+    sb = d["trajectory"].get("sim_batch", 1)
+    if not isinstance(sb, int) or isinstance(sb, bool) or not 1 <= sb <= 65536:
+        raise PlanError(f"trajectory.sim_batch: {sb!r}, allowed integer 1 .. 65536")
     steps = d["trajectory"].get("steps")
     if not isinstance(steps, int) or not 1 <= steps <= 100000:
         raise PlanError(f"trajectory.steps: {steps!r}, allowed integer 1 .. 100000")

@@ -305,6 +305,32 @@ def batched_throws(scene, chain, cfg: RolloutConfig, drag: drag_mod.DragModel):
     return jax.jit(jax.vmap(one))
 
 
+def throw_program(scene, chain, cfg: RolloutConfig):
+    """jit(vmap(simulate_throw)) over (params, boards) with the drag model as an unbatched ARGUMENT:
+    the one program that both the search and `mjxdart simulate` run, so that a replay at the same
+    batch width is bit-identical (a constant-folded drag, or another width, rounds differently)."""
+    return jax.jit(jax.vmap(lambda p, b, dm: simulate_throw(scene, chain, cfg, p, b, dm), in_axes=(0, 0, None)))
+
+
+BYTES_PER_THROW = 1.6e6  # device memory per throw at batch >= 8192 (H100, benchmarks/README.md: 1.45-1.54 MB)
+
+
+def chunked_throws(scene, chain, cfg: RolloutConfig, drag: drag_mod.DragModel, chunk: int | None = None, progress=None):
+    """Like batched_throws, for batches of any size: (params, boards) -> ThrowResult, run in chunks that
+    fit the device (mjxdart.chunking; `chunk` overrides the automatic size). Same results as one batch up
+    to float rounding of the program width (see mjxdart.chunking)."""
+    from mjxdart import chunking
+
+    sim = batched_throws(scene, chain, cfg, drag)
+
+    def run(params, boards):
+        n = int(jax.tree.leaves(params)[0].shape[0])
+        size = chunk or chunking.chunk_size(n, BYTES_PER_THROW)
+        return chunking.map_in_chunks(sim, size, params, boards, progress=progress)
+
+    return run
+
+
 _REPORT_SAMPLES = 400
 
 

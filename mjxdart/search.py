@@ -81,6 +81,7 @@ class ThrowPlan:
     qpos0: np.ndarray  # (nq,)
     aim: np.ndarray  # (2,) final NLP aim point, m
     position_limit: tuple | None = None  # TrajectoryConfig.position_limit of the plan
+    sim_batch: int = 1  # vmap width of the rollout that produced the recorded result (for exact replays)
 
 
 def rollout_config(
@@ -176,8 +177,7 @@ def solve_throw(
     horizon = max(trajectory.release_clear_time(p, options.kind) for p, _ in plans)
     cfg = rollout_config(float(np.ceil(horizon / 0.1) * 0.1), options.kind, scene.timestep, position_limit=fit)
     boards = jax.tree.map(lambda x: jnp.broadcast_to(x, (k,) + x.shape), board_j)
-    sim_fn = _cached(("sim", str(scene.path), cfg), lambda: jax.jit(jax.vmap(
-        lambda p, b, dm: rollout.simulate_throw(scene, chain, cfg, p, b, dm), in_axes=(0, 0, None))))  # fmt: skip
+    sim_fn = _cached(("sim", str(scene.path), cfg), lambda: rollout.throw_program(scene, chain, cfg))
     sim = lambda p, b: sim_fn(p, b, drag)  # noqa: E731
     results = sim(params_k, boards)
     stats["rollouts"] += k
@@ -251,5 +251,6 @@ def solve_throw(
         qpos0=np.asarray(qpos0),
         aim=np.asarray(aim),
         position_limit=fit,
+        sim_batch=k,
     )
     return throw_plan, result, stats

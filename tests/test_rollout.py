@@ -160,6 +160,12 @@ def test_batched_equals_per_throw_and_nan_is_isolated(scene, throw_setup, throw_
     clean = jax.tree.map(lambda x: x.at[1].set(x[0]), batch)
     out2 = run(clean, boards)
     assert np.array_equal(np.asarray(out.hit_board)[[0, 2]], np.asarray(out2.hit_board)[[0, 2]])
+    # a batch too large for one call runs in chunks (here forced to 2: the last chunk is padded). A
+    # program of another vmap width rounds differently in float32 and the contact release amplifies it
+    # (measured 0.16 mm between widths 2 and 3), so equal to within 0.5 mm; the NaN lane stays NaN.
+    chunked = rollout.chunked_throws(scene, s["chain"], cfg, s["drag"], chunk=2)(batch, boards)
+    np.testing.assert_allclose(np.asarray(chunked.hit_board), np.asarray(out.hit_board), atol=5e-4)
+    np.testing.assert_array_equal(np.asarray(chunked.diverged), np.asarray(out.diverged))
 
 
 def test_grasp_holds_during_the_ramp(throw_result):
