@@ -219,8 +219,6 @@ def main(argv=None):
             a.tick_params(axis="x", rotation=20)
         fig.suptitle(f"Trajectory methods over {n} release states ({result['device']})")
         fig.tight_layout()
-        figs = pathlib.Path("experiments/figures")
-        figs.mkdir(parents=True, exist_ok=True)
         fig.savefig(out / "trajectory_methods.png", dpi=120)
     except ImportError:
         pass

@@ -396,7 +396,7 @@ def torque_limited_acceleration(scene, limits, margin: float = 0.6, gravity: boo
     return np.minimum(a, np.asarray(limits.acceleration))
 
 
-COAST_KINDS = ("smooth", "ballistic")
+COAST_KINDS = trajectory.COAST_KINDS
 RELEASE_DELAY = 0.033  # s from the opening command to the loss of grip (measured, see ThrowParams)
 RELEASE_MARGIN = 0.01  # s: the grip is lost this far inside the coast, not at its junction with the ramp
 

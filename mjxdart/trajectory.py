@@ -54,6 +54,7 @@ WSG_REL_SPEED = 0.42  # m/s between the fingers
 WSG_REL_ACCEL = 5.0  # m/s^2 between the fingers
 KINDS = ("ballistic", "smooth", "paper_linear", "task_linear")
 NEEDS_CHAIN = ("ballistic", "task_linear")
+COAST_KINDS = ("smooth", "ballistic")  # kinds with a coast of duration t_coast around the release
 
 
 @jax.tree_util.register_dataclass
@@ -213,18 +214,16 @@ def separation_time(params: ThrowParams) -> jax.Array:
     return jnp.sqrt(6.0 * params.sep_distance / params.sep_accel)
 
 
-def duration(params: ThrowParams, kind: str) -> float:
-    """Host: time from the ramp start to rest, s (excluding TrajectoryConfig.t_start)."""
-    extra = float(separation_time(params)) if kind == "ballistic" else 0.0
-    coast = float(params.t_coast) if kind in ("smooth", "ballistic") else 0.0
-    return float(params.t_up) + coast + extra + float(params.t_down)
-
-
 def release_clear_time(params: ThrowParams, kind: str) -> float:
     """Host: time from the ramp start to the end of the release segments (coast + separation), s."""
     extra = float(separation_time(params)) if kind == "ballistic" else 0.0
-    coast = float(params.t_coast) if kind in ("smooth", "ballistic") else 0.0
+    coast = float(params.t_coast) if kind in COAST_KINDS else 0.0
     return float(params.t_up) + coast + extra
+
+
+def duration(params: ThrowParams, kind: str) -> float:
+    """Host: time from the ramp start to rest, s (excluding TrajectoryConfig.t_start)."""
+    return release_clear_time(params, kind) + float(params.t_down)
 
 
 def _task_linear(params: ThrowParams, cfg: TrajectoryConfig, T: jax.Array, chain):
