@@ -157,11 +157,10 @@ def read_plan(path) -> dict:
     kind = d["trajectory"].get("kind")
     if kind not in TRAJECTORY_KINDS:
         raise PlanError(f"trajectory.kind: {kind!r}, allowed {', '.join(repr(k) for k in TRAJECTORY_KINDS)}")
-    pl = d["trajectory"].get("position_limit")
-    if pl is not None:
-        arr = np.asarray(pl, dtype=float) if isinstance(pl, list) and all(isinstance(x, (int, float)) for x in pl) else None
-        if arr is None or arr.shape != (7,) or not np.all(np.isfinite(arr)) or not np.all((arr > 0) & (arr <= 4.0)):
-            raise PlanError(f"trajectory.position_limit: {pl!r}, allowed null or 7 numbers in (0, 4] rad")
+    if d["trajectory"].get("position_limit") is not None:
+        pl = _array(d["trajectory"], "position_limit", (7,), "trajectory")
+        if not np.all((pl > 0) & (pl <= 4.0)):
+            raise PlanError(f"trajectory.position_limit: {pl.tolist()!r}, allowed null or 7 numbers in (0, 4] rad")
     sb = d["trajectory"].get("sim_batch", 1)
     if not isinstance(sb, int) or isinstance(sb, bool) or not 1 <= sb <= 65536:
         raise PlanError(f"trajectory.sim_batch: {sb!r}, allowed integer 1 .. 65536")

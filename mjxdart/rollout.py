@@ -321,12 +321,12 @@ def chunked_throws(scene, chain, cfg: RolloutConfig, drag: drag_mod.DragModel, c
     to float rounding of the program width (see mjxdart.chunking)."""
     from mjxdart import chunking
 
-    sim = batched_throws(scene, chain, cfg, drag)
+    program = throw_program(scene, chain, cfg)
 
     def run(params, boards):
         n = int(jax.tree.leaves(params)[0].shape[0])
         size = chunk or chunking.chunk_size(n, BYTES_PER_THROW)
-        return chunking.map_in_chunks(sim, size, params, boards, progress=progress)
+        return chunking.map_in_chunks(lambda p, b: program(p, b, drag), size, params, boards, progress=progress)
 
     return run
 
@@ -343,8 +343,7 @@ def _plan_evaluator(scene, kind: str, position_limit=None):
     chain = kinematics.chain_from_scene(scene)
 
     def run(params):
-        sep = trajectory.separation_time(params) if kind == "ballistic" else 0.0
-        total = 0.02 + params.t_up + params.t_coast + sep + params.t_down + 0.02
+        total = 0.02 + trajectory.duration(params, kind) + 0.02
         t = jnp.linspace(0.0, 1.0, _REPORT_SAMPLES) * total
         cfg = trajectory.TrajectoryConfig(kind=kind, steps=_REPORT_SAMPLES, position_limit=position_limit)
         (q, qd, qdd), _, _ = trajectory.joint_trajectory(params, cfg, t, chain)

@@ -174,7 +174,7 @@ def solve_throw(
                                      a_max=np.asarray(problem.a_max), position_limit=fit) for j in range(k)]  # fmt: skip
     params_k = jax.tree.map(lambda *xs: jnp.stack(xs), *[p for p, _ in plans])
     # The horizon is rounded up to 0.1 s so that new targets mostly reuse the compiled rollout.
-    horizon = max(trajectory.release_clear_time(p, options.kind) for p, _ in plans)
+    horizon = max(float(trajectory.release_clear_time(p, options.kind)) for p, _ in plans)
     cfg = rollout_config(float(np.ceil(horizon / 0.1) * 0.1), options.kind, scene.timestep, position_limit=fit)
     boards = jax.tree.map(lambda x: jnp.broadcast_to(x, (k,) + x.shape), board_j)
     sim_fn = _cached(("sim", str(scene.path), cfg), lambda: rollout.throw_program(scene, chain, cfg))

@@ -214,16 +214,17 @@ def separation_time(params: ThrowParams) -> jax.Array:
     return jnp.sqrt(6.0 * params.sep_distance / params.sep_accel)
 
 
-def release_clear_time(params: ThrowParams, kind: str) -> float:
-    """Host: time from the ramp start to the end of the release segments (coast + separation), s."""
-    extra = float(separation_time(params)) if kind == "ballistic" else 0.0
-    coast = float(params.t_coast) if kind in COAST_KINDS else 0.0
-    return float(params.t_up) + coast + extra
+def release_clear_time(params: ThrowParams, kind: str):
+    """Time from the ramp start to the end of the release segments (coast + separation), s (a scalar
+    array; traceable)."""
+    extra = separation_time(params) if kind == "ballistic" else 0.0
+    coast = params.t_coast if kind in COAST_KINDS else 0.0
+    return jnp.asarray(params.t_up) + coast + extra
 
 
-def duration(params: ThrowParams, kind: str) -> float:
-    """Host: time from the ramp start to rest, s (excluding TrajectoryConfig.t_start)."""
-    return release_clear_time(params, kind) + float(params.t_down)
+def duration(params: ThrowParams, kind: str):
+    """Time from the ramp start to rest, s (excluding TrajectoryConfig.t_start; traceable)."""
+    return release_clear_time(params, kind) + params.t_down
 
 
 def _task_linear(params: ThrowParams, cfg: TrajectoryConfig, T: jax.Array, chain):
