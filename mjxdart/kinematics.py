@@ -49,6 +49,9 @@ class ArmChain:
     dart_rot: np.ndarray
     flange_pos: np.ndarray
     effort_weight: np.ndarray = dataclasses.field(default_factory=lambda: np.ones(7))
+    link_mass: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(7))
+    link_com: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((7, 3)))
+    inertia_diag: np.ndarray = dataclasses.field(default_factory=lambda: np.ones(7))
 
 
 def chain_from_scene(scene: Scene) -> ArmChain:
@@ -78,6 +81,22 @@ def chain_from_scene(scene: Scene) -> ArmChain:
     mujoco.mj_fullM(m, dq, M)
     tau_max = np.asarray(scene.index.arm_torque_limit, float)
     w = (np.diag(M)[:7] / tau_max) ** 2
+    # Lumped link masses: every body is assigned to its nearest arm-joint ancestor (fingers at the grasp).
+    dl = mujoco.MjData(m)
+    dl.qpos[7:9] = scene.index.finger_contact_q
+    mujoco.mj_kinematics(m, dl)
+    mass, com = np.zeros(7), np.zeros((7, 3))
+    for b in range(1, m.nbody):
+        a = b
+        while a and a not in bodies:
+            a = m.body_parentid[a]
+        if a not in bodies:
+            continue  # base and world: carried by the floor
+        i = bodies.index(a)
+        Ri, pi = dl.xmat[a].reshape(3, 3), dl.xpos[a]
+        mass[i] += m.body_mass[b]
+        com[i] += m.body_mass[b] * (Ri.T @ (dl.xipos[b] - pi))
+    com /= np.maximum(mass, 1e-12)[:, None]
     flange = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "flange")
     base = m.body_parentid[bodies[0]]
     return ArmChain(
@@ -92,6 +111,9 @@ def chain_from_scene(scene: Scene) -> ArmChain:
         dart_rot=dart_rot,
         flange_pos=m.site_pos[flange].copy(),
         effort_weight=w / np.mean(w),
+        link_mass=mass,
+        link_com=com,
+        inertia_diag=np.diag(M)[:7].copy(),
     )
 
 
@@ -117,6 +139,7 @@ class ArmPose:
       link7_pos: (3,), link7_rot: (3, 3).
       tool_pos: (3,) tool point, m; tool_rot: (3, 3) gripper frame (column 1 = approach = dart axis).
       dart_pos: (3,) held dart COM, m; dart_rot: (3, 3) dart frame (column 2 = dart axis).
+      link_com: (7, 3) centre of mass of each lumped link (ArmChain.link_mass), m.
     """
 
     joint_pos: jax.Array
@@ -127,6 +150,7 @@ class ArmPose:
     tool_rot: jax.Array
     dart_pos: jax.Array
     dart_rot: jax.Array
+    link_com: jax.Array
 
 
 def forward(chain: ArmChain, q: jax.Array) -> ArmPose:
@@ -134,7 +158,7 @@ def forward(chain: ArmChain, q: jax.Array) -> ArmPose:
     dt = q.dtype
     R = jnp.asarray(chain.base_rot, dt)
     p = jnp.asarray(chain.base_pos, dt)
-    origins, axes = [], []
+    origins, axes, coms = [], [], []
     for i in range(7):
         p = p + R @ jnp.asarray(chain.link_pos[i], dt)
         R = R @ jnp.asarray(chain.link_rot[i], dt)
@@ -142,6 +166,7 @@ def forward(chain: ArmChain, q: jax.Array) -> ArmPose:
         origins.append(p)
         axes.append(R @ ax)
         R = R @ _axis_angle(ax, q[i])
+        coms.append(p + R @ jnp.asarray(chain.link_com[i], dt))
     return ArmPose(
         joint_pos=jnp.stack(origins),
         joint_axis=jnp.stack(axes),
@@ -151,7 +176,21 @@ def forward(chain: ArmChain, q: jax.Array) -> ArmPose:
         tool_rot=R @ jnp.asarray(chain.tool_rot, dt),
         dart_pos=p + R @ jnp.asarray(chain.dart_pos, dt),
         dart_rot=R @ jnp.asarray(chain.dart_rot, dt),
+        link_com=jnp.stack(coms),
     )
+
+
+def gravity_torque(chain: ArmChain, q: jax.Array, g: float = 9.81) -> jax.Array:
+    """(7,) joint torques, N m, that hold the arm (with gripper and held dart) still against gravity at q:
+    tau_i = -axis_i . sum_{k >= i} (c_k - p_i) x (m_k g_vec). Equals MuJoCo's qfrc_bias at rest."""
+    dt = q.dtype
+    pose = forward(chain, q)
+    coms, origins, axes = pose.link_com, pose.joint_pos, pose.joint_axis
+    weight = jnp.asarray(chain.link_mass, dt)[:, None] * jnp.array([0.0, 0.0, -g], dt)  # (7, 3) N
+    below = jnp.asarray(np.triu(np.ones((7, 7))), dt)  # below[i, k] = 1 for k >= i
+    # sum_k (c_k - p_i) x F_k = (sum_k c_k x F_k) - p_i x (sum_k F_k), over k >= i
+    moment = below @ jnp.cross(coms, weight) - jnp.cross(origins, below @ weight)
+    return -jnp.sum(axes * moment, axis=1)
 
 
 def point_jacobian(pose: ArmPose, point: jax.Array) -> tuple[jax.Array, jax.Array]:

@@ -65,3 +65,22 @@ def test_chain_dart_pose_equals_the_settled_grasp(scene):
     np.testing.assert_allclose(chain.dart_pos, rel_pos, atol=1e-4)
     angle = np.arccos(np.clip(0.5 * (np.trace(chain.dart_rot.T @ rel_rot) - 1.0), -1.0, 1.0))
     assert angle < np.deg2rad(0.1)
+
+
+def test_gravity_torque_matches_mujoco_bias_at_rest(scene):
+    """kinematics.gravity_torque (lumped link masses, gripper and dart in link 7) against C MuJoCo's
+    qfrc_bias at zero velocity, fingers at the grasp."""
+    chain = kinematics.chain_from_scene(scene)
+    m = scene.arm_model
+    d = mujoco.MjData(m)
+    rng = np.random.default_rng(5)
+    grav = jax.jit(lambda q: kinematics.gravity_torque(chain, q))
+    with jax.enable_x64(True):
+        for _ in range(8):
+            q = rng.uniform(-2, 2, 7)
+            d.qpos[:7] = q
+            d.qpos[7:9] = scene.index.finger_contact_q
+            d.qvel[:] = 0.0
+            mujoco.mj_forward(m, d)
+            np.testing.assert_allclose(grav(jnp.asarray(q)), d.qfrc_bias[:7], atol=1e-9)
+    assert np.all(chain.link_mass > 0) and abs(chain.link_mass.sum() - m.body_subtreemass[m.body('iiwa_link_1').id]) < 1e-9
