@@ -93,6 +93,7 @@ class ReleaseProblem:
     a_max: jax.Array | None = None
     t_coast: jax.Array | float = 0.08
     coast_accel: jax.Array | None = None
+    ramp_torque: jax.Array | None = None
 
     @staticmethod
     def from_limits(limits: JointLimits, **overrides) -> ReleaseProblem:
@@ -157,7 +158,7 @@ def constraint_rows(
     """
     hit, pose, u, w = predict(chain, body, target, z)
     q, v = _split(z)
-    excursion = ramp_excursion(problem, v)
+    excursion = ramp_excursion(problem, v, ramp_accel(problem, chain, q, v))
     a = pose.tool_rot[:, 1]
     au = jnp.dot(a, u)
     speed = jnp.sqrt(jnp.sum(u**2) + 1e-12)
@@ -193,19 +194,43 @@ def coast_rows(problem: ReleaseProblem, chain: kinematics.ArmChain, q: jax.Array
     return jnp.sqrt(qdd**2 + 1e-12) / jnp.asarray(problem.coast_accel, q.dtype) - 1.0
 
 
-def ramp_time(problem: ReleaseProblem, v: jax.Array) -> jax.Array:
-    """Smooth-ramp duration (s) from rest to v: a soft max (8-norm) over joints of 1.5 |v_i| / a_i."""
-    if problem.a_max is None:
-        return jnp.zeros((), v.dtype)
-    r = 1.5 * jnp.abs(v) / jnp.asarray(problem.a_max, v.dtype)
+def ramp_accel(problem: ReleaseProblem, chain: kinematics.ArmChain, q: jax.Array, v: jax.Array):
+    """(7,) joint accelerations, rad/s^2, the ramp-room rows assume (see ReleaseProblem.a_max, ramp_torque)."""
+    if problem.ramp_torque is None:
+        return None if problem.a_max is None else jnp.asarray(problem.a_max, v.dtype)
+    tau = jnp.asarray(problem.ramp_torque, v.dtype)
+    M = jnp.asarray(chain.inertia_diag, v.dtype)
+
+    def accel(grav):
+        return jnp.maximum(tau - grav, 0.05 * tau) / M
+
+    g_r = jnp.abs(kinematics.gravity_torque(chain, q))
+    exc = 0.5 * v * (_soft_ramp_time(v, accel(g_r)) + problem.t_coast)
+    grav = jnp.maximum(g_r, jnp.maximum(jnp.abs(kinematics.gravity_torque(chain, q - exc)),
+                                        jnp.abs(kinematics.gravity_torque(chain, q + exc))))  # fmt: skip
+    return accel(grav)
+
+
+def _soft_ramp_time(v, a):
+    r = 1.5 * jnp.abs(v) / a
     return jnp.sum(r**8 + 1e-24) ** 0.125
 
 
-def ramp_excursion(problem: ReleaseProblem, v: jax.Array) -> jax.Array:
+def ramp_time(problem: ReleaseProblem, v: jax.Array, a=None) -> jax.Array:
+    """Smooth-ramp duration (s) from rest to v: a soft max (8-norm) over joints of 1.5 |v_i| / a_i
+    (a: ramp_accel's, default the constant a_max)."""
+    a = problem.a_max if a is None else a
+    if a is None:
+        return jnp.zeros((), v.dtype)
+    return _soft_ramp_time(v, jnp.asarray(a, v.dtype))
+
+
+def ramp_excursion(problem: ReleaseProblem, v: jax.Array, a=None) -> jax.Array:
     """(7,) joint travel, rad, of the ramp up to (and down from) the release configuration."""
-    if problem.a_max is None:
+    a = problem.a_max if a is None else a
+    if a is None:
         return jnp.zeros_like(v)
-    return 0.5 * v * (ramp_time(problem, v) + problem.t_coast)
+    return 0.5 * v * (ramp_time(problem, v, a) + problem.t_coast)
 
 
 def _box(problem: ReleaseProblem, dtype) -> tuple[jax.Array, jax.Array]:
