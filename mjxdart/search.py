@@ -24,7 +24,7 @@ import numpy as np
 
 from mjxdart import board as board_mod
 from mjxdart import drag as drag_mod
-from mjxdart import flight, kinematics, release, rollout, trajectory
+from mjxdart import flight, kinematics, release, rollout, shaping, trajectory
 from mjxdart import scene as scene_mod
 from mjxdart.limits import JointLimits
 
@@ -50,6 +50,10 @@ class SearchOptions:
       bb_min, bb_max: release box, m (None: the paper's [0.125, -1.5, 0.4]..[0.5, 0, 0.875]). The
         default is open (the whole front workspace): the paper's box plus ramp room is feasible too,
         but for ~3x fewer starts.
+      shape: move every candidate (release state and ramp durations) by mjxdart.shaping until its
+        planned ramp keeps the joint range, speeds and inverse-dynamics torques, hit on the aim; the
+        closed loop then re-aims by re-shaping. False: the older fixed ramp lengthening
+        (rollout.plan_ramp_times) and NLP retargeting.
     """
 
     n_starts: int = 256
@@ -62,6 +66,7 @@ class SearchOptions:
     accel_margin: float = 1.2
     bb_min: tuple | None = (-0.5, -1.5, 0.3)
     bb_max: tuple | None = (1.2, 0.8, 2.0)
+    shape: bool = False
 
 
 @dataclasses.dataclass(frozen=True)
@@ -96,6 +101,11 @@ def rollout_config(
 
 
 _COMPILED: dict = {}
+
+
+def _lane(tree, i):
+    """Lane i of a batched pytree."""
+    return jax.tree.map(lambda x: x[i], tree)
 
 
 def _cached(key, build):
@@ -168,15 +178,44 @@ def solve_throw(
     ev = retarget(problem_j, board_j, aims, Z)
     progress(f"drag aim-off: predicted misses {np.round(np.linalg.norm(np.asarray(dragged(Z)), axis=1) * 1e3, 2)} mm")
 
-    # 3. Ramps within the limits, then all candidates simulated in one batch (common horizon).
-    fit = tuple(float(x) for x in limits.position) if options.kind == "smooth" else None
-    plans = [rollout.plan_ramp_times(scene, np.asarray(Z[j, :7]), np.asarray(Z[j, 7:]), plan_limits, options.kind,
-                                     a_max=np.asarray(problem.a_max), position_limit=fit) for j in range(k)]  # fmt: skip
-    params_k = jax.tree.map(lambda *xs: jnp.stack(xs), *[p for p, _ in plans])
+    # 3. Shaping: the whole throw (release state and ramp durations) moved until the planned ramp keeps
+    #    the joint range, the speeds and the inverse-dynamics torques, with its hit on the aim point.
+    a_max = np.asarray(problem.a_max)
+    t0_ramp = np.array([max(0.15, 1.1 * trajectory.min_ramp_time(np.asarray(Z[j, 7:]), a_max, options.kind))
+                        for j in range(k)])  # fmt: skip
+    coast = 0.08 if options.kind in trajectory.COAST_KINDS else 0.0
+    params_k = trajectory.ThrowParams(
+        q_release=Z[:, :7], v_release=Z[:, 7:], t_up=jnp.asarray(t0_ramp, Z.dtype),
+        t_coast=jnp.full((k,), coast, Z.dtype), t_down=jnp.asarray(t0_ramp, Z.dtype),
+        open_lead=jnp.full((k,), rollout.default_open_lead(0.08, options.kind), Z.dtype),
+        sep_accel=jnp.full((k,), 15.0, Z.dtype), sep_distance=jnp.full((k,), 0.035, Z.dtype),
+    )  # fmt: skip
+    boards = jax.tree.map(lambda x: jnp.broadcast_to(x, (k,) + x.shape), board_j)
+    fit = None
+    if options.shape:
+        scfg = shaping.ShapingConfig(kind=options.kind)
+        shaper = _cached(("shaper", str(scene.path), scfg), lambda: shaping.make_shaper(scene, chain, body, scfg))
+        slim = shaping.ShapingLimits.from_problem(problem, limits.torque)
+        for _ in range(2):  # shaping moves the release state: re-aim against the drag predictor
+            shaped = shaper(params_k, slim, boards, aims)
+            params_k = shaped.params
+            miss = dragged(jnp.concatenate([params_k.q_release, params_k.v_release], axis=1))
+            aims = aims - miss
+        progress(
+            f"shaping: {int(np.sum(np.asarray(shaped.feasible)))}/{k} within every limit; worst torque "
+            f"{np.round(np.asarray(shaped.worst['torque']), 1)} %, joint range {np.round(np.asarray(shaped.worst['position']), 1)} cm-rad over"
+        )
+        plans = [(_lane(params_k, j), rollout.ramp_limit_report(scene, _lane(params_k, j), plan_limits, options.kind))
+                 for j in range(k)]  # fmt: skip
+    else:
+        fit = tuple(float(x) for x in limits.position) if options.kind == "smooth" else None
+        plans = [rollout.plan_ramp_times(scene, np.asarray(Z[j, :7]), np.asarray(Z[j, 7:]), plan_limits, options.kind,
+                                         a_max=a_max, position_limit=fit) for j in range(k)]  # fmt: skip
+        params_k = jax.tree.map(lambda *xs: jnp.stack(xs), *[p for p, _ in plans])
+    Z = jnp.concatenate([params_k.q_release, params_k.v_release], axis=1)
     # The horizon is rounded up to 0.1 s so that new targets mostly reuse the compiled rollout.
     horizon = max(float(trajectory.release_clear_time(p, options.kind)) for p, _ in plans)
     cfg = rollout_config(float(np.ceil(horizon / 0.1) * 0.1), options.kind, scene.timestep, position_limit=fit)
-    boards = jax.tree.map(lambda x: jnp.broadcast_to(x, (k,) + x.shape), board_j)
     sim_fn = _cached(("sim", str(scene.path), cfg), lambda: rollout.throw_program(scene, chain, cfg))
     sim = lambda p, b: sim_fn(p, b, drag)  # noqa: E731
     results = sim(params_k, boards)
@@ -185,28 +224,33 @@ def solve_throw(
     clean = np.array([not r.violated for _, r in plans]) & ~np.asarray(results.torque_saturated)
     score = np.where(clean, err, err + 10.0)  # prefer throws that keep every limit
     j = int(np.argmin(score))
-    progress(f"{k} candidate throws simulated: errors {np.round(err * 1e3, 1)} mm; best #{j}")
-    pick = lambda tree, i: jax.tree.map(lambda x: x[i], tree)  # noqa: E731
-    params, rep = plans[j]
-    params = pick(params_k, j)
-    result = pick(results, j)
+    progress(f"{k} candidate throws simulated: errors {np.round(err * 1e3, 1)} mm; limit-clean {clean.astype(int)}; best #{j}")
+    rep = plans[j][1]
+    params = _lane(params_k, j)
+    result = _lane(results, j)
     aim = aims[j]
     z = Z[j]
     feasible_j = bool(np.asarray(ev.max_violation)[j] <= 1e-5)
     best = (float(result.error), params, result, z, rep, aim)
 
     # 4. Closed loop on the full simulation: move the aim by the simulated miss (batched lanes reused).
+    widen = lambda tree: jax.tree.map(lambda x: jnp.broadcast_to(x, (k,) + jnp.shape(x)), tree)  # noqa: E731
     for it in range(options.refine_iterations):
         if not bool(result.valid) or float(result.error) < options.tol:
             break
         aim = aim - result.hit_board.astype(aim.dtype)
-        one = pick(retarget(problem_j, board_j, jnp.broadcast_to(aim, (k, 2)), jnp.broadcast_to(z, (k, 14))), 0)
-        if float(one.max_violation) > 1e-4:
-            progress(f"refine {it + 1}: the NLP cannot move the aim point (violation {float(one.max_violation):.2g})")
-            break
-        z = one.z
-        params = params.replace(q_release=z[:7], v_release=z[7:])
-        result = pick(sim(jax.tree.map(lambda x: jnp.broadcast_to(x, (k,) + x.shape), params), boards), 0)
+        if options.shape:
+            one = _lane(shaper(widen(params), slim, boards, widen(aim)), 0)
+            params = one.params
+            z = jnp.concatenate([params.q_release, params.v_release])
+        else:
+            one = _lane(retarget(problem_j, board_j, widen(aim), widen(z)), 0)
+            if float(one.max_violation) > 1e-4:
+                progress(f"refine {it + 1}: the NLP cannot move the aim point (violation {float(one.max_violation):.2g})")
+                break
+            z = one.z
+            params = params.replace(q_release=z[:7], v_release=z[7:])
+        result = _lane(sim(widen(params), boards), 0)
         stats["rollouts"] += 1
         progress(f"refine {it + 1}: error {float(result.error) * 1e3:.1f} mm")
         if float(result.error) < best[0]:
