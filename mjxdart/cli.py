@@ -127,6 +127,7 @@ def _cmd_throw(args: argparse.Namespace) -> int:
     summary = _summary(plan, result, stats, centre)
     summary["plan"] = str(out / "plan.json")
     plan_io.atomic_write_text(out / "summary.json", json.dumps(summary, indent=1))
+    summary["figures"] = _throw_figures(out, plan, result, scene, limits)
     if args.json:
         print(json.dumps(summary))
     else:
@@ -140,6 +141,24 @@ def _cmd_throw(args: argparse.Namespace) -> int:
             print(f"flags: {', '.join(bad)}")
         print(f"plan: {out / 'plan.json'}")
     return 0
+
+
+def _throw_figures(out, plan, result, scene, limits) -> list[str]:
+    """hit.png (the hit on a drawn board) and joints.png (the whole ramp against the limits)."""
+    import numpy as np
+
+    from mjxdart import kinematics, plots, trajectory
+
+    steps = int(np.ceil((0.04 + float(trajectory.duration(plan.params, plan.kind))) / plan.dt))
+    cfg = trajectory.TrajectoryConfig(kind=plan.kind, dt=plan.dt, steps=steps, position_limit=plan.position_limit)
+    tp = trajectory.make_plan(plan.params, cfg, chain=kinematics.chain_from_scene(scene))
+    plots.plot_joints(out / "joints.png", np.asarray(tp.t), np.asarray(tp.q), np.asarray(tp.qd), limits.position,
+                      np.asarray(plan.problem.v_max), float(tp.release_time), title=f"{plan.kind} ramp, preset {limits.name}")  # fmt: skip
+    err = float(result.error)
+    plots.plot_hits(out / "hit.png", np.stack([np.asarray(result.hit_board), np.asarray(plan.release.hit_board)]),
+                    ["simulated (full MJX)", "predicted (rigid release + drag)"],
+                    title=f"error {err * 1e3:.1f} mm" if np.isfinite(err) else "miss")  # fmt: skip
+    return [str(out / "hit.png"), str(out / "joints.png")]
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
@@ -208,6 +227,44 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_render(args: argparse.Namespace) -> int:
+    import os
+    import pathlib
+
+    # Headless GL before mujoco is first imported (it reads MUJOCO_GL then); a user's choice is kept.
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from mjxdart import plan_io
+
+    out = pathlib.Path(args.output)
+    if out.suffix.lower() not in (".mp4", ".gif"):
+        raise UserError(f"-o/--output: {args.output!r}, allowed a file name ending in .mp4 or .gif")
+    if not out.parent.exists():
+        raise UserError(f"-o/--output: directory {str(out.parent)!r} does not exist")
+    try:
+        d = plan_io.read_plan(args.plan)
+    except plan_io.PlanError as e:
+        raise UserError(str(e)) from None
+    from mjxdart import render
+    from mjxdart import scene as scene_mod
+
+    scene = scene_mod.load_scene()
+    log = lambda msg: print(f"[render] {msg}", file=sys.stderr)  # noqa: E731
+    rep = render.replay(scene, d, fps=args.fps, max_time=args.max_time, progress=log)
+    sim = d.get("simulated", {})
+    err = sim.get("error")
+    caption = (
+        f"target {tuple(round(float(c), 2) for c in d['board']['centre'])} m | "
+        f"plan error {'n/a' if err is None else f'{float(err) * 1e3:.1f} mm'} | {sim.get('score', 'n/a')}"
+    )
+    log(f"rendering {len(rep.t)} frames at {args.width}x{args.height} per view")
+    frames = render.render_frames(scene, rep, caption, args.width, args.height, plan=d)
+    render.write_video(out, frames, args.fps)
+    info = {"output": str(out), "frames": int(len(frames)), "fps": args.fps,
+            "replay_hit_board_m": [float(x) for x in rep.hit_board], "hit_time_s": float(rep.hit_time)}  # fmt: skip
+    print(json.dumps(info) if args.json else "\n".join(f"{k}: {v}" for k, v in info.items()))
+    return 0
+
+
 def _cmd_scene(args: argparse.Namespace) -> int:
     import mujoco
     import numpy as np
@@ -268,6 +325,16 @@ def build_parser() -> argparse.ArgumentParser:
     si.add_argument("--seed", type=_positive_int("--seed", 0, 2**31 - 1), default=0)
     si.add_argument("--json", action="store_true")
     si.set_defaults(func=_cmd_simulate)
+
+    re = sub.add_parser("render", help="render a saved plan.json to .mp4 or .gif (headless)")
+    re.add_argument("plan")
+    re.add_argument("-o", "--output", default="throw.mp4", help="output file, .mp4 or .gif (default throw.mp4)")
+    re.add_argument("--fps", type=_bounded_float("--fps", 1.0, 240.0), default=60.0, help="frames per second of throw time")
+    re.add_argument("--width", type=_positive_int("--width", 32, 1920), default=640, help="width of each of the two views, px")
+    re.add_argument("--height", type=_positive_int("--height", 32, 1080), default=480, help="height, px")
+    re.add_argument("--max-time", type=_bounded_float("--max-time", 0.1, 10.0), default=2.0, help="longest replay, s")
+    re.add_argument("--json", action="store_true")
+    re.set_defaults(func=_cmd_render)
 
     sc = sub.add_parser("scene", help="load the scene and print a summary")
     sc.add_argument("--scene", default=None, help="MJCF file (default: the bundled scene)")

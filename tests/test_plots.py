@@ -1,0 +1,53 @@
+"""Figures (mjxdart.plots): the drawn board puts each sector where board.score says it is."""
+
+import numpy as np
+from PIL import Image
+
+from mjxdart import board, plots
+
+
+def _pixel_colour_at(path, xy_mm):
+    """RGB of the rendered board image at a board point (the axes span +-1.05 board radii)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(4, 4))
+    plots.draw_dartboard(ax)
+    ax.set_axis_off()
+    fig.savefig(path, dpi=100)
+    px = ax.transData.transform(np.atleast_2d(xy_mm))
+    plt.close(fig)
+    img = np.asarray(Image.open(path).convert("RGB"))
+    h = img.shape[0]
+    return [img[int(round(h - y)), int(round(x))] for x, y in px]
+
+
+def test_drawn_board_matches_scoring(tmp_path):
+    """Treble and double ring points are red for even sector positions (20 at the top) and green for odd;
+    the inner bull is red, the outer bull green; points follow the scoring function's sectors."""
+    pts, expect = [], []
+    for i, sector in enumerate(board.SECTORS):
+        a = np.radians(90.0 - 18.0 * i)
+        for r in (0.103, 0.166):  # mid treble, mid double
+            p = np.array([np.cos(a), np.sin(a)]) * r
+            assert int(board.score(p)[1]) == int(sector)
+            pts.append(p * 1e3)
+            expect.append("red" if i % 2 == 0 else "green")
+    pts += [np.zeros(2), np.array([0.0, 0.011e3])]
+    expect += ["red", "green"]
+    cols = _pixel_colour_at(tmp_path / "b.png", np.array(pts))
+    for c, e in zip(cols, expect, strict=True):
+        r, g, _ = (int(v) for v in c)
+        assert (r > g + 60) if e == "red" else (g > r + 60), (c, e)
+
+
+def test_hit_and_joint_figures_are_written(tmp_path):
+    plots.plot_hits(tmp_path / "hit.png", np.array([[0.01, -0.02], [0.5, 0.4], [np.nan, np.nan]]), ["a", "b", "c"])
+    t = np.linspace(0, 1, 50)
+    q = np.sin(t)[:, None] * np.ones(7)
+    plots.plot_joints(tmp_path / "j.png", t, q, np.cos(t)[:, None] * np.ones(7), np.full(7, 2.0), np.full(7, 3.0), 0.5)
+    for f in ("hit.png", "j.png"):
+        assert Image.open(tmp_path / f).size[0] > 300
+    assert not list(tmp_path.glob(".*partial*"))
