@@ -38,6 +38,7 @@ def test_flight_gradients_match_finite_differences(problem_setup):
         np.testing.assert_allclose(Jr, J, rtol=1e-10, atol=1e-12)
 
 
+@pytest.mark.slow  # 90 s on 2 cores to re-confirm a known regression: run by `pytest -m slow`
 @pytest.mark.xfail(
     strict=True,
     reason="since the dart-orientation fix (the NLP's hit rows now use the real tip) the batched AL "
