@@ -94,8 +94,9 @@ def plot_hits(path, hits_board: np.ndarray, labels=None, title: str = "") -> Non
             ax.plot(x, y, "x", color=HIT_COLOUR, ms=8, mew=1.5, zorder=6, label=label)
         else:
             u = np.array([x, y]) / r
-            ax.annotate(f"{label + ': ' if label else ''}{r:.0f} mm off", xy=u * edge * 0.98, xytext=u * edge * 0.6,
-                        arrowprops=dict(arrowstyle="->", color="white"), color="white", fontsize=8, zorder=6)  # fmt: skip
+            ax.annotate(f"{label + chr(10) if label else ''}{r:.0f} mm off", xy=u * edge * 0.99, xytext=u * edge * 0.45,
+                        ha="center", va="center", arrowprops=dict(arrowstyle="->", color=HIT_COLOUR, lw=1.5),
+                        fontsize=7, zorder=6, bbox=dict(boxstyle="round", fc="white", ec=HIT_COLOUR, alpha=0.9))  # fmt: skip
     ax.set_xlabel("board x, mm")
     ax.set_ylabel("board y, mm")
     ax.set_title(title)
