@@ -249,7 +249,10 @@ def _cmd_render(args: argparse.Namespace) -> int:
 
     scene = scene_mod.load_scene()
     log = lambda msg: print(f"[render] {msg}", file=sys.stderr)  # noqa: E731
-    rep = render.replay(scene, d, fps=args.fps, max_time=args.max_time, progress=log)
+    try:
+        rep = render.replay(scene, d, fps=args.fps, max_time=args.max_time, progress=log)
+    except ValueError as e:
+        raise UserError(str(e)) from None
     sim = d.get("simulated", {})
     err = sim.get("error")
     caption = (

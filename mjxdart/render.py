@@ -52,8 +52,10 @@ def replay(scene, plan: dict, fps: float = 60.0, max_time: float = 2.0, progress
     m = mujoco.MjModel.from_xml_path(str(scene.path))
     m.opt.timestep = float(plan["scene"]["timestep"])
     ix = scene.index
+    ctrl = _checked(plan.get("actuator_commands", {}).get("ctrl"), (None, m.nu), "actuator_commands.ctrl")
+    qpos0 = _checked(plan.get("initial_state", {}).get("qpos"), (m.nq,), "initial_state.qpos")
     d = mujoco.MjData(m)
-    d.qpos[:] = np.asarray(plan["initial_state"]["qpos"], float)
+    d.qpos[:] = qpos0
     board = board_mod.BoardPose(centre=np.asarray(plan["board"]["centre"], float), rot=np.asarray(plan["board"]["rot"], float))
     d.mocap_pos[ix.board_mocap] = board.centre
     d.mocap_quat[ix.board_mocap] = board_mod.board_quat(board)
@@ -61,7 +63,6 @@ def replay(scene, plan: dict, fps: float = 60.0, max_time: float = 2.0, progress
     fields = {f.name for f in dataclasses.fields(drag_mod.WeathervaneDrag)}
     model = drag_mod.WeathervaneDrag(**{k: np.asarray(v) for k, v in params.items() if k in fields})
     drag_row = jax.jit(lambda R, v, w: drag_mod.xfrc_applied_world(model, R, v, w))
-    ctrl = np.asarray(plan["actuator_commands"]["ctrl"], float)
     mujoco.mj_forward(m, d)
     dt = m.opt.timestep
     steps = int(np.ceil(max_time / dt))
@@ -101,6 +102,21 @@ def replay(scene, plan: dict, fps: float = 60.0, max_time: float = 2.0, progress
         if progress and k % 500 == 0:
             progress(f"replay: {(k + 1) * dt:.2f} s simulated")
     return Replay(t=np.array(t_out), qpos=np.array(q_out), tip=np.array(tip_out), hit_time=hit_time, hit_board=hit_board)
+
+
+def _checked(value, shape: tuple, field: str) -> np.ndarray:
+    """A finite float array of the given shape (None: any length), else ValueError naming the field."""
+    try:
+        a = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"plan {field}: not a numeric array") from None
+    ok = a.ndim == len(shape) and all(s is None or a.shape[i] == s for i, s in enumerate(shape)) and a.size > 0
+    if not ok:
+        want = " x ".join("N" if s is None else str(s) for s in shape)
+        raise ValueError(f"plan {field}: shape {a.shape}, expected {want} for this scene")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"plan {field}: contains NaN or infinity")
+    return a
 
 
 def _add_trail(scn, points: np.ndarray, radius: float = 0.004) -> None:

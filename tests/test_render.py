@@ -100,6 +100,23 @@ def test_render_rejects_bad_options(plan_file, capsys, args, field):
     assert code == 2 and field in capsys.readouterr().err
 
 
+@pytest.mark.parametrize(("mutate", "field"), [
+    (lambda d: d["actuator_commands"].update(ctrl=[]), "actuator_commands.ctrl"),
+    (lambda d: d["actuator_commands"].update(ctrl=[[0.0] * 3] * 5), "actuator_commands.ctrl"),
+    (lambda d: d["initial_state"].update(qpos=[0.0, float("nan")]), "initial_state.qpos"),
+    (lambda d: d["initial_state"].update(qpos="x"), "initial_state.qpos"),
+])  # fmt: skip
+def test_render_rejects_bad_command_series(plan_file, tmp_path, capsys, mutate, field):
+    d = json.loads(plan_file.read_text())
+    mutate(d)
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(d))
+    out = tmp_path / "x.gif"
+    assert cli.main(["render", str(bad), "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert field in err and "Traceback" not in err and not out.exists()
+
+
 def test_mp4_writer(tmp_path):
     frames = np.zeros((6, 48, 64, 3), np.uint8)
     frames[:, :, :, 0] = np.arange(6)[:, None, None] * 40
