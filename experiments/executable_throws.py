@@ -71,15 +71,10 @@ def main(argv=None):
             kept = (problem, np.asarray(res.z)[order])
     problem, Z = kept
     k = len(Z)
-    t_ramp = np.array([max(0.15, 1.1 * trajectory.min_ramp_time(z[7:], np.asarray(problem.a_max))) for z in Z])
-    f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
-    params = trajectory.ThrowParams(
-        q_release=f32(Z[:, :7]), v_release=f32(Z[:, 7:]), t_up=f32(t_ramp), t_coast=jnp.full((k,), 0.08),
-        t_down=f32(t_ramp), open_lead=jnp.full((k,), rollout.default_open_lead(0.08, "smooth")),
-        sep_accel=jnp.full((k,), 15.0), sep_distance=jnp.full((k,), 0.035),
-    )  # fmt: skip
+    scfg = shaping.ShapingConfig(kind="smooth", iterations=40)
+    params = shaping.start_params(jnp.asarray(Z, jnp.float32), problem.a_max, scfg)
     boards = jax.tree.map(lambda x: jnp.broadcast_to(x, (k,) + x.shape), bj)
-    shaper = shaping.make_shaper(scene, chain, body, shaping.ShapingConfig(kind="smooth", iterations=40))
+    shaper = shaping.make_shaper(scene, chain, body, scfg)
     lim = shaping.ShapingLimits.from_problem(problem, limits.torque)
     drag = drag_mod.WeathervaneDrag()
     dragged = jax.jit(jax.vmap(lambda q, v: flight.simulate_flight(body, drag, bj, kinematics.dart_release_state(chain, q, v)).hit_board))

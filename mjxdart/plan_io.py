@@ -103,15 +103,20 @@ def write_plan(path, plan, result, scene, drag_model) -> dict:
     return d
 
 
-def _array(d: dict, key: str, shape: tuple, where: str) -> np.ndarray:
+def array_field(d: dict, key: str, shape: tuple, where: str) -> np.ndarray:
+    """d[key] as a finite float64 array of `shape` (a None entry: any length >= 1), else PlanError
+    naming the field `where.key`."""
+    if not isinstance(d, dict):
+        raise PlanError(f"{where}: missing or not an object")
     if key not in d:
         raise PlanError(f"{where}.{key}: missing")
     try:
         a = np.asarray(d[key], dtype=np.float64)
     except (TypeError, ValueError) as e:
         raise PlanError(f"{where}.{key}: not numeric ({e})") from None
-    if a.shape != shape:
-        raise PlanError(f"{where}.{key}: shape {a.shape}, expected {shape}")
+    if a.ndim != len(shape) or any(n is None and m < 1 or n is not None and m != n for n, m in zip(shape, a.shape, strict=True)):
+        want = "(" + ", ".join("N" if n is None else str(n) for n in shape) + ")"
+        raise PlanError(f"{where}.{key}: shape {a.shape}, expected {want}")
     if not np.all(np.isfinite(a)):
         raise PlanError(f"{where}.{key}: contains NaN or infinity")
     return a
@@ -134,15 +139,15 @@ def read_plan(path) -> dict:
     for section in ("board", "trajectory", "release_state", "actuator_commands", "scene"):
         if not isinstance(d.get(section), dict):
             raise PlanError(f"{section}: missing or not an object")
-    _array(d["board"], "centre", (3,), "board")
-    R = _array(d["board"], "rot", (3, 3), "board")
+    array_field(d["board"], "centre", (3,), "board")
+    R = array_field(d["board"], "rot", (3, 3), "board")
     if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
         raise PlanError("board.rot: not a rotation matrix")
     tp = d["trajectory"].get("params")
     if not isinstance(tp, dict):
         raise PlanError("trajectory.params: missing or not an object")
-    _array(tp, "q_release", (7,), "trajectory.params")
-    _array(tp, "v_release", (7,), "trajectory.params")
+    array_field(tp, "q_release", (7,), "trajectory.params")
+    array_field(tp, "v_release", (7,), "trajectory.params")
     for k, (lo, hi) in {
         "t_up": (0.01, 5.0),
         "t_coast": (0.0, 1.0),
@@ -158,7 +163,7 @@ def read_plan(path) -> dict:
     if kind not in TRAJECTORY_KINDS:
         raise PlanError(f"trajectory.kind: {kind!r}, allowed {', '.join(repr(k) for k in TRAJECTORY_KINDS)}")
     if d["trajectory"].get("position_limit") is not None:
-        pl = _array(d["trajectory"], "position_limit", (7,), "trajectory")
+        pl = array_field(d["trajectory"], "position_limit", (7,), "trajectory")
         if not np.all((pl > 0) & (pl <= 4.0)):
             raise PlanError(f"trajectory.position_limit: {pl.tolist()!r}, allowed null or 7 numbers in (0, 4] rad")
     sb = d["trajectory"].get("sim_batch", 1)

@@ -52,8 +52,10 @@ def replay(scene, plan: dict, fps: float = 60.0, max_time: float = 2.0, progress
     m = mujoco.MjModel.from_xml_path(str(scene.path))
     m.opt.timestep = float(plan["scene"]["timestep"])
     ix = scene.index
-    ctrl = _checked(plan.get("actuator_commands", {}).get("ctrl"), (None, m.nu), "actuator_commands.ctrl")
-    qpos0 = _checked(plan.get("initial_state", {}).get("qpos"), (m.nq,), "initial_state.qpos")
+    from mjxdart.plan_io import array_field
+
+    ctrl = array_field(plan.get("actuator_commands"), "ctrl", (None, m.nu), "actuator_commands")
+    qpos0 = array_field(plan.get("initial_state"), "qpos", (m.nq,), "initial_state")
     d = mujoco.MjData(m)
     d.qpos[:] = qpos0
     board = board_mod.BoardPose(centre=np.asarray(plan["board"]["centre"], float), rot=np.asarray(plan["board"]["rot"], float))
@@ -102,21 +104,6 @@ def replay(scene, plan: dict, fps: float = 60.0, max_time: float = 2.0, progress
         if progress and k % 500 == 0:
             progress(f"replay: {(k + 1) * dt:.2f} s simulated")
     return Replay(t=np.array(t_out), qpos=np.array(q_out), tip=np.array(tip_out), hit_time=hit_time, hit_board=hit_board)
-
-
-def _checked(value, shape: tuple, field: str) -> np.ndarray:
-    """A finite float array of the given shape (None: any length), else ValueError naming the field."""
-    try:
-        a = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError(f"plan {field}: not a numeric array") from None
-    ok = a.ndim == len(shape) and all(s is None or a.shape[i] == s for i, s in enumerate(shape)) and a.size > 0
-    if not ok:
-        want = " x ".join("N" if s is None else str(s) for s in shape)
-        raise ValueError(f"plan {field}: shape {a.shape}, expected {want} for this scene")
-    if not np.all(np.isfinite(a)):
-        raise ValueError(f"plan {field}: contains NaN or infinity")
-    return a
 
 
 def _add_trail(scn, points: np.ndarray, radius: float = 0.004) -> None:

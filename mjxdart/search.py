@@ -178,24 +178,17 @@ def solve_throw(
     ev = retarget(problem_j, board_j, aims, Z)
     progress(f"drag aim-off: predicted misses {np.round(np.linalg.norm(np.asarray(dragged(Z)), axis=1) * 1e3, 2)} mm")
 
-    # 3. Shaping: the whole throw (release state and ramp durations) moved until the planned ramp keeps
-    #    the joint range, the speeds and the inverse-dynamics torques, with its hit on the aim point.
-    a_max = np.asarray(problem.a_max)
-    t0_ramp = np.array([max(0.15, 1.1 * trajectory.min_ramp_time(np.asarray(Z[j, 7:]), a_max, options.kind))
-                        for j in range(k)])  # fmt: skip
-    coast = 0.08 if options.kind in trajectory.COAST_KINDS else 0.0
-    params_k = trajectory.ThrowParams(
-        q_release=Z[:, :7], v_release=Z[:, 7:], t_up=jnp.asarray(t0_ramp, Z.dtype),
-        t_coast=jnp.full((k,), coast, Z.dtype), t_down=jnp.asarray(t0_ramp, Z.dtype),
-        open_lead=jnp.full((k,), rollout.default_open_lead(0.08, options.kind), Z.dtype),
-        sep_accel=jnp.full((k,), 15.0, Z.dtype), sep_distance=jnp.full((k,), 0.035, Z.dtype),
-    )  # fmt: skip
-    boards = jax.tree.map(lambda x: jnp.broadcast_to(x, (k,) + x.shape), board_j)
+    # 3. Ramps for every candidate, then all simulated in one batch (common horizon). With `shape`, the
+    #    whole throw (release state and ramp durations) is moved until the planned ramp keeps the joint
+    #    range, the speeds and the inverse-dynamics torques, with its hit on the aim point.
+    widen = lambda tree: jax.tree.map(lambda x: jnp.broadcast_to(x, (k,) + jnp.shape(x)), tree)  # noqa: E731
+    boards = widen(board_j)
     fit = None
     if options.shape:
         scfg = shaping.ShapingConfig(kind=options.kind)
         shaper = _cached(("shaper", str(scene.path), scfg), lambda: shaping.make_shaper(scene, chain, body, scfg))
         slim = shaping.ShapingLimits.from_problem(problem, limits.torque)
+        params_k = shaping.start_params(Z, problem.a_max, scfg)
         for _ in range(2):  # shaping moves the release state: re-aim against the drag predictor
             shaped = shaper(params_k, slim, boards, aims)
             params_k = shaped.params
@@ -205,12 +198,12 @@ def solve_throw(
             f"shaping: {int(np.sum(np.asarray(shaped.feasible)))}/{k} within every limit; worst torque "
             f"{np.round(np.asarray(shaped.worst['torque']), 1)} %, joint range {np.round(np.asarray(shaped.worst['position']), 1)} cm-rad over"
         )
-        plans = [(_lane(params_k, j), rollout.ramp_limit_report(scene, _lane(params_k, j), plan_limits, options.kind))
-                 for j in range(k)]  # fmt: skip
+        lanes = [_lane(params_k, j) for j in range(k)]
+        plans = [(p, rollout.ramp_limit_report(scene, p, plan_limits, options.kind)) for p in lanes]
     else:
         fit = tuple(float(x) for x in limits.position) if options.kind == "smooth" else None
         plans = [rollout.plan_ramp_times(scene, np.asarray(Z[j, :7]), np.asarray(Z[j, 7:]), plan_limits, options.kind,
-                                         a_max=a_max, position_limit=fit) for j in range(k)]  # fmt: skip
+                                         a_max=np.asarray(problem.a_max), position_limit=fit) for j in range(k)]  # fmt: skip
         params_k = jax.tree.map(lambda *xs: jnp.stack(xs), *[p for p, _ in plans])
     Z = jnp.concatenate([params_k.q_release, params_k.v_release], axis=1)
     # The horizon is rounded up to 0.1 s so that new targets mostly reuse the compiled rollout.
@@ -234,7 +227,6 @@ def solve_throw(
     best = (float(result.error), params, result, z, rep, aim)
 
     # 4. Closed loop on the full simulation: move the aim by the simulated miss (batched lanes reused).
-    widen = lambda tree: jax.tree.map(lambda x: jnp.broadcast_to(x, (k,) + jnp.shape(x)), tree)  # noqa: E731
     for it in range(options.refine_iterations):
         if not bool(result.valid) or float(result.error) < options.tol:
             break

@@ -108,6 +108,24 @@ def params_from_theta(theta: jax.Array, cfg: ShapingConfig) -> trajectory.ThrowP
     )
 
 
+def start_params(Z: jax.Array, a_max, cfg: ShapingConfig) -> trajectory.ThrowParams:
+    """Batched starting ThrowParams for release states Z (k, 14): ramps of 1.1 x the shortest smooth
+    ramp within the accelerations a_max (7,) rad/s^2 (at least 0.15 s), the coast and opening lead of
+    params_from_theta, the other fields at their ThrowParams defaults."""
+    Z = jnp.asarray(Z)
+    k = Z.shape[0]
+    t_ramp = np.array([max(0.15, 1.1 * trajectory.min_ramp_time(np.asarray(z[7:]), np.asarray(a_max), cfg.kind))
+                       for z in Z])  # fmt: skip
+    one = params_from_theta(jnp.zeros(16, Z.dtype), cfg)
+    full = lambda x: jnp.full((k,), x, Z.dtype)  # noqa: E731
+    defaults = trajectory.ThrowParams(q_release=None, v_release=None)
+    return trajectory.ThrowParams(
+        q_release=Z[:, :7], v_release=Z[:, 7:], t_up=jnp.asarray(t_ramp, Z.dtype), t_coast=full(one.t_coast),
+        t_down=jnp.asarray(t_ramp, Z.dtype), open_lead=full(one.open_lead),
+        sep_accel=full(defaults.sep_accel), sep_distance=full(defaults.sep_distance),
+    )  # fmt: skip
+
+
 def theta_from_params(params: trajectory.ThrowParams, cfg: ShapingConfig) -> jax.Array:
     """Inverse of params_from_theta (t_up, t_down clipped into (t_min, t_max))."""
     q = jnp.asarray(params.q_release)
