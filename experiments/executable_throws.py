@@ -36,6 +36,12 @@ def main(argv=None):
     ap.add_argument("--starts", type=int, default=256)
     ap.add_argument("--candidates", type=int, default=8)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--kind", choices=["smooth", "trapezoid"], default="trapezoid",
+                    help="ramp kind of the NLP's ramp-room rows, the shaping and the rollout")
+    ap.add_argument("--t-coast", type=float, default=0.04, help="coast around the release, s (NLP rows, shaping, rollout)")
+    ap.add_argument("--variants", nargs="+", default=["constant_a_max", "gravity_ramp_torque_0.9"],
+                    choices=["constant_a_max", "gravity_ramp_torque_0.9"],
+                    help="NLP variants to run; the candidates come from the last one (the most feasible if none)")
     ap.add_argument("--out", default="experiments/results")
     args = ap.parse_args(argv)
     out = pathlib.Path(args.out)
@@ -46,15 +52,19 @@ def main(argv=None):
     opt = search.SearchOptions()
     board = board_mod.default_board()
     bj = jax.tree.map(jnp.asarray, board)
-    base = dict(v_max=np.full(7, float(opt.speed_limit)), bb_min=np.asarray(opt.bb_min), bb_max=np.asarray(opt.bb_max))
+    base = dict(v_max=np.full(7, float(opt.speed_limit)), bb_min=np.asarray(opt.bb_min), bb_max=np.asarray(opt.bb_max),
+                ramp_factor=float(trajectory.RAMP_TIME_FACTOR[args.kind]), t_coast=args.t_coast)  # fmt: skip
+    a_const = rollout.torque_limited_acceleration(scene, limits, margin=opt.accel_margin)
     variants = {
-        "constant_a_max": dict(a_max=rollout.torque_limited_acceleration(scene, limits, margin=opt.accel_margin)),
+        "constant_a_max": dict(a_max=a_const),
         "gravity_ramp_torque_0.9": dict(a_max=np.ones(7), ramp_torque=0.9 * limits.torque),
     }
+    variants = {k: variants[k] for k in args.variants}
     solver = release.make_solver(chain, body)
     target = release.ReleaseTarget(bj, jnp.zeros(2))
-    report = {"device": jax.devices()[0].device_kind, "starts": args.starts, "board": board.centre.tolist(), "nlp": {}}
-    kept = None
+    report = {"device": jax.devices()[0].device_kind, "starts": args.starts, "kind": args.kind, "t_coast": args.t_coast,
+              "board": board.centre.tolist(), "nlp": {}}  # fmt: skip
+    kept = {}
     for name, extra in variants.items():
         problem = jax.tree.map(jnp.asarray, release.ReleaseProblem.from_limits(limits, **base, **extra))
         t0 = time.perf_counter()
@@ -64,15 +74,17 @@ def main(argv=None):
         feas = np.nonzero(mv <= 1e-5)[0]
         report["nlp"][name] = dict(feasible=int(len(feas)), smallest_violation=float(mv.min()), wall_s=wall)
         print(name, report["nlp"][name], flush=True)
-        if kept is None:
-            order = feas[np.argsort(np.asarray(res.cost)[feas])] if len(feas) else np.argsort(mv)
-            rest = np.argsort(mv)
-            order = np.concatenate([order, rest[~np.isin(rest, order)]])[: args.candidates]
-            kept = (problem, np.asarray(res.z)[order])
-    problem, Z = kept
+        order = feas[np.argsort(np.asarray(res.cost)[feas])] if len(feas) else np.argsort(mv)
+        rest = np.argsort(mv)
+        order = np.concatenate([order, rest[~np.isin(rest, order)]])[: args.candidates]
+        kept[name] = (len(feas), problem, np.asarray(res.z)[order])
+    last = list(variants)[-1]
+    name = last if kept[last][0] else max(kept, key=lambda n: kept[n][0])
+    _, problem, Z = kept[name]
+    report["candidates_from"] = name
     k = len(Z)
-    scfg = shaping.ShapingConfig(kind="smooth", iterations=40)
-    params = shaping.start_params(jnp.asarray(Z, jnp.float32), problem.a_max, scfg)
+    scfg = shaping.ShapingConfig(kind=args.kind, iterations=40, t_coast=args.t_coast)
+    params = shaping.start_params(jnp.asarray(Z, jnp.float32), a_const, scfg)
     boards = jax.tree.map(lambda x: jnp.broadcast_to(x, (k,) + x.shape), bj)
     shaper = shaping.make_shaper(scene, chain, body, scfg)
     lim = shaping.ShapingLimits.from_problem(problem, limits.torque)
@@ -92,8 +104,8 @@ def main(argv=None):
         worst_min={g: float(np.min(np.asarray(v))) for g, v in shaped.worst.items()},
     )
     print("shaping", report["shaping"], flush=True)
-    horizon = float(np.ceil(float(jnp.max(trajectory.release_clear_time(params, "smooth"))) / 0.1) * 0.1)
-    cfg = search.rollout_config(horizon, "smooth", scene.timestep)
+    horizon = float(np.ceil(float(jnp.max(trajectory.release_clear_time(params, args.kind))) / 0.1) * 0.1)
+    cfg = search.rollout_config(horizon, args.kind, scene.timestep)
     t0 = time.perf_counter()
     results = rollout.throw_program(scene, chain, cfg)(params, boards, drag)
     err = np.asarray(results.error)
@@ -111,7 +123,11 @@ def main(argv=None):
         report["rollout"]["error_mm_quartiles"] = [e * 1e3 for e in report["rollout"]["error_mm_quartiles"]]
     print("rollout", report["rollout"], flush=True)
     tag = "gpu" if jax.default_backend() == "gpu" else "cpu"
-    (out / f"executable_throws_{tag}.json").write_text(json.dumps(report, indent=1))
+    np.savez(out / f"executable_throws_{args.kind}_{tag}.npz", z=np.asarray(Z),
+             **{f: np.asarray(getattr(params, f)) for f in ("q_release", "v_release", "t_up", "t_coast", "t_down", "open_lead")},
+             shaped_feasible=np.asarray(shaped.feasible), error=err, torque_saturated=np.asarray(results.torque_saturated),
+             tracking_error=np.asarray(results.tracking_error), slip_angle=np.asarray(results.slip_angle))  # fmt: skip
+    (out / f"executable_throws_{args.kind}_{tag}.json").write_text(json.dumps(report, indent=1))
 
 
 if __name__ == "__main__":

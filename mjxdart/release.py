@@ -70,11 +70,14 @@ class ReleaseProblem:
       min_time: smallest time of flight, s (the strict t > 0).
       a_max: (7,) joint accelerations a ramp may use, rad/s^2 (mjxdart's addition; None: no ramp
         room rows). With them the NLP only returns release states that a smooth ramp can reach from
-        rest and leave to rest INSIDE the joint range: the ramp takes t_up = max_i 1.5 |v_i| / a_i
-        (peak acceleration of the quintic), a coast t_coast, and moves each joint 0.5 v_i (t_up +
+        rest and leave to rest INSIDE the joint range: the ramp takes t_up = max_i ramp_factor |v_i| / a_i
+        (1.5: peak acceleration of the quintic), a coast t_coast, and moves each joint 0.5 v_i (t_up +
         t_coast) before and after the release configuration. The paper's endpoint search found ramps
         that left the range or had no room (section III-E); here that is a constraint.
       t_coast: the smooth ramp's constant-velocity segment, s.
+      ramp_factor: ramp time from rest to v_i at acceleration a_i is ramp_factor |v_i| / a_i: 1.5 for
+        the quintic (`smooth`), 1.25 for the trapezoid (mjxdart.trajectory.RAMP_TIME_FACTOR). Its
+        travel is always v (t_up + t_coast) / 2, so a smaller factor leaves more ramp room.
       coast_accel: (7,) rad/s^2 or None. With it, 7 more rows bound the joint accelerations that the
         ballistic coast (mjxdart.task_space: the gripper moving as the free dart) needs AT the
         release: qdd = J^+ (g - Jdot v) per joint <= coast_accel. Without them the minimum-speed
@@ -92,6 +95,7 @@ class ReleaseProblem:
     min_time: jax.Array | float = 0.02
     a_max: jax.Array | None = None
     t_coast: jax.Array | float = 0.08
+    ramp_factor: jax.Array | float = 1.5
     coast_accel: jax.Array | None = None
     ramp_torque: jax.Array | None = None
 
@@ -205,24 +209,24 @@ def ramp_accel(problem: ReleaseProblem, chain: kinematics.ArmChain, q: jax.Array
         return jnp.maximum(tau - grav, 0.05 * tau) / M
 
     g_r = jnp.abs(kinematics.gravity_torque(chain, q))
-    exc = 0.5 * v * (_soft_ramp_time(v, accel(g_r)) + problem.t_coast)
+    exc = 0.5 * v * (_soft_ramp_time(v, accel(g_r), problem.ramp_factor) + problem.t_coast)
     grav = jnp.maximum(g_r, jnp.maximum(jnp.abs(kinematics.gravity_torque(chain, q - exc)),
                                         jnp.abs(kinematics.gravity_torque(chain, q + exc))))  # fmt: skip
     return accel(grav)
 
 
-def _soft_ramp_time(v, a):
-    r = 1.5 * jnp.abs(v) / a
+def _soft_ramp_time(v, a, factor):
+    r = factor * jnp.abs(v) / a
     return jnp.sum(r**8 + 1e-24) ** 0.125
 
 
 def ramp_time(problem: ReleaseProblem, v: jax.Array, a=None) -> jax.Array:
-    """Smooth-ramp duration (s) from rest to v: a soft max (8-norm) over joints of 1.5 |v_i| / a_i
+    """Ramp duration (s) from rest to v: a soft max (8-norm) over joints of ramp_factor |v_i| / a_i
     (a: ramp_accel's, default the constant a_max)."""
     a = problem.a_max if a is None else a
     if a is None:
         return jnp.zeros((), v.dtype)
-    return _soft_ramp_time(v, jnp.asarray(a, v.dtype))
+    return _soft_ramp_time(v, jnp.asarray(a, v.dtype), jnp.asarray(problem.ramp_factor, v.dtype))
 
 
 def ramp_excursion(problem: ReleaseProblem, v: jax.Array, a=None) -> jax.Array:

@@ -13,6 +13,13 @@ Four ramp kinds, all sampled on a fixed time grid t_k = k dt and returning q, qd
   instead of by the ramp's acceleration times dt (see the dart-physics facts, 0.8-3.9 cm/ms).
   But a constant joint velocity is a CURVED tool path: the gripper accelerates sideways (~v^2/r)
   while the dart, once let go, flies straight, so the dart drifts onto the slowly opening pads.
+* `trapezoid` -- the smooth ramp's layout (ramp up, coast of t_coast centred on the release, ramp
+  down) with each ramp's acceleration a trapezoid in time instead of the quintic's bell: jerk phases
+  of TRAPEZOID_JERK_FRACTION of the ramp at each end, constant acceleration between. q, qd and qdd
+  are continuous (jerk is piecewise constant). Reaching v takes T = v / (a (1 - f)) = 1.25 v / a at
+  peak acceleration a (quintic: 1.5 v / a), and both ramps travel v T / 2, so at the same peak
+  acceleration the trapezoid needs 17 % less time and joint travel: 0.625 v^2 / a per ramp instead
+  of 0.75 v^2 / a. That is what the default board's release states lack (range and torque).
 * `ballistic` -- the smooth ramp with its coast replaced by a task-space segment
   (mjxdart.task_space) in which the gripper moves exactly as the free dart would (COM on the
   gravity parabola, orientation turning at the release angular velocity). Pads and dart then have
@@ -52,9 +59,19 @@ from mjxdart import task_space
 
 WSG_REL_SPEED = 0.42  # m/s between the fingers
 WSG_REL_ACCEL = 5.0  # m/s^2 between the fingers
-KINDS = ("ballistic", "smooth", "paper_linear", "task_linear")
+KINDS = ("ballistic", "smooth", "trapezoid", "paper_linear", "task_linear")
 NEEDS_CHAIN = ("ballistic", "task_linear")
-COAST_KINDS = ("smooth", "ballistic")  # kinds with a coast of duration t_coast around the release
+COAST_KINDS = ("smooth", "trapezoid", "ballistic")  # kinds with a coast of duration t_coast around the release
+DEFAULT_T_COAST = {"smooth": 0.08, "ballistic": 0.08, "trapezoid": 0.04}  # s, the search's coast per kind
+TRAPEZOID_JERK_FRACTION = 0.2  # each jerk phase of a trapezoid ramp, as a fraction of the ramp time
+# Ramp time from rest to v at peak acceleration a is RAMP_TIME_FACTOR[kind] * v / a.
+RAMP_TIME_FACTOR = {
+    "smooth": 1.5,
+    "ballistic": 1.5,
+    "trapezoid": 1.0 / (1.0 - TRAPEZOID_JERK_FRACTION),
+    "paper_linear": 1.0,
+    "task_linear": 1.0,
+}
 
 
 @jax.tree_util.register_dataclass
@@ -122,6 +139,8 @@ class TrajectoryConfig:
     def __post_init__(self):
         if self.kind not in KINDS:
             raise ValueError(f"trajectory kind {self.kind!r}: allowed {', '.join(KINDS)}")
+        if self.position_limit is not None and self.kind != "smooth":
+            raise ValueError(f"position_limit: only the 'smooth' kind shortens its ramps, not {self.kind!r}")
 
 
 @jax.tree_util.register_dataclass
@@ -151,6 +170,38 @@ def _quintic(p0, v0, p1, v1, T, s):
     """Quintic from (p0, v0, a=0) to (p1, v1, a=0) over T, at times s in [0, T]: (p, v, a), vectorised."""
     zero = jnp.zeros_like(v0)
     return task_space.quintic(p0, v0, zero, p1, v1, zero, T, s)
+
+
+def trapezoid_ramp(v: jax.Array, T: jax.Array, s: jax.Array, f: float = TRAPEZOID_JERK_FRACTION):
+    """Ramp from rest (p = 0, qd = 0, qdd = 0) to (qd = v, qdd = 0) over T with a trapezoidal acceleration.
+
+    Jerk +j for f T, constant acceleration a = v / (T (1 - f)) for (1 - 2 f) T, jerk -j for f T
+    (j = a / (f T)). The acceleration is symmetric about T / 2, so the velocity is point-symmetric about
+    (T / 2, v / 2) and the travel is v T / 2.
+
+    Args:
+      v: (..., 7) end velocity, rad/s.  T: ramp time, s (broadcasts).  s: times in [0, T], s,
+        broadcasting against v (values outside are clipped).  f: jerk-phase fraction in (0, 0.5].
+    Returns:
+      (p, pd, pdd) with p the travel from the start, rad; rad/s; rad/s^2.
+    """
+    s = jnp.clip(s, 0.0, T)
+    tj = f * T
+    a = v / (T * (1.0 - f))
+    j = a / tj
+
+    def rise(x):  # the first jerk phase at time x in [0, tj]: (p, pd, pdd)
+        return j * x**3 / 6.0, 0.5 * j * x**2, j * x
+
+    p1, v1, _ = rise(tj)
+    m = jnp.clip(s - tj, 0.0, T - 2.0 * tj)
+    mid = (p1 + v1 * m + 0.5 * a * m**2, v1 + a * m, a + 0.0 * m)
+    r = jnp.clip(T - s, 0.0, tj)  # time to the end, in the last jerk phase
+    pr, vr, ar = rise(r)
+    end = (0.5 * v * T - v * r + pr, v - vr, ar)
+    first = rise(jnp.minimum(s, tj))
+    out = tuple(jnp.where(s < tj, a1, jnp.where(s <= T - tj, a2, a3)) for a1, a2, a3 in zip(first, mid, end, strict=True))
+    return out
 
 
 LIMIT_MARGIN = 0.02  # rad kept free at the joint stops by the smooth ramp's rest ends
@@ -276,9 +327,16 @@ def joint_trajectory(params: ThrowParams, cfg: TrajectoryConfig, t: jax.Array, c
         t1 = params.t_up
         t2 = t1 + params.t_coast
         t3 = t2 + params.t_down
-        up = _quintic(q0, zero, q_cb, v_r, params.t_up, jnp.clip(T, 0.0, t1))
         coast = (q_cb + v_r * (T - t1), v_r + 0 * T, zero + 0 * T)
-        down = _quintic(q_ce, v_r, q_end, zero, params.t_down, jnp.clip(T - t2, 0.0, params.t_down))
+        if cfg.kind == "trapezoid":
+            pu, vu, au = trapezoid_ramp(v_r, params.t_up, T)
+            up = (q0 + pu, vu, au)
+            sd = jnp.clip(T - t2, 0.0, params.t_down)
+            pd, vd, ad = trapezoid_ramp(v_r, params.t_down, sd)
+            down = (q_ce + v_r * sd - pd, v_r - vd, -ad)
+        else:
+            up = _quintic(q0, zero, q_cb, v_r, params.t_up, jnp.clip(T, 0.0, t1))
+            down = _quintic(q_ce, v_r, q_end, zero, params.t_down, jnp.clip(T - t2, 0.0, params.t_down))
         release_time = cfg.t_start + t1 + 0.5 * params.t_coast
         segs = [
             ((T < 0), (q0 + 0 * T, zero + 0 * T, zero + 0 * T)),
@@ -386,9 +444,9 @@ def limit_report(plan: Plan, tau: jax.Array, limits) -> LimitReport:
 
 
 def min_ramp_time(v_release: np.ndarray, accel_limit: np.ndarray, kind: str = "smooth") -> float:
-    """Shortest ramp (s) from rest to v_release within the acceleration limits (peak quintic accel = 1.5 v/T)."""
-    factor = 1.0 if kind in ("paper_linear", "task_linear") else 1.5
-    return float(np.max(factor * np.abs(v_release) / np.asarray(accel_limit)))
+    """Shortest ramp (s) from rest to v_release within the acceleration limits: max_i RAMP_TIME_FACTOR[kind]
+    |v_i| / a_i (the quintic's peak acceleration is 1.5 v / T, the trapezoid's 1.25 v / T)."""
+    return float(np.max(RAMP_TIME_FACTOR[kind] * np.abs(v_release) / np.asarray(accel_limit)))
 
 
 def linear_endpoints(

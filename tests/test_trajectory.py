@@ -19,7 +19,7 @@ def _params(kind):
         q_release=jnp.asarray(Q_R),
         v_release=jnp.asarray(V_R),
         t_up=0.3,
-        t_coast=0.04 if kind in ("smooth", "ballistic") else 0.0,
+        t_coast=0.04 if kind in trajectory.COAST_KINDS else 0.0,
         t_down=0.25,
         open_lead=0.02,
     )
@@ -51,7 +51,7 @@ def _reference_params(scene, chain, kind):
     p = jax.tree.map(lambda x: jnp.asarray(x, jnp.float64), p)
     if kind == "task_linear":
         return p.replace(t_coast=jnp.float64(0.0), t_up=jnp.float64(0.12), t_down=jnp.float64(0.12))
-    return p.replace(t_coast=jnp.float64(0.0)) if kind not in ("smooth", "ballistic") else p
+    return p.replace(t_coast=jnp.float64(0.0)) if kind not in trajectory.COAST_KINDS else p
 
 
 @pytest.mark.parametrize("kind", trajectory.KINDS)
@@ -105,10 +105,11 @@ def test_ballistic_coast_moves_the_dart_as_a_free_body(chain):
             np.testing.assert_allclose(axis, R_closed[:, 2], atol=1e-7)
 
 
-def test_smooth_ramp_has_zero_acceleration_in_the_coast():
+@pytest.mark.parametrize("kind", ["smooth", "trapezoid"])
+def test_joint_space_coast_has_zero_acceleration(kind):
     with jax.enable_x64(True):
-        p = _params("smooth")
-        cfg = trajectory.TrajectoryConfig(kind="smooth", steps=1)
+        p = _params(kind)
+        cfg = trajectory.TrajectoryConfig(kind=kind, steps=1)
         _, t_r, _ = trajectory.joint_trajectory(p, cfg, jnp.zeros(1))
         t = t_r + jnp.linspace(-0.019, 0.019, 9)
         (_, qd, qdd), _, _ = trajectory.joint_trajectory(p, cfg, t)
@@ -116,17 +117,24 @@ def test_smooth_ramp_has_zero_acceleration_in_the_coast():
         np.testing.assert_allclose(qd, np.broadcast_to(V_R, qd.shape), atol=1e-9)
 
 
-def test_peak_ramp_acceleration_formula():
+@pytest.mark.parametrize("kind, factor", [("smooth", 1.5), ("trapezoid", 1.25)])
+def test_peak_ramp_acceleration_and_travel(kind, factor):
+    """Peak ramp acceleration is factor v / T (quintic 1.5, 20 %-jerk trapezoid 1.25) and each ramp
+    travels v T / 2, read off the sampled plan (not the formulas the code uses)."""
     with jax.enable_x64(True):
-        p = _params("smooth")
-        cfg = trajectory.TrajectoryConfig(kind="smooth", dt=1e-4, steps=4000)
+        p = _params(kind)
+        cfg = trajectory.TrajectoryConfig(kind=kind, dt=1e-4, steps=7000)
         plan = trajectory.make_plan(p, cfg)
-        t = np.asarray(plan.t)
+        t, qdd = np.asarray(plan.t), np.asarray(plan.qdd)
         up = (t > cfg.t_start) & (t < cfg.t_start + 0.3)
-        peak = np.max(np.abs(np.asarray(plan.qdd)[up]), axis=0)
-        np.testing.assert_allclose(peak, 1.5 * np.abs(V_R) / 0.3, rtol=1e-3)
-        accel = np.abs(V_R) * 1.5 / 0.3
-        assert trajectory.min_ramp_time(V_R, accel) == pytest.approx(0.3)
+        down = (t > cfg.t_start + 0.34) & (t < cfg.t_start + 0.59)
+        np.testing.assert_allclose(np.max(np.abs(qdd[up]), axis=0), factor * np.abs(V_R) / 0.3, rtol=1e-3)
+        np.testing.assert_allclose(np.max(np.abs(qdd[down]), axis=0), factor * np.abs(V_R) / 0.25, rtol=1e-3)
+        assert np.all(np.sign(qdd[down]) * np.sign(V_R) <= 0)  # the ramp down only brakes
+        accel = np.abs(V_R) * factor / 0.3
+        assert trajectory.min_ramp_time(V_R, accel, kind) == pytest.approx(0.3)
+        q = np.asarray(plan.q)
+        np.testing.assert_allclose(q[-1] - q[0], V_R * (0.3 + 0.04 + 0.25) / 2 + V_R * 0.04 / 2, rtol=1e-9)
 
 
 def test_finger_schedule_respects_wsg_limits():
@@ -198,3 +206,27 @@ def test_linear_endpoint_search_stops_at_limits_collisions_and_the_cap():
         assert float(capped) == pytest.approx(0.1, abs=2e-3)  # 0.1 m at 2 m/s = 0.05 s of line
         blocked = trajectory.linear_endpoints(q_r, v_r, lim, lambda q: -jnp.ones(q.shape[0]), follow_cap=None)
         assert float(blocked[0]) == 0.0 and float(blocked[1]) == 0.0
+
+
+@pytest.mark.parametrize("kind", ["smooth", "trapezoid"])
+def test_release_ramp_room_rows_describe_the_ramp_kind(kind):
+    """The release NLP's ramp-room rows (ramp time and travel for ReleaseProblem.ramp_factor) agree with
+    the sampled ramp of that kind: the ramp of duration release.ramp_time stays within a_max on every
+    joint, and its rest end lies release.ramp_excursion before the release configuration."""
+    from mjxdart import release
+
+    a_max = np.array([9.0, 7.0, 12.0, 10.0, 15.0, 14.0, 20.0])
+    with jax.enable_x64(True):
+        problem = release.ReleaseProblem(
+            q_max=np.full(7, 3.0), v_max=np.full(7, 6.0), a_max=a_max, t_coast=0.04,
+            ramp_factor=trajectory.RAMP_TIME_FACTOR[kind],
+        )  # fmt: skip
+        v = jnp.asarray(V_R)
+        t_up = float(release.ramp_time(problem, v))
+        p = _params(kind).replace(t_up=t_up, t_down=t_up)
+        cfg = trajectory.TrajectoryConfig(kind=kind, dt=1e-4, steps=int((0.03 + 2 * t_up + 0.04) / 1e-4))
+        plan = trajectory.make_plan(p, cfg)
+        assert np.all(np.max(np.abs(np.asarray(plan.qdd)), axis=0) <= a_max * (1 + 1e-9))
+        # the binding joint uses (nearly) all of its acceleration: the rows are not loose either
+        assert np.max(np.max(np.abs(np.asarray(plan.qdd)), axis=0) / a_max) > 0.9
+        np.testing.assert_allclose(np.asarray(plan.q_start), Q_R - np.asarray(release.ramp_excursion(problem, v)), atol=1e-9)
