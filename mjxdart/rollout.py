@@ -398,11 +398,19 @@ def torque_limited_acceleration(scene, limits, margin: float = 0.6, gravity: boo
 COAST_KINDS = trajectory.COAST_KINDS
 RELEASE_DELAY = 0.033  # s from the opening command to the loss of grip (measured, see ThrowParams)
 RELEASE_MARGIN = 0.01  # s: the grip is lost this far inside the coast, not at its junction with the ramp
+# Trapezoid kind: the dart is let go AT the planned release (mid-coast), so the flight starts from the
+# state the NLP predicted from. Under the default board's ~50 m/s^2 tool accelerations the grip goes
+# sooner than RELEASE_DELAY: a 0.023 s lead lost it 7 ms before to 5 ms after the planned release on
+# three shaped default-board throws (C MuJoCo, 10 solver iterations); the default 0.043 s lead (start
+# of the coast) left at 12-20 ms before, 0.5-1.3 m/s off the planned dart velocity.
+TRAPEZOID_OPEN_LEAD = 0.023
 
 
 def default_open_lead(t_coast: float, kind: str) -> float:
     """Opening-command lead (s before the planned release) so that the grip is lost RELEASE_MARGIN into
-    the coast (coast kinds), or at the release (paper kinds)."""
+    the coast (smooth, ballistic), at the planned release (trapezoid), or at the release (paper kinds)."""
+    if kind == "trapezoid":
+        return TRAPEZOID_OPEN_LEAD
     if kind in COAST_KINDS:
         return 0.5 * t_coast + RELEASE_DELAY - RELEASE_MARGIN
     return RELEASE_DELAY

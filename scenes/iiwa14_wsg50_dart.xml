@@ -30,7 +30,7 @@
 -->
 <mujoco model="iiwa14_wsg50_dart">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.001" integrator="implicitfast" cone="pyramidal" iterations="4" ls_iterations="8" impratio="10"
+  <option timestep="0.001" integrator="implicitfast" cone="pyramidal" iterations="10" ls_iterations="8" impratio="10"
           gravity="0 0 -9.81">
     <flag eulerdamp="disable"/>
   </option>
