@@ -1,7 +1,8 @@
 """Time to solution: board pose -> verified plan, for the default board (compile included) and then
 for new targets in the same process (compiled functions reused).
 
-Run: python benchmarks/time_to_solution.py [--starts N] [--candidates K] [--margins 1.2,0.9]; appends to
+Run: python benchmarks/time_to_solution.py [--starts N] [--candidates K] [--refine R] [--kind K]
+[--margins 1.2,0.9]; appends (row by row) to
 time_to_solution.csv. With several --margins (the ramp-room acceleration margin of the release NLP,
 SearchOptions.accel_margin) the default board is solved once per margin first (the first solve
 compiles; the margin is a pytree leaf, so the others do not), then the new targets with the last.
@@ -33,12 +34,14 @@ def main() -> None:
     ap.add_argument("--candidates", type=int, default=None)
     ap.add_argument("--out", default=str(RESULTS))
     ap.add_argument("--margins", default="1.2", help="comma-separated accel_margin values")
-    ap.add_argument("--kind", default="smooth")
+    ap.add_argument("--kind", default="trapezoid")
+    ap.add_argument("--refine", type=int, default=12, help="closed-loop iterations (SearchOptions.refine_iterations)")
     args = ap.parse_args()
     gpu = jax.devices()[0].platform == "gpu"
     margins = [float(m) for m in args.margins.split(",")]
     base = search.SearchOptions(
-        n_starts=args.starts or (4096 if gpu else 256), candidates=args.candidates or (32 if gpu else 8), kind=args.kind
+        n_starts=args.starts or (4096 if gpu else 256), candidates=args.candidates or (32 if gpu else 8), kind=args.kind,
+        refine_iterations=args.refine,
     )
     runs = [(0, TARGETS[0], m) for m in margins] + [(i, c, margins[-1]) for i, c in enumerate(TARGETS) if i > 0]
     rows = []
@@ -51,15 +54,14 @@ def main() -> None:
         )
         wall = time.perf_counter() - t
         row = dict(date=datetime.date.today().isoformat(), device=jax.devices()[0].device_kind, target=str(centre),
-                   first=(n == 0), accel_margin=margin, kind=opts.kind, starts=opts.n_starts, candidates=opts.candidates, wall_s=round(wall, 2),
+                   first=(n == 0), accel_margin=margin, kind=opts.kind, method=opts.method, refine=opts.refine_iterations, starts=opts.n_starts, candidates=opts.candidates, wall_s=round(wall, 2),
                    error_mm=round(float(result.error) * 1e3, 2), rollouts=stats["rollouts"],
                    flags=",".join(k for k in ("torque_saturated", "saturated_before_release", "contact_after_release", "missed_board")
                                   if bool(getattr(result, k))),
                    limits_violated=",".join(plan.limit_report.violated))  # fmt: skip
         rows.append(row)
         print(row, flush=True)
-    path = pathlib.Path(args.out)
-    append_rows(path, rows)
+        append_rows(pathlib.Path(args.out), [row])  # each row as it comes: a killed run keeps what it has
     print("median error over targets (mm):", np.median([r["error_mm"] for r in rows]))
 
 

@@ -82,7 +82,7 @@ def _summary(plan, result, stats, board_centre) -> dict:
         "hit_board_m": hit,
         "error_mm": float(result.error) * 1e3,
         "score": board_mod.describe(int(result.points), int(result.sector), int(result.ring)),
-        "method": f"release NLP (drag aim-off) + {plan.kind} ramp + MJX rollout + aim-off refinement",
+        "method": f"release NLP (drag aim-off) + {plan.kind} ramp + MJX rollout + {stats.get('method', 'aim-off')} refinement",
         "release_nlp": plan.release.status,
         "flags": {
             k: bool(getattr(result, k))
@@ -117,8 +117,8 @@ def _cmd_throw(args: argparse.Namespace) -> int:
 
     log = (lambda s: None) if args.json else (lambda s: print(f"[{time.strftime('%H:%M:%S')}] {s}", flush=True))
     board = board_mod.facing_robot(centre) if args.board != [2.0, -0.3, 1.5] else board_mod.default_board()
-    options = search.SearchOptions(n_starts=args.starts, refine_iterations=args.refine, kind=args.kind,
-                                   speed_limit=args.speed_limit)  # fmt: skip
+    options = search.SearchOptions(n_starts=args.starts, candidates=args.candidates, refine_iterations=args.refine,
+                                   kind=args.kind, method=args.method, speed_limit=args.speed_limit)  # fmt: skip
     scene = scene_mod.load_scene()
     drag = drag_mod.WeathervaneDrag()
     plan, result, stats = search.solve_throw(jax.random.PRNGKey(args.seed), board, limits, options, drag, scene, log)
@@ -299,6 +299,9 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
+THROW_METHODS = ("gauss-newton", "aim-off")  # = mjxdart.search.METHODS (kept jax-free here; tests check it)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="mjxdart", description="GPU-batched dart throwing with an iiwa 14 in MJX.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -313,6 +316,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="joint-speed bound of the release NLP, rad/s (default 6.5: the paper's 5 is infeasible)")  # fmt: skip
     th.add_argument("--kind", choices=list(_plan_io.TRAJECTORY_KINDS), default="smooth", help="ramp kind (mjxdart.trajectory)")
     th.add_argument("--starts", type=_positive_int("--starts", 1, 1_000_000), default=256, help="NLP multi-starts")
+    th.add_argument("--candidates", type=_positive_int("--candidates", 1, 4096), default=8,
+                    help="release states simulated and refined side by side (default 8)")  # fmt: skip
+    th.add_argument("--method", choices=list(THROW_METHODS), default=THROW_METHODS[0],
+                    help="closed-loop refinement on the simulated miss (default gauss-newton)")  # fmt: skip
     th.add_argument("--refine", type=_positive_int("--refine", 0, 100), default=4, help="closed-loop refinements")
     th.add_argument("--seed", type=_positive_int("--seed", 0, 2**31 - 1), default=0)
     th.add_argument("--out", default="out", help="output directory (default ./out)")

@@ -2,15 +2,21 @@
 
 `solve_throw` runs the pipeline:
   1. release state by the batched Eq. (2) solver with the drag-aware aim-off (mjxdart.release);
-  2. the shortest smooth ramp that keeps the preset's limits (mjxdart.rollout.plan_ramp_times);
-  3. the full throw in MJX (grasp, WSG release, drag, board crossing);
-  4. refinement against the SIMULATED hit: the aim point of the release NLP is moved by the simulated
-     miss and the NLP is re-solved warm from the current release state, then re-simulated, until the
-     simulated miss is below `tol` or `refine_iterations` are spent (a fixed-point "aim-off" on the
-     full simulation; it corrects everything the NLP's flight model leaves out: release dynamics,
-     tracking error, drag during the grasp).
-Gradient refinement through the ramp + flight and CMA-ES over rollouts are not implemented yet
-(see the issue notes); `method` accepts only 'aim-off' for now.
+  2. the shortest ramp of the chosen kind that keeps the preset's limits (mjxdart.rollout.plan_ramp_times),
+     starting from the accelerations the NLP's ramp-room rows assumed;
+  3. the full throw of every candidate in MJX, one batch (grasp, WSG release, drag, board crossing);
+  4. refinement against the SIMULATED hit, all candidates at once:
+     * 'gauss-newton' (default): each candidate's release joint velocities take the damped
+       minimum-norm Gauss-Newton step that cancels its simulated miss, with the Jacobian of the
+       differentiable drag flight predictor (forward mode through the RK4 flight; the contact-rich
+       MJX rollout itself is not differentiated: its release is where contact breaks gradients), and
+       all candidates are re-simulated in one batch; a candidate that got worse returns to its best
+       and halves its step. It corrects what the predictor leaves out (release dynamics, tracking
+       error, drag during the grasp) as long as that part changes slowly with the release velocity.
+     * 'aim-off': the best candidate alone; the NLP's aim point is moved by the simulated miss and the
+       NLP re-solved warm (a fixed-point iteration; slower and it stops when the NLP cannot follow).
+CMA-ES (mjxdart.cmaes) serves the release NLP's derivative-free variant (release.make_cmaes_solver);
+CMA-ES over full rollouts is not yet a refinement method here.
 """
 
 from __future__ import annotations
@@ -28,7 +34,7 @@ from mjxdart import flight, kinematics, release, rollout, shaping, trajectory
 from mjxdart import scene as scene_mod
 from mjxdart.limits import JointLimits
 
-METHODS = ("aim-off",)
+METHODS = ("gauss-newton", "aim-off")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,6 +56,12 @@ class SearchOptions:
       bb_min, bb_max: release box, m (None: the paper's [0.125, -1.5, 0.4]..[0.5, 0, 0.875]). The
         default is open (the whole front workspace): the paper's box plus ramp room is feasible too,
         but for ~3x fewer starts.
+      ramp_torque: None, or the share of the preset's torque limits the NLP's ramp-room rows may
+        spend after gravity (ReleaseProblem.ramp_torque: per-configuration accelerations, torque left
+        after gravity at the release configuration and both ramp ends, over the link inertia); None
+        uses the constant accelerations of accel_margin.
+      t_coast: constant-velocity segment around the release, s (None: trajectory.DEFAULT_T_COAST of
+        the kind); the NLP's ramp-room rows and the ramps use the same value.
       shape: move every candidate (release state and ramp durations) by mjxdart.shaping until its
         planned ramp keeps the joint range, speeds and inverse-dynamics torques, hit on the aim; the
         closed loop then re-aims by re-shaping. False: the older fixed ramp lengthening
@@ -61,12 +73,20 @@ class SearchOptions:
     refine_iterations: int = 4
     tol: float = 1e-3
     kind: str = "smooth"
-    method: str = "aim-off"
+    method: str = "gauss-newton"
     speed_limit: float | None = 6.5
     accel_margin: float = 1.2
     bb_min: tuple | None = (-0.5, -1.5, 0.3)
     bb_max: tuple | None = (1.2, 0.8, 2.0)
+    ramp_torque: float | None = None
+    t_coast: float | None = None
     shape: bool = False
+
+    def coast(self) -> float:
+        """The coast duration in use, s."""
+        if self.kind not in trajectory.COAST_KINDS:
+            return 0.0
+        return float(trajectory.DEFAULT_T_COAST[self.kind] if self.t_coast is None else self.t_coast)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -115,6 +135,57 @@ def _cached(key, build):
     return _COMPILED[key]
 
 
+def make_gauss_newton_step(chain: kinematics.ArmChain, body: flight.DartBody):
+    """jit(vmap) step (Z (k, 14), board, drag, miss (k, 2) m, scale (k,), v_max (7,)) -> Z (k, 14).
+
+    Moves each lane's release joint velocities v_r by the damped minimum-norm Gauss-Newton step that
+    cancels its SIMULATED miss, with the Jacobian d hit / d v_r (2, 7) of the drag flight predictor
+    (forward mode through mjxdart.flight's RK4 scan: 7 tangents, cheap; the contact-rich MJX rollout
+    is not differentiated). The release configuration stays put (its box, range and ramp room), the
+    speeds stay within v_max. `scale` shortens the step of lanes whose last step made things worse.
+    """
+
+    def hit(v, q, board, dm):
+        return flight.simulate_flight(body, dm, board, kinematics.dart_release_state(chain, q, v)).hit_board
+
+    def step(z, board, dm, miss, scale, v_max):
+        q, v = z[:7], z[7:]
+        J = jax.jacfwd(hit)(v, q, board, dm)  # (2, 7) m per rad/s
+        JJ = J @ J.T
+        dv = -J.T @ jnp.linalg.solve(JJ + 1e-6 * jnp.trace(JJ) * jnp.eye(2, dtype=J.dtype), miss)
+        return jnp.concatenate([q, jnp.clip(v + scale * dv, -v_max, v_max)])
+
+    return jax.jit(jax.vmap(step, in_axes=(0, None, None, 0, 0, None)))
+
+
+def _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board_j, drag, problem_j, stats, progress):
+    """Closed loop on the full simulation for all k lanes at once: each lane takes a Gauss-Newton step
+    on its simulated miss (make_gauss_newton_step), all lanes are re-simulated in one batch, a lane that
+    got worse goes back to its best and halves its step. Returns the best (params_k, results, error (k,))."""
+    take = lambda m, a, b: jax.tree.map(lambda x, y: jnp.where(m.reshape(m.shape + (1,) * (x.ndim - 1)), x, y), a, b)  # noqa: E731
+    best_p, best_r = params_k, results
+    best_err = np.asarray(results.error)
+    scale = jnp.ones(best_err.shape[0], params_k.v_release.dtype)
+    for it in range(options.refine_iterations):
+        if not np.isfinite(best_err).any() or best_err.min() < options.tol:
+            break
+        valid = np.asarray(best_r.valid)
+        miss = jnp.where(jnp.asarray(valid)[:, None], best_r.hit_board, 0.0).astype(params_k.v_release.dtype)
+        Z = jnp.concatenate([best_p.q_release, best_p.v_release], axis=1)
+        Zn = gn_step(Z, board_j, drag, miss, scale, jnp.asarray(problem_j.v_max, Z.dtype))
+        trial = best_p.replace(q_release=Zn[:, :7], v_release=Zn[:, 7:])
+        res = sim(trial, boards)
+        stats["rollouts"] += len(best_err)
+        err = np.asarray(res.error)
+        better = valid & (err < best_err)
+        m = jnp.asarray(better)
+        best_p, best_r = take(m, trial, best_p), take(m, res, best_r)
+        best_err = np.where(better, err, best_err)
+        scale = jnp.where(m, jnp.minimum(scale * 1.5, 1.0), scale * 0.5)
+        progress(f"refine {it + 1}: lane errors {np.round(best_err * 1e3, 1)} mm")
+    return best_p, best_r, best_err
+
+
 def solve_throw(
     key: jax.Array,
     board: board_mod.BoardPose,
@@ -131,7 +202,13 @@ def solve_throw(
     scene = scene or scene_mod.load_scene()
     chain, body = kinematics.chain_from_scene(scene), flight.dart_body_from_scene(scene)
     drag = drag if drag is not None else drag_mod.WeathervaneDrag()
-    overrides = dict(a_max=rollout.torque_limited_acceleration(scene, limits, margin=options.accel_margin))
+    overrides = dict(
+        a_max=rollout.torque_limited_acceleration(scene, limits, margin=options.accel_margin),
+        ramp_factor=float(trajectory.RAMP_TIME_FACTOR[options.kind]),
+        t_coast=options.coast(),
+    )
+    if options.ramp_torque is not None:
+        overrides["ramp_torque"] = float(options.ramp_torque) * np.asarray(limits.torque, float)
     if options.kind == "ballistic":  # release states whose gripper can follow the free dart
         overrides["coast_accel"] = overrides["a_max"]
     if options.speed_limit is not None:
@@ -144,7 +221,7 @@ def solve_throw(
     problem_j = jax.tree.map(jnp.asarray, problem)
     plan_limits = limits.replace(velocity=np.asarray(problem.v_max))
     board_j = jax.tree.map(jnp.asarray, board)
-    stats = dict(rollouts=0, nlp_solves=0)
+    stats = dict(rollouts=0, nlp_solves=0, method=options.method)
 
     # 1. Release NLP over many starts (vacuum flight, aim at the bull).
     solver = _cached(("solver", str(scene.path)), lambda: release.make_solver(chain, body))
@@ -170,6 +247,7 @@ def solve_throw(
     dragged_fn = _cached(("dragged", str(scene.path)), lambda: jax.jit(jax.vmap(lambda z, b, dm: flight.simulate_flight(
         body, dm, b, kinematics.dart_release_state(chain, z[:7], z[7:])).hit_board, in_axes=(0, None, None))))  # fmt: skip
     dragged = lambda Z: dragged_fn(Z, board_j, drag)  # noqa: E731
+    gn_step = _cached(("gn", str(scene.path)), lambda: make_gauss_newton_step(chain, body))
     aims = jnp.zeros((k, 2))
     for _ in range(6):
         miss = dragged(Z)
@@ -185,7 +263,7 @@ def solve_throw(
     boards = widen(board_j)
     fit = None
     if options.shape:
-        scfg = shaping.ShapingConfig(kind=options.kind)
+        scfg = shaping.ShapingConfig(kind=options.kind, t_coast=options.coast())
         shaper = _cached(("shaper", str(scene.path), scfg), lambda: shaping.make_shaper(scene, chain, body, scfg))
         slim = shaping.ShapingLimits.from_problem(problem, limits.torque)
         params_k = shaping.start_params(Z, problem.a_max, scfg)
@@ -202,8 +280,11 @@ def solve_throw(
         plans = [(p, rollout.ramp_limit_report(scene, p, plan_limits, options.kind)) for p in lanes]
     else:
         fit = tuple(float(x) for x in limits.position) if options.kind == "smooth" else None
+        # The ramps start from the accelerations the NLP's ramp-room rows assumed for each state.
+        accel = jax.jit(jax.vmap(lambda z: release.ramp_accel(problem_j, chain, z[:7], z[7:])))(Z)
         plans = [rollout.plan_ramp_times(scene, np.asarray(Z[j, :7]), np.asarray(Z[j, 7:]), plan_limits, options.kind,
-                                         a_max=np.asarray(problem.a_max), position_limit=fit) for j in range(k)]  # fmt: skip
+                                         t_coast=options.coast(), a_max=np.asarray(accel[j]), position_limit=fit)
+                 for j in range(k)]  # fmt: skip
         params_k = jax.tree.map(lambda *xs: jnp.stack(xs), *[p for p, _ in plans])
     Z = jnp.concatenate([params_k.q_release, params_k.v_release], axis=1)
     # The horizon is rounded up to 0.1 s so that new targets mostly reuse the compiled rollout.
@@ -226,8 +307,19 @@ def solve_throw(
     feasible_j = bool(np.asarray(ev.max_violation)[j] <= 1e-5)
     best = (float(result.error), params, result, z, rep, aim)
 
-    # 4. Closed loop on the full simulation: move the aim by the simulated miss (batched lanes reused).
-    for it in range(options.refine_iterations):
+    # 4. Closed loop on the full simulation, every lane at once.
+    if options.method == "gauss-newton":
+        params_k, results, err = _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board_j, drag,
+                                                      problem_j, stats, progress)  # fmt: skip
+        clean = (np.array([not r.violated for _, r in plans]) & ~np.asarray(results.torque_saturated)
+                 & ~np.asarray(results.contact_after_release))  # fmt: skip
+        j = int(np.argmin(np.where(clean, err, err + 10.0)))
+        params, result = _lane(params_k, j), _lane(results, j)
+        z = jnp.concatenate([params.q_release, params.v_release])
+        rep = rollout.ramp_limit_report(scene, params, plan_limits, options.kind, fit)
+        best = (float(result.error), params, result, z, rep, aims[j])
+        progress(f"closed loop: lane errors {np.round(err * 1e3, 1)} mm; best #{j}")
+    for it in range(options.refine_iterations if options.method == "aim-off" else 0):
         if not bool(result.valid) or float(result.error) < options.tol:
             break
         aim = aim - result.hit_board.astype(aim.dtype)

@@ -33,7 +33,18 @@ BAD_THROW_ARGS = [
     (["--refine", "-1"], "--refine"),
     (["--seed", "-1"], "--seed"),
     (["--kind", "rrt"], "--kind"),
+    (["--method", "newton"], "--method"),
+    (["--candidates", "0"], "--candidates"),
+    (["--candidates", "1e9"], "--candidates"),
 ]
+
+
+def test_cli_lists_match_the_library():
+    """The CLI keeps jax-free copies of the kind and method names: they must be the library's."""
+    from mjxdart import plan_io, search, trajectory
+
+    assert tuple(cli.THROW_METHODS) == search.METHODS
+    assert tuple(plan_io.TRAJECTORY_KINDS) == trajectory.KINDS
 
 
 @pytest.mark.parametrize(("args", "field"), BAD_THROW_ARGS)

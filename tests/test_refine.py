@@ -1,0 +1,81 @@
+"""The closed loop's Gauss-Newton step on the simulated miss (mjxdart.search): checked against the drag
+flight predictor it linearises, and the batched loop against a stand-in 'simulation' with a bias."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjxdart import drag as drag_mod
+from mjxdart import flight, kinematics, rollout, search
+
+
+@pytest.fixture(scope="module")
+def setup(scene):
+    chain, body = kinematics.chain_from_scene(scene), flight.dart_body_from_scene(scene)
+    params, board = rollout.reference_throw(scene, chain, tool_speed=3.0, distance=1.2)
+    board_j = jax.tree.map(jnp.asarray, board)
+    drag = drag_mod.WeathervaneDrag()
+    predict = jax.jit(jax.vmap(lambda z: flight.simulate_flight(
+        body, drag, board_j, kinematics.dart_release_state(chain, z[:7], z[7:])).hit_board))  # fmt: skip
+    step = search.make_gauss_newton_step(chain, body)
+    z0 = jnp.concatenate([params.q_release, params.v_release]).astype(jnp.float32)
+    return params, board_j, drag, predict, step, z0
+
+
+def test_step_cancels_the_linearised_miss(setup):
+    """Full steps on the predictor's own miss converge quadratically (Newton: 40-90 mm -> < 10 mm ->
+    < 0.5 mm), keep q_r, are zero for a zero miss and keep the speed bound."""
+    _, board, drag, predict, step, z0 = setup
+    Z = jnp.stack([z0.at[7:].multiply(1.02), z0.at[7:].multiply(0.985).at[8].add(0.05)])
+    miss = predict(Z)
+    assert np.all(np.linalg.norm(np.asarray(miss), axis=1) > 5e-3)  # a real miss to start from
+    Zn = step(Z, board, drag, miss, jnp.ones(2), jnp.full(7, 10.0))
+    after = np.linalg.norm(np.asarray(predict(Zn)), axis=1)
+    assert np.all(after < 0.2 * np.linalg.norm(np.asarray(miss), axis=1))
+    Zn2 = step(Zn, board, drag, predict(Zn), jnp.ones(2), jnp.full(7, 10.0))
+    assert np.all(np.linalg.norm(np.asarray(predict(Zn2)), axis=1) < 5e-4)
+    np.testing.assert_array_equal(np.asarray(Zn[:, :7]), np.asarray(Z[:, :7]))
+    # a zero miss is a zero step, and the speed bound is kept
+    same = step(Z, board, drag, jnp.zeros((2, 2)), jnp.ones(2), jnp.full(7, 10.0))
+    np.testing.assert_allclose(np.asarray(same), np.asarray(Z), atol=1e-6)
+    capped = step(Z, board, drag, 50 * miss, jnp.ones(2), jnp.full(7, 1.0))
+    assert float(jnp.max(jnp.abs(capped[:, 7:]))) <= 1.0
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class _Sim:
+    error: jax.Array
+    valid: jax.Array
+    hit_board: jax.Array
+
+
+def test_closed_loop_converges_on_a_biased_simulation_and_keeps_each_lanes_best(setup):
+    """Stand-in simulation = predictor + a fixed 40 mm bias (what the contact release adds); one lane is
+    invalid (NaN) and must stay untouched. The loop stops once a lane is below 1 mm; the other valid lane
+    must have improved too."""
+    params, board, drag, predict, step, z0 = setup
+    bias = jnp.array([0.04, -0.03])
+
+    def sim(p, boards):
+        hit = predict(jnp.concatenate([p.q_release, p.v_release], axis=1)) + bias
+        hit = hit.at[2].set(jnp.nan)
+        ok = jnp.all(jnp.isfinite(hit), axis=1)
+        return _Sim(error=jnp.where(ok, jnp.linalg.norm(hit, axis=1), jnp.inf), valid=ok, hit_board=hit)
+
+    k = 3
+    params_k = jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x, jnp.float32), (k,) + jnp.shape(x)), params)
+    params_k = params_k.replace(v_release=params_k.v_release * jnp.array([[1.0], [1.01], [1.0]]))
+    options = search.SearchOptions(refine_iterations=6, tol=1e-3)
+    problem = type("P", (), {"v_max": jnp.full(7, 10.0)})()
+    stats = dict(rollouts=0)
+    start = np.asarray(sim(params_k, None).error)
+    best_p, best_r, err = search._refine_gauss_newton(options, params_k, sim(params_k, None), None, sim, step, board,
+                                                      drag, problem, stats, lambda s: None)  # fmt: skip
+    assert min(err[0], err[1]) < 1e-3 and err[0] < 0.1 * start[0] and err[1] < 0.1 * start[1]
+    assert np.isinf(err[2])
+    np.testing.assert_array_equal(np.asarray(best_p.v_release[2]), np.asarray(params_k.v_release[2]))
+    assert stats["rollouts"] % k == 0 and stats["rollouts"] > 0
