@@ -35,13 +35,15 @@ def main() -> None:
     ap.add_argument("--out", default=str(RESULTS))
     ap.add_argument("--margins", default="1.2", help="comma-separated accel_margin values")
     ap.add_argument("--kind", default="trapezoid")
+    ap.add_argument("--ramp-torque", type=float, default=search.SearchOptions().ramp_torque,
+                    help="SearchOptions.ramp_torque (share of the torque limits after gravity)")
     ap.add_argument("--refine", type=int, default=12, help="closed-loop iterations (SearchOptions.refine_iterations)")
     args = ap.parse_args()
     gpu = jax.devices()[0].platform == "gpu"
     margins = [float(m) for m in args.margins.split(",")]
     base = search.SearchOptions(
         n_starts=args.starts or (4096 if gpu else 256), candidates=args.candidates or (32 if gpu else 8), kind=args.kind,
-        refine_iterations=args.refine,
+        refine_iterations=args.refine, ramp_torque=args.ramp_torque,
     )
     runs = [(0, TARGETS[0], m) for m in margins] + [(i, c, margins[-1]) for i, c in enumerate(TARGETS) if i > 0]
     rows = []
@@ -54,7 +56,7 @@ def main() -> None:
         )
         wall = time.perf_counter() - t
         row = dict(date=datetime.date.today().isoformat(), device=jax.devices()[0].device_kind, target=str(centre),
-                   first=(n == 0), accel_margin=margin, kind=opts.kind, method=opts.method, refine=opts.refine_iterations, starts=opts.n_starts, candidates=opts.candidates, wall_s=round(wall, 2),
+                   first=(n == 0), accel_margin=margin, kind=opts.kind, method=opts.method, refine=opts.refine_iterations, ramp_torque=opts.ramp_torque, starts=opts.n_starts, candidates=opts.candidates, wall_s=round(wall, 2),
                    error_mm=round(float(result.error) * 1e3, 2), rollouts=stats["rollouts"],
                    flags=",".join(k for k in ("torque_saturated", "saturated_before_release", "contact_after_release", "missed_board")
                                   if bool(getattr(result, k))),

@@ -314,13 +314,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     th.add_argument("--speed-limit", type=_bounded_float("--speed-limit", 0.1, 20.0), default=6.5,
                     help="joint-speed bound of the release NLP, rad/s (default 6.5: the paper's 5 is infeasible)")  # fmt: skip
-    th.add_argument("--kind", choices=list(_plan_io.TRAJECTORY_KINDS), default="smooth", help="ramp kind (mjxdart.trajectory)")
+    th.add_argument("--kind", choices=list(_plan_io.TRAJECTORY_KINDS), default="trapezoid",
+                    help="ramp kind (mjxdart.trajectory; default trapezoid)")  # fmt: skip
     th.add_argument("--starts", type=_positive_int("--starts", 1, 1_000_000), default=256, help="NLP multi-starts")
     th.add_argument("--candidates", type=_positive_int("--candidates", 1, 4096), default=8,
                     help="release states simulated and refined side by side (default 8)")  # fmt: skip
     th.add_argument("--method", choices=list(THROW_METHODS), default=THROW_METHODS[0],
                     help="closed-loop refinement on the simulated miss (default gauss-newton)")  # fmt: skip
-    th.add_argument("--refine", type=_positive_int("--refine", 0, 100), default=4, help="closed-loop refinements")
+    th.add_argument("--refine", type=_positive_int("--refine", 0, 100), default=12, help="closed-loop iterations (default 12)")
     th.add_argument("--seed", type=_positive_int("--seed", 0, 2**31 - 1), default=0)
     th.add_argument("--out", default="out", help="output directory (default ./out)")
     th.add_argument("--json", action="store_true", help="print one JSON summary line")

@@ -416,15 +416,19 @@ def default_open_lead(t_coast: float, kind: str) -> float:
     return RELEASE_DELAY
 
 
-def plan_ramp_times(scene, q_r, v_r, limits, kind: str = "smooth", t_coast: float = 0.08, a_max=None, position_limit=None):
-    """ThrowParams for a release state: t_up = t_down = 1.1 trajectory.min_ramp_time (>= 0.1 s), lengthened
-    by 25 % steps (at most 6) until the plan respects every limit of the preset; if none does, the
-    one whose worst limit ratio is smallest. `position_limit` as TrajectoryConfig's (the rollout must
-    use the same). Returns (params, LimitReport)."""
+def plan_ramp_times(scene, q_r, v_r, limits, kind: str = "smooth", t_coast: float = 0.08, a_max=None, position_limit=None,
+                    start: float = 1.1, growth: float = 1.25, tries: int = 7):  # fmt: skip
+    """ThrowParams for a release state: t_up = t_down = `start` x trajectory.min_ramp_time (>= 0.1 s),
+    lengthened by `growth` steps (`tries` ramps in all) until the plan respects every limit of the
+    preset; if none does, the one whose worst limit ratio is smallest. Longer ramps lower the torque
+    but travel further (v T / 2), so with ramp-room rows from the torque left after gravity
+    (ReleaseProblem.ramp_torque) the search starts at exactly the rows' ramp (start 1.0) and grows
+    in small steps. `position_limit` as TrajectoryConfig's (the rollout must use the same).
+    Returns (params, LimitReport)."""
     a_max = torque_limited_acceleration(scene, limits) if a_max is None else np.asarray(a_max)
-    t_up = max(0.1, 1.1 * trajectory.min_ramp_time(np.asarray(v_r), a_max, kind))
+    t_up = max(0.1, start * trajectory.min_ramp_time(np.asarray(v_r), a_max, kind))
     best = None
-    for _ in range(7):
+    for _ in range(tries):
         p = trajectory.ThrowParams(
             q_release=jnp.asarray(q_r, jnp.float32),
             v_release=jnp.asarray(v_r, jnp.float32),
@@ -439,7 +443,7 @@ def plan_ramp_times(scene, q_r, v_r, limits, kind: str = "smooth", t_coast: floa
             best = (p, rep, worst)
         if not rep.violated:
             return p, rep
-        t_up *= 1.25
+        t_up *= growth
     return best[0], best[1]
 
 

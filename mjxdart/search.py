@@ -70,15 +70,15 @@ class SearchOptions:
 
     n_starts: int = 256
     candidates: int = 8
-    refine_iterations: int = 4
+    refine_iterations: int = 12
     tol: float = 1e-3
-    kind: str = "smooth"
+    kind: str = "trapezoid"
     method: str = "gauss-newton"
     speed_limit: float | None = 6.5
     accel_margin: float = 1.2
     bb_min: tuple | None = (-0.5, -1.5, 0.3)
     bb_max: tuple | None = (1.2, 0.8, 2.0)
-    ramp_torque: float | None = None
+    ramp_torque: float | None = 0.9
     t_coast: float | None = None
     shape: bool = False
 
@@ -239,7 +239,10 @@ def solve_throw(
         progress(
             f"release NLP: no start feasible; smallest violation {mv[order[0]]:.3g}: simulating the least violating"
         )
-    idx = np.resize(order[:k], k)  # k lanes (repeats if fewer candidates)
+    # k lanes: the cheapest feasible states, then the least violating others (repeats only if n < k).
+    rest = np.argsort(mv)
+    order = np.concatenate([order, rest[~np.isin(rest, order)]])
+    idx = np.resize(order[:k], k)
     Z = res.z[idx]
 
     # 2. Drag aim-off of every candidate (Gauss-Newton retargeting, batched).
@@ -281,9 +284,11 @@ def solve_throw(
     else:
         fit = tuple(float(x) for x in limits.position) if options.kind == "smooth" else None
         # The ramps start from the accelerations the NLP's ramp-room rows assumed for each state.
+        ramp_steps = dict(start=1.0, growth=1.05, tries=8) if options.ramp_torque is not None else {}
         accel = jax.jit(jax.vmap(lambda z: release.ramp_accel(problem_j, chain, z[:7], z[7:])))(Z)
         plans = [rollout.plan_ramp_times(scene, np.asarray(Z[j, :7]), np.asarray(Z[j, 7:]), plan_limits, options.kind,
-                                         t_coast=options.coast(), a_max=np.asarray(accel[j]), position_limit=fit)
+                                         t_coast=options.coast(), a_max=np.asarray(accel[j]), position_limit=fit,
+                                         **ramp_steps)
                  for j in range(k)]  # fmt: skip
         params_k = jax.tree.map(lambda *xs: jnp.stack(xs), *[p for p, _ in plans])
     Z = jnp.concatenate([params_k.q_release, params_k.v_release], axis=1)
@@ -311,14 +316,16 @@ def solve_throw(
     if options.method == "gauss-newton":
         params_k, results, err = _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board_j, drag,
                                                       problem_j, stats, progress)  # fmt: skip
-        clean = (np.array([not r.violated for _, r in plans]) & ~np.asarray(results.torque_saturated)
+        reps = [rollout.ramp_limit_report(scene, _lane(params_k, i), plan_limits, options.kind, fit) for i in range(k)]
+        clean = (np.array([not r.violated for r in reps]) & ~np.asarray(results.torque_saturated)
                  & ~np.asarray(results.contact_after_release))  # fmt: skip
         j = int(np.argmin(np.where(clean, err, err + 10.0)))
         params, result = _lane(params_k, j), _lane(results, j)
         z = jnp.concatenate([params.q_release, params.v_release])
-        rep = rollout.ramp_limit_report(scene, params, plan_limits, options.kind, fit)
-        best = (float(result.error), params, result, z, rep, aims[j])
-        progress(f"closed loop: lane errors {np.round(err * 1e3, 1)} mm; best #{j}")
+        feasible_j = bool(np.asarray(ev.max_violation)[j] <= 1e-5)  # the lane's NLP start
+        best = (float(result.error), params, result, z, reps[j], aims[j])
+        progress(f"closed loop: lane errors {np.round(err * 1e3, 1)} mm; clean (limits, no saturation, no "
+                 f"recontact) {clean.astype(int)}; best #{j}")
     for it in range(options.refine_iterations if options.method == "aim-off" else 0):
         if not bool(result.valid) or float(result.error) < options.tol:
             break
