@@ -161,13 +161,17 @@ def make_gauss_newton_step(chain: kinematics.ArmChain, body: flight.DartBody):
 def _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board_j, drag, problem_j, stats, progress):
     """Closed loop on the full simulation for all k lanes at once: each lane takes a Gauss-Newton step
     on its simulated miss (make_gauss_newton_step), all lanes are re-simulated in one batch, a lane that
-    got worse goes back to its best and halves its step. Returns the best (params_k, results, error (k,))."""
+    got worse goes back to its best and halves its step. Stops when a lane without servo saturation or
+    recontact is within options.tol (or after refine_iterations). Returns the best (params_k, results,
+    error (k,))."""
     take = lambda m, a, b: jax.tree.map(lambda x, y: jnp.where(m.reshape(m.shape + (1,) * (x.ndim - 1)), x, y), a, b)  # noqa: E731
     best_p, best_r = params_k, results
     best_err = np.asarray(results.error)
     scale = jnp.ones(best_err.shape[0], params_k.v_release.dtype)
     for it in range(options.refine_iterations):
-        if not np.isfinite(best_err).any() or best_err.min() < options.tol:
+        # Done once a lane the search would pick (no servo saturation, no recontact) is within tol.
+        clean = ~np.asarray(best_r.torque_saturated) & ~np.asarray(best_r.contact_after_release)
+        if not np.isfinite(best_err).any() or np.where(clean, best_err, np.inf).min() < options.tol:
             break
         valid = np.asarray(best_r.valid)
         miss = jnp.where(jnp.asarray(valid)[:, None], best_r.hit_board, 0.0).astype(params_k.v_release.dtype)

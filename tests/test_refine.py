@@ -51,6 +51,8 @@ class _Sim:
     error: jax.Array
     valid: jax.Array
     hit_board: jax.Array
+    torque_saturated: jax.Array
+    contact_after_release: jax.Array
 
 
 def test_closed_loop_converges_on_a_biased_simulation_and_keeps_each_lanes_best(setup):
@@ -64,7 +66,9 @@ def test_closed_loop_converges_on_a_biased_simulation_and_keeps_each_lanes_best(
         hit = predict(jnp.concatenate([p.q_release, p.v_release], axis=1)) + bias
         hit = hit.at[2].set(jnp.nan)
         ok = jnp.all(jnp.isfinite(hit), axis=1)
-        return _Sim(error=jnp.where(ok, jnp.linalg.norm(hit, axis=1), jnp.inf), valid=ok, hit_board=hit)
+        no = jnp.zeros(hit.shape[0], bool)
+        return _Sim(error=jnp.where(ok, jnp.linalg.norm(hit, axis=1), jnp.inf), valid=ok, hit_board=hit,
+                    torque_saturated=no, contact_after_release=no)  # fmt: skip
 
     k = 3
     params_k = jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x, jnp.float32), (k,) + jnp.shape(x)), params)
