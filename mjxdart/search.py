@@ -289,7 +289,9 @@ def solve_throw(
         fit = tuple(float(x) for x in limits.position) if options.kind == "smooth" else None
         # The ramps start from the accelerations the NLP's ramp-room rows assumed for each state.
         ramp_steps = dict(start=1.0, growth=1.05, tries=8) if options.ramp_torque is not None else {}
-        accel = jax.jit(jax.vmap(lambda z: release.ramp_accel(problem_j, chain, z[:7], z[7:])))(Z)
+        accel_fn = _cached(("ramp_accel", str(scene.path)), lambda: jax.jit(jax.vmap(
+            lambda p, z: release.ramp_accel(p, chain, z[:7], z[7:]), in_axes=(None, 0))))  # fmt: skip
+        accel = accel_fn(problem_j, Z)
         plans = [rollout.plan_ramp_times(scene, np.asarray(Z[j, :7]), np.asarray(Z[j, 7:]), plan_limits, options.kind,
                                          t_coast=options.coast(), a_max=np.asarray(accel[j]), position_limit=fit,
                                          **ramp_steps)
