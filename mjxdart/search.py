@@ -135,6 +135,11 @@ def _cached(key, build):
     return _COMPILED[key]
 
 
+def _predicted_hit(chain, body, drag, board, q, v) -> jax.Array:
+    """(2,) board-frame hit, m, of the drag flight from the rigid release state (q, v) (one throw)."""
+    return flight.simulate_flight(body, drag, board, kinematics.dart_release_state(chain, q, v)).hit_board
+
+
 def make_gauss_newton_step(chain: kinematics.ArmChain, body: flight.DartBody):
     """jit(vmap) step (Z (k, 14), board, drag, miss (k, 2) m, scale (k,), v_max (7,)) -> Z (k, 14).
 
@@ -145,12 +150,9 @@ def make_gauss_newton_step(chain: kinematics.ArmChain, body: flight.DartBody):
     speeds stay within v_max. `scale` shortens the step of lanes whose last step made things worse.
     """
 
-    def hit(v, q, board, dm):
-        return flight.simulate_flight(body, dm, board, kinematics.dart_release_state(chain, q, v)).hit_board
-
     def step(z, board, dm, miss, scale, v_max):
         q, v = z[:7], z[7:]
-        J = jax.jacfwd(hit)(v, q, board, dm)  # (2, 7) m per rad/s
+        J = jax.jacfwd(lambda v: _predicted_hit(chain, body, dm, board, q, v))(v)  # (2, 7) m per rad/s
         JJ = J @ J.T
         dv = -J.T @ jnp.linalg.solve(JJ + 1e-6 * jnp.trace(JJ) * jnp.eye(2, dtype=J.dtype), miss)
         return jnp.concatenate([q, jnp.clip(v + scale * dv, -v_max, v_max)])
@@ -158,7 +160,7 @@ def make_gauss_newton_step(chain: kinematics.ArmChain, body: flight.DartBody):
     return jax.jit(jax.vmap(step, in_axes=(0, None, None, 0, 0, None)))
 
 
-def _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board_j, drag, problem_j, stats, progress):
+def _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board_j, drag, v_max, stats, progress):
     """Closed loop on the full simulation for all k lanes at once: each lane takes a Gauss-Newton step
     on its simulated miss (make_gauss_newton_step), all lanes are re-simulated in one batch, a lane that
     got worse goes back to its best and halves its step. Stops when a lane without servo saturation or
@@ -176,7 +178,7 @@ def _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board
         valid = np.asarray(best_r.valid)
         miss = jnp.where(jnp.asarray(valid)[:, None], best_r.hit_board, 0.0).astype(params_k.v_release.dtype)
         Z = jnp.concatenate([best_p.q_release, best_p.v_release], axis=1)
-        Zn = gn_step(Z, board_j, drag, miss, scale, jnp.asarray(problem_j.v_max, Z.dtype))
+        Zn = gn_step(Z, board_j, drag, miss, scale, jnp.asarray(v_max, Z.dtype))
         trial = best_p.replace(q_release=Zn[:, :7], v_release=Zn[:, 7:])
         res = sim(trial, boards)
         stats["rollouts"] += len(best_err)
@@ -251,8 +253,8 @@ def solve_throw(
 
     # 2. Drag aim-off of every candidate (Gauss-Newton retargeting, batched).
     retarget = _cached(("retarget", str(scene.path)), lambda: release.make_retargeter(chain, body, batched=True))
-    dragged_fn = _cached(("dragged", str(scene.path)), lambda: jax.jit(jax.vmap(lambda z, b, dm: flight.simulate_flight(
-        body, dm, b, kinematics.dart_release_state(chain, z[:7], z[7:])).hit_board, in_axes=(0, None, None))))  # fmt: skip
+    dragged_fn = _cached(("dragged", str(scene.path)), lambda: jax.jit(jax.vmap(
+        lambda z, b, dm: _predicted_hit(chain, body, dm, b, z[:7], z[7:]), in_axes=(0, None, None))))  # fmt: skip
     dragged = lambda Z: dragged_fn(Z, board_j, drag)  # noqa: E731
     gn_step = _cached(("gn", str(scene.path)), lambda: make_gauss_newton_step(chain, body))
     aims = jnp.zeros((k, 2))
@@ -321,7 +323,7 @@ def solve_throw(
     # 4. Closed loop on the full simulation, every lane at once.
     if options.method == "gauss-newton":
         params_k, results, err = _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board_j, drag,
-                                                      problem_j, stats, progress)  # fmt: skip
+                                                      problem_j.v_max, stats, progress)  # fmt: skip
         reps = [rollout.ramp_limit_report(scene, _lane(params_k, i), plan_limits, options.kind, fit) for i in range(k)]
         clean = (np.array([not r.violated for r in reps]) & ~np.asarray(results.torque_saturated)
                  & ~np.asarray(results.contact_after_release))  # fmt: skip

@@ -74,11 +74,10 @@ def test_closed_loop_converges_on_a_biased_simulation_and_keeps_each_lanes_best(
     params_k = jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x, jnp.float32), (k,) + jnp.shape(x)), params)
     params_k = params_k.replace(v_release=params_k.v_release * jnp.array([[1.0], [1.01], [1.0]]))
     options = search.SearchOptions(refine_iterations=6, tol=1e-3)
-    problem = type("P", (), {"v_max": jnp.full(7, 10.0)})()
     stats = dict(rollouts=0)
     start = np.asarray(sim(params_k, None).error)
     best_p, best_r, err = search._refine_gauss_newton(options, params_k, sim(params_k, None), None, sim, step, board,
-                                                      drag, problem, stats, lambda s: None)  # fmt: skip
+                                                      drag, jnp.full(7, 10.0), stats, lambda s: None)  # fmt: skip
     assert min(err[0], err[1]) < 1e-3 and err[0] < 0.1 * start[0] and err[1] < 0.1 * start[1]
     assert np.isinf(err[2])
     np.testing.assert_array_equal(np.asarray(best_p.v_release[2]), np.asarray(params_k.v_release[2]))
