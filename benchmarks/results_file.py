@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import csv
+import os
 import pathlib
 import subprocess
+import tempfile
 
 
 def git_commit() -> str:
@@ -18,27 +20,27 @@ def git_commit() -> str:
 
 
 def append_rows(path: str | pathlib.Path, rows: list[dict]) -> None:
-    """Appends rows to a CSV (header written when the file is new). Rows with columns the file lacks
-    rewrite it once with the union of the columns (old rows get empty cells), atomically."""
+    """Appends rows to a CSV: the old rows and the new ones are written to a temporary file that then
+    replaces the old one (a killed run leaves the old file or the new one, never half a row). Rows with
+    columns the file lacks widen the header to the union of the columns (old rows get empty cells)."""
     path = pathlib.Path(path)
-    fields = list(rows[0])
+    fields, old_rows = list(rows[0]), []
     if path.exists():
         with path.open(newline="") as f:
             reader = csv.DictReader(f)
             old_fields, old_rows = list(reader.fieldnames or []), list(reader)
-        if [c for c in fields if c not in old_fields]:
-            union = old_fields + [c for c in fields if c not in old_fields]
-            tmp = path.with_suffix(path.suffix + ".tmp")
-            with tmp.open("w", newline="") as f:
-                w = csv.DictWriter(f, fieldnames=union)
-                w.writeheader()
-                w.writerows(old_rows + rows)
-            tmp.replace(path)
-            return
-        fields = old_fields
-    new = not path.exists()
-    with path.open("a", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=fields, restval="")
-        if new:
+        fields = old_fields + [c for c in fields if c not in old_fields]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=fields, restval="")
             w.writeheader()
-        w.writerows(rows)
+            w.writerows(old_rows + rows)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise

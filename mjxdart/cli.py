@@ -299,7 +299,7 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-THROW_METHODS = ("gauss-newton", "aim-off")  # = mjxdart.search.METHODS (kept jax-free here; tests check it)
+THROW_METHODS = ("gauss-newton", "aim-off", "cmaes", "auto")  # = mjxdart.search.METHODS (kept jax-free here; tests check it)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -320,8 +320,10 @@ def build_parser() -> argparse.ArgumentParser:
     th.add_argument("--candidates", type=_positive_int("--candidates", 1, 4096), default=8,
                     help="release states simulated and refined side by side (default 8)")  # fmt: skip
     th.add_argument("--method", choices=list(THROW_METHODS), default=THROW_METHODS[0],
-                    help="closed-loop refinement on the simulated miss (default gauss-newton)")  # fmt: skip
-    th.add_argument("--refine", type=_positive_int("--refine", 0, 100), default=12, help="closed-loop iterations (default 12)")
+                    help="closed-loop refinement on the simulated miss: gauss-newton (predictor Jacobian), "
+                         "aim-off (NLP re-aim), cmaes (CMA-ES over rollouts), auto (gauss-newton, then "
+                         "cmaes if no clean lane is within 1 mm); default gauss-newton")  # fmt: skip
+    th.add_argument("--refine", type=_positive_int("--refine", 0, 100), default=12, help="closed-loop iterations (CMA-ES: generations; default 12)")
     th.add_argument("--seed", type=_positive_int("--seed", 0, 2**31 - 1), default=0)
     th.add_argument("--out", default="out", help="output directory (default ./out)")
     th.add_argument("--json", action="store_true", help="print one JSON summary line")

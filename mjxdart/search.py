@@ -15,8 +15,13 @@
        error, drag during the grasp) as long as that part changes slowly with the release velocity.
      * 'aim-off': the best candidate alone; the NLP's aim point is moved by the simulated miss and the
        NLP re-solved warm (a fixed-point iteration; slower and it stops when the NLP cannot follow).
-CMA-ES (mjxdart.cmaes) serves the release NLP's derivative-free variant (release.make_cmaes_solver);
-CMA-ES over full rollouts is not yet a refinement method here.
+     * 'cmaes': CMA-ES (mjxdart.cmaes) over full MJX rollouts, no derivatives at all: the best
+       candidates each run their own search over (release joint velocities, gripper-open time), one
+       population member per rollout, all populations in one batch of the same width as the
+       candidates (so the compiled rollout is reused). Fitness: simulated error plus a penalty for
+       servo saturation or finger recontact, which the Gauss-Newton step cannot see.
+     * 'auto': Gauss-Newton first (fast where the predictor's Jacobian is right), then CMA-ES from its
+       lanes when no lane without saturation or recontact reached tol.
 """
 
 from __future__ import annotations
@@ -29,12 +34,16 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjxdart import board as board_mod
+from mjxdart import cmaes, flight, kinematics, release, rollout, shaping, trajectory
 from mjxdart import drag as drag_mod
-from mjxdart import flight, kinematics, release, rollout, shaping, trajectory
 from mjxdart import scene as scene_mod
 from mjxdart.limits import JointLimits
 
-METHODS = ("gauss-newton", "aim-off")
+METHODS = ("gauss-newton", "aim-off", "cmaes", "auto")
+CLOSED_LOOP_METHODS = ("gauss-newton", "cmaes", "auto")  # batched over all candidate lanes
+CMA_POPSIZE = 8  # population of each CMA-ES lane (rollouts per lane and generation)
+CMA_OPEN_LEAD_UNIT = 0.01  # s of gripper-open time per CMA-ES search unit (velocities: 1 rad/s per unit)
+CMA_PENALTY = 0.05  # m added to the fitness of a throw with servo saturation or finger recontact
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,7 +57,9 @@ class SearchOptions:
       refine_iterations: closed-loop corrections against the full simulation.
       tol: stop when the simulated radial error is below this, m.
       kind: trajectory kind (mjxdart.trajectory.KINDS; 'ballistic' releases without finger recontact).
-      method: refinement method.
+      method: refinement method (METHODS; see the module docstring).
+      cma_generations: CMA-ES generations ('cmaes'; 'auto' after its Gauss-Newton iterations); None:
+        refine_iterations. Each generation is one batched rollout of `candidates` throws.
       speed_limit: overrides the preset's joint-speed bound for the NLP (rad/s; None keeps it). The
         paper's Eq. (2) is infeasible at its 5 rad/s (H100, 4096 starts: smallest violation 0.34) and
         first feasible at 5.19 rad/s; with the ramp-room rows 6.5 rad/s converges 3 % of starts.
@@ -81,6 +92,11 @@ class SearchOptions:
     ramp_torque: float | None = 0.9
     t_coast: float | None = None
     shape: bool = False
+    cma_generations: int | None = None
+
+    def generations(self) -> int:
+        """CMA-ES generations in use."""
+        return int(self.refine_iterations if self.cma_generations is None else self.cma_generations)
 
     def coast(self) -> float:
         """The coast duration in use, s."""
@@ -192,7 +208,131 @@ def _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board
     return best_p, best_r, best_err
 
 
-def solve_throw(
+def _fitness(results) -> np.ndarray:
+    """(k,) CMA-ES fitness, m: simulated error + CMA_PENALTY for saturation or recontact; inf if invalid."""
+    err = np.asarray(results.error, np.float64)
+    bad = np.asarray(results.torque_saturated) | np.asarray(results.contact_after_release)
+    return np.where(np.asarray(results.valid) & np.isfinite(err), err + CMA_PENALTY * bad, np.inf)
+
+
+def _clean_error(results, err) -> np.ndarray:
+    """(k,) error of lanes without servo saturation or recontact, inf for the others."""
+    clean = ~np.asarray(results.torque_saturated) & ~np.asarray(results.contact_after_release)
+    return np.where(clean, err, np.inf)
+
+
+def _cma_program(popsize: int):
+    """(config, jit(vmap(ask)), jit(vmap(tell))) over lanes, for the 8-D (v_release, open time) search."""
+    cfg = cmaes.CMAConfig.default(8, popsize)
+    ask = jax.jit(jax.vmap(lambda st, k: cmaes.ask(cfg, st, k)))
+    tell = jax.jit(jax.vmap(lambda st, x, f: cmaes.tell(cfg, st, x, f)))
+    return cfg, ask, tell
+
+
+def _refine_cmaes(options, key, params_k, results, boards, sim, gn_step, board_j, drag, v_max, stats, progress):
+    """CMA-ES over full rollouts for the best m = k // P lanes (P = min(CMA_POPSIZE, k)), each its own
+    search over x = (v_release (7,) rad/s, (open_lead - open_lead_0) / CMA_OPEN_LEAD_UNIT), all m
+    populations simulated in one batch of width k (the compiled rollout of the candidates). The initial
+    step size of a lane is half the velocity change of the Gauss-Newton step on its miss (the scale at
+    which the hit moves by the miss), within [1e-3, 0.2] rad/s. Slot s of the returned lanes keeps the
+    fittest throw population member s ever produced (the first batch's lane s to begin with). Stops
+    when a lane without saturation or recontact is within options.tol, or after options.generations().
+    Returns (params_k, results, error (k,)) like _refine_gauss_newton."""
+    take = lambda m, a, b: jax.tree.map(lambda x, y: jnp.where(m.reshape(m.shape + (1,) * (x.ndim - 1)), x, y), a, b)  # noqa: E731
+    k = int(np.asarray(results.error).shape[0])
+    P = min(CMA_POPSIZE, k)
+    m = k // P
+    _, ask, tell = _cached(("cma", P), lambda: _cma_program(P))
+    results = jax.tree.map(jnp.asarray, results)
+    fit = _fitness(results)
+    lanes = np.argsort(fit, kind="stable")[:m]
+    dtype = params_k.v_release.dtype
+    V0 = params_k.v_release[lanes]
+    lead0 = jnp.asarray(params_k.open_lead, dtype)[lanes]
+    Z = jnp.concatenate([params_k.q_release, params_k.v_release], axis=1)[lanes]
+    miss = jnp.where(jnp.isfinite(results.hit_board[lanes]), results.hit_board[lanes], 0.0).astype(dtype)
+    Zn = gn_step(Z, board_j, drag, miss, jnp.ones(m, dtype), jnp.asarray(v_max, dtype))
+    dv = np.linalg.norm(np.asarray(Zn[:, 7:] - Z[:, 7:]), axis=1)
+    sigma = np.clip(0.5 * np.nan_to_num(dv, nan=0.2), 1e-3, 0.2)
+    mean0 = jnp.concatenate([V0, jnp.zeros((m, 1), dtype)], axis=1)
+    states = jax.vmap(cmaes.init)(mean0, jnp.asarray(sigma, dtype))
+    base = jax.tree.map(lambda x: jnp.repeat(x[lanes], P, axis=0), params_k)  # every leaf has the lane axis
+    lead_slots = jnp.repeat(lead0, P)
+    best_p, best_r, best_f = params_k, results, fit
+    best_err = np.asarray(results.error, np.float64)
+    vmax = jnp.asarray(v_max, dtype)
+    done = 0
+    for g in range(options.generations()):
+        if np.min(_clean_error(best_r, best_err)) < options.tol:
+            break
+        key, sub = jax.random.split(key)
+        X = ask(states, jax.random.split(sub, m))  # (m, P, 8)
+        X = X.at[..., :7].set(jnp.clip(X[..., :7], -vmax, vmax))
+        X = X.at[..., 7].set(jnp.maximum(X[..., 7], -lead0[:, None] / CMA_OPEN_LEAD_UNIT))  # open_lead >= 0
+        flat = X.reshape(m * P, 8)
+        trial = base.replace(v_release=flat[:, :7], open_lead=lead_slots + CMA_OPEN_LEAD_UNIT * flat[:, 7])
+        res = sim(trial, boards)
+        stats["rollouts"] += k
+        done += 1
+        f = _fitness(res)
+        states = tell(states, X, jnp.asarray(f.reshape(m, P), dtype))
+        better = f < best_f
+        mk = jnp.asarray(better)
+        best_p, best_r = take(mk, trial, best_p), take(mk, res, best_r)
+        best_f = np.where(better, f, best_f)
+        best_err = np.where(better, np.asarray(res.error, np.float64), best_err)
+        progress(f"cma-es {g + 1}: best fitness per lane {np.round(np.min(best_f.reshape(m, P), axis=1) * 1e3, 1)} mm; "
+                 f"sigma {np.round(np.asarray(states.sigma), 4)}")  # fmt: skip
+    stats["cma_generations"] = stats.get("cma_generations", 0) + done
+    return best_p, best_r, best_err
+
+
+@dataclasses.dataclass
+class Candidates:
+    """k candidate throws for one board after their first batched MJX rollout (steps 1-3 of the module
+    docstring), with everything the closed loop needs to refine them. Host object; the array fields are
+    batched over the k lanes.
+
+    Attributes:
+      params_k: ThrowParams with a leading (k,) axis.  results: their ThrowResult (k,).
+      reports: k LimitReports of the planned ramps.  aims: (k, 2) NLP aim points, m.
+      nlp_violation: (k,) the retargeted NLP's max violation per lane.  feasible_fraction: of the starts.
+      boards: the board pose broadcast to (k,).  sim: (params_k, boards) -> ThrowResult, the cached
+      compiled rollout of width k.  cfg: its RolloutConfig.  position_limit: TrajectoryConfig's.
+      stats: counters (rollouts, nlp_solves, method), updated by refine().
+    """
+
+    options: SearchOptions
+    key: jax.Array
+    board: board_mod.BoardPose
+    board_j: board_mod.BoardPose
+    boards: board_mod.BoardPose
+    limits: JointLimits
+    plan_limits: JointLimits
+    problem: release.ReleaseProblem
+    problem_j: release.ReleaseProblem
+    scene: scene_mod.Scene
+    chain: kinematics.ArmChain
+    drag: drag_mod.DragModel
+    params_k: trajectory.ThrowParams
+    results: rollout.ThrowResult
+    reports: list
+    aims: jax.Array
+    nlp_violation: np.ndarray
+    feasible_fraction: float
+    cfg: rollout.RolloutConfig
+    sim: object
+    position_limit: tuple | None
+    stats: dict
+    t0: float
+    dragged: object
+    retarget: object
+    gn_step: object
+    shaper: object = None
+    shaping_limits: object = None
+
+
+def first_rollout(
     key: jax.Array,
     board: board_mod.BoardPose,
     limits: JointLimits,
@@ -200,8 +340,10 @@ def solve_throw(
     drag: drag_mod.DragModel | None = None,
     scene: scene_mod.Scene | None = None,
     progress=print,
-) -> tuple[ThrowPlan, rollout.ThrowResult, dict]:
-    """Board pose -> (ThrowPlan, ThrowResult, stats). See the module docstring."""
+) -> Candidates:
+    """Steps 1-3: release NLP over options.n_starts starts, drag aim-off and ramps of options.candidates
+    lanes, and their first batched full rollout. Every method refines from the same Candidates (the
+    experiments compare methods from one first rollout this way)."""
     if options.method not in METHODS:
         raise ValueError(f"method {options.method!r}: allowed {', '.join(METHODS)}")
     t0 = time.perf_counter()
@@ -270,7 +412,7 @@ def solve_throw(
     #    range, the speeds and the inverse-dynamics torques, with its hit on the aim point.
     widen = lambda tree: jax.tree.map(lambda x: jnp.broadcast_to(x, (k,) + jnp.shape(x)), tree)  # noqa: E731
     boards = widen(board_j)
-    fit = None
+    fit = shaper = slim = None
     if options.shape:
         scfg = shaping.ShapingConfig(kind=options.kind, t_coast=options.coast())
         shaper = _cached(("shaper", str(scene.path), scfg), lambda: shaping.make_shaper(scene, chain, body, scfg))
@@ -309,31 +451,71 @@ def solve_throw(
     stats["rollouts"] += k
     err = np.asarray(results.error)
     clean = np.array([not r.violated for _, r in plans]) & ~np.asarray(results.torque_saturated)
-    score = np.where(clean, err, err + 10.0)  # prefer throws that keep every limit
-    j = int(np.argmin(score))
-    progress(f"{k} candidate throws simulated: errors {np.round(err * 1e3, 1)} mm; limit-clean {clean.astype(int)}; best #{j}")
-    rep = plans[j][1]
-    params = _lane(params_k, j)
-    result = _lane(results, j)
-    aim = aims[j]
-    z = Z[j]
-    feasible_j = bool(np.asarray(ev.max_violation)[j] <= 1e-5)
-    best = (float(result.error), params, result, z, rep, aim)
+    progress(f"{k} candidate throws simulated: errors {np.round(err * 1e3, 1)} mm; limit-clean {clean.astype(int)}")
+    return Candidates(
+        options=options, key=key, board=board, board_j=board_j, boards=boards, limits=limits, plan_limits=plan_limits,
+        problem=problem, problem_j=problem_j, scene=scene, chain=chain, drag=drag, params_k=params_k, results=results,
+        reports=[r for _, r in plans], aims=aims, nlp_violation=np.asarray(ev.max_violation),
+        feasible_fraction=len(feasible) / options.n_starts, cfg=cfg, sim=sim, position_limit=fit, stats=stats, t0=t0,
+        dragged=dragged, retarget=retarget, gn_step=gn_step, shaper=shaper, shaping_limits=slim,
+    )  # fmt: skip
+
+
+def refine(c: Candidates, progress=print, method: str | None = None):
+    """Closed loop on the full simulation for every lane of `c` (method: CLOSED_LOOP_METHODS, default
+    c.options.method). Returns (params_k, results, error (k,) m, reports); c.stats is updated."""
+    method = method or c.options.method
+    if method not in CLOSED_LOOP_METHODS:
+        raise ValueError(f"method {method!r}: closed-loop methods are {', '.join(CLOSED_LOOP_METHODS)}")
+    o = c.options
+    params_k, results, err = c.params_k, c.results, np.asarray(c.results.error)
+    args = (c.boards, c.sim, c.gn_step, c.board_j, c.drag, c.problem_j.v_max, c.stats, progress)
+    if method in ("gauss-newton", "auto"):
+        params_k, results, err = _refine_gauss_newton(o, params_k, results, *args)
+    if method == "cmaes" or (method == "auto" and np.min(_clean_error(results, err)) >= o.tol):
+        params_k, results, err = _refine_cmaes(o, jax.random.fold_in(c.key, 1), params_k, results, *args)
+    k = len(err)
+    reps = [rollout.ramp_limit_report(c.scene, _lane(params_k, i), c.plan_limits, o.kind, c.position_limit)
+            for i in range(k)]  # fmt: skip
+    return params_k, results, err, reps
+
+
+def solve_throw(
+    key: jax.Array,
+    board: board_mod.BoardPose,
+    limits: JointLimits,
+    options: SearchOptions = SearchOptions(),
+    drag: drag_mod.DragModel | None = None,
+    scene: scene_mod.Scene | None = None,
+    progress=print,
+) -> tuple[ThrowPlan, rollout.ThrowResult, dict]:
+    """Board pose -> (ThrowPlan, ThrowResult, stats). See the module docstring."""
+    c = first_rollout(key, board, limits, options, drag, scene, progress)
+    scene, chain, drag, problem, problem_j = c.scene, c.chain, c.drag, c.problem, c.problem_j
+    board_j, boards, plan_limits, stats, cfg = c.board_j, c.boards, c.plan_limits, c.stats, c.cfg
+    fit, sim, k = c.position_limit, c.sim, options.candidates
+    dragged, retarget, shaper, slim, aims = c.dragged, c.retarget, c.shaper, c.shaping_limits, c.aims
+    widen = lambda tree: jax.tree.map(lambda x: jnp.broadcast_to(x, (k,) + jnp.shape(x)), tree)  # noqa: E731
+    err = np.asarray(c.results.error)
+    clean = np.array([not r.violated for r in c.reports]) & ~np.asarray(c.results.torque_saturated)
+    j = int(np.argmin(np.where(clean, err, err + 10.0)))  # prefer throws that keep every limit
+    params, result = _lane(c.params_k, j), _lane(c.results, j)
+    aim, z = aims[j], jnp.concatenate([params.q_release, params.v_release])
+    feasible_j = bool(c.nlp_violation[j] <= 1e-5)
+    best = (float(result.error), params, result, z, c.reports[j], aim)
 
     # 4. Closed loop on the full simulation, every lane at once.
-    if options.method == "gauss-newton":
-        params_k, results, err = _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board_j, drag,
-                                                      problem_j.v_max, stats, progress)  # fmt: skip
-        reps = [rollout.ramp_limit_report(scene, _lane(params_k, i), plan_limits, options.kind, fit) for i in range(k)]
+    if options.method in CLOSED_LOOP_METHODS:
+        params_k, results, err, reps = refine(c, progress)
         clean = (np.array([not r.violated for r in reps]) & ~np.asarray(results.torque_saturated)
                  & ~np.asarray(results.contact_after_release))  # fmt: skip
         j = int(np.argmin(np.where(clean, err, err + 10.0)))
         params, result = _lane(params_k, j), _lane(results, j)
         z = jnp.concatenate([params.q_release, params.v_release])
-        feasible_j = bool(np.asarray(ev.max_violation)[j] <= 1e-5)  # the lane's NLP start
+        feasible_j = bool(c.nlp_violation[j] <= 1e-5)  # the lane's NLP start
         best = (float(result.error), params, result, z, reps[j], aims[j])
         progress(f"closed loop: lane errors {np.round(err * 1e3, 1)} mm; clean (limits, no saturation, no "
-                 f"recontact) {clean.astype(int)}; best #{j}")
+                 f"recontact) {clean.astype(int)}; best #{j}")  # fmt: skip
     for it in range(options.refine_iterations if options.method == "aim-off" else 0):
         if not bool(result.valid) or float(result.error) < options.tol:
             break
@@ -345,7 +527,7 @@ def solve_throw(
         else:
             one = _lane(retarget(problem_j, board_j, widen(aim), widen(z)), 0)
             if float(one.max_violation) > 1e-4:
-                progress(f"refine {it + 1}: the NLP cannot move the aim point (violation {float(one.max_violation):.2g})")
+                progress(f"refine {it + 1}: the NLP cannot move the aim (violation {float(one.max_violation):.2g})")
                 break
             z = one.z
             params = params.replace(q_release=z[:7], v_release=z[7:])
@@ -368,7 +550,7 @@ def solve_throw(
         time=0.0,
         drag_hit_board=np.asarray(hit_pred),
         aim=np.asarray(aim),
-        feasible_fraction=len(feasible) / options.n_starts,
+        feasible_fraction=c.feasible_fraction,
         n_starts=options.n_starts,
         message="",
     )
@@ -378,7 +560,7 @@ def solve_throw(
     plan = trajectory.make_plan(params, cfg.trajectory, chain=chain)
     ctrl, _ = trajectory.actuator_commands(scene, plan)
     qpos0 = rollout.initial_data(scene, chain, plan.q_start).qpos
-    stats["wall_s"] = time.perf_counter() - t0
+    stats["wall_s"] = time.perf_counter() - c.t0
     stats["device"] = jax.devices()[0].device_kind
     throw_plan = ThrowPlan(
         params=params,

@@ -82,3 +82,71 @@ def test_closed_loop_converges_on_a_biased_simulation_and_keeps_each_lanes_best(
     assert np.isinf(err[2])
     np.testing.assert_array_equal(np.asarray(best_p.v_release[2]), np.asarray(params_k.v_release[2]))
     assert stats["rollouts"] % k == 0 and stats["rollouts"] > 0
+
+
+def _stand_in(predict, bias, nan_lane=None, saturated_if=None):
+    """Stand-in batched 'simulation': predictor + a fixed bias, optional NaN lane and saturation rule."""
+
+    def sim(p, boards):
+        hit = predict(jnp.concatenate([p.q_release, p.v_release], axis=1)) + bias
+        # the gripper-open time moves the hit too (as a release-timing error does): 2 cm per ms
+        hit = hit + jnp.stack([20.0 * (p.open_lead - 0.05), jnp.zeros_like(p.open_lead)], axis=1)
+        if nan_lane is not None:
+            hit = hit.at[nan_lane].set(jnp.nan)
+        ok = jnp.all(jnp.isfinite(hit), axis=1)
+        sat = saturated_if(p) if saturated_if is not None else jnp.zeros(hit.shape[0], bool)
+        return _Sim(error=jnp.where(ok, jnp.linalg.norm(hit, axis=1), jnp.inf), valid=ok, hit_board=hit,
+                    torque_saturated=sat, contact_after_release=jnp.zeros(hit.shape[0], bool))  # fmt: skip
+
+    return sim
+
+
+def _lanes(params, k, scales):
+    params_k = jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x, jnp.float32), (k,) + jnp.shape(x)), params)
+    return params_k.replace(v_release=params_k.v_release * jnp.asarray(scales, jnp.float32)[:, None],
+                            open_lead=jnp.full(k, 0.05, jnp.float32))  # fmt: skip
+
+
+def test_cmaes_closes_the_loop_without_derivatives(setup):
+    """CMA-ES over the stand-in simulation (predictor + 40 mm bias the predictor does not know, plus a
+    gripper-open-time effect it does not model): 8 lanes -> one population of 8; from ~50 mm it must get a
+    throw below 2 mm in 40 generations, count its rollouts, and be reproducible from the same key."""
+    params, board, drag, predict, step, z0 = setup
+    sim = _stand_in(predict, jnp.array([0.04, -0.03]))
+    k = 8
+    params_k = _lanes(params, k, np.linspace(0.99, 1.01, k))
+    options = search.SearchOptions(refine_iterations=40, tol=2e-3)
+    start = sim(params_k, None)
+    out = []
+    for _ in range(2):
+        stats = dict(rollouts=0)
+        best_p, best_r, err = search._refine_cmaes(options, jax.random.PRNGKey(3), params_k, start, None, sim, step,
+                                                   board, drag, jnp.full(7, 10.0), stats, lambda s: None)  # fmt: skip
+        out.append(err)
+    assert np.min(np.asarray(start.error)) > 0.02
+    assert np.min(err) < 2e-3, np.min(err)
+    np.testing.assert_allclose(np.asarray(best_r.error), err, rtol=1e-6)  # the kept throws carry their results
+    assert stats["rollouts"] == k * stats["cma_generations"] > 0
+    np.testing.assert_array_equal(out[0], out[1])
+
+
+def test_cmaes_avoids_a_penalised_region_the_gradient_step_walks_into(setup):
+    """Saturation (penalised) whenever the shoulder's release speed is above its start: the bias needs the
+    hit moved, and the unconstrained minimum-norm step is free to go there; CMA-ES must end on a clean
+    throw within tol; the Gauss-Newton loop, blind to the penalty, cancels the miss on saturated throws only."""
+    params, board, drag, predict, step, z0 = setup
+    v1 = float(params.v_release[1])
+    sat = lambda p: p.v_release[:, 1] > v1 + 0.002  # noqa: E731
+    sim = _stand_in(predict, jnp.array([0.03, 0.02]), saturated_if=sat)
+    k = 8
+    params_k = _lanes(params, k, np.ones(k))
+    start = sim(params_k, None)
+    assert not np.any(np.asarray(start.torque_saturated))
+    options = search.SearchOptions(refine_iterations=40, tol=3e-3)
+    _, best_r, err = search._refine_cmaes(options, jax.random.PRNGKey(0), params_k, start, None, sim, step, board,
+                                          drag, jnp.full(7, 10.0), dict(rollouts=0), lambda s: None)  # fmt: skip
+    clean = ~np.asarray(best_r.torque_saturated)
+    assert np.min(np.where(clean, err, np.inf)) < 3e-3
+    _, gn_r, gn_err = search._refine_gauss_newton(options, params_k, start, None, sim, step, board, drag,
+                                                  jnp.full(7, 10.0), dict(rollouts=0), lambda s: None)  # fmt: skip
+    assert np.min(gn_err) < 1e-3 and np.all(np.asarray(gn_r.torque_saturated))
