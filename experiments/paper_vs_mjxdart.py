@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import json
 import pathlib
 import time
 
@@ -29,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjxdart import board as board_mod
-from mjxdart import collision, flight, kinematics, release, rollout, search, trajectory
+from mjxdart import collision, flight, journal, kinematics, release, rollout, search, trajectory
 from mjxdart import drag as drag_mod
 from mjxdart import scene as scene_mod
 from mjxdart.limits import get_limits
@@ -112,7 +111,7 @@ def main(argv=None):
     out.mkdir(parents=True, exist_ok=True)
     tag = "gpu" if jax.default_backend() == "gpu" else "cpu"
     rows_path = out / f"paper_vs_mjxdart_{tag}.jsonl"
-    done = {tuple(json.loads(line)["board"]) for line in rows_path.read_text().splitlines()} if rows_path.exists() else set()
+    done = {tuple(r["board"]) for r in journal.read(rows_path)}
     scene = scene_mod.load_scene()
     paper = PaperPipeline(scene, args.starts)
     options = search.SearchOptions(n_starts=args.starts)
@@ -127,8 +126,7 @@ def main(argv=None):
         t = time.perf_counter()
         plan, r, stats = search.solve_throw(key, board_pose(centre), limits, options, paper.drag, scene, lambda s: None)
         row["mjxdart"] = dict(**_outcome(r, plan.limit_report), rollouts=stats["rollouts"], wall_s=time.perf_counter() - t)
-        with rows_path.open("a") as f:  # one line per board: an interrupted run keeps every finished board
-            f.write(json.dumps(row) + "\n")
+        journal.append(rows_path, row)  # one line per board: an interrupted run keeps every finished board
         print(f"board {centre}: paper {row['paper']['error_mm']} mm, mjxdart {row['mjxdart']['error_mm']} mm", flush=True)
     figure(rows_path, out.parent / "figures" / f"paper_vs_mjxdart_{tag}.png")
 
@@ -141,7 +139,14 @@ def figure(rows_path: pathlib.Path, png: pathlib.Path) -> None:
 
     from mjxdart import plots
 
-    rows = [json.loads(line) for line in rows_path.read_text().splitlines()]
+    rows = journal.read(rows_path)
+    err = lambda r, name: np.inf if r[name]["error_mm"] is None else r[name]["error_mm"]  # noqa: E731
+    plots.plot_sweep_heatmap(
+        png.with_name(png.stem + "_sweep.png"), np.array([r["board"] for r in rows]),
+        {"paper: ballistic Eq. (2) + linear ramp": [err(r, "paper") for r in rows],
+         "mjxdart: drag NLP + trapezoid + closed loop": [err(r, "mjxdart") for r in rows]},
+        title=f"simulated radial error (full MJX), {len(rows)} boards facing the robot at 1.5 m; {rows[0]['device']}",
+    )  # fmt: skip
     with plt.rc_context(plots.STYLE):
         fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11, 4.6))
         for name, colour in (("paper", "tab:red"), ("mjxdart", "tab:blue")):

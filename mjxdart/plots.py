@@ -128,3 +128,45 @@ def plot_joints(path, t: np.ndarray, q: np.ndarray, qd: np.ndarray, position_lim
     fig.suptitle(title or "joint trajectories (dashed: limits; vertical: release)")
     _save(fig, path)
     plt.close(fig)
+
+
+def plot_sweep_heatmap(path, centres: np.ndarray, panels: dict, title: str = "", unit: str = "mm",
+                       vmin: float = 0.1, vmax: float = 3000.0) -> None:  # fmt: skip
+    """Board sweeps: one panel per entry of `panels` (name -> (n,) values, e.g. radial error in mm; NaN or
+    inf = no hit, drawn hatched grey), over the board centres (n, 2+) m laid out on their (x, y) grid
+    (x away from the robot, y to its left). Log colour scale from vmin to vmax; each cell is annotated
+    with its value."""
+    from matplotlib.colors import LogNorm
+
+    plt = _pyplot()
+    c = np.asarray(centres, float)[:, :2]
+    xs, ys = np.unique(c[:, 0]), np.unique(c[:, 1])
+    fig, axes = plt.subplots(1, len(panels), figsize=(1.2 + 4.4 * len(panels), 1.5 + 0.75 * len(xs)), squeeze=False)
+    norm = LogNorm(vmin=vmin, vmax=vmax)
+    im = None
+    for ax, (name, values) in zip(axes[0], panels.items(), strict=True):
+        grid = np.full((len(xs), len(ys)), np.nan)
+        for (x, y), v in zip(c, np.asarray(values, float), strict=True):
+            grid[np.searchsorted(xs, x), np.searchsorted(ys, y)] = v if np.isfinite(v) else np.nan
+        ax.set_facecolor("#d0d0d0")
+        im = ax.imshow(np.clip(grid, vmin, vmax), origin="lower", cmap="viridis", norm=norm, aspect="auto",
+                       extent=(-0.5, len(ys) - 0.5, -0.5, len(xs) - 0.5))  # fmt: skip
+        for i in range(len(xs)):
+            for j in range(len(ys)):
+                inside = any(np.isclose(c[:, 0], xs[i]) & np.isclose(c[:, 1], ys[j]))
+                v = grid[i, j]
+                text = ("miss" if inside else "") if not np.isfinite(v) else (f"{v:.2g}" if v < 10 else f"{v:.0f}")
+                ax.text(j, i, text, ha="center", va="center", fontsize=7,
+                        color="white" if np.isfinite(v) and norm(v) < 0.6 else "black")  # fmt: skip
+        ax.set_xticks(range(len(ys)), [f"{y:+.1f}" for y in ys])
+        ax.set_yticks(range(len(xs)), [f"{x:.1f}" for x in xs])
+        ax.set_xlabel("board centre y, m")
+        if ax is axes[0, 0]:
+            ax.set_ylabel("board centre x (distance), m")
+        ax.set_title(name, fontsize=8)
+        ax.grid(False)
+    fig.colorbar(im, ax=axes[0].tolist(), label=unit, shrink=0.9)
+    if title:
+        fig.suptitle(title, y=1.02)
+    _save(fig, path)
+    plt.close(fig)

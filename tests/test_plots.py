@@ -51,3 +51,25 @@ def test_hit_and_joint_figures_are_written(tmp_path):
     for f in ("hit.png", "j.png"):
         assert Image.open(tmp_path / f).size[0] > 300
     assert not list(tmp_path.glob(".*partial*"))
+
+
+def test_sweep_heatmap_puts_each_board_in_its_cell(tmp_path):
+    """A 2 x 3 grid with one missing board and one miss (inf): the file is written, and each cell's
+    colour orders like its value (small errors dark in viridis, large bright)."""
+    centres = np.array([[1.8, -0.3, 1.5], [1.8, 0.0, 1.5], [1.8, 0.3, 1.5], [2.2, -0.3, 1.5], [2.2, 0.0, 1.5]])
+    values = np.array([0.2, 5.0, 200.0, 2000.0, np.inf])
+    path = tmp_path / "sweep.png"
+    plots.plot_sweep_heatmap(path, centres, {"errors": values}, title="test")
+    img = np.asarray(Image.open(path).convert("RGB")).astype(float)
+    assert img.shape[0] > 100 and img.shape[1] > 100
+    assert not list(tmp_path.glob(".*partial*"))
+    import matplotlib
+    from matplotlib.colors import LogNorm
+
+    norm, cmap = LogNorm(vmin=0.1, vmax=3000.0), matplotlib.colormaps["viridis"]
+    panel = img[:, : int(0.62 * img.shape[1])]  # left of the colour bar
+    for v in (0.2, 200.0, 2000.0):  # each finite board's colour is in its panel
+        want = np.array(cmap(norm(v))[:3]) * 255
+        assert np.min(np.linalg.norm(panel - want, axis=2)) < 12, v
+    unused = np.array(cmap(norm(20.0))[:3]) * 255  # no board has 20 mm: its colour is only in the bar
+    assert np.min(np.linalg.norm(panel - unused, axis=2)) > 12
