@@ -8,8 +8,15 @@ a throw and is scored on the same checks, sampled at 1 ms:
   * task_linear  -- the paper's first method: a straight task-space line (differential IK);
   * rrt_star     -- the paper's second method: RRT* from the home pose to the paper ramp's start,
     then the paper's line through the release (a geometric path: its speeds are not scored);
-  * ballistic    -- mjxdart's ramp: quintic up, gripper moving with the free dart while the WSG
-    opens, separation along the dart axis, quintic down (durations by rollout.plan_ramp_times).
+  * ballistic    -- an mjxdart ramp: quintic up, gripper moving with the free dart while the WSG
+    opens, separation along the dart axis, quintic down (durations by rollout.plan_ramp_times);
+  * trapezoid    -- mjxdart's default ramp (`mjxdart throw`): trapezoidal acceleration with jerk
+    phases up to the release velocity, a short constant-velocity coast centred on the release (peak
+    joint speed, tool path tangent to the flight), the mirror image down; ramp times as the search
+    plans them (from the NLP's per-state ramp accelerations, lengthened 5 % at a time until every
+    limit holds).
+Release states: the default search's NLP (search.release_problem: Eq. 2 with the ramp-room rows),
+the same states for every method.
 Scores: success (every limit of the preset kept, self-collision-free, pads clear of the ideal free
 dart from 10 ms after the grip is lost), joint path length, peak joint speed / acceleration / torque
 as fractions of the limits, minimum pad-dart clearance after release, planning time.
@@ -29,7 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjxdart import board as board_mod
-from mjxdart import collision, flight, kinematics, release, rollout, rrt, task_space, trajectory
+from mjxdart import collision, flight, kinematics, release, rollout, rrt, search, task_space, trajectory
 from mjxdart import scene as scene_mod
 from mjxdart.limits import get_limits
 
@@ -37,13 +44,11 @@ FOLLOW_CAP = 0.3  # m of tool travel in the paper_linear follow-through
 BOARDS = [(1.6, 0.0, 1.5), (2.0, -0.3, 1.5), (2.4, 0.3, 1.6)]
 DT = 1e-3
 SAMPLES = 1600  # 1.6 s at 1 ms covers every plan here
+OPTIONS = search.SearchOptions()  # the default search's NLP and trapezoid ramp planning
 
 
 def release_states(scene, chain, body, limits, n_starts, n_states, key):
-    a_max = rollout.torque_limited_acceleration(scene, limits, margin=1.2)
-    problem = release.ReleaseProblem.from_limits(
-        limits, v_max=np.full(7, 6.5), a_max=a_max,
-        bb_min=np.array([-0.5, -1.5, 0.3]), bb_max=np.array([1.2, 0.8, 2.0]))  # fmt: skip
+    problem = search.release_problem(scene, limits, OPTIONS)
     pj = jax.tree.map(jnp.asarray, problem)
     solver = release.make_solver(chain, body)
     states, boards = [], []
@@ -139,7 +144,14 @@ def main(argv=None):
     t = time.perf_counter()
     params["ballistic"] = stack([rollout.plan_ramp_times(scene, z[:7], z[7:], limits, "ballistic", a_max=a_max)[0] for z in Z])
     plan_s["ballistic"] = (time.perf_counter() - t) / n
-    for kind in ("paper_linear", "task_linear", "ballistic"):
+    t = time.perf_counter()
+    pj = jax.tree.map(jnp.asarray, problem)
+    accel = np.asarray(jax.jit(jax.vmap(lambda z: release.ramp_accel(pj, chain, z[:7], z[7:])))(jnp.asarray(Z)))
+    params["trapezoid"] = stack([rollout.plan_ramp_times(scene, z[:7], z[7:], limits, "trapezoid", t_coast=OPTIONS.coast(),
+                                                         a_max=a, start=1.0, growth=1.05, tries=8)[0]
+                                 for z, a in zip(Z, accel, strict=True)])  # fmt: skip
+    plan_s["trapezoid"] = (time.perf_counter() - t) / n
+    for kind in ("paper_linear", "task_linear", "ballistic", "trapezoid"):
         t = time.perf_counter()
         m = jax.tree.map(np.asarray, make_evaluator(scene, chain, checker, limits, kind)(params[kind]))
         kept = (m["position"] <= 1) & (m["velocity"] <= 1) & (m["acceleration"] <= 1) & (m["torque"] <= 1)

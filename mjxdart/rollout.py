@@ -365,6 +365,20 @@ def ramp_limit_report(
                                                    open_time=None, q_start=None), tau, limits)  # fmt: skip
 
 
+def batched_limit_excess(scene, limits, kind: str, position_limit=None):
+    """jit: params (batched over k) -> (k,) summed excess of the ramp's limit ratios over 1 (position,
+    velocity, acceleration, inverse-dynamics torque; 0 = within every limit), on the same samples as
+    ramp_limit_report. For the derivative-free search's fitness."""
+    run = _plan_evaluator(scene, kind, position_limit)
+    lim = [jnp.asarray(np.asarray(getattr(limits, f), np.float32)) for f in ("position", "velocity", "acceleration", "torque")]
+
+    def one(params):
+        ratios = [jnp.max(jnp.abs(x) / l) for x, l in zip(run(params), lim, strict=True)]
+        return sum(jnp.maximum(r - 1.0, 0.0) for r in ratios)
+
+    return jax.jit(jax.vmap(one))
+
+
 # The arm stretched out horizontally: the largest gravity torque each joint can carry.
 STRETCHED_Q = np.array([0.0, np.pi / 2, 0.0, 0.0, 0.0, 0.0, 0.0])
 

@@ -19,9 +19,10 @@
        candidates each run their own search over (release joint velocities, gripper-open time), one
        population member per rollout, all populations in one batch of the same width as the
        candidates (so the compiled rollout is reused). Fitness: simulated error plus a penalty for
-       servo saturation or finger recontact, which the Gauss-Newton step cannot see.
+       servo saturation, finger recontact or a planned ramp beyond a limit (rollout.batched_limit_excess),
+       none of which the Gauss-Newton step can see.
      * 'auto': Gauss-Newton first (fast where the predictor's Jacobian is right), then CMA-ES from its
-       lanes when no lane without saturation or recontact reached tol.
+       lanes when no lane without saturation, recontact or a planned ramp beyond a limit reached tol.
 """
 
 from __future__ import annotations
@@ -208,11 +209,16 @@ def _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board
     return best_p, best_r, best_err
 
 
-def _fitness(results) -> np.ndarray:
-    """(k,) CMA-ES fitness, m: simulated error + CMA_PENALTY for saturation or recontact; inf if invalid."""
+def _fitness(results, limit_excess=None) -> np.ndarray:
+    """(k,) CMA-ES fitness, m: simulated error + CMA_PENALTY for saturation or recontact, + CMA_PENALTY
+    (1 + excess) for a planned ramp beyond a limit (limit_excess (k,), 0 = within); inf if invalid."""
     err = np.asarray(results.error, np.float64)
     bad = np.asarray(results.torque_saturated) | np.asarray(results.contact_after_release)
-    return np.where(np.asarray(results.valid) & np.isfinite(err), err + CMA_PENALTY * bad, np.inf)
+    f = err + CMA_PENALTY * bad
+    if limit_excess is not None:
+        ex = np.asarray(limit_excess, np.float64)
+        f = f + np.where(ex > 0, CMA_PENALTY * (1.0 + ex), 0.0)
+    return np.where(np.asarray(results.valid) & np.isfinite(err), f, np.inf)
 
 
 def _clean_error(results, err) -> np.ndarray:
@@ -229,7 +235,8 @@ def _cma_program(popsize: int):
     return cfg, ask, tell
 
 
-def _refine_cmaes(options, key, params_k, results, boards, sim, gn_step, board_j, drag, v_max, stats, progress):
+def _refine_cmaes(options, key, params_k, results, boards, sim, gn_step, board_j, drag, v_max, stats, progress,
+                  limit_excess=None):  # fmt: skip
     """CMA-ES over full rollouts for the best m = k // P lanes (P = min(CMA_POPSIZE, k)), each its own
     search over x = (v_release (7,) rad/s, (open_lead - open_lead_0) / CMA_OPEN_LEAD_UNIT), all m
     populations simulated in one batch of width k (the compiled rollout of the candidates). The initial
@@ -237,14 +244,17 @@ def _refine_cmaes(options, key, params_k, results, boards, sim, gn_step, board_j
     which the hit moves by the miss), within [1e-3, 0.2] rad/s. Slot s of the returned lanes keeps the
     fittest throw population member s ever produced (the first batch's lane s to begin with). Stops
     when a lane without saturation or recontact is within options.tol, or after options.generations().
-    Returns (params_k, results, error (k,)) like _refine_gauss_newton."""
+    limit_excess: None, or params_k -> (k,) excess of the planned ramps over the limits (penalised in
+    the fitness: rollout.batched_limit_excess). Returns (params_k, results, error (k,)) like
+    _refine_gauss_newton."""
     take = lambda m, a, b: jax.tree.map(lambda x, y: jnp.where(m.reshape(m.shape + (1,) * (x.ndim - 1)), x, y), a, b)  # noqa: E731
     k = int(np.asarray(results.error).shape[0])
     P = min(CMA_POPSIZE, k)
     m = k // P
     _, ask, tell = _cached(("cma", P), lambda: _cma_program(P))
     results = jax.tree.map(jnp.asarray, results)
-    fit = _fitness(results)
+    excess = (lambda p: None) if limit_excess is None else limit_excess  # noqa: E731
+    fit = _fitness(results, excess(params_k))
     lanes = np.argsort(fit, kind="stable")[:m]
     dtype = params_k.v_release.dtype
     V0 = params_k.v_release[lanes]
@@ -263,7 +273,7 @@ def _refine_cmaes(options, key, params_k, results, boards, sim, gn_step, board_j
     vmax = jnp.asarray(v_max, dtype)
     done = 0
     for g in range(options.generations()):
-        if np.min(_clean_error(best_r, best_err)) < options.tol:
+        if np.min(best_f) < options.tol:  # a clean throw (no penalty) within tol
             break
         key, sub = jax.random.split(key)
         X = ask(states, jax.random.split(sub, m))  # (m, P, 8)
@@ -274,7 +284,7 @@ def _refine_cmaes(options, key, params_k, results, boards, sim, gn_step, board_j
         res = sim(trial, boards)
         stats["rollouts"] += k
         done += 1
-        f = _fitness(res)
+        f = _fitness(res, excess(trial))
         states = tell(states, X, jnp.asarray(f.reshape(m, P), dtype))
         better = f < best_f
         mk = jnp.asarray(better)
@@ -285,6 +295,26 @@ def _refine_cmaes(options, key, params_k, results, boards, sim, gn_step, board_j
                  f"sigma {np.round(np.asarray(states.sigma), 4)}")  # fmt: skip
     stats["cma_generations"] = stats.get("cma_generations", 0) + done
     return best_p, best_r, best_err
+
+
+def release_problem(scene: scene_mod.Scene, limits: JointLimits, options: SearchOptions) -> release.ReleaseProblem:
+    """The release NLP (Eq. 2 with the ramp-room rows) that solve_throw solves for these options."""
+    overrides = dict(
+        a_max=rollout.torque_limited_acceleration(scene, limits, margin=options.accel_margin),
+        ramp_factor=float(trajectory.RAMP_TIME_FACTOR[options.kind]),
+        t_coast=options.coast(),
+    )
+    if options.ramp_torque is not None:
+        overrides["ramp_torque"] = float(options.ramp_torque) * np.asarray(limits.torque, float)
+    if options.kind == "ballistic":  # release states whose gripper can follow the free dart
+        overrides["coast_accel"] = overrides["a_max"]
+    if options.speed_limit is not None:
+        overrides["v_max"] = np.full(7, float(options.speed_limit))
+    if options.bb_min is not None:
+        overrides["bb_min"] = np.asarray(options.bb_min, float)
+    if options.bb_max is not None:
+        overrides["bb_max"] = np.asarray(options.bb_max, float)
+    return release.ReleaseProblem.from_limits(limits, **overrides)
 
 
 @dataclasses.dataclass
@@ -350,22 +380,7 @@ def first_rollout(
     scene = scene or scene_mod.load_scene()
     chain, body = kinematics.chain_from_scene(scene), flight.dart_body_from_scene(scene)
     drag = drag if drag is not None else drag_mod.WeathervaneDrag()
-    overrides = dict(
-        a_max=rollout.torque_limited_acceleration(scene, limits, margin=options.accel_margin),
-        ramp_factor=float(trajectory.RAMP_TIME_FACTOR[options.kind]),
-        t_coast=options.coast(),
-    )
-    if options.ramp_torque is not None:
-        overrides["ramp_torque"] = float(options.ramp_torque) * np.asarray(limits.torque, float)
-    if options.kind == "ballistic":  # release states whose gripper can follow the free dart
-        overrides["coast_accel"] = overrides["a_max"]
-    if options.speed_limit is not None:
-        overrides["v_max"] = np.full(7, float(options.speed_limit))
-    if options.bb_min is not None:
-        overrides["bb_min"] = np.asarray(options.bb_min, float)
-    if options.bb_max is not None:
-        overrides["bb_max"] = np.asarray(options.bb_max, float)
-    problem = release.ReleaseProblem.from_limits(limits, **overrides)
+    problem = release_problem(scene, limits, options)
     problem_j = jax.tree.map(jnp.asarray, problem)
     plan_limits = limits.replace(velocity=np.asarray(problem.v_max))
     board_j = jax.tree.map(jnp.asarray, board)
@@ -470,10 +485,15 @@ def refine(c: Candidates, progress=print, method: str | None = None):
     o = c.options
     params_k, results, err = c.params_k, c.results, np.asarray(c.results.error)
     args = (c.boards, c.sim, c.gn_step, c.board_j, c.drag, c.problem_j.v_max, c.stats, progress)
+    excess = _cached(("excess", str(c.scene.path), o.kind, c.position_limit, c.plan_limits.name,
+                      tuple(np.asarray(c.plan_limits.velocity).tolist())),
+                     lambda: rollout.batched_limit_excess(c.scene, c.plan_limits, o.kind, c.position_limit))  # fmt: skip
     if method in ("gauss-newton", "auto"):
         params_k, results, err = _refine_gauss_newton(o, params_k, results, *args)
-    if method == "cmaes" or (method == "auto" and np.min(_clean_error(results, err)) >= o.tol):
-        params_k, results, err = _refine_cmaes(o, jax.random.fold_in(c.key, 1), params_k, results, *args)
+    # 'auto' goes on with CMA-ES unless a lane is clean (no saturation, recontact or plan limit) within tol
+    if method == "cmaes" or (method == "auto" and np.min(_fitness(results, excess(params_k))) >= o.tol):
+        params_k, results, err = _refine_cmaes(o, jax.random.fold_in(c.key, 1), params_k, results, *args,
+                                               limit_excess=excess)  # fmt: skip
     k = len(err)
     reps = [rollout.ramp_limit_report(c.scene, _lane(params_k, i), c.plan_limits, o.kind, c.position_limit)
             for i in range(k)]  # fmt: skip

@@ -150,3 +150,22 @@ def test_cmaes_avoids_a_penalised_region_the_gradient_step_walks_into(setup):
     _, gn_r, gn_err = search._refine_gauss_newton(options, params_k, start, None, sim, step, board, drag,
                                                   jnp.full(7, 10.0), dict(rollouts=0), lambda s: None)  # fmt: skip
     assert np.min(gn_err) < 1e-3 and np.all(np.asarray(gn_r.torque_saturated))
+
+
+def test_batched_limit_excess_matches_the_host_limit_report(scene):
+    """rollout.batched_limit_excess (the CMA-ES fitness term) against ramp_limit_report lane by lane: a
+    gentle throw within every limit (0) and the same throw at 3x speed (beyond several)."""
+    from mjxdart.limits import get_limits
+
+    chain = kinematics.chain_from_scene(scene)
+    params, _ = rollout.reference_throw(scene, chain)
+    limits = get_limits("paper")
+    lanes = [params, params.replace(v_release=3.0 * params.v_release)]
+    batched = jax.tree.map(lambda *x: jnp.stack([jnp.asarray(v, jnp.float32) for v in x]), *lanes)
+    got = np.asarray(rollout.batched_limit_excess(scene, limits, "smooth")(batched))
+    want = []
+    for p in lanes:
+        r = rollout.ramp_limit_report(scene, p, limits, "smooth")
+        want.append(sum(max(getattr(r, f) - 1.0, 0.0) for f in ("position", "velocity", "acceleration", "torque")))
+    assert want[0] == 0.0 and want[1] > 0.5
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)

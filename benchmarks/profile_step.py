@@ -1,0 +1,158 @@
+"""Where the full-scene MJX step's time goes: pipeline stages, solver settings, and the throw's own overhead.
+
+Two kinds of numbers, both on a batch of mid-throw states (the reference throw's held dart, 0.15 s into
+the ramp, four pad contacts active; small velocity perturbations per lane):
+
+* stages: jit(vmap(stage)) on the batch, each timed alone (median of repeats after compilation; the
+  identity function's time, the cost of a call with a whole Data in and out, is subtracted as net):
+  mjx.kinematics, com_pos + crb + factor_m (mass matrix), collision, make_constraint, fwd_velocity,
+  fwd_actuation, fwd_acceleration, solve (the constraint solver), and the whole mjx.step; plus the
+  dart drag (mjxdart.drag.apply_to_data). The stages do not add up to the step exactly (fusion,
+  the integrator); they show which part dominates.
+* variants: a 100-step lax.scan of mjx.step under model changes (solver iterations 10 / 4 / 1,
+  contacts off, all constraints off) and the throw program itself (mjxdart.rollout.throw_program,
+  per full-scene step: control lookup, drag, grasp bookkeeping, flight and scoring on top).
+
+Run: python benchmarks/profile_step.py [--batch B] [--repeats 5] [--out benchmarks/profile.csv]
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import datetime
+import pathlib
+import statistics
+import time
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+from results_file import append_rows, git_commit  # noqa: I001 (benchmarks/ is the script dir)
+
+from mjxdart import drag as drag_mod
+from mjxdart import kinematics, rollout, trajectory
+from mjxdart import scene as scene_mod
+
+RESULTS = pathlib.Path(__file__).resolve().parent / "profile.csv"
+SCAN_STEPS = 100
+WARM_STEPS = 150  # steps into the reference throw where the states are taken
+
+
+def _time(fn, *args, repeats: int) -> tuple[float, float]:
+    """(compile + first call s, median call s) of a jitted fn."""
+    t = time.perf_counter()
+    jax.block_until_ready(fn(*args))
+    first = time.perf_counter() - t
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - t)
+    return first, statistics.median(times)
+
+
+def _model(scene, iterations=None, disable=0):
+    m = copy.deepcopy(scene.mj_model)
+    if iterations is not None:
+        m.opt.iterations = iterations
+    m.opt.disableflags |= disable
+    return mjx.put_model(m)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--batch", type=int, default=None)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--out", default=str(RESULTS))
+    args = ap.parse_args()
+    gpu = jax.default_backend() == "gpu"
+    B = args.batch or (8192 if gpu else 8)
+    scene = scene_mod.load_scene()
+    chain = kinematics.chain_from_scene(scene)
+    params, board = rollout.reference_throw(scene, chain)
+    cfg = rollout.RolloutConfig(trajectory=trajectory.TrajectoryConfig(kind="smooth", steps=460))
+    plan = trajectory.make_plan(params, cfg.trajectory, chain=chain)
+    ctrl, _ = trajectory.actuator_commands(scene, plan)
+    mx = scene.mjx_model
+    d0 = mjx.kinematics(mx, rollout.initial_data(scene, chain, plan.q_start))
+    ctrl = jnp.asarray(ctrl, d0.qpos.dtype)
+
+    @jax.jit
+    def warm(d):
+        def f(d, u):
+            return mjx.step(mx, d.replace(ctrl=u)), None
+
+        return jax.lax.scan(f, d, ctrl[:WARM_STEPS])[0]
+
+    d_mid = warm(d0)
+    ix = scene.index
+    contact = getattr(getattr(d_mid, "_impl", d_mid), "contact", None)
+    n_contacts = int(np.sum(np.asarray(contact.dist) < 0)) if contact is not None else -1
+    noise = 1e-3 * jax.random.normal(jax.random.PRNGKey(0), (B, d_mid.qvel.shape[0]), d_mid.qvel.dtype)
+    batch = jax.vmap(lambda e: d_mid.replace(qvel=d_mid.qvel + e))(noise)
+    u_mid = ctrl[WARM_STEPS]
+    drag = drag_mod.WeathervaneDrag()
+    device = jax.devices()[0].device_kind
+    common = dict(date=datetime.date.today().isoformat(), commit=git_commit(), device=device, batch=B)
+    rows = []
+
+    overhead = {}
+
+    def add(kind, name, first, t, steps):
+        if name.startswith("identity"):
+            overhead["s"] = t
+        net = t - overhead.get("s", 0.0) if kind == "stage" else t
+        row = dict(common, kind=kind, name=name, compile_s=round(first - t, 2), ms_per_call=round(t * 1e3, 3),
+                   net_ms_per_call=round(net * 1e3, 3),
+                   steps_per_s=round(B * steps / t), us_per_step_per_throw=round(t / (B * steps) * 1e6, 4))  # fmt: skip
+        rows.append(row)
+        print(row, flush=True)
+
+    stages = {
+        "identity (call overhead: dispatch, Data in and out)": lambda d: d,
+        "kinematics": lambda d: mjx.kinematics(mx, d),
+        "com_pos+crb+factor_m": lambda d: mjx.factor_m(mx, mjx.crb(mx, mjx.com_pos(mx, d))),
+        "collision": lambda d: mjx.collision(mx, d),
+        "make_constraint": lambda d: mjx.make_constraint(mx, d),
+        "fwd_velocity": lambda d: mjx.fwd_velocity(mx, d),
+        "fwd_actuation": lambda d: mjx.fwd_actuation(mx, d),
+        "fwd_acceleration": lambda d: mjx.fwd_acceleration(mx, d),
+        "solve": lambda d: mjx.solve(mx, d),
+        "drag (mjxdart)": lambda d: drag_mod.apply_to_data(drag, d, ix.dart_body, ix.dart_qpos, ix.dart_dof),
+        "mjx.step": lambda d: mjx.step(mx, d),
+    }
+    for name, f in stages.items():
+        fn = jax.jit(jax.vmap(lambda d, f=f: f(d.replace(ctrl=u_mid))))
+        first, t = _time(fn, batch, repeats=args.repeats)
+        add("stage", name, first, t, 1)
+
+    variants = {
+        "scan mjx.step (scene: iterations 10)": mx,
+        "scan mjx.step, iterations 4": _model(scene, iterations=4),
+        "scan mjx.step, iterations 1": _model(scene, iterations=1),
+        "scan mjx.step, contacts off": _model(scene, disable=int(mujoco.mjtDisableBit.mjDSBL_CONTACT)),
+        "scan mjx.step, constraints off": _model(scene, disable=int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT)),
+    }
+    u = ctrl[WARM_STEPS : WARM_STEPS + SCAN_STEPS]
+    for name, m in variants.items():
+
+        def run(d, m=m):
+            return jax.lax.scan(lambda d, uk: (mjx.step(m, d.replace(ctrl=uk)), None), d, u)[0].qpos
+
+        first, t = _time(jax.jit(jax.vmap(run)), batch, repeats=args.repeats)
+        add("variant", name, first, t, SCAN_STEPS)
+
+    program = rollout.throw_program(scene, chain, cfg)
+    widen = lambda tree: jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x), (B,) + jnp.shape(x)), tree)  # noqa: E731
+    pb = widen(params).replace(v_release=widen(params).v_release * (1 + 1e-3 * noise[:, :7]))
+    first, t = _time(program, pb, widen(jax.tree.map(jnp.asarray, board)), drag, repeats=max(1, args.repeats // 2))
+    add("variant", "throw program (460 full-scene steps + flight + scoring), per full-scene step", first, t, 460)
+    print(f"mid-throw state: {n_contacts} contacts with negative distance")
+    append_rows(pathlib.Path(args.out), rows)
+
+
+if __name__ == "__main__":
+    main()
