@@ -76,7 +76,16 @@ def facing_robot(centre, base=(0.0, 0.0)) -> BoardPose:
 
 def default_board() -> BoardPose:
     """The seed paper's board: face centre (2.0, -0.3, 1.5), facing straight back along -x."""
-    return BoardPose(centre=np.array(DEFAULT_CENTRE), rot=np.column_stack([[0, -1, 0], [0, 0, 1], [-1, 0, 0]]))
+    rot = np.column_stack([[0.0, -1.0, 0.0], [0.0, 0.0, 1.0], [-1.0, 0.0, 0.0]])
+    return BoardPose(centre=np.array(DEFAULT_CENTRE, dtype=np.float64), rot=rot)
+
+
+def as_device(board: BoardPose) -> BoardPose:
+    """The board as jax arrays of the default float dtype (float32, or float64 under x64), whatever
+    the input's dtypes: every board then has the same avals, so a new target reuses compiled programs
+    (an int rotation matrix, as the default board once had, recompiled the NLP and the rollout)."""
+    cast = lambda x: jnp.asarray(np.asarray(x, dtype=np.float64))  # noqa: E731
+    return BoardPose(centre=cast(board.centre), rot=cast(board.rot))
 
 
 def board_quat(board: BoardPose) -> np.ndarray:

@@ -593,7 +593,7 @@ def solve_release(
         raise ValueError(f"n_starts={n_starts}: must be >= 1")
     solver = solver or make_solver(chain, body, options)
     problem = jax.tree.map(jnp.asarray, problem)
-    board = jax.tree.map(jnp.asarray, board)
+    board = board_mod.as_device(board)
     aim = jnp.zeros(2)
     z0 = starts(key, problem, chain, ReleaseTarget(board, aim), n_starts)
     res = solver(problem, ReleaseTarget(board, aim), z0)

@@ -383,7 +383,7 @@ def first_rollout(
     problem = release_problem(scene, limits, options)
     problem_j = jax.tree.map(jnp.asarray, problem)
     plan_limits = limits.replace(velocity=np.asarray(problem.v_max))
-    board_j = jax.tree.map(jnp.asarray, board)
+    board_j = board_mod.as_device(board)  # same avals for every board: no recompiles for a new target
     stats = dict(rollouts=0, nlp_solves=0, method=options.method)
 
     # 1. Release NLP over many starts (vacuum flight, aim at the bull).

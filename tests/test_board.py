@@ -54,3 +54,19 @@ def test_board_frames():
     np.testing.assert_allclose(f.normal, [-1, 0, 0], atol=1e-12)
     with pytest.raises(ValueError, match="above the robot base"):
         board.facing_robot([0.0, 0.0, 1.0])
+
+
+def test_every_board_has_the_same_avals_so_a_new_target_does_not_recompile():
+    """The default board and any facing_robot board, after board.as_device, have identical avals, and a
+    jitted function of the board compiles once for both (the default board's rotation was once an int
+    matrix: a new target recompiled the NLP and the rollout)."""
+    import jax
+
+    boards = [board.as_device(board.default_board()), board.as_device(board.facing_robot((2.2, -0.5, 1.4))),
+              board.as_device(board.BoardPose(centre=[2, 0, 1], rot=np.eye(3, dtype=int)))]  # fmt: skip
+    avals = [jax.tree.map(jax.typeof, b) for b in boards]
+    assert avals[0] == avals[1] == avals[2]
+    f = jax.jit(lambda b: b.rot @ b.centre)
+    for b in boards:
+        f(b)
+    assert f._cache_size() == 1
