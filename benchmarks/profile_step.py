@@ -139,10 +139,12 @@ def main() -> None:
     u = ctrl[WARM_STEPS : WARM_STEPS + SCAN_STEPS]
     for name, m in variants.items():
 
-        def run(d, m=m):
+        def run(qpos, qvel, m=m):
+            # fresh Data of this model (disabled constraints change the constraint arrays' sizes)
+            d = mjx.make_data(m).replace(qpos=qpos, qvel=qvel, act=d_mid.act)
             return jax.lax.scan(lambda d, uk: (mjx.step(m, d.replace(ctrl=uk)), None), d, u)[0].qpos
 
-        first, t = _time(jax.jit(jax.vmap(run)), batch, repeats=args.repeats)
+        first, t = _time(jax.jit(jax.vmap(run)), batch.qpos, batch.qvel, repeats=args.repeats)
         add("variant", name, first, t, SCAN_STEPS)
 
     program = rollout.throw_program(scene, chain, cfg)

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import csv
-import os
+import io
 import pathlib
 import subprocess
-import tempfile
+
+from mjxdart.plan_io import atomic_write_text
 
 
 def git_commit() -> str:
@@ -30,17 +31,8 @@ def append_rows(path: str | pathlib.Path, rows: list[dict]) -> None:
             reader = csv.DictReader(f)
             old_fields, old_rows = list(reader.fieldnames or []), list(reader)
         fields = old_fields + [c for c in fields if c not in old_fields]
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=fields, restval="")
-            w.writeheader()
-            w.writerows(old_rows + rows)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    buf = io.StringIO(newline="")
+    w = csv.DictWriter(buf, fieldnames=fields, restval="")
+    w.writeheader()
+    w.writerows(old_rows + rows)
+    atomic_write_text(path, buf.getvalue())

@@ -13,7 +13,7 @@ NLP, drag aim-off, trapezoid ramps, grasp, WSG release, drag flight). From that 
   lane (CMA-ES's initial distribution, never adapted), best kept.
 
 Every rollout each method runs is recorded (`sim` is wrapped): best error and best CLEAN error (no servo
-saturation, no finger recontact) against rollouts and wall time. The gradient the chosen path uses is
+saturation, no finger recontact, planned ramp within every limit) against rollouts and wall time. The gradient the chosen path uses is
 checked against finite differences: (a) the predictor's forward-mode Jacobian against central
 differences of the same predictor in float64; (b) against central differences of the full MJX rollout
 at several steps (what the contact release and the servos make of it); (c) the hit's sensitivity to the
@@ -38,7 +38,7 @@ import numpy as np
 
 from mjxdart import board as board_mod
 from mjxdart import drag as drag_mod
-from mjxdart import flight, journal, search
+from mjxdart import flight, journal, rollout, search
 from mjxdart.limits import get_limits
 
 GRID = [(2.0, -0.3), (1.8, -0.1), (2.2, -0.5), (2.4, 0.1), (1.8, 0.3), (2.2, 0.1), (2.0, 0.3), (2.4, -0.3)]
@@ -51,16 +51,20 @@ def board_pose(centre):
 
 
 class Recorder:
-    """Wraps a batched sim: every call's wall time, errors and clean mask, for one method."""
+    """Wraps a batched sim: every call's wall time, errors and clean mask (no servo saturation, no
+    recontact, planned ramp within every limit), for one method. The limit check is timed out."""
 
-    def __init__(self, sim):
-        self.sim, self.t0, self.calls = sim, time.perf_counter(), []
+    def __init__(self, sim, excess):
+        self.sim, self.excess, self.t0, self.calls, self.paused = sim, excess, time.perf_counter(), [], 0.0
 
     def __call__(self, p, b):
         r = self.sim(p, b)
         err = np.asarray(r.error, np.float64)
-        clean = ~np.asarray(r.torque_saturated) & ~np.asarray(r.contact_after_release) & np.asarray(r.valid)
-        self.calls.append((time.perf_counter() - self.t0, err, clean))
+        t = time.perf_counter()
+        ok = np.asarray(self.excess(p)) <= 0
+        self.paused += time.perf_counter() - t
+        clean = ~np.asarray(r.torque_saturated) & ~np.asarray(r.contact_after_release) & np.asarray(r.valid) & ok
+        self.calls.append((time.perf_counter() - self.t0 - self.paused, err, clean))
         return r
 
     def trace(self, first) -> dict:
@@ -151,11 +155,13 @@ def run_board(centre, key, args, limits, drag, scene) -> dict:
     c = search.first_rollout(key, board_pose(centre), limits, options, drag, scene, lambda s: None)
     row = dict(board=list(centre), device=jax.devices()[0].device_kind, candidates=options.candidates,
                first_rollout_s=round(time.perf_counter() - t, 2), generations=args.generations, tol_mm=args.tol * 1e3)  # fmt: skip
+    excess = rollout.batched_limit_excess(c.scene, c.plan_limits, options.kind, c.position_limit)
     first = (np.asarray(c.results.error, np.float64),
-             ~np.asarray(c.results.torque_saturated) & ~np.asarray(c.results.contact_after_release))  # fmt: skip
+             ~np.asarray(c.results.torque_saturated) & ~np.asarray(c.results.contact_after_release)
+             & (np.asarray(excess(c.params_k)) <= 0))  # fmt: skip
     body = flight.dart_body_from_scene(scene)
     for name in ("gauss-newton", "cmaes", "random"):
-        rec = Recorder(c.sim)
+        rec = Recorder(c.sim, excess)
         cc = dataclasses.replace(c, sim=rec, stats=dict(rollouts=0))
         if name == "random":
             random_search(cc, rec, args.generations, jax.random.fold_in(key, 7))
@@ -209,14 +215,15 @@ def figure(rows, png: pathlib.Path) -> None:
         for name, colour in colours.items():
             for n, r in enumerate(rows):
                 tr = r[name]
-                e = np.array([np.nan if x is None else x for x in tr["best_clean_mm"]])
-                lab = name if n == 0 else None
-                axes[0].plot(tr["rollouts"], e, color=colour, alpha=0.8, label=lab)
-                axes[1].plot(np.array(tr["wall_s"]) + 1e-3, e, color=colour, alpha=0.8, label=lab)
+                for key, ls in (("best_mm", "-"), ("best_clean_mm", "--")):
+                    e = np.array([np.nan if x is None else x for x in tr[key]])
+                    lab = (name if key == "best_mm" else f"{name}, clean only") if n == 0 else None
+                    axes[0].plot(tr["rollouts"], e, ls, color=colour, alpha=0.8, label=lab)
+                    axes[1].plot(np.array(tr["wall_s"]) + 1e-3, e, ls, color=colour, alpha=0.8, label=lab)
         for ax, xl in zip(axes[:2], ("rollouts (full MJX throws)", "wall time after the first rollout, s"), strict=True):
-            ax.set(yscale="log", xlabel=xl, ylabel="best clean error, mm (no saturation, no recontact)")
+            ax.set(yscale="log", xlabel=xl, ylabel="best simulated radial error so far, mm")
             ax.axhline(1.0, color="k", lw=0.6, ls=":")
-            ax.legend(fontsize=8)
+            ax.legend(fontsize=7)
         axes[1].set_xscale("log")
         steps = [float(h) for h in rows[0]["gradient_check"]["jac_rollout_fd"]]
         for r in rows:
@@ -227,6 +234,8 @@ def figure(rows, png: pathlib.Path) -> None:
         axes[2].set(xscale="log", yscale="log", xlabel="finite-difference step in v_r, rad/s",
                     ylabel="relative difference of d hit / d v_r",
                     title="predictor Jacobian vs FD of: full rollout (o), predictor in f64 (s)")  # fmt: skip
+        axes[2].set_xticks(steps, [f"{h:g}" for h in steps])
+        axes[2].minorticks_off()
         fig.suptitle(f"{len(rows)} boards, {rows[0]['candidates']} rollouts per batch, {rows[0]['device']}")
         png.parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(png, dpi=120, bbox_inches="tight")

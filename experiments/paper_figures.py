@@ -1,37 +1,44 @@
-"""Analogues of the seed paper's Figs. 5-7 for one throw (the reference throw, or a plan.json).
+"""Analogues of the seed paper's Figs. 5-7 for one throw: the reference throw, or a saved plan.json.
 
 Fig. 5: distance between the predicted (rigid release at the planned state, drag-integrated) and the
 simulated dart path after release. Fig. 6: angle between the dart and the gripper (link 7) frames
-during the ramp. Fig. 7: translation of the dart relative to its grasp during the ramp.
+during the ramp. Fig. 7: translation of the dart relative to its grasp during the ramp. Drawn by
+mjxdart.plots.plot_paper_diagnostics.
 
-Run: python experiments/paper_figures.py  (writes experiments/figures/paper_figures.png)
+Run: python experiments/paper_figures.py [plan.json] [-o experiments/figures/paper_figures.png]
 """
 
 from __future__ import annotations
 
+import argparse
 import pathlib
 
 import jax
 import jax.numpy as jnp
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from mjxdart import drag as drag_mod  # noqa: E402
-from mjxdart import flight, kinematics, rollout, trajectory  # noqa: E402
-from mjxdart import scene as scene_mod  # noqa: E402
+from mjxdart import drag as drag_mod
+from mjxdart import flight, kinematics, plan_io, plots, rollout, trajectory
+from mjxdart import scene as scene_mod
 
 OUT = pathlib.Path(__file__).resolve().parent / "figures" / "paper_figures.png"
 
 
-def main() -> None:
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("plan", nargs="?", help="plan.json from mjxdart throw (default: the reference throw)")
+    ap.add_argument("-o", "--output", default=str(OUT))
+    args = ap.parse_args(argv)
     scene = scene_mod.load_scene()
     chain, body = kinematics.chain_from_scene(scene), flight.dart_body_from_scene(scene)
-    params, board = rollout.reference_throw(scene, chain)
     drag = drag_mod.WeathervaneDrag()
-    cfg = rollout.RolloutConfig(trajectory=trajectory.TrajectoryConfig(kind="ballistic", steps=500), record=True)
+    if args.plan:
+        params, cfg, board = rollout.throw_from_plan(plan_io.read_plan(args.plan), record=True)
+        name = f"plan {args.plan}"
+    else:
+        params, board = rollout.reference_throw(scene, chain)
+        cfg = rollout.RolloutConfig(trajectory=trajectory.TrajectoryConfig(kind="ballistic", steps=500), record=True)
+        name = "reference throw"
     r = jax.jit(lambda p, b: rollout.simulate_throw(scene, chain, cfg, p, b, drag))(
         params, jax.tree.map(jnp.asarray, board)
     )
@@ -47,27 +54,15 @@ def main() -> None:
     n = min(sim.shape[0], int((float(r.time_of_flight) + t_rel - float(plan.release_time)) / cfg.trajectory.dt))
     err = np.linalg.norm(sim[:n] - np.asarray(pred.pos)[:n], axis=1)
     ramp = (t >= cfg.trajectory.t_start) & (t <= t_rel)
-
-    fig, ax = plt.subplots(1, 3, figsize=(14, 3.8))
-    ax[0].plot(np.arange(n) * cfg.trajectory.dt, err * 100)
-    ax[0].set(
-        xlabel="time after the planned release (s)", ylabel="predicted vs simulated (cm)", title="Fig. 5 analogue"
-    )
-    ax[1].plot(t[ramp], np.degrees(np.asarray(r.series["slip_angle"])[ramp]))
-    ax[1].set(xlabel="time (s)", ylabel="dart vs grasp angle (deg)", title="Fig. 6 analogue")
-    ax[2].plot(t[ramp], np.asarray(r.series["slip_translation"])[ramp] * 1e3)
-    ax[2].set(xlabel="time (s)", ylabel="dart vs grasp translation (mm)", title="Fig. 7 analogue")
-    for a in ax[1:]:
-        a.axvline(float(plan.open_time), color="k", ls=":", lw=1, label="opening commanded")
-        a.legend(fontsize=8)
-    fig.suptitle(f"Reference throw: hit {np.asarray(r.hit_board) * 1e3} mm from the predicted point; "
-                 f"contact after release: {bool(r.contact_after_release)}", fontsize=10)  # fmt: skip
-    fig.tight_layout()
-    OUT.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(OUT, dpi=110)
+    plots.plot_paper_diagnostics(
+        args.output, np.arange(n) * cfg.trajectory.dt, err, t[ramp], np.asarray(r.series["slip_angle"])[ramp],
+        np.asarray(r.series["slip_translation"])[ramp], float(plan.open_time),
+        title=f"{name}: hit {np.round(np.asarray(r.hit_board) * 1e3, 1)} mm from the bull; "
+              f"contact after release: {bool(r.contact_after_release)}",
+    )  # fmt: skip
     print(
         f"max path error {err.max() * 100:.2f} cm, final {err[-1] * 100:.2f} cm; "
-        f"max slip {np.degrees(float(r.slip_angle)):.3f} deg / {float(r.slip_translation) * 1e3:.3f} mm; {OUT}"
+        f"max slip {np.degrees(float(r.slip_angle)):.3f} deg / {float(r.slip_translation) * 1e3:.3f} mm; {args.output}"
     )
 
 

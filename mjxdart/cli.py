@@ -174,29 +174,12 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
     from mjxdart import board as board_mod
     from mjxdart import drag as drag_mod
-    from mjxdart import kinematics, rollout, trajectory
+    from mjxdart import kinematics, rollout
     from mjxdart import scene as scene_mod
 
     scene = scene_mod.load_scene()
     chain = kinematics.chain_from_scene(scene)
-    tp = d["trajectory"]["params"]
-    params = trajectory.ThrowParams(
-        q_release=jnp.asarray(tp["q_release"], jnp.float32),
-        v_release=jnp.asarray(tp["v_release"], jnp.float32),
-        t_up=float(tp["t_up"]),
-        t_coast=float(tp["t_coast"]),
-        t_down=float(tp["t_down"]),
-        open_lead=float(tp["open_lead"]),
-        **{k: float(tp[k]) for k in ("sep_accel", "sep_distance") if k in tp},
-    )
-    cfg = rollout.RolloutConfig(
-        trajectory=trajectory.TrajectoryConfig(
-            kind=d["trajectory"]["kind"], dt=float(d["scene"]["timestep"]), steps=int(d["trajectory"]["steps"]),
-            position_limit=None if d["trajectory"].get("position_limit") is None
-            else tuple(float(x) for x in d["trajectory"]["position_limit"]),
-        )
-    )
-    board = board_mod.BoardPose(centre=jnp.asarray(d["board"]["centre"]), rot=jnp.asarray(d["board"]["rot"]))
+    params, cfg, board = rollout.throw_from_plan(d)
     drag = drag_mod.WeathervaneDrag()
     noise = None
     key = None

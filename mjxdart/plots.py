@@ -170,3 +170,28 @@ def plot_sweep_heatmap(path, centres: np.ndarray, panels: dict, title: str = "",
         fig.suptitle(title, y=1.02)
     _save(fig, path)
     plt.close(fig)
+
+
+def plot_paper_diagnostics(path, t_after: np.ndarray, path_error: np.ndarray, t: np.ndarray, slip_angle: np.ndarray,
+                           slip_translation: np.ndarray, open_time: float, title: str = "") -> None:  # fmt: skip
+    """The seed paper's Figs. 5-7 for one throw: (5) distance between the predicted and the simulated
+    dart path after the planned release (t_after (n,) s, path_error (n,) m); (6) angle between the
+    dart and its grasp pose (slip_angle (N,) rad) and (7) translation of the dart in the grasp
+    (slip_translation (N,) m) during the ramp (t (N,) s), with the opening command marked."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(1, 3, figsize=(14, 3.8))
+    ax[0].plot(t_after, np.asarray(path_error) * 100, color=HIT_COLOUR)
+    ax[0].set(xlabel="time after the planned release, s", ylabel="predicted vs simulated dart path, cm",
+              title="Fig. 5 analogue: flight prediction")  # fmt: skip
+    ax[1].plot(t, np.degrees(slip_angle), color=HIT_COLOUR)
+    ax[1].set(xlabel="time, s", ylabel="dart vs grasp angle, deg", title="Fig. 6 analogue: grasp rotation")
+    ax[2].plot(t, np.asarray(slip_translation) * 1e3, color=HIT_COLOUR)
+    ax[2].set(xlabel="time, s", ylabel="dart vs grasp translation, mm", title="Fig. 7 analogue: grasp slip")
+    for a in ax[1:]:
+        a.axvline(open_time, color=LIMIT_COLOUR, ls=":", lw=1, label="opening commanded")
+        a.legend(fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    _save(fig, path)
+    plt.close(fig)

@@ -305,6 +305,31 @@ def batched_throws(scene, chain, cfg: RolloutConfig, drag: drag_mod.DragModel):
     return jax.jit(jax.vmap(one))
 
 
+def throw_from_plan(d: dict, record: bool = False):
+    """A validated plan dict (mjxdart.plan_io.read_plan) -> (ThrowParams, RolloutConfig, BoardPose): the
+    inputs that re-simulate it (`mjxdart simulate`, the paper-figure script)."""
+    tp = d["trajectory"]["params"]
+    params = trajectory.ThrowParams(
+        q_release=jnp.asarray(tp["q_release"], jnp.float32),
+        v_release=jnp.asarray(tp["v_release"], jnp.float32),
+        t_up=float(tp["t_up"]),
+        t_coast=float(tp["t_coast"]),
+        t_down=float(tp["t_down"]),
+        open_lead=float(tp["open_lead"]),
+        **{k: float(tp[k]) for k in ("sep_accel", "sep_distance") if k in tp},
+    )
+    pos_lim = d["trajectory"].get("position_limit")
+    cfg = RolloutConfig(
+        trajectory=trajectory.TrajectoryConfig(
+            kind=d["trajectory"]["kind"], dt=float(d["scene"]["timestep"]), steps=int(d["trajectory"]["steps"]),
+            position_limit=None if pos_lim is None else tuple(float(x) for x in pos_lim),
+        ),
+        record=record,
+    )  # fmt: skip
+    board = board_mod.BoardPose(centre=jnp.asarray(d["board"]["centre"]), rot=jnp.asarray(d["board"]["rot"]))
+    return params, cfg, board
+
+
 def throw_program(scene, chain, cfg: RolloutConfig):
     """jit(vmap(simulate_throw)) over (params, boards) with the drag model as an unbatched ARGUMENT:
     the one program that both the search and `mjxdart simulate` run, so that a replay at the same

@@ -42,6 +42,8 @@ from mjxdart.limits import JointLimits
 
 METHODS = ("gauss-newton", "aim-off", "cmaes", "auto")
 CLOSED_LOOP_METHODS = ("gauss-newton", "cmaes", "auto")  # batched over all candidate lanes
+HORIZON_BUCKET = 0.2  # s: ramp-up + release horizons are rounded up to a multiple (one compile per bucket;
+#   with 0.1 s an H100 run's second target took 79 s against 21 s for the third, probably a new bucket)
 CMA_POPSIZE = 8  # population of each CMA-ES lane (rollouts per lane and generation)
 CMA_OPEN_LEAD_UNIT = 0.01  # s of gripper-open time per CMA-ES search unit (velocities: 1 rad/s per unit)
 CMA_PENALTY = 0.05  # m added to the fitness of a throw with servo saturation or finger recontact
@@ -457,9 +459,10 @@ def first_rollout(
                  for j in range(k)]  # fmt: skip
         params_k = jax.tree.map(lambda *xs: jnp.stack(xs), *[p for p, _ in plans])
     Z = jnp.concatenate([params_k.q_release, params_k.v_release], axis=1)
-    # The horizon is rounded up to 0.1 s so that new targets mostly reuse the compiled rollout.
+    # The horizon is rounded up to HORIZON_BUCKET so that new targets mostly reuse the compiled rollout.
     horizon = max(float(trajectory.release_clear_time(p, options.kind)) for p, _ in plans)
-    cfg = rollout_config(float(np.ceil(horizon / 0.1) * 0.1), options.kind, scene.timestep, position_limit=fit)
+    cfg = rollout_config(float(np.ceil(horizon / HORIZON_BUCKET - 1e-9) * HORIZON_BUCKET), options.kind, scene.timestep,
+                         position_limit=fit)  # fmt: skip
     sim_fn = _cached(("sim", str(scene.path), cfg), lambda: rollout.throw_program(scene, chain, cfg))
     sim = lambda p, b: sim_fn(p, b, drag)  # noqa: E731
     results = sim(params_k, boards)

@@ -73,3 +73,12 @@ def test_sweep_heatmap_puts_each_board_in_its_cell(tmp_path):
         assert np.min(np.linalg.norm(panel - want, axis=2)) < 12, v
     unused = np.array(cmap(norm(20.0))[:3]) * 255  # no board has 20 mm: its colour is only in the bar
     assert np.min(np.linalg.norm(panel - unused, axis=2)) > 12
+
+
+def test_paper_diagnostics_figure_is_written(tmp_path):
+    t = np.linspace(0, 0.4, 400)
+    path = tmp_path / "paper.png"
+    plots.plot_paper_diagnostics(path, t[:200], 0.01 * t[:200], t, 0.01 * np.sin(t), 1e-4 * t, 0.3, title="x")
+    with Image.open(path) as im:
+        assert im.size[0] > 800
+    assert not list(tmp_path.glob(".*partial*"))

@@ -31,3 +31,46 @@ def test_same_seed_writes_the_same_plan(tmp_path, capsys):
         capsys.readouterr()
         texts.append((tmp_path / name / "plan.json").read_text())
     assert texts[0] == texts[1]
+
+
+@pytest.mark.slow
+def test_killed_throw_leaves_no_corrupt_output(tmp_path):
+    """`mjxdart throw` SIGKILLed at random moments of its run (compile, search, writing): every output
+    file it leaves is complete (plan.json passes the loader, summary.json parses, figures decode), and a
+    rerun into the same folder finishes and overwrites them cleanly."""
+    import subprocess
+    import sys
+    import time
+
+    import numpy as np
+    from PIL import Image
+
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "mjxdart.cli", "throw", "--out", str(out), "--starts", "16", "--candidates", "2",
+           "--refine", "1", "--json"]  # fmt: skip
+
+    def check():
+        for f in out.glob("*"):
+            if f.name.startswith("."):
+                continue  # a writer's temporary file (never read; replaced or left as debris)
+            if f.name == "plan.json":
+                plan_io.read_plan(f)
+            elif f.suffix == ".json":
+                json.loads(f.read_text())
+            elif f.suffix == ".png":
+                with Image.open(f) as im:
+                    im.load()
+
+    t = time.perf_counter()
+    assert subprocess.run(cmd, capture_output=True).returncode == 0  # how long a whole run takes here
+    full = time.perf_counter() - t
+    check()
+    for frac in np.random.default_rng(1).uniform(0.3, 1.0, size=2):
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        time.sleep(frac * full)
+        proc.kill()
+        proc.wait()
+        check()
+    assert subprocess.run(cmd, capture_output=True).returncode == 0
+    check()
+    assert (out / "plan.json").exists() and (out / "hit.png").exists()
