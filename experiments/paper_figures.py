@@ -34,7 +34,7 @@ def main(argv=None) -> None:
     drag = drag_mod.WeathervaneDrag()
     if args.plan:
         params, cfg, board = rollout.throw_from_plan(plan_io.read_plan(args.plan), record=True)
-        name = f"plan {args.plan}"
+        name = f"plan {pathlib.Path(args.plan).name} (mjxdart throw)"
     else:
         params, board = rollout.reference_throw(scene, chain)
         cfg = rollout.RolloutConfig(trajectory=trajectory.TrajectoryConfig(kind="ballistic", steps=500), record=True)
