@@ -244,8 +244,9 @@ def _refine_cmaes(options, key, params_k, results, boards, sim, gn_step, board_j
     populations simulated in one batch of width k (the compiled rollout of the candidates). The initial
     step size of a lane is half the velocity change of the Gauss-Newton step on its miss (the scale at
     which the hit moves by the miss), within [1e-3, 0.2] rad/s. Slot s of the returned lanes keeps the
-    fittest throw population member s ever produced (the first batch's lane s to begin with). Stops
-    when a lane without saturation or recontact is within options.tol, or after options.generations().
+    fittest throw population member s ever produced (the first batch's lane s to begin with); when k
+    is not a multiple of P, the last k - m P slots re-simulate their best throw (the batch keeps width
+    k). Stops when a throw without any penalty is within options.tol, or after options.generations().
     limit_excess: None, or params_k -> (k,) excess of the planned ramps over the limits (penalised in
     the fitness: rollout.batched_limit_excess). Returns (params_k, results, error (k,)) like
     _refine_gauss_newton."""
@@ -283,17 +284,19 @@ def _refine_cmaes(options, key, params_k, results, boards, sim, gn_step, board_j
         X = X.at[..., 7].set(jnp.maximum(X[..., 7], -lead0[:, None] / CMA_OPEN_LEAD_UNIT))  # open_lead >= 0
         flat = X.reshape(m * P, 8)
         trial = base.replace(v_release=flat[:, :7], open_lead=lead_slots + CMA_OPEN_LEAD_UNIT * flat[:, 7])
+        if m * P < k:  # keep the batch width k: the spare slots re-run their best throw
+            trial = jax.tree.map(lambda a, b: jnp.concatenate([a, b[m * P :]]), trial, best_p)
         res = sim(trial, boards)
         stats["rollouts"] += k
         done += 1
         f = _fitness(res, excess(trial))
-        states = tell(states, X, jnp.asarray(f.reshape(m, P), dtype))
+        states = tell(states, X, jnp.asarray(f[: m * P].reshape(m, P), dtype))
         better = f < best_f
         mk = jnp.asarray(better)
         best_p, best_r = take(mk, trial, best_p), take(mk, res, best_r)
         best_f = np.where(better, f, best_f)
         best_err = np.where(better, np.asarray(res.error, np.float64), best_err)
-        progress(f"cma-es {g + 1}: best fitness per lane {np.round(np.min(best_f.reshape(m, P), axis=1) * 1e3, 1)} mm; "
+        progress(f"cma-es {g + 1}: best fitness per lane {np.round(np.min(best_f[: m * P].reshape(m, P), axis=1) * 1e3, 1)} mm; "
                  f"sigma {np.round(np.asarray(states.sigma), 4)}")  # fmt: skip
     stats["cma_generations"] = stats.get("cma_generations", 0) + done
     return best_p, best_r, best_err

@@ -130,6 +130,27 @@ def test_cmaes_closes_the_loop_without_derivatives(setup):
     np.testing.assert_array_equal(out[0], out[1])
 
 
+def test_cmaes_keeps_the_batch_width_when_k_is_not_a_multiple_of_the_population(setup):
+    """k = 11 lanes: one population of 8, three spare slots that re-run their best throw; every batch the
+    simulation sees has width 11 (the compiled rollout's), and the spare slots never get worse."""
+    params, board, drag, predict, step, z0 = setup
+    inner = _stand_in(predict, jnp.array([0.02, 0.01]))
+    widths = []
+
+    def sim(p, boards):
+        widths.append(int(p.v_release.shape[0]))
+        return inner(p, boards)
+
+    k = 11
+    params_k = _lanes(params, k, np.linspace(0.99, 1.01, k))
+    start = sim(params_k, None)
+    _, _, err = search._refine_cmaes(search.SearchOptions(refine_iterations=5, tol=1e-6), jax.random.PRNGKey(1),
+                                     params_k, start, None, sim, step, board, drag, jnp.full(7, 10.0),
+                                     dict(rollouts=0), lambda s: None)  # fmt: skip
+    assert set(widths) == {k} and len(widths) == 6
+    assert err.shape == (k,) and np.all(err <= np.asarray(start.error) + 1e-9)
+
+
 def test_cmaes_avoids_a_penalised_region_the_gradient_step_walks_into(setup):
     """Saturation (penalised) whenever the shoulder's release speed is above its start: the bias needs the
     hit moved, and the unconstrained minimum-norm step is free to go there; CMA-ES must end on a clean
