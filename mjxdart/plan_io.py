@@ -139,10 +139,15 @@ def read_plan(path) -> dict:
     for section in ("board", "trajectory", "release_state", "actuator_commands", "scene"):
         if not isinstance(d.get(section), dict):
             raise PlanError(f"{section}: missing or not an object")
-    array_field(d["board"], "centre", (3,), "board")
+    c = array_field(d["board"], "centre", (3,), "board")
     R = array_field(d["board"], "rot", (3, 3), "board")
     if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
         raise PlanError("board.rot: not a rotation matrix")
+    # the CLI's --board rules (cli.validate_board), and the face must look back toward the robot base
+    if c[0] < 0.5 or np.hypot(c[0], c[1]) > 10.0 or not 0.0 <= c[2] <= 3.0:
+        raise PlanError(f"board.centre: {c.tolist()!r}, allowed x >= 0.5 m, at most 10 m from the base, 0 .. 3 m high")
+    if float(R[:, 2] @ (np.array([0.0, 0.0, c[2]]) - c)) <= 0.0:
+        raise PlanError("board.rot: the board's face (rot column z) looks away from the robot; it must face the base")
     tp = d["trajectory"].get("params")
     if not isinstance(tp, dict):
         raise PlanError("trajectory.params: missing or not an object")

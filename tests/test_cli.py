@@ -105,6 +105,11 @@ BAD_PLANS = [
     (lambda d: d["scene"].update(timestep=1.0), "scene.timestep"),
     (lambda d: d["trajectory"].pop("params"), "trajectory.params"),
     (lambda d: d.update(scene=[]), "scene"),
+    (lambda d: d["board"].update(centre=[0.1, 0.0, 1.5]), "board.centre"),  # inside the robot
+    (lambda d: d["board"].update(centre=[-2.0, 0.0, 1.5]), "board.centre"),  # behind it
+    (lambda d: d["board"].update(centre=[30.0, 0.0, 1.5]), "board.centre"),  # beyond any throw
+    (lambda d: d["board"].update(centre=[2.0, 0.0, -0.5]), "board.centre"),  # underground
+    (lambda d: d["board"].update(rot=np.column_stack([[0, 1, 0], [0, 0, 1], [1, 0, 0]]).tolist()), "board.rot"),  # away
 ]
 
 
