@@ -60,6 +60,31 @@ def test_throw_rejects_bad_input(tmp_path, capsys, args, field):
     assert not out.exists()
 
 
+BAD_REPLAY_ARGS = [
+    (["simulate", "PLAN", "--noise-timing", "-0.001"], "--noise-timing"),
+    (["simulate", "PLAN", "--noise-timing", "nan"], "--noise-timing"),
+    (["simulate", "PLAN", "--noise-velocity", "2"], "--noise-velocity"),
+    (["simulate", "PLAN", "--seed", "x"], "--seed"),
+    (["render", "PLAN", "--fps", "0"], "--fps"),
+    (["render", "PLAN", "--width", "5"], "--width"),
+    (["render", "PLAN", "--height", "99999"], "--height"),
+    (["render", "PLAN", "--max-time", "inf"], "--max-time"),
+]
+
+
+@pytest.mark.parametrize(("args", "field"), BAD_REPLAY_ARGS)
+def test_simulate_and_render_reject_bad_options(tmp_path, capsys, args, field):
+    """Bad replay options: exit 2, one line naming the option, nothing written (checked before the plan
+    is even read: the plan path does not exist)."""
+    args = [str(tmp_path / "plan.json") if a == "PLAN" else a for a in args]
+    with pytest.raises(SystemExit) as e:
+        raise SystemExit(cli.main([*args, "-o", str(tmp_path / "v.mp4")] if args[0] == "render" else args))
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert field in err and "Traceback" not in err and len(err.strip().splitlines()) <= 2
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_out_that_is_a_file_is_rejected(tmp_path, capsys):
     f = tmp_path / "file"
     f.write_text("x")

@@ -1,7 +1,7 @@
 """Interrupted writers never leave a corrupt file: a child process rewrites an output as fast as it can
 (plan.json and summary.json through plan_io.atomic_write_text, figures through mjxdart.plots, the
-benchmark CSVs through benchmarks/results_file.append_rows) and is SIGKILLed at random moments; every
-file left behind is complete. (Journals of the resumable experiments: tests/test_journal.py.)"""
+benchmark CSVs through benchmarks/results_file.append_rows, videos through render.write_video) and is
+SIGKILLed at random moments; every file left behind is complete. (Journals of the resumable experiments: tests/test_journal.py.)"""
 
 import csv
 import json
@@ -89,3 +89,25 @@ def test_killed_benchmark_appender_leaves_whole_rows(tmp_path):
         assert all(r["note"] == "x" * 500 and float(r["throws_per_s"]) == 1.5 * int(r["batch"]) for r in rows)
 
     _kill_at_random_moments(code, tmp_path / "results.csv", check)
+
+
+@pytest.mark.parametrize("suffix", [".gif", ".mp4"])
+def test_killed_video_writer_leaves_a_whole_video(tmp_path, suffix):
+    """`mjxdart render`'s writer (render.write_video: temporary file, then rename)."""
+    pytest.importorskip("imageio")
+    code = (
+        "import sys, numpy as np\n"
+        "from mjxdart import render\n"
+        "frames = np.random.default_rng(0).integers(0, 255, (24, 64, 96, 3), dtype=np.uint8)\n"
+        "print('ready', flush=True)\n"
+        "while True:\n"
+        "    render.write_video(sys.argv[1], frames, 24.0)\n"
+    )
+
+    def check(p):
+        import imageio.v2 as imageio
+
+        shapes = [f.shape[:2] for f in imageio.get_reader(p)]  # iterate (mp4 length hint is inf)
+        assert len(shapes) == 24 and shapes[0] == (64, 96)
+
+    _kill_at_random_moments(code, tmp_path / f"throw{suffix}", check)
