@@ -90,10 +90,8 @@ def random_search(c: search.Candidates, sim, generations: int, key) -> None:
     k = c.options.candidates
     fit = search._fitness(c.results)
     j = int(np.argmin(fit))
-    z = jnp.concatenate([c.params_k.q_release[j], c.params_k.v_release[j]])
-    miss = jnp.nan_to_num(c.results.hit_board[j : j + 1])
-    zn = c.gn_step(z[None], c.board_j, c.drag, miss, jnp.ones(1), c.problem_j.v_max)[0]
-    sigma = float(np.clip(0.5 * np.linalg.norm(np.asarray(zn[7:] - z[7:])), 1e-3, 0.2))
+    Z = jnp.concatenate([c.params_k.q_release[j : j + 1], c.params_k.v_release[j : j + 1]], axis=1)
+    sigma = float(search._cma_sigma(c.gn_step, Z, c.board_j, c.drag, c.results.hit_board[j : j + 1], c.problem_j.v_max)[0])
     base = jax.tree.map(lambda x: jnp.repeat(x[j : j + 1], k, axis=0), c.params_k)
     for _ in range(generations):
         key, sub = jax.random.split(key)

@@ -46,7 +46,7 @@ HORIZON_BUCKET = 0.2  # s: ramp-up + release horizons are rounded up to a multip
 #   with 0.1 s an H100 run's second target took 79 s against 21 s for the third, probably a new bucket)
 CMA_POPSIZE = 8  # population of each CMA-ES lane (rollouts per lane and generation)
 CMA_OPEN_LEAD_UNIT = 0.01  # s of gripper-open time per CMA-ES search unit (velocities: 1 rad/s per unit)
-CMA_PENALTY = 0.05  # m added to the fitness of a throw with servo saturation or finger recontact
+CMA_PENALTY = 0.05  # m added to the fitness of a throw with servo saturation, recontact or a ramp beyond a limit
 
 
 @dataclasses.dataclass(frozen=True)
@@ -154,6 +154,21 @@ def _cached(key, build):
     return _COMPILED[key]
 
 
+def _take(mask, a, b):
+    """Lane-wise choice between two batched pytrees: a where mask (k,) else b."""
+    return jax.tree.map(lambda x, y: jnp.where(mask.reshape(mask.shape + (1,) * (x.ndim - 1)), x, y), a, b)
+
+
+def _cma_sigma(gn_step, Z, board_j, drag, hit_board, v_max) -> np.ndarray:
+    """(m,) initial CMA-ES step sizes, rad/s: half the velocity change of the Gauss-Newton step on each
+    lane's miss (the scale at which the hit moves by the miss), within [1e-3, 0.2]."""
+    dtype = Z.dtype
+    miss = jnp.where(jnp.isfinite(hit_board), hit_board, 0.0).astype(dtype)
+    Zn = gn_step(Z, board_j, drag, miss, jnp.ones(Z.shape[0], dtype), jnp.asarray(v_max, dtype))
+    dv = np.linalg.norm(np.asarray(Zn[:, 7:] - Z[:, 7:]), axis=1)
+    return np.clip(0.5 * np.nan_to_num(dv, nan=0.2), 1e-3, 0.2)
+
+
 def _predicted_hit(chain, body, drag, board, q, v) -> jax.Array:
     """(2,) board-frame hit, m, of the drag flight from the rigid release state (q, v) (one throw)."""
     return flight.simulate_flight(body, drag, board, kinematics.dart_release_state(chain, q, v)).hit_board
@@ -185,7 +200,6 @@ def _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board
     got worse goes back to its best and halves its step. Stops when a lane without servo saturation or
     recontact is within options.tol (or after refine_iterations). Returns the best (params_k, results,
     error (k,))."""
-    take = lambda m, a, b: jax.tree.map(lambda x, y: jnp.where(m.reshape(m.shape + (1,) * (x.ndim - 1)), x, y), a, b)  # noqa: E731
     best_p, best_r = params_k, results
     best_err = np.asarray(results.error)
     scale = jnp.ones(best_err.shape[0], params_k.v_release.dtype)
@@ -204,7 +218,7 @@ def _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board
         err = np.asarray(res.error)
         better = valid & (err < best_err)
         m = jnp.asarray(better)
-        best_p, best_r = take(m, trial, best_p), take(m, res, best_r)
+        best_p, best_r = _take(m, trial, best_p), _take(m, res, best_r)
         best_err = np.where(better, err, best_err)
         scale = jnp.where(m, jnp.minimum(scale * 1.5, 1.0), scale * 0.5)
         progress(f"refine {it + 1}: lane errors {np.round(best_err * 1e3, 1)} mm")
@@ -223,12 +237,6 @@ def _fitness(results, limit_excess=None) -> np.ndarray:
     return np.where(np.asarray(results.valid) & np.isfinite(err), f, np.inf)
 
 
-def _clean_error(results, err) -> np.ndarray:
-    """(k,) error of lanes without servo saturation or recontact, inf for the others."""
-    clean = ~np.asarray(results.torque_saturated) & ~np.asarray(results.contact_after_release)
-    return np.where(clean, err, np.inf)
-
-
 def _cma_program(popsize: int):
     """(config, jit(vmap(ask)), jit(vmap(tell))) over lanes, for the 8-D (v_release, open time) search."""
     cfg = cmaes.CMAConfig.default(8, popsize)
@@ -242,15 +250,13 @@ def _refine_cmaes(options, key, params_k, results, boards, sim, gn_step, board_j
     """CMA-ES over full rollouts for the best m = k // P lanes (P = min(CMA_POPSIZE, k)), each its own
     search over x = (v_release (7,) rad/s, (open_lead - open_lead_0) / CMA_OPEN_LEAD_UNIT), all m
     populations simulated in one batch of width k (the compiled rollout of the candidates). The initial
-    step size of a lane is half the velocity change of the Gauss-Newton step on its miss (the scale at
-    which the hit moves by the miss), within [1e-3, 0.2] rad/s. Slot s of the returned lanes keeps the
+    step size of a lane is _cma_sigma's. Slot s of the returned lanes keeps the
     fittest throw population member s ever produced (the first batch's lane s to begin with); when k
     is not a multiple of P, the last k - m P slots re-simulate their best throw (the batch keeps width
     k). Stops when a throw without any penalty is within options.tol, or after options.generations().
     limit_excess: None, or params_k -> (k,) excess of the planned ramps over the limits (penalised in
     the fitness: rollout.batched_limit_excess). Returns (params_k, results, error (k,)) like
     _refine_gauss_newton."""
-    take = lambda m, a, b: jax.tree.map(lambda x, y: jnp.where(m.reshape(m.shape + (1,) * (x.ndim - 1)), x, y), a, b)  # noqa: E731
     k = int(np.asarray(results.error).shape[0])
     P = min(CMA_POPSIZE, k)
     m = k // P
@@ -263,10 +269,7 @@ def _refine_cmaes(options, key, params_k, results, boards, sim, gn_step, board_j
     V0 = params_k.v_release[lanes]
     lead0 = jnp.asarray(params_k.open_lead, dtype)[lanes]
     Z = jnp.concatenate([params_k.q_release, params_k.v_release], axis=1)[lanes]
-    miss = jnp.where(jnp.isfinite(results.hit_board[lanes]), results.hit_board[lanes], 0.0).astype(dtype)
-    Zn = gn_step(Z, board_j, drag, miss, jnp.ones(m, dtype), jnp.asarray(v_max, dtype))
-    dv = np.linalg.norm(np.asarray(Zn[:, 7:] - Z[:, 7:]), axis=1)
-    sigma = np.clip(0.5 * np.nan_to_num(dv, nan=0.2), 1e-3, 0.2)
+    sigma = _cma_sigma(gn_step, Z, board_j, drag, results.hit_board[lanes], v_max)
     mean0 = jnp.concatenate([V0, jnp.zeros((m, 1), dtype)], axis=1)
     states = jax.vmap(cmaes.init)(mean0, jnp.asarray(sigma, dtype))
     base = jax.tree.map(lambda x: jnp.repeat(x[lanes], P, axis=0), params_k)  # every leaf has the lane axis
@@ -293,7 +296,7 @@ def _refine_cmaes(options, key, params_k, results, boards, sim, gn_step, board_j
         states = tell(states, X, jnp.asarray(f[: m * P].reshape(m, P), dtype))
         better = f < best_f
         mk = jnp.asarray(better)
-        best_p, best_r = take(mk, trial, best_p), take(mk, res, best_r)
+        best_p, best_r = _take(mk, trial, best_p), _take(mk, res, best_r)
         best_f = np.where(better, f, best_f)
         best_err = np.where(better, np.asarray(res.error, np.float64), best_err)
         progress(f"cma-es {g + 1}: best fitness per lane {np.round(np.min(best_f[: m * P].reshape(m, P), axis=1) * 1e3, 1)} mm; "
