@@ -50,7 +50,6 @@ def test_killed_plan_writer_leaves_an_old_or_a_new_plan(tmp_path):
 
 
 def test_killed_figure_writer_leaves_a_readable_png(tmp_path):
-    pytest.importorskip("matplotlib")
     code = (
         "import sys, numpy as np\n"
         "from mjxdart import plots\n"
@@ -94,7 +93,6 @@ def test_killed_benchmark_appender_leaves_whole_rows(tmp_path):
 @pytest.mark.parametrize("suffix", [".gif", ".mp4"])
 def test_killed_video_writer_leaves_a_whole_video(tmp_path, suffix):
     """`mjxdart render`'s writer (render.write_video: temporary file, then rename)."""
-    pytest.importorskip("imageio")
     code = (
         "import sys, numpy as np\n"
         "from mjxdart import render\n"
