@@ -49,7 +49,7 @@ def main() -> None:
     rows = []
     for n, (i, centre, margin) in enumerate(runs):
         opts = dataclasses.replace(base, accel_margin=margin)
-        board = board_mod.default_board() if i == 0 else board_mod.facing_robot(centre)
+        board = board_mod.board_at(centre)  # TARGETS[0] is the default board
         t = time.perf_counter()
         plan, result, stats = search.solve_throw(
             jax.random.PRNGKey(i), board, get_limits("paper"), opts, progress=lambda s: None

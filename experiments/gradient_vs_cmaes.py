@@ -46,10 +46,6 @@ FD_STEPS = (0.003, 0.01, 0.03)  # rad/s, central differences of the full rollout
 FD_OPEN = 0.001  # s, central difference of the gripper-open time
 
 
-def board_pose(centre):
-    return board_mod.default_board() if tuple(centre) == (2.0, -0.3, 1.5) else board_mod.facing_robot(centre)
-
-
 class Recorder:
     """Wraps a batched sim: every call's wall time, errors and clean mask (no servo saturation, no
     recontact, planned ramp within every limit), for one method. The limit check is timed out."""
@@ -150,7 +146,7 @@ def run_board(centre, key, args, limits, drag, scene) -> dict:
     options = search.SearchOptions(n_starts=args.starts, candidates=args.candidates, refine_iterations=args.generations,
                                    tol=args.tol)  # fmt: skip
     t = time.perf_counter()
-    c = search.first_rollout(key, board_pose(centre), limits, options, drag, scene, lambda s: None)
+    c = search.first_rollout(key, board_mod.board_at(centre), limits, options, drag, scene, lambda s: None)
     row = dict(board=list(centre), device=jax.devices()[0].device_kind, candidates=options.candidates,
                first_rollout_s=round(time.perf_counter() - t, 2), generations=args.generations, tol_mm=args.tol * 1e3)  # fmt: skip
     excess = rollout.batched_limit_excess(c.scene, c.plan_limits, options.kind, c.position_limit)

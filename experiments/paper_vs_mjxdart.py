@@ -42,10 +42,6 @@ def boards(n: int):
     return [(x, y, 1.5) for x, y in GRID[:n]]
 
 
-def board_pose(centre):
-    return board_mod.default_board() if tuple(centre) == (2.0, -0.3, 1.5) else board_mod.facing_robot(centre)
-
-
 class PaperPipeline:
     """Ballistic Eq. (2) + configuration-space linear ramp + one MJX rollout, compiled once."""
 
@@ -68,7 +64,7 @@ class PaperPipeline:
         self._sim = {}
 
     def throw(self, key, centre) -> dict:
-        board = jax.tree.map(jnp.asarray, board_pose(centre))
+        board = jax.tree.map(jnp.asarray, board_mod.board_at(centre))
         target = release.ReleaseTarget(board, jnp.zeros(2))
         res = self.solver(self.problem, target, release.starts(key, self.problem, self.chain, target, self.n_starts))
         mv = np.nan_to_num(np.asarray(res.max_violation), nan=np.inf)
@@ -124,7 +120,7 @@ def main(argv=None):
         row = {"board": list(centre), "device": jax.devices()[0].device_kind, "paper": paper.throw(key, centre)}
         row["paper"]["wall_s"] = time.perf_counter() - t
         t = time.perf_counter()
-        plan, r, stats = search.solve_throw(key, board_pose(centre), limits, options, paper.drag, scene, lambda s: None)
+        plan, r, stats = search.solve_throw(key, board_mod.board_at(centre), limits, options, paper.drag, scene, lambda s: None)
         row["mjxdart"] = dict(**_outcome(r, plan.limit_report), rollouts=stats["rollouts"], wall_s=time.perf_counter() - t)
         journal.append(rows_path, row)  # one line per board: an interrupted run keeps every finished board
         print(f"board {centre}: paper {row['paper']['error_mm']} mm, mjxdart {row['mjxdart']['error_mm']} mm", flush=True)

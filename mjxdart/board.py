@@ -80,6 +80,13 @@ def default_board() -> BoardPose:
     return BoardPose(centre=np.array(DEFAULT_CENTRE, dtype=np.float64), rot=rot)
 
 
+def board_at(centre) -> BoardPose:
+    """The board at `centre` (3,) m as the CLI and the experiments place it: the seed paper's board
+    (facing straight back along -x) at DEFAULT_CENTRE, else a board facing the robot base."""
+    c = tuple(float(x) for x in centre)
+    return default_board() if c == tuple(DEFAULT_CENTRE) else facing_robot(c)
+
+
 def as_device(board: BoardPose) -> BoardPose:
     """The board as jax arrays of the default float dtype (float32, or float64 under x64), whatever
     the input's dtypes: every board then has the same avals, so a new target reuses compiled programs

@@ -116,7 +116,7 @@ def _cmd_throw(args: argparse.Namespace) -> int:
     from mjxdart import scene as scene_mod
 
     log = (lambda s: None) if args.json else (lambda s: print(f"[{time.strftime('%H:%M:%S')}] {s}", flush=True))
-    board = board_mod.facing_robot(centre) if args.board != [2.0, -0.3, 1.5] else board_mod.default_board()
+    board = board_mod.board_at(centre)
     options = search.SearchOptions(n_starts=args.starts, candidates=args.candidates, refine_iterations=args.refine,
                                    kind=args.kind, method=args.method, speed_limit=args.speed_limit)  # fmt: skip
     scene = scene_mod.load_scene()

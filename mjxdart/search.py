@@ -509,6 +509,16 @@ def refine(c: Candidates, progress=print, method: str | None = None):
     return params_k, results, err, reps
 
 
+def _best_lane(err, reports, results, recontact: bool):
+    """(index, clean (k,)) of the lane solve_throw keeps: the smallest error among clean lanes (plan
+    within every limit, no servo saturation, and with `recontact` no pad touch after release), else the
+    smallest error overall (a clean lane always wins: +10 m for the others)."""
+    clean = np.array([not r.violated for r in reports]) & ~np.asarray(results.torque_saturated)
+    if recontact:
+        clean &= ~np.asarray(results.contact_after_release)
+    return int(np.argmin(np.where(clean, err, err + 10.0))), clean
+
+
 def solve_throw(
     key: jax.Array,
     board: board_mod.BoardPose,
@@ -526,8 +536,7 @@ def solve_throw(
     dragged, retarget, shaper, slim, aims = c.dragged, c.retarget, c.shaper, c.shaping_limits, c.aims
     widen = lambda tree: jax.tree.map(lambda x: jnp.broadcast_to(x, (k,) + jnp.shape(x)), tree)  # noqa: E731
     err = np.asarray(c.results.error)
-    clean = np.array([not r.violated for r in c.reports]) & ~np.asarray(c.results.torque_saturated)
-    j = int(np.argmin(np.where(clean, err, err + 10.0)))  # prefer throws that keep every limit
+    j, _ = _best_lane(err, c.reports, c.results, recontact=False)
     params, result = _lane(c.params_k, j), _lane(c.results, j)
     aim, z = aims[j], jnp.concatenate([params.q_release, params.v_release])
     feasible_j = bool(c.nlp_violation[j] <= 1e-5)
@@ -536,9 +545,7 @@ def solve_throw(
     # 4. Closed loop on the full simulation, every lane at once.
     if options.method in CLOSED_LOOP_METHODS:
         params_k, results, err, reps = refine(c, progress)
-        clean = (np.array([not r.violated for r in reps]) & ~np.asarray(results.torque_saturated)
-                 & ~np.asarray(results.contact_after_release))  # fmt: skip
-        j = int(np.argmin(np.where(clean, err, err + 10.0)))
+        j, clean = _best_lane(err, reps, results, recontact=True)
         params, result = _lane(params_k, j), _lane(results, j)
         z = jnp.concatenate([params.q_release, params.v_release])
         feasible_j = bool(c.nlp_violation[j] <= 1e-5)  # the lane's NLP start

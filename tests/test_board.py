@@ -70,3 +70,10 @@ def test_every_board_has_the_same_avals_so_a_new_target_does_not_recompile():
     for b in boards:
         f(b)
     assert f._cache_size() == 1
+
+
+def test_board_at_places_the_paper_board_at_its_centre_and_faces_the_robot_elsewhere():
+    np.testing.assert_array_equal(board.board_at([2, -0.3, 1.5]).rot, board.default_board().rot)
+    b = board.board_at((2.2, -0.5, 1.4))
+    np.testing.assert_allclose(b.rot, board.facing_robot((2.2, -0.5, 1.4)).rot)
+    assert float(b.normal @ (np.array([0.0, 0.0, 1.4]) - b.centre)) > 0  # faces the base
