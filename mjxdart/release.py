@@ -274,8 +274,9 @@ def violation(problem, chain, body, target, z) -> dict[str, jax.Array]:
     }
 
 
-def _minimise(fun, y0, iterations: int, method: str, learning_rate: float):
-    """Unconstrained minimisation of fun(y) by L-BFGS (zoom line search) or Adam, fixed iterations."""
+def _minimise(fun, y0, iterations, method: str, learning_rate: float):
+    """Unconstrained minimisation of fun(y) by L-BFGS (zoom line search) or Adam; `iterations` may be
+    traced (one compiled loop serves every call site that differs only in its iteration count)."""
     if method == "adam":
         opt = optax.adam(learning_rate)
         grad = jax.grad(fun)
@@ -297,7 +298,7 @@ def _minimise(fun, y0, iterations: int, method: str, learning_rate: float):
             ok = jnp.all(jnp.isfinite(y_new)) & jnp.isfinite(value)
             return (jnp.where(ok, y_new, y), jax.tree.map(lambda a, b: jnp.where(ok, a, b), st_new, st)), None
 
-    (y, _), _ = jax.lax.scan(step, (y0, opt.init(y0)), None, length=iterations)
+    y, _ = jax.lax.fori_loop(0, iterations, lambda i, c: step(c, i)[0], (y0, opt.init(y0)))
     return y
 
 
@@ -311,30 +312,31 @@ def _al_solve_one(problem, options, chain, body, target, z0):
     def rows(y):
         return constraint_rows(problem, chain, body, target, to_z(y))
 
-    def infeasibility(y):
-        g, h = rows(y)
-        return jnp.sum(jnp.maximum(g, 0.0) ** 2) + jnp.sum(h**2)
-
-    if options.phase1_iterations:
-        y0 = _minimise(infeasibility, y0, options.phase1_iterations, options.inner, options.learning_rate)
-
-    def outer(carry, _):
+    # Phase 1 (steps on the violation alone) is the augmented Lagrangian with no cost, no multipliers
+    # and rho = 2, i.e. exactly sum(max(g, 0)^2) + sum(h^2): it runs as the first outer step of one
+    # scan, so the L-BFGS loop is traced and compiled once (CPU: ~50 s less compile, see git log).
+    def outer(carry, phase1):
         y, mu, lam, rho = carry
+        rho_l = jnp.where(phase1, 2.0, rho)
+        mu_l, lam_l = jnp.where(phase1, 0.0, mu), jnp.where(phase1, 0.0, lam)
+        weight = jnp.where(phase1, 0.0, 1.0)
 
         def lagrangian(y):
             g, h = rows(y)
-            al_g = (jnp.sum(jnp.maximum(mu + rho * g, 0.0) ** 2) - jnp.sum(mu**2)) / (2 * rho)
-            return cost(problem, to_z(y)) + al_g + jnp.dot(lam, h) + 0.5 * rho * jnp.sum(h**2)
+            al_g = (jnp.sum(jnp.maximum(mu_l + rho_l * g, 0.0) ** 2) - jnp.sum(mu_l**2)) / (2 * rho_l)
+            return weight * cost(problem, to_z(y)) + al_g + jnp.dot(lam_l, h) + 0.5 * rho_l * jnp.sum(h**2)
 
-        y = _minimise(lagrangian, y, options.inner_iterations, options.inner, options.learning_rate)
+        iterations = jnp.where(phase1, options.phase1_iterations, options.inner_iterations)
+        y = _minimise(lagrangian, y, iterations, options.inner, options.learning_rate)
         g, h = rows(y)
-        mu = jnp.maximum(mu + rho * g, 0.0)
-        lam = lam + rho * h
-        rho = jnp.minimum(rho * options.penalty_growth, options.penalty_max)
+        mu = jnp.where(phase1, mu, jnp.maximum(mu + rho * g, 0.0))
+        lam = jnp.where(phase1, lam, lam + rho * h)
+        rho = jnp.where(phase1, rho, jnp.minimum(rho * options.penalty_growth, options.penalty_max))
         return (y, mu, lam, rho), None
 
     init = (y0, jnp.zeros(n_g, z0.dtype), jnp.zeros(n_h, z0.dtype), jnp.asarray(options.penalty_init, z0.dtype))
-    (y, _, _, _), _ = jax.lax.scan(outer, init, None, length=options.outer_iterations)
+    phases = jnp.array([True] * bool(options.phase1_iterations) + [False] * options.outer_iterations)
+    (y, _, _, _), _ = jax.lax.scan(outer, init, phases)
     return _polish(problem, options, chain, body, target, jnp.clip(to_z(y), lo, hi))
 
 
@@ -372,8 +374,7 @@ def _polish(problem, options, chain, body, target, z):
         g = gcost(z) * free
         P_g = g - J.T @ jnp.linalg.solve(J @ J.T + 1e-9 * jnp.eye(J.shape[0], dtype=z.dtype), J @ g)
         trial = jnp.clip(z - step * P_g / (jnp.linalg.norm(P_g) + 1e-12), lo, hi)
-        for _ in range(2):
-            trial = _gauss_newton(problem, chain, body, target, trial, lo, hi)
+        trial = jax.lax.fori_loop(0, 2, lambda i, t: _gauss_newton(problem, chain, body, target, t, lo, hi), trial)
         better = jnp.logical_and(
             cost(problem, trial) < cost(problem, z),
             _infeasibility(problem, chain, body, target, trial)

@@ -395,6 +395,7 @@ def first_rollout(
     stats = dict(rollouts=0, nlp_solves=0, method=options.method)
 
     # 1. Release NLP over many starts (vacuum flight, aim at the bull).
+    progress(f"release NLP: solving {options.n_starts} starts (the first target also compiles the solver)")
     solver = _cached(("solver", str(scene.path)), lambda: release.make_solver(chain, body))
     target0 = release.ReleaseTarget(board_j, jnp.zeros(2))
     res = solver(problem_j, target0, release.starts(key, problem_j, chain, target0, options.n_starts))
