@@ -45,8 +45,10 @@ def main(argv=None) -> None:
     t = np.asarray(r.series["t"])
     t_rel = float(r.release_time)
     plan = trajectory.make_plan(params, cfg.trajectory, chain=chain)
-    # Simulated dart COM path from the PLANNED release time (the predictor's start): MJX steps, then RK4.
-    sim_mjx = np.asarray(r.series["dart_pos"])[t >= float(plan.release_time) - 1e-9]
+    # Simulated dart COM path from the PLANNED release time (the predictor's start): MJX steps up to the
+    # handoff, then the dart-only RK4 flight (its first point is the handoff state).
+    keep = (t >= float(plan.release_time) - 1e-9) & (t <= float(r.handoff_time) + 1e-9)
+    sim_mjx = np.asarray(r.series["dart_pos"])[keep]
     sim = np.concatenate([sim_mjx, np.asarray(r.series["flight_path"])[1:]])
     # Predicted: rigid release at the planned state at the physical release time.
     planned = kinematics.dart_release_state(chain, params.q_release, params.v_release)

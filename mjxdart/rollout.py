@@ -5,11 +5,15 @@
   1. the full scene in MJX for `RolloutConfig.steps` steps: servo commands from the plan's command
      series, drag on the dart (`drag.apply_to_data`) before every `mjx.step`, the WSG opening on its
      schedule, the dart leaving the fingers by contact;
-  2. from the dart's state at the end of phase 1 (after it has cleared the fingers), the constraint-
-     free dart-only flight of `mjxdart.flight` (RK4 + the same drag) to the board plane, where the
-     TIP's crossing of the plane is the hit (segment crossing: no tunnelling at any speed).
+  2. from the dart's state at the HANDOFF, the first step at which every pad is `CLEAR_DISTANCE`
+     away from the released dart, the constraint-free dart-only flight of `mjxdart.flight` (RK4 +
+     the same drag) to the board plane, where the TIP's crossing of the plane is the hit (segment
+     crossing: no tunnelling at any speed). Phase 1 runs on to its horizon only to catch a late
+     recontact (the follow-through swinging into the dart); if one happens after the handoff, the
+     flight starts from phase 1's end state instead, so the contact's effect is kept.
 Phase 2 is ~35x cheaper per step than the full scene and more accurate (RK4 vs semi-implicit Euler,
-whose O(dt) error drops a 0.4 s flight by ~2 mm at dt = 1 ms).
+whose O(dt) error drops a dart by g dt t / 2, 1 mm per 0.2 s at dt = 1 ms): handing off at the
+clearance, not at the horizon, makes the hit independent of the horizon's length.
 
 Failure is data: a throw whose state goes non-finite is flagged `diverged`, its error is +inf and
 its score 0; nothing about it leaks into other throws of the batch (vmap lanes are independent).
@@ -28,6 +32,8 @@ from mjxdart import board as board_mod
 from mjxdart import drag as drag_mod
 from mjxdart import flight, kinematics, trajectory
 from mjxdart import scene as scene_mod
+
+CLEAR_DISTANCE = 0.01  # m: every pad this far from the released dart hands it to the dart-only flight
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,6 +80,8 @@ class ThrowResult:
       points, sector, ring: int32 score (see mjxdart.board.score).
       time_of_flight: from the physical release to the board, s.
       release_time: first step after the opening command with no pad-dart contact, s (NaN: never).
+      handoff_time: start of the dart-only flight, s: the first step with every pad CLEAR_DISTANCE
+        from the released dart, else (never clear, or a recontact after it) the full-scene horizon.
       crossed: bool, the tip reached the board plane.
       missed_board: bool, the hit is off the 451 mm face (or no crossing).
       contact_after_release: bool, a pad touched the dart again after release.
@@ -100,6 +108,7 @@ class ThrowResult:
     ring: jax.Array
     time_of_flight: jax.Array
     release_time: jax.Array
+    handoff_time: jax.Array
     crossed: jax.Array
     missed_board: jax.Array
     contact_after_release: jax.Array
@@ -201,6 +210,10 @@ def simulate_throw(
         finite=jnp.ones((), bool),
         rel_qpos=jnp.zeros(7, dtype),
         rel_qvel=jnp.zeros(6, dtype),
+        hand_step=jnp.full((), -1, jnp.int32),
+        hand_qpos=jnp.zeros(7, dtype),
+        hand_qvel=jnp.zeros(6, dtype),
+        late_contact=jnp.zeros((), bool),
     )
 
     def step(c, k):
@@ -217,6 +230,7 @@ def simulate_throw(
         slip_a = jnp.where(holding, _angle_between(jnp.asarray(rel0_rot, dtype), rel_R), 0.0)
         slip_t = jnp.where(holding, jnp.linalg.norm(rel_p - jnp.asarray(rel0_pos, dtype)), 0.0)
         qv = d.qvel[ix.dart_dof : ix.dart_dof + 6]
+        hand = released & (c["hand_step"] < 0) & jnp.all(pad > CLEAR_DISTANCE)
         at_release = k == release_step_plan
         R_dart = d.xmat[ix.dart_body]
         axis = R_dart[:, 2]
@@ -240,6 +254,10 @@ def simulate_throw(
             finite=finite,
             rel_qpos=jnp.where(newly, d.qpos[ix.dart_qpos : ix.dart_qpos + 7], c["rel_qpos"]),
             rel_qvel=jnp.where(newly, qv, c["rel_qvel"]),
+            hand_step=jnp.where(hand, k, c["hand_step"]),
+            hand_qpos=jnp.where(hand, d.qpos[ix.dart_qpos : ix.dart_qpos + 7], c["hand_qpos"]),
+            hand_qvel=jnp.where(hand, qv, c["hand_qvel"]),
+            late_contact=jnp.logical_or(c["late_contact"], jnp.logical_and(c["hand_step"] >= 0, touching)),
         )
         rec = None
         if cfg.record:
@@ -250,11 +268,12 @@ def simulate_throw(
     steps = cfg.trajectory.steps
     c, rec = jax.lax.scan(step, carry0, jnp.arange(steps))
     d = c["d"]
-    qv = d.qvel[ix.dart_dof : ix.dart_dof + 6]
-    q = d.qpos[ix.dart_qpos + 3 : ix.dart_qpos + 7]
-    state = flight.DartState(
-        pos=d.qpos[ix.dart_qpos : ix.dart_qpos + 3], quat=q / jnp.linalg.norm(q), vel=qv[:3], omega=qv[3:]
-    )
+    # The flight starts at the handoff, or at the horizon (no handoff, or a recontact after it).
+    use_hand = (c["hand_step"] >= 0) & ~c["late_contact"]
+    dart_qpos = jnp.where(use_hand, c["hand_qpos"], d.qpos[ix.dart_qpos : ix.dart_qpos + 7])
+    qv = jnp.where(use_hand, c["hand_qvel"], d.qvel[ix.dart_dof : ix.dart_dof + 6])
+    q = dart_qpos[3:]
+    state = flight.DartState(pos=dart_qpos[:3], quat=q / jnp.linalg.norm(q), vel=qv[:3], omega=qv[3:])
     board = jax.tree.map(lambda x: jnp.asarray(x, dtype), board)
     fl = flight.simulate_flight(body, drag, board, state, cfg.flight_dt, cfg.flight_horizon, record_path=cfg.record)
     finite = c["finite"] & jnp.all(jnp.isfinite(fl.hit_board))
@@ -263,7 +282,7 @@ def simulate_throw(
     error = jnp.where(valid, jnp.linalg.norm(fl.hit_board), jnp.inf)
     points, sector, ring = board_mod.score(jnp.where(valid, fl.hit_board, jnp.inf))
     release_time = jnp.where(c["release_step"] >= 0, (c["release_step"] + 1) * dt, jnp.nan)
-    t_end = steps * dt
+    t_flight = jnp.where(use_hand, (c["hand_step"] + 1) * dt, steps * dt)  # flight start, s
     series = {}
     if cfg.record:
         series = dict(t=(jnp.arange(steps) + 1) * dt, flight_path=fl.path, **rec)
@@ -273,8 +292,9 @@ def simulate_throw(
         points=points,
         sector=sector,
         ring=ring,
-        time_of_flight=fl.time + t_end - jnp.where(jnp.isfinite(release_time), release_time, t_end),
+        time_of_flight=fl.time + t_flight - jnp.where(jnp.isfinite(release_time), release_time, t_flight),
         release_time=release_time,
+        handoff_time=t_flight,
         crossed=fl.crossed,
         missed_board=~valid | (jnp.linalg.norm(jnp.where(valid, fl.hit_board, 1.0)) > board_mod.BOARD_RADIUS),
         contact_after_release=c["recontact"],

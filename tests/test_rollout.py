@@ -5,6 +5,8 @@ One gentle throw (2 m/s tool speed, no torque saturation, the default 'ballistic
 per session on the CPU.
 """
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -72,17 +74,22 @@ def test_predictor_from_simulated_release_matches_rollout(throw_setup):
         f"(contact after release: {bool(r.contact_after_release)})"
     )
     assert not bool(r.contact_after_release)
-    # a clean release: only the ~0.2 s of MJX (semi-implicit Euler) flight until the end of the
-    # full-scene phase differs from RK4 (measured 1.12 mm; 0.5 g dt t per 0.1 s)
-    assert err <= 1.5e-3
+    # the dart-only flight took over at the pads' clearance, before the full-scene horizon
+    assert float(r.handoff_time) < s["cfg"].trajectory.steps * DT - 0.05
+    # a clean release: only the MJX (semi-implicit Euler, g dt t / 2) flight from release to handoff
+    # differs from RK4. Measured 0.34 mm (1.12 mm when the handoff was at the horizon, 0.2 s later);
+    # the issue's 1 mm.
+    assert err <= 1e-3
 
 
 def test_ideal_release_in_vacuum_lands_at_the_rigid_prediction(throw_setup):
     """No drag: the rollout (contact grasp, WSG opening, servo tracking) against the flight predictor
-    from the PLANNED release state, i.e. an ideal rigid release. Measured 4.1-4.8 mm (CPU, float32)
-    for opening commands 10 ms apart, the dart always a little high; the issue's 1 mm is not reached.
-    Suspects: ~3 mm/s release-velocity error, a 0.09 rad/s pitch rate the opening pads give the dart,
-    the servos' 2.6 mrad tracking error."""
+    from the PLANNED release state, i.e. an ideal rigid release. Measured 5.1 mm (CPU, float32; 4.1-4.8
+    mm for opening commands 10 ms apart when phase 1's Euler flight ran to the horizon and pulled the
+    dart, always a little high, down by ~1 mm). This is the contact release's own effect, not the
+    flight machinery's (0.34 mm from the simulated release state, the test above): ~3 mm/s
+    release-velocity error, a pitch rate the opening pads give the dart, the servos' 2.6 mrad
+    tracking error. The closed loop of mjxdart.search corrects it."""
     s = throw_setup
     board = jax.tree.map(jnp.asarray, s["board"])
     r = s["one"](s["params"], board, drag_mod.no_drag())
@@ -93,6 +100,20 @@ def test_ideal_release_in_vacuum_lands_at_the_rigid_prediction(throw_setup):
     assert not bool(r.contact_after_release)
     assert float(r.release_velocity_error) < 0.01
     assert err <= 6e-3
+
+
+@pytest.mark.slow
+def test_hit_does_not_depend_on_the_full_scene_horizon(scene, throw_setup, throw_result):
+    """The dart-only flight takes over at the pads' clearance, so 0.15 s more of full scene changes
+    nothing (handing off at the horizon, the Euler flight would drop the dart by g dt t / 2 = 0.74 mm)."""
+    s = throw_setup
+    longer = dataclasses.replace(s["cfg"].trajectory, steps=s["cfg"].trajectory.steps + 150)
+    cfg = rollout.RolloutConfig(trajectory=longer)
+    r = jax.jit(lambda p, b: rollout.simulate_throw(scene, s["chain"], cfg, p, b, s["drag"]))(
+        s["params"], jax.tree.map(jnp.asarray, s["board"])
+    )
+    assert float(r.handoff_time) == pytest.approx(float(throw_result.handoff_time))
+    np.testing.assert_allclose(np.asarray(r.hit_board), np.asarray(throw_result.hit_board), atol=1e-4)
 
 
 def _numpy_weathervane(p, R, v_world, w_body):
@@ -162,9 +183,10 @@ def test_batched_equals_per_throw_and_nan_is_isolated(scene, throw_setup, throw_
     assert np.array_equal(np.asarray(out.hit_board)[[0, 2]], np.asarray(out2.hit_board)[[0, 2]])
     # a batch too large for one call runs in chunks (here forced to 2: the last chunk is padded). A
     # program of another vmap width rounds differently in float32 and the contact release amplifies it
-    # (measured 0.16 mm between widths 2 and 3), so equal to within 0.5 mm; the NaN lane stays NaN.
+    # (measured 0.001-0.16 mm between widths 2 and 3 on an idle CPU, 0.62 mm once on a loaded one:
+    # XLA:CPU's thread split changes the rounding), so equal to within 1 mm; the NaN lane stays NaN.
     chunked = rollout.chunked_throws(scene, s["chain"], cfg, s["drag"], chunk=2)(batch, boards)
-    np.testing.assert_allclose(np.asarray(chunked.hit_board), np.asarray(out.hit_board), atol=5e-4)
+    np.testing.assert_allclose(np.asarray(chunked.hit_board), np.asarray(out.hit_board), atol=1e-3)
     np.testing.assert_array_equal(np.asarray(chunked.diverged), np.asarray(out.diverged))
 
 
