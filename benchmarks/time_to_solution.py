@@ -18,7 +18,7 @@ import time
 
 import jax
 import numpy as np
-from results_file import append_rows  # noqa: I001 (benchmarks/ is the script dir)
+from results_file import append_rows, git_commit  # noqa: I001 (benchmarks/ is the script dir)
 
 from mjxdart import board as board_mod
 from mjxdart import search
@@ -51,11 +51,11 @@ def main() -> None:
         opts = dataclasses.replace(base, accel_margin=margin)
         board = board_mod.board_at(centre)  # TARGETS[0] is the default board
         t = time.perf_counter()
-        plan, result, stats = search.solve_throw(
-            jax.random.PRNGKey(i), board, get_limits("paper"), opts, progress=lambda s: None
-        )
+        # the search's progress lines with the time since this target's start: the breakdown of a target
+        log = lambda s, t=t: print(f"  [{time.perf_counter() - t:7.2f} s] {s}", flush=True)  # noqa: E731
+        plan, result, stats = search.solve_throw(jax.random.PRNGKey(i), board, get_limits("paper"), opts, progress=log)
         wall = time.perf_counter() - t
-        row = dict(date=datetime.date.today().isoformat(), device=jax.devices()[0].device_kind, target=str(centre),
+        row = dict(date=datetime.date.today().isoformat(), commit=git_commit(), device=jax.devices()[0].device_kind, target=str(centre),
                    first=(n == 0), accel_margin=margin, kind=opts.kind, method=opts.method, refine=opts.refine_iterations, ramp_torque=opts.ramp_torque, starts=opts.n_starts, candidates=opts.candidates, wall_s=round(wall, 2),
                    error_mm=round(float(result.error) * 1e3, 2), rollouts=stats["rollouts"],
                    flags=",".join(k for k in ("torque_saturated", "saturated_before_release", "contact_after_release", "missed_board")

@@ -105,7 +105,12 @@ def main(argv=None):
     ap.add_argument("--rrt-nodes", type=int, default=1500)
     ap.add_argument("--out", default="experiments/results")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--figure-from", metavar="JSON", help="only draw the figure of a saved trajectory_methods.json")
     args = ap.parse_args(argv)
+    if args.figure_from:
+        src = pathlib.Path(args.figure_from)
+        figure(json.loads(src.read_text()), src.with_suffix(".png"))
+        return
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     scene = scene_mod.load_scene()
@@ -208,32 +213,35 @@ def main(argv=None):
         f"Device: {result['device']}; {n} release states from {args.starts} starts x {len(BOARDS)} boards; medians; "
         f"peaks are fractions of the 'paper' limits (speed 6.5 rad/s).\n\n{table}\n")
     print(table)
-    try:
-        import matplotlib
+    figure(result, out / "trajectory_methods.png")
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
 
-        fig, ax = plt.subplots(1, 3, figsize=(13, 3.6))
-        kinds = list(rows)
-        ax[0].bar(kinds, [summary[k]["success_rate"] for k in kinds], color="tab:blue")
-        ax[0].set_ylabel("success rate")
-        for a, key, label in ((ax[1], "acceleration", "peak |qdd| / limit"), (ax[2], "dart_clearance", "pad-dart clearance after release (m)")):
-            data = [np.clip(np.asarray(rows[k][key], float), -1e3, 1e3) for k in kinds if key in rows[k]]
-            a.boxplot(data, tick_labels=[k for k in kinds if key in rows[k]], showfliers=False)
-            a.set_ylabel(label)
-            if key == "acceleration":
-                a.axhline(1.0, color="k", lw=0.8, ls="--")
-                a.set_yscale("log")
-            else:
-                a.axhline(0.0, color="k", lw=0.8, ls="--")
-        for a in ax:
-            a.tick_params(axis="x", rotation=20)
-        fig.suptitle(f"Trajectory methods over {n} release states ({result['device']})")
-        fig.tight_layout()
-        fig.savefig(out / "trajectory_methods.png", dpi=120)
-    except ImportError:
-        pass
+def figure(result: dict, path) -> None:
+    """Success rate, peak acceleration and dart clearance per method, from the result dict (or JSON)."""
+    rows, summary, n = result["rows"], result["summary"], result["states"]
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 3, figsize=(13, 3.6))
+    kinds = list(rows)
+    ax[0].bar(kinds, [summary[k]["success_rate"] for k in kinds], color="tab:blue")
+    ax[0].set_ylabel("success rate")
+    for a, key, label in ((ax[1], "acceleration", "peak |qdd| / limit"), (ax[2], "dart_clearance", "pad-dart clearance after release (m)")):
+        data = [np.clip(np.asarray(rows[k][key], float), -1e3, 1e3) for k in kinds if key in rows[k]]
+        a.boxplot(data, tick_labels=[k for k in kinds if key in rows[k]], showfliers=False)
+        a.set_ylabel(label)
+        if key == "acceleration":
+            a.axhline(1.0, color="k", lw=0.8, ls="--")
+            a.set_yscale("log")
+        else:
+            a.axhline(0.0, color="k", lw=0.8, ls="--")
+    for a in ax:
+        a.tick_params(axis="x", rotation=20)
+    fig.suptitle(f"Trajectory methods over {n} release states ({result['device']})")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
 
 
 if __name__ == "__main__":
