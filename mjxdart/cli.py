@@ -190,6 +190,11 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     # program, so a replay is exact even for a chaotic (slipping, saturated) throw, where programs of
     # other widths round differently and the contact amplifies it to ~0.1 mm or more.
     width = int(d["trajectory"].get("sim_batch", 1))
+    if args.samples > 1:
+        if noise is None:
+            raise UserError("--samples: more than 1 needs --noise-timing or --noise-velocity (without noise every "
+                            "sample is the same throw)")  # fmt: skip
+        return _simulate_samples(args, d, scene, chain, cfg, params, board, drag, noise)
     one = lambda p, b: rollout.simulate_throw(scene, chain, cfg, p, b, drag, key, noise)  # noqa: E731
     if width == 1 or noise is not None:
         r = jax.jit(one)(params, board)
@@ -206,6 +211,43 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     rec = out["recorded_hit_board_m"]
     if rec is not None and noise is None:
         out["reproduces_recorded_hit"] = bool(np.allclose(out["hit_board_m"], rec, atol=1e-4))
+    print(json.dumps(out) if args.json else "\n".join(f"{k}: {v}" for k, v in out.items()))
+    return 0
+
+
+def _simulate_samples(args, d, scene, chain, cfg, params, board, drag, noise) -> int:
+    """`simulate --samples N`: N noise draws of one plan (keys split from --seed), batched, in chunks
+    that fit the device; prints the error distribution and the score counts."""
+    import collections
+
+    import jax
+    import numpy as np
+
+    from mjxdart import board as board_mod
+    from mjxdart import chunking, rollout
+
+    n = args.samples
+    keys = jax.random.split(jax.random.PRNGKey(args.seed), n)
+    many = jax.jit(jax.vmap(lambda k: rollout.simulate_throw(scene, chain, cfg, params, board, drag, k, noise)))
+    # Chunks: what fits the device, at most 4096; on the CPU at most 64 (a 256-wide batch of this
+    # program sat mostly idle without progress for minutes on the 2-core dev machine; 64 runs in ~20 s).
+    cap = 64 if jax.devices()[0].platform == "cpu" else 4096
+    chunk = int(min(n, cap, chunking.chunk_size(n, rollout.BYTES_PER_THROW)))
+    progress = None if args.json else (lambda done, total: print(f"simulated {done}/{total}", flush=True))
+    r = chunking.map_in_chunks(many, chunk, keys, progress=progress)
+    err = np.asarray(r.error, np.float64) * 1e3
+    finite = lambda x: float(x) if np.isfinite(x) else None  # noqa: E731 (a miss or a diverged draw: inf)
+    pct = lambda q: finite(np.percentile(err, q, method="inverted_cdf"))  # noqa: E731
+    scores = collections.Counter(board_mod.describe(int(p), int(s), int(g))
+                                 for p, s, g in zip(np.asarray(r.points), np.asarray(r.sector), np.asarray(r.ring), strict=True))  # fmt: skip
+    out = {
+        "samples": n,
+        "noise": {"release_timing_s": args.noise_timing, "joint_velocity": args.noise_velocity, "seed": args.seed},
+        "error_mm": {"median": pct(50), "p90": pct(90), "max": finite(np.max(err)), "min": finite(np.min(err))},
+        "on_board_fraction": float(np.mean(~np.asarray(r.missed_board))),
+        "scores": dict(scores.most_common(6)),
+        "recorded_hit_board_m": d.get("simulated", {}).get("hit_board"),
+    }
     print(json.dumps(out) if args.json else "\n".join(f"{k}: {v}" for k, v in out.items()))
     return 0
 
@@ -319,6 +361,8 @@ def build_parser() -> argparse.ArgumentParser:
     si.add_argument("--noise-velocity", type=_bounded_float("--noise-velocity", 0.0, 0.5), default=0.0,
                     help="relative joint-velocity noise std")  # fmt: skip
     si.add_argument("--seed", type=_positive_int("--seed", 0, 2**31 - 1), default=0)
+    si.add_argument("--samples", type=_positive_int("--samples", 1, 1_000_000), default=1,
+                    help="noise draws, batched (needs noise; prints the error distribution)")  # fmt: skip
     si.add_argument("--json", action="store_true")
     si.set_defaults(func=_cmd_simulate)
 

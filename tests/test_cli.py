@@ -65,6 +65,8 @@ BAD_REPLAY_ARGS = [
     (["simulate", "PLAN", "--noise-timing", "nan"], "--noise-timing"),
     (["simulate", "PLAN", "--noise-velocity", "2"], "--noise-velocity"),
     (["simulate", "PLAN", "--seed", "x"], "--seed"),
+    (["simulate", "PLAN", "--samples", "0"], "--samples"),
+    (["simulate", "PLAN", "--samples", "2e6"], "--samples"),
     (["render", "PLAN", "--fps", "0"], "--fps"),
     (["render", "PLAN", "--width", "5"], "--width"),
     (["render", "PLAN", "--height", "99999"], "--height"),
@@ -234,3 +236,6 @@ def test_saved_plan_resimulates_to_its_recorded_hit(scene, tmp_path, capsys):
     assert cli.main(["simulate", str(path), "--json"]) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert out["reproduces_recorded_hit"] is True
+    # several draws need noise (checked before anything is compiled): exit 2 naming the option
+    assert cli.main(["simulate", str(path), "--samples", "3"]) == 2
+    assert "--samples" in capsys.readouterr().err
