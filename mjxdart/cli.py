@@ -261,8 +261,8 @@ def _cmd_render(args: argparse.Namespace) -> int:
     from mjxdart import plan_io
 
     out = pathlib.Path(args.output)
-    if out.suffix.lower() not in (".mp4", ".gif"):
-        raise UserError(f"-o/--output: {args.output!r}, allowed a file name ending in .mp4 or .gif")
+    if out.suffix.lower() not in (".mp4", ".gif", ".html"):
+        raise UserError(f"-o/--output: {args.output!r}, allowed a file name ending in .mp4, .gif or .html")
     if not out.parent.exists():
         raise UserError(f"-o/--output: directory {str(out.parent)!r} does not exist")
     try:
@@ -284,10 +284,17 @@ def _cmd_render(args: argparse.Namespace) -> int:
         f"target {tuple(round(float(c), 2) for c in d['board']['centre'])} m | "
         f"plan error {'n/a' if err is None else f'{float(err) * 1e3:.1f} mm'} | {sim.get('score', 'n/a')}"
     )
-    log(f"rendering {len(rep.t)} frames at {args.width}x{args.height} per view")
-    frames = render.render_frames(scene, rep, caption, args.width, args.height, plan=d)
-    render.write_video(out, frames, args.fps)
-    info = {"output": str(out), "frames": int(len(frames)), "fps": args.fps,
+    if out.suffix.lower() == ".html":  # the browser replay: no GL needed
+        from mjxdart import html_replay
+
+        html_replay.write_html(out, html_replay.replay_data(scene, rep, d, caption, args.fps))
+        n_frames = len(rep.t)
+    else:
+        log(f"rendering {len(rep.t)} frames at {args.width}x{args.height} per view")
+        frames = render.render_frames(scene, rep, caption, args.width, args.height, plan=d)
+        render.write_video(out, frames, args.fps)
+        n_frames = len(frames)
+    info = {"output": str(out), "frames": int(n_frames), "fps": args.fps,
             "replay_hit_board_m": [float(x) for x in rep.hit_board], "hit_time_s": float(rep.hit_time)}  # fmt: skip
     print(json.dumps(info) if args.json else "\n".join(f"{k}: {v}" for k, v in info.items()))
     return 0
@@ -366,9 +373,10 @@ def build_parser() -> argparse.ArgumentParser:
     si.add_argument("--json", action="store_true")
     si.set_defaults(func=_cmd_simulate)
 
-    re = sub.add_parser("render", help="render a saved plan.json to .mp4 or .gif (headless)")
+    re = sub.add_parser("render", help="render a saved plan.json to .mp4 or .gif (headless), or .html")
     re.add_argument("plan")
-    re.add_argument("-o", "--output", default="throw.mp4", help="output file, .mp4 or .gif (default throw.mp4)")
+    re.add_argument("-o", "--output", default="throw.mp4",
+                    help="output file: .mp4 or .gif (headless video) or .html (browser replay) (default throw.mp4)")
     re.add_argument("--fps", type=_bounded_float("--fps", 1.0, 240.0), default=60.0, help="frames per second of throw time")
     re.add_argument("--width", type=_positive_int("--width", 32, 1920), default=640, help="width of each of the two views, px")
     re.add_argument("--height", type=_positive_int("--height", 32, 1080), default=480, help="height, px")

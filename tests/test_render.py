@@ -70,6 +70,29 @@ def test_replay_reaches_the_board(scene, plan_file):
     assert np.all(moved > 0.02)  # > 2 cm between frames in flight (~3 m/s at 40 fps)
 
 
+def test_html_replay_holds_every_frame_and_the_dart_flies(plan_file, capsys):
+    """`mjxdart render plan.json -o replay.html`: one self-contained page (no GL, no network) whose
+    embedded frames follow the C MuJoCo replay: the arm chain from the base to link 7, the dart flying
+    toward the board (its tip ends at the board plane) and the board's face diameter."""
+    out = plan_file.parent / "replay.html"
+    assert cli.main(["render", str(plan_file), "-o", str(out), "--fps", str(FPS), "--max-time", "1.5", "--json"]) == 0
+    info = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    page = out.read_text()
+    assert "<script>" in page and "http" not in page.split("<script>", 1)[1]  # nothing fetched
+    start = page.index("const D = ") + len("const D = ")
+    data = json.loads(page[start : page.index(";\nconst F", start)])
+    n = info["frames"]
+    assert len(data["t"]) == len(data["arm"]) == len(data["dart"]) == len(data["tip"]) == n > 10
+    assert all(len(frame) == 8 for frame in data["arm"])  # the base, then links 1-7
+    tip = np.asarray(data["tip"])
+    assert np.linalg.norm(tip[-1] - tip[0]) > 1.0  # the dart travelled from the gripper to the board
+    plan = json.loads(plan_file.read_text())
+    centre, normal = np.asarray(plan["board"]["centre"]), np.asarray(plan["board"]["rot"])[:, 2]
+    assert np.allclose(np.mean(data["board"], axis=0), centre, atol=1e-9)
+    assert abs(float(normal @ (tip[-1] - centre))) < 0.02  # it ends at the board's face
+    assert float(normal @ (tip[0] - centre)) > 0.5  # and started well in front of it
+
+
 def test_rendered_frames_are_not_blank_and_change_in_flight(scene, plan_file, gif):
     from PIL import Image
 
