@@ -1,10 +1,11 @@
 """A self-contained browser replay of a throw: one HTML file, no network, no libraries.
 
-`write_html(path, scene, rep, caption)` takes the C MuJoCo replay of `mjxdart.render.replay`
-(frames at the video rate), computes the world positions of the arm chain (base to link 7), the dart
-(centre and tip) and the board face for every frame with mj_kinematics, and writes them as JSON into
-an HTML page whose inline script draws two orthographic views (side: x-z; top: x-y) on canvases,
-with the dart's tip trail, a play/pause button and a time slider. Units in the page: m and s.
+`replay_data(scene, rep, plan, caption, fps)` takes the C MuJoCo replay of `mjxdart.render.replay`
+(frames at the video rate) and computes, with mj_kinematics, the world positions of the arm chain
+(base to link 7) and the dart (body origin and tip) for every frame, and the board face's diameter
+from the plan's board pose; `write_html(path, data)` writes them as JSON into an HTML page whose
+inline script draws two orthographic views (side: x-z; top: x-y) on canvases, with the dart's tip
+trail, a play/pause button and a time slider. Units in the page: m and s.
 """
 
 from __future__ import annotations
@@ -57,9 +58,9 @@ draw(0);
 
 
 def replay_data(scene, rep, plan: dict, caption: str, fps: float) -> dict:
-    """The page's data: t (F,), arm (F, 8, 3) body origins from the base (link 0) to link 7, dart (F, 3) body origin, tip
-    (F, 3), board (2, 3) the face's diameter along its up axis (from the plan's board pose), m;
-    caption, fps."""
+    """The page's data: t (F,) s; arm (F, 8, 3) body origins from the base (link 0) to link 7, dart
+    (F, 3) body origin, tip (F, 3), board (2, 3) the face's diameter along its up axis (from the
+    plan's board pose), m; caption; fps."""
     import mujoco
 
     from mjxdart import board as board_mod
