@@ -224,6 +224,13 @@ def figure(result: dict, path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from mjxdart import plots
+
+    with plt.rc_context(plots.STYLE):  # the style of every mjxdart figure
+        _draw(plt, rows, summary, n, result["device"], path)
+
+
+def _draw(plt, rows, summary, n, device, path) -> None:
     fig, ax = plt.subplots(1, 3, figsize=(13, 3.6))
     kinds = list(rows)
     ax[0].bar(kinds, [summary[k]["success_rate"] for k in kinds], color="tab:blue")
@@ -239,7 +246,7 @@ def figure(result: dict, path) -> None:
             a.axhline(0.0, color="k", lw=0.8, ls="--")
     for a in ax:
         a.tick_params(axis="x", rotation=20)
-    fig.suptitle(f"Trajectory methods over {n} release states ({result['device']})")
+    fig.suptitle(f"Trajectory methods over {n} release states ({device})")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
 
