@@ -38,13 +38,9 @@ def _finite_floats(values, name: str, n: int) -> list[float]:
 def validate_board(centre: list[float]) -> list[float]:
     """A board centre the arm could face: in front of the base (x >= 0.5 m), <= 10 m, 0-3 m high."""
     x, y, z = _finite_floats(centre, "--board", 3)
-    dist = math.hypot(x, y)
-    if x < 0.5:
-        raise UserError(f"--board: x = {x} m puts the board behind or inside the robot; allowed x >= 0.5 m")
-    if dist > 10.0:
-        raise UserError(f"--board: {dist:.2f} m away; allowed at most 10 m (no arm throw reaches farther)")
-    if not 0.0 <= z <= 3.0:
-        raise UserError(f"--board: height z = {z} m; allowed 0 .. 3 m")
+    problem = _plan_io.board_centre_problem(x, y, z)
+    if problem:
+        raise UserError(f"--board: {problem}")
     return [x, y, z]
 
 

@@ -122,6 +122,19 @@ def array_field(d: dict, key: str, shape: tuple, where: str) -> np.ndarray:
     return a
 
 
+def board_centre_problem(x: float, y: float, z: float) -> str | None:
+    """Why (x, y, z) m is no board centre the arm could face (None if it is one): in front of the base
+    (x >= 0.5 m), at most 10 m away, 0-3 m high. Shared by `mjxdart --board` and the plan loader."""
+    dist = float(np.hypot(x, y))
+    if x < 0.5:
+        return f"x = {x} m puts the board behind or inside the robot; allowed x >= 0.5 m"
+    if dist > 10.0:
+        return f"{dist:.2f} m away; allowed at most 10 m (no arm throw reaches farther)"
+    if not 0.0 <= z <= 3.0:
+        return f"height z = {z} m; allowed 0 .. 3 m"
+    return None
+
+
 def read_plan(path) -> dict:
     """Loads and validates plan.json; raises PlanError naming the offending field."""
     try:
@@ -143,9 +156,10 @@ def read_plan(path) -> dict:
     R = array_field(d["board"], "rot", (3, 3), "board")
     if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
         raise PlanError("board.rot: not a rotation matrix")
-    # the CLI's --board rules (cli.validate_board), and the face must look back toward the robot base
-    if c[0] < 0.5 or np.hypot(c[0], c[1]) > 10.0 or not 0.0 <= c[2] <= 3.0:
-        raise PlanError(f"board.centre: {c.tolist()!r}, allowed x >= 0.5 m, at most 10 m from the base, 0 .. 3 m high")
+    # the CLI's --board rules, and the face must look back toward the robot base
+    problem = board_centre_problem(*c)
+    if problem:
+        raise PlanError(f"board.centre: {problem}")
     if float(R[:, 2] @ (np.array([0.0, 0.0, c[2]]) - c)) <= 0.0:
         raise PlanError("board.rot: the board's face (rot column z) looks away from the robot; it must face the base")
     tp = d["trajectory"].get("params")
