@@ -165,9 +165,12 @@ def main(argv=None):
             m["success"] &= (t_up > 0) & (t_down > 0)
         rows[kind] = {k: v.tolist() for k, v in m.items()}
         print(f"{kind}: evaluated in {time.perf_counter() - t:.1f} s; success {np.mean(m['success']):.0%}", flush=True)
-    # RRT*: home -> the paper ramp's start, then the paper line (geometric; limits are its joint range)
+    # RRT*: home -> the paper ramp's start, then the paper line (geometric; limits are its joint range).
+    # A CPU planner (the baseline): its checks run on the host even on a GPU machine, where a
+    # few-point batch costs more in kernel launches than it computes (10 s a plan on the H100).
     valid_j = jax.jit(lambda q: (collision.self_clearance(checker, q) > 0.01) & jnp.all(jnp.abs(q) <= limits.position, -1))
-    valid = lambda q: np.asarray(valid_j(jnp.asarray(q, jnp.float32)))  # noqa: E731
+    cpu = jax.devices("cpu")[0]
+    valid = lambda q: np.asarray(valid_j(jax.device_put(np.asarray(q, np.float32), cpu)))  # noqa: E731
     rng = np.random.default_rng(args.seed)
     rr = dict(success=[], path_length=[], turn_angle=[], seconds=[], nodes=[], memory_bytes=[])
     for i in range(min(args.rrt_states, n)):
@@ -198,8 +201,8 @@ def main(argv=None):
                 v = v[np.isfinite(v)]
                 s[k + "_median"] = float(np.median(v)) if v.size else None
         summary[kind] = s
-    result = dict(device=jax.devices()[0].device_kind, states=n, starts=args.starts, boards=BOARDS, follow_cap=FOLLOW_CAP,
-                  summary=summary, rows=rows)  # fmt: skip
+    result = dict(device=jax.devices()[0].device_kind, rrt_device=cpu.device_kind, states=n, starts=args.starts, boards=BOARDS,
+                  follow_cap=FOLLOW_CAP, summary=summary, rows=rows, release_states=np.asarray(Z).tolist(), release_boards=boards)  # fmt: skip
     (out / "trajectory_methods.json").write_text(json.dumps(result, default=float))
     lines = ["| method | states | success | path (rad) | peak qd | peak qdd | peak tau | dart clearance (mm) | plan (ms) |",
              "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
@@ -211,7 +214,8 @@ def main(argv=None):
     table = "\n".join(lines)
     (out / "trajectory_methods.md").write_text(
         f"Device: {result['device']}; {n} release states from {args.starts} starts x {len(BOARDS)} boards; medians; "
-        f"peaks are fractions of the 'paper' limits (speed 6.5 rad/s).\n\n{table}\n")
+        f"peaks are fractions of the 'paper' limits (speed 6.5 rad/s); RRT* planned on the host CPU "
+        f"({cpu.device_kind}).\n\n{table}\n")
     print(table)
     figure(result, out / "trajectory_methods.png")
 

@@ -4,7 +4,10 @@ The paper's RRT* ran out of memory and produced sudden turns before the release.
 tree in preallocated arrays of `max_nodes` (memory is O(max_nodes * dim), fixed before the search
 starts), samples the goal with probability `goal_bias`, and rewires within the shrinking RRT* radius.
 Edges are checked by sampling at `edge_step` spacing with a user `valid(q_batch) -> bool array`
-callback (batched, so the JAX self-collision check of mjxdart.collision is one call per edge).
+callback. All edges one iteration needs (the extension, then every candidate parent, then every
+rewire) go to the callback as one batch each, padded to a power-of-two length, so a jitted JAX
+check (mjxdart.collision) is called at most three times per new node and compiles a handful of
+shapes, not one call per edge.
 
 `plan(...)` returns an RRTResult with the path (K, dim) from start to goal, its length, the tree size
 and the planning time; `found` is False when max_nodes were spent without reaching the goal.
@@ -31,10 +34,19 @@ class RRTResult:
     memory_bytes: int
 
 
-def _edge_ok(valid, a, b, step):
-    n = max(2, int(np.ceil(np.linalg.norm(b - a) / step)) + 1)
-    s = np.linspace(0.0, 1.0, n)[:, None]
-    return bool(np.all(valid(a + s * (b - a))))
+def _edges_ok(valid, a: np.ndarray, b: np.ndarray, step: float) -> np.ndarray:
+    """(E,) bool: is every point at <= `step` spacing on each segment a[e] -> b[e] (E, dim) valid?
+
+    One `valid` call for all E edges; the batch is padded (with a[0]) to a power of two >= 8."""
+    a, b = np.atleast_2d(a), np.atleast_2d(b)
+    if len(a) == 0:
+        return np.zeros(0, bool)
+    counts = np.maximum(2, np.ceil(np.linalg.norm(b - a, axis=1) / step).astype(int) + 1)
+    pts = np.concatenate([a[e] + np.linspace(0.0, 1.0, c)[:, None] * (b[e] - a[e]) for e, c in enumerate(counts)])
+    size = max(8, 1 << int(np.ceil(np.log2(len(pts)))))
+    padded = np.concatenate([pts, np.repeat(a[:1], size - len(pts), axis=0)])
+    ok = np.asarray(valid(padded), bool)[: len(pts)]
+    return np.logical_and.reduceat(ok, np.concatenate([[0], np.cumsum(counts)[:-1]]))
 
 
 def plan(
@@ -71,21 +83,23 @@ def plan(
         direction = x - nodes[near_i]
         dist = float(d[near_i])
         new = x if dist <= step else nodes[near_i] + direction * (step / dist)
-        if not _edge_ok(valid, nodes[near_i], new, edge_step):
+        if not _edges_ok(valid, nodes[near_i], new, edge_step)[0]:
             continue
         radius = min(step * 1.5, gamma * (np.log(n + 1) / (n + 1)) ** (1.0 / dim) * np.linalg.norm(upper - lower))
         dn = np.linalg.norm(nodes[:n] - new, axis=1)
         near = np.nonzero(dn <= max(radius, 1e-12))[0]
         best, best_cost = near_i, cost[near_i] + np.linalg.norm(new - nodes[near_i])
-        for j in near:
-            c = cost[j] + dn[j]
-            if c < best_cost and j != near_i and _edge_ok(valid, nodes[j], new, edge_step):
-                best, best_cost = j, c
+        cand = near[(near != near_i) & (cost[near] + dn[near] < best_cost)]  # cheaper parents, one batched check
+        if cand.size:
+            cand = cand[_edges_ok(valid, nodes[cand], np.broadcast_to(new, (cand.size, dim)), edge_step)]
+        if cand.size:
+            best = int(cand[np.argmin(cost[cand] + dn[cand])])
+            best_cost = cost[best] + dn[best]
         nodes[n], parent[n], cost[n] = new, best, best_cost
-        for j in near:  # rewire
-            c = best_cost + dn[j]
-            if c < cost[j] and _edge_ok(valid, new, nodes[j], edge_step):
-                parent[j], cost[j] = n, c
+        rew = near[best_cost + dn[near] < cost[near]]  # rewire, one batched check
+        if rew.size:
+            rew = rew[_edges_ok(valid, np.broadcast_to(new, (rew.size, dim)), nodes[rew], edge_step)]
+            parent[rew], cost[rew] = n, best_cost + dn[rew]
         if np.linalg.norm(new - goal) <= goal_tol and (goal_node < 0 or best_cost < cost[goal_node]):
             goal_node = n
         n += 1

@@ -32,3 +32,13 @@ def test_no_path_is_reported_not_invented():
     r = rrt.plan(np.array([0.1, 0.1]), np.array([0.9, 0.1]), np.zeros(2), np.ones(2), _wall(False),
                  np.random.default_rng(0), max_nodes=300, step=0.1)  # fmt: skip
     assert not r.found and np.isinf(r.length) and r.nodes == 300
+
+
+def test_batched_edge_check_matches_one_edge_at_a_time():
+    rng = np.random.default_rng(1)
+    a, b = rng.uniform(0, 1, (40, 2)), rng.uniform(0, 1, (40, 2))
+    valid = _wall(True)
+    one_by_one = [bool(np.all(valid(x + np.linspace(0, 1, max(2, int(np.ceil(np.linalg.norm(y - x) / 0.05)) + 1))[:, None] * (y - x))))
+                  for x, y in zip(a, b, strict=True)]  # fmt: skip
+    np.testing.assert_array_equal(rrt._edges_ok(valid, a, b, 0.05), one_by_one)
+    assert 0 < sum(one_by_one) < 40  # both outcomes occur
