@@ -25,7 +25,9 @@ def append_rows(path: str | pathlib.Path, rows: list[dict]) -> None:
     replaces the old one (a killed run leaves the old file or the new one, never half a row). Rows with
     columns the file lacks widen the header to the union of the columns (old rows get empty cells)."""
     path = pathlib.Path(path)
-    fields, old_rows = list(rows[0]), []
+    fields, old_rows = [], []
+    for r in rows:  # the union of the new rows' columns, in order of appearance
+        fields += [c for c in r if c not in fields]
     if path.exists():
         with path.open(newline="") as f:
             reader = csv.DictReader(f)

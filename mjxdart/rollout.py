@@ -45,12 +45,15 @@ class RolloutConfig:
       flight_dt: RK4 step of the dart-only phase, s.
       flight_horizon: longest dart-only flight, s.
       record: also return per-step series (the paper's Figs. 5-7 data).
+      scan_unroll: `lax.scan` unroll of the full-scene phase (a latency knob for small batches on the
+        GPU, benchmarks/latency.py; same results, longer compile).
     """
 
     trajectory: trajectory.TrajectoryConfig = trajectory.TrajectoryConfig()
     flight_dt: float = 1e-3
     flight_horizon: float = 1.0
     record: bool = False
+    scan_unroll: int = 1
 
 
 @jax.tree_util.register_dataclass
@@ -266,7 +269,7 @@ def simulate_throw(
         return out, rec
 
     steps = cfg.trajectory.steps
-    c, rec = jax.lax.scan(step, carry0, jnp.arange(steps))
+    c, rec = jax.lax.scan(step, carry0, jnp.arange(steps), unroll=cfg.scan_unroll)
     d = c["d"]
     # The flight starts at the handoff, or at the horizon (no handoff, or a recontact after it).
     use_hand = (c["hand_step"] >= 0) & ~c["late_contact"]
