@@ -105,11 +105,14 @@ def main(argv=None):
     ap.add_argument("--rrt-nodes", type=int, default=1500)
     ap.add_argument("--out", default="experiments/results")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--figure-from", metavar="JSON", help="only draw the figure of a saved trajectory_methods.json")
+    ap.add_argument("--figure-from", metavar="JSON",
+                    help="only write the table (.md) and figure (.png) of a saved trajectory_methods.json, beside it")
     args = ap.parse_args(argv)
     if args.figure_from:
         src = pathlib.Path(args.figure_from)
-        figure(json.loads(src.read_text()), src.with_suffix(".png"))
+        result = json.loads(src.read_text())
+        src.with_suffix(".md").write_text(table(result))
+        figure(result, src.with_suffix(".png"))
         return
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -204,20 +207,29 @@ def main(argv=None):
     result = dict(device=jax.devices()[0].device_kind, rrt_device=cpu.device_kind, states=n, starts=args.starts, boards=BOARDS,
                   follow_cap=FOLLOW_CAP, summary=summary, rows=rows, release_states=np.asarray(Z).tolist(), release_boards=boards)  # fmt: skip
     (out / "trajectory_methods.json").write_text(json.dumps(result, default=float))
-    lines = ["| method | states | success | path (rad) | peak qd | peak qdd | peak tau | dart clearance (mm) | plan (ms) |",
-             "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    (out / "trajectory_methods.md").write_text(table(result))
+    print(table(result))
+    figure(result, out / "trajectory_methods.png")
+
+
+def table(result: dict) -> str:
+    """The markdown table of a result dict (medians; RRT*'s own paths-found rate in the last column)."""
+    lines = ["| method | states | success | path (rad) | peak qd | peak qdd | peak tau | dart clearance (mm) | plan (ms) | path found |",
+             "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     fmt = lambda x, k=1.0, p=2: "-" if x is None else f"{x * k:.{p}f}"  # noqa: E731
-    for kind, s in summary.items():
+    for kind, s in result["summary"].items():
+        found = "-"
+        if kind == "rrt_star":
+            pl = np.asarray(result["rows"][kind]["path_length"], float)
+            found = f"{int(np.sum(np.isfinite(pl)))}/{pl.size}"
         lines.append(f"| {kind} | {s['states']} | {s['success_rate']:.0%} | {fmt(s.get('path_length_median'))} | "
                      f"{fmt(s.get('velocity_median'))} | {fmt(s.get('acceleration_median'))} | {fmt(s.get('torque_median'))} | "
-                     f"{fmt(s.get('dart_clearance_median'), 1e3, 1)} | {fmt(s['plan_seconds'], 1e3, 1)} |")  # fmt: skip
-    table = "\n".join(lines)
-    (out / "trajectory_methods.md").write_text(
-        f"Device: {result['device']}; {n} release states from {args.starts} starts x {len(BOARDS)} boards; medians; "
-        f"peaks are fractions of the 'paper' limits (speed 6.5 rad/s); RRT* planned on the host CPU "
-        f"({cpu.device_kind}).\n\n{table}\n")
-    print(table)
-    figure(result, out / "trajectory_methods.png")
+                     f"{fmt(s.get('dart_clearance_median'), 1e3, 1)} | {fmt(s['plan_seconds'], 1e3, 1)} | {found} |")  # fmt: skip
+    rrt_dev = result.get("rrt_device", result["device"])
+    return (f"Device: {result['device']}; {result['states']} release states from {result['starts']} starts x "
+            f"{len(result['boards'])} boards; medians; peaks are fractions of the 'paper' limits (speed 6.5 rad/s); "
+            f"RRT* planned on the host ({rrt_dev}); its success also needs the paper line through the release.\n\n"
+            + "\n".join(lines) + "\n")  # fmt: skip
 
 
 def figure(result: dict, path) -> None:
@@ -237,7 +249,12 @@ def figure(result: dict, path) -> None:
 def _draw(plt, rows, summary, n, device, path) -> None:
     fig, ax = plt.subplots(1, 3, figsize=(13, 3.6))
     kinds = list(rows)
-    ax[0].bar(kinds, [summary[k]["success_rate"] for k in kinds], color="tab:blue")
+    ax[0].bar(kinds, [summary[k]["success_rate"] for k in kinds], color="tab:blue", label="throw succeeds")
+    if "rrt_star" in rows:  # the planner's own success: a collision-free path to the ramp start
+        pl = np.asarray(rows["rrt_star"]["path_length"], float)
+        ax[0].bar(["rrt_star"], [np.mean(np.isfinite(pl))], fill=False, edgecolor="tab:blue", hatch="//",
+                  label="RRT* path found")  # fmt: skip
+        ax[0].legend(loc="upper left")
     ax[0].set_ylabel("success rate")
     for a, key, label in ((ax[1], "acceleration", "peak |qdd| / limit"), (ax[2], "dart_clearance", "pad-dart clearance after release (m)")):
         data = [np.clip(np.asarray(rows[k][key], float), -1e3, 1e3) for k in kinds if key in rows[k]]
