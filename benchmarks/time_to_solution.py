@@ -2,8 +2,8 @@
 for new targets in the same process (compiled functions reused).
 
 Run: python benchmarks/time_to_solution.py [--starts N] [--candidates K] [--refine R] [--kind K]
-[--margins 1.2,0.9]; appends (row by row) to
-time_to_solution.csv. With several --margins (the ramp-room acceleration margin of the release NLP,
+[--margins 1.2,0.9]; appends (row by row) to time_to_solution.csv (--out) and every timed progress
+line of the search to time_to_solution.log beside it: the breakdown of each target. With several --margins (the ramp-room acceleration margin of the release NLP,
 SearchOptions.accel_margin) the default board is solved once per margin first (the first solve
 compiles; the margin is a pytree leaf, so the others do not), then the new targets with the last.
 """
@@ -28,6 +28,13 @@ RESULTS = pathlib.Path(__file__).resolve().parent / "time_to_solution.csv"
 TARGETS = [(2.0, -0.3, 1.5), (2.0, 0.0, 1.6), (2.2, -0.5, 1.4)]
 
 
+def _log(path: pathlib.Path, line: str) -> None:
+    """Prints a progress line and appends it to the run's log file (kept even if the run is killed)."""
+    print(line, flush=True)
+    with path.open("a") as f:
+        f.write(line + "\n")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--starts", type=int, default=None)
@@ -47,12 +54,15 @@ def main() -> None:
     )
     runs = [(0, TARGETS[0], m) for m in margins] + [(i, c, margins[-1]) for i, c in enumerate(TARGETS) if i > 0]
     rows = []
+    log_path = pathlib.Path(args.out).with_suffix(".log")  # the timed progress lines, beside the CSV
+    log_path.parent.mkdir(parents=True, exist_ok=True)
     for n, (i, centre, margin) in enumerate(runs):
         opts = dataclasses.replace(base, accel_margin=margin)
         board = board_mod.board_at(centre)  # TARGETS[0] is the default board
         t = time.perf_counter()
         # the search's progress lines with the time since this target's start: the breakdown of a target
-        log = lambda s, t=t: print(f"  [{time.perf_counter() - t:7.2f} s] {s}", flush=True)  # noqa: E731
+        log = lambda s, t=t: _log(log_path, f"  [{time.perf_counter() - t:7.2f} s] {s}")  # noqa: E731
+        _log(log_path, f"target {centre} (first: {n == 0}), commit {git_commit()}, {jax.devices()[0].device_kind}")
         plan, result, stats = search.solve_throw(jax.random.PRNGKey(i), board, get_limits("paper"), opts, progress=log)
         wall = time.perf_counter() - t
         row = dict(date=datetime.date.today().isoformat(), commit=git_commit(), device=jax.devices()[0].device_kind, target=str(centre),

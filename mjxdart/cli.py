@@ -191,12 +191,15 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             raise UserError("--samples: more than 1 needs --noise-timing or --noise-velocity (without noise every "
                             "sample is the same throw)")  # fmt: skip
         return _simulate_samples(args, d, scene, chain, cfg, params, board, drag, noise)
-    one = lambda p, b: rollout.simulate_throw(scene, chain, cfg, p, b, drag, key, noise)  # noqa: E731
+    horizon = rollout.plan_horizon(d)  # None: a static scan of the plan's steps
+    extra = () if horizon is None else (horizon,)  # a traced argument, as in the search's program
+    one = lambda p, b, *n: rollout.simulate_throw(scene, chain, cfg, p, b, drag, key, noise, n_steps=(n or [None])[0])  # noqa: E731
     if width == 1 or noise is not None:
-        r = jax.jit(one)(params, board)
+        r = jax.jit(one)(params, board, *extra)
     else:
         wide = lambda tree: jax.tree.map(lambda x: jnp.broadcast_to(x, (width,) + jnp.shape(x)), tree)  # noqa: E731
-        out = rollout.throw_program(scene, chain, cfg)(wide(params), wide(board), drag)
+        program = rollout.throw_program(scene, chain, cfg, dynamic_horizon=horizon is not None)
+        out = program(wide(params), wide(board), drag, *extra)
         r = jax.tree.map(lambda x: x[0], out)
     out = {
         "hit_board_m": [float(v) for v in r.hit_board],
@@ -224,7 +227,8 @@ def _simulate_samples(args, d, scene, chain, cfg, params, board, drag, noise) ->
 
     n = args.samples
     keys = jax.random.split(jax.random.PRNGKey(args.seed), n)
-    many = jax.jit(jax.vmap(lambda k: rollout.simulate_throw(scene, chain, cfg, params, board, drag, k, noise)))
+    horizon = rollout.plan_horizon(d)
+    many = jax.jit(jax.vmap(lambda k: rollout.simulate_throw(scene, chain, cfg, params, board, drag, k, noise, n_steps=horizon)))
     # Chunks: what fits the device, at most 4096; on the CPU at most 64 (a 256-wide batch of this
     # program sat mostly idle without progress for minutes on the 2-core dev machine; 64 runs in ~20 s).
     cap = 64 if jax.devices()[0].platform == "cpu" else 4096

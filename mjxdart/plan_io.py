@@ -79,6 +79,7 @@ def plan_to_dict(plan, result, scene, drag_model) -> dict:
             "sim_batch": int(getattr(plan, "sim_batch", 1)),
             "position_limit": None if plan.position_limit is None else list(plan.position_limit),
             "steps": plan.steps,
+            "grid_steps": getattr(plan, "grid_steps", None),
             "params": {f.name: _tolist(getattr(p, f.name)) for f in dataclasses.fields(p)},
         },
         "actuator_commands": {"actuators": names, "ctrl": _tolist(plan.ctrl)},
@@ -191,6 +192,9 @@ def read_plan(path) -> dict:
     steps = d["trajectory"].get("steps")
     if not isinstance(steps, int) or not 1 <= steps <= 100000:
         raise PlanError(f"trajectory.steps: {steps!r}, allowed integer 1 .. 100000")
+    grid = d["trajectory"].get("grid_steps")
+    if grid is not None and (not isinstance(grid, int) or isinstance(grid, bool) or not steps <= grid <= 100000):
+        raise PlanError(f"trajectory.grid_steps: {grid!r}, allowed null or an integer trajectory.steps ({steps}) .. 100000")
     ts = d["scene"].get("timestep")
     if not isinstance(ts, (int, float)) or not 1e-5 <= ts <= 0.01:
         raise PlanError(f"scene.timestep: {ts!r}, allowed 1e-5 .. 0.01 s")

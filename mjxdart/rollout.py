@@ -170,8 +170,15 @@ def simulate_throw(
     drag: drag_mod.DragModel,
     noise_key: jax.Array | None = None,
     noise: ThrowNoise | None = None,
+    n_steps: jax.Array | int | None = None,
 ) -> ThrowResult:
-    """Simulates one throw. Args are one throw's (no batch axes); see the module docstring."""
+    """Simulates one throw. Args are one throw's (no batch axes); see the module docstring.
+
+    n_steps: full-scene steps to simulate, a TRACED int <= cfg.trajectory.steps (the static length of
+      the plan's time grid and command series); None: all of them (a `lax.scan`). With it the phase is
+      a `fori_loop` with a dynamic trip count, so throws of different horizons share one compiled
+      program (the search: a new target needs no new compile). Not with cfg.record (static series).
+    """
     ix = scene.index
     mx = scene.mjx_model
     body = flight.dart_body_from_scene(scene)
@@ -269,7 +276,14 @@ def simulate_throw(
         return out, rec
 
     steps = cfg.trajectory.steps
-    c, rec = jax.lax.scan(step, carry0, jnp.arange(steps), unroll=cfg.scan_unroll)
+    if n_steps is None:
+        c, rec = jax.lax.scan(step, carry0, jnp.arange(steps), unroll=cfg.scan_unroll)
+        horizon = steps
+    else:
+        if cfg.record:
+            raise ValueError("simulate_throw: n_steps (a dynamic horizon) cannot be combined with RolloutConfig.record")
+        horizon = jnp.clip(jnp.asarray(n_steps, jnp.int32), 1, steps)
+        c = jax.lax.fori_loop(0, horizon, lambda k, c: step(c, k)[0], carry0)
     d = c["d"]
     # The flight starts at the handoff, or at the horizon (no handoff, or a recontact after it).
     use_hand = (c["hand_step"] >= 0) & ~c["late_contact"]
@@ -285,7 +299,7 @@ def simulate_throw(
     error = jnp.where(valid, jnp.linalg.norm(fl.hit_board), jnp.inf)
     points, sector, ring = board_mod.score(jnp.where(valid, fl.hit_board, jnp.inf))
     release_time = jnp.where(c["release_step"] >= 0, (c["release_step"] + 1) * dt, jnp.nan)
-    t_flight = jnp.where(use_hand, (c["hand_step"] + 1) * dt, steps * dt)  # flight start, s
+    t_flight = jnp.where(use_hand, (c["hand_step"] + 1) * dt, horizon * dt)  # flight start, s
     series = {}
     if cfg.record:
         series = dict(t=(jnp.arange(steps) + 1) * dt, flight_path=fl.path, **rec)
@@ -328,9 +342,17 @@ def batched_throws(scene, chain, cfg: RolloutConfig, drag: drag_mod.DragModel):
     return jax.jit(jax.vmap(one))
 
 
+def plan_horizon(d: dict) -> int | None:
+    """The dynamic horizon (simulate_throw's n_steps) a validated plan dict was simulated with: its
+    trajectory.steps when the program ran on a longer grid (trajectory.grid_steps), else None."""
+    return int(d["trajectory"]["steps"]) if d["trajectory"].get("grid_steps") is not None else None
+
+
 def throw_from_plan(d: dict, record: bool = False):
     """A validated plan dict (mjxdart.plan_io.read_plan) -> (ThrowParams, RolloutConfig, BoardPose): the
-    inputs that re-simulate it (`mjxdart simulate`, the paper-figure script)."""
+    inputs that re-simulate it (`mjxdart simulate`, the paper-figure script). The config's grid is the
+    recording program's (trajectory.grid_steps, if any: pass plan_horizon(d) as n_steps to replay it
+    exactly), or with `record` the simulated horizon itself (a static scan that records series)."""
     tp = d["trajectory"]["params"]
     params = trajectory.ThrowParams(
         q_release=jnp.asarray(tp["q_release"], jnp.float32),
@@ -344,7 +366,8 @@ def throw_from_plan(d: dict, record: bool = False):
     pos_lim = d["trajectory"].get("position_limit")
     cfg = RolloutConfig(
         trajectory=trajectory.TrajectoryConfig(
-            kind=d["trajectory"]["kind"], dt=float(d["scene"]["timestep"]), steps=int(d["trajectory"]["steps"]),
+            kind=d["trajectory"]["kind"], dt=float(d["scene"]["timestep"]),
+            steps=int(d["trajectory"]["steps"] if record else d["trajectory"].get("grid_steps") or d["trajectory"]["steps"]),
             position_limit=None if pos_lim is None else tuple(float(x) for x in pos_lim),
         ),
         record=record,
@@ -353,10 +376,15 @@ def throw_from_plan(d: dict, record: bool = False):
     return params, cfg, board
 
 
-def throw_program(scene, chain, cfg: RolloutConfig):
+def throw_program(scene, chain, cfg: RolloutConfig, dynamic_horizon: bool = False):
     """jit(vmap(simulate_throw)) over (params, boards) with the drag model as an unbatched ARGUMENT:
     the one program that both the search and `mjxdart simulate` run, so that a replay at the same
-    batch width is bit-identical (a constant-folded drag, or another width, rounds differently)."""
+    batch width is bit-identical (a constant-folded drag, or another width, rounds differently).
+    With `dynamic_horizon` it takes a 4th unbatched argument, the full-scene steps n_steps <=
+    cfg.trajectory.steps (simulate_throw's), so one compile serves every horizon up to the grid's."""
+    if dynamic_horizon:
+        one = lambda p, b, dm, n: simulate_throw(scene, chain, cfg, p, b, dm, n_steps=n)  # noqa: E731
+        return jax.jit(jax.vmap(one, in_axes=(0, 0, None, None)))
     return jax.jit(jax.vmap(lambda p, b, dm: simulate_throw(scene, chain, cfg, p, b, dm), in_axes=(0, 0, None)))
 
 

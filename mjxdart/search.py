@@ -42,8 +42,10 @@ from mjxdart.limits import JointLimits
 
 METHODS = ("gauss-newton", "aim-off", "cmaes", "auto")
 CLOSED_LOOP_METHODS = ("gauss-newton", "cmaes", "auto")  # batched over all candidate lanes
-HORIZON_BUCKET = 0.2  # s: ramp-up + release horizons are rounded up to a multiple (one compile per bucket;
-#   with 0.1 s an H100 run's second target took 79 s against 21 s for the third, probably a new bucket)
+GRID_BUCKET = 1.0  # s: the rollout program's static time grid is a multiple of this; the horizon each
+#   target needs is a traced argument (rollout.simulate_throw's n_steps), so new targets reuse the
+#   compiled program. (With static horizons rounded to 0.2 s, an H200 run's second target spent
+#   ~29 s compiling a new bucket: benchmarks/README.md.)
 CMA_POPSIZE = 8  # population of each CMA-ES lane (rollouts per lane and generation)
 CMA_OPEN_LEAD_UNIT = 0.01  # s of gripper-open time per CMA-ES search unit (velocities: 1 rad/s per unit)
 CMA_PENALTY = 0.05  # m added to the fitness of a throw with servo saturation, recontact or a ramp beyond a limit
@@ -126,6 +128,8 @@ class ThrowPlan:
     aim: np.ndarray  # (2,) final NLP aim point, m
     position_limit: tuple | None = None  # TrajectoryConfig.position_limit of the plan
     sim_batch: int = 1  # vmap width of the rollout that produced the recorded result (for exact replays)
+    grid_steps: int | None = None  # static grid of that rollout's program when `steps` was its dynamic
+    #   horizon (rollout.throw_program(dynamic_horizon=True)); None: a static scan of `steps`
 
 
 def rollout_config(
@@ -140,6 +144,13 @@ def rollout_config(
 
 
 _COMPILED: dict = {}
+
+
+def grid_config(cfg: rollout.RolloutConfig) -> rollout.RolloutConfig:
+    """cfg with its time grid (trajectory.steps) rounded up to a multiple of GRID_BUCKET s."""
+    per = int(round(GRID_BUCKET / cfg.trajectory.dt))
+    steps = int(np.ceil(cfg.trajectory.steps / per)) * per
+    return dataclasses.replace(cfg, trajectory=dataclasses.replace(cfg.trajectory, steps=steps))
 
 
 def _lane(tree, i):
@@ -336,7 +347,8 @@ class Candidates:
       reports: k LimitReports of the planned ramps.  aims: (k, 2) NLP aim points, m.
       nlp_violation: (k,) the retargeted NLP's max violation per lane.  feasible_fraction: of the starts.
       boards: the board pose broadcast to (k,).  sim: (params_k, boards) -> ThrowResult, the cached
-      compiled rollout of width k.  cfg: its RolloutConfig.  position_limit: TrajectoryConfig's.
+      compiled rollout of width k.  cfg: its RolloutConfig (time grid of GRID_BUCKET multiples).
+      n_steps: the full-scene horizon sim simulates (<= cfg's grid).  position_limit: TrajectoryConfig's.
       stats: counters (rollouts, nlp_solves, method), updated by refine().
     """
 
@@ -359,6 +371,7 @@ class Candidates:
     nlp_violation: np.ndarray
     feasible_fraction: float
     cfg: rollout.RolloutConfig
+    n_steps: int
     sim: object
     position_limit: tuple | None
     stats: dict
@@ -466,12 +479,13 @@ def first_rollout(
                  for j in range(k)]  # fmt: skip
         params_k = jax.tree.map(lambda *xs: jnp.stack(xs), *[p for p, _ in plans])
     Z = jnp.concatenate([params_k.q_release, params_k.v_release], axis=1)
-    # The horizon is rounded up to HORIZON_BUCKET so that new targets mostly reuse the compiled rollout.
+    # The horizon this target needs, simulated on a time grid of GRID_BUCKET multiples: one compile for
+    # every target whose horizon fits the grid.
     horizon = max(float(trajectory.release_clear_time(p, options.kind)) for p, _ in plans)
-    cfg = rollout_config(float(np.ceil(horizon / HORIZON_BUCKET - 1e-9) * HORIZON_BUCKET), options.kind, scene.timestep,
-                         position_limit=fit)  # fmt: skip
-    sim_fn = _cached(("sim", str(scene.path), cfg), lambda: rollout.throw_program(scene, chain, cfg))
-    sim = lambda p, b: sim_fn(p, b, drag)  # noqa: E731
+    n_steps = rollout_config(horizon, options.kind, scene.timestep).trajectory.steps
+    cfg = grid_config(rollout_config(horizon, options.kind, scene.timestep, position_limit=fit))
+    sim_fn = _cached(("sim", str(scene.path), cfg), lambda: rollout.throw_program(scene, chain, cfg, dynamic_horizon=True))
+    sim = lambda p, b: sim_fn(p, b, drag, n_steps)  # noqa: E731
     results = sim(params_k, boards)
     stats["rollouts"] += k
     err = np.asarray(results.error)
@@ -481,7 +495,7 @@ def first_rollout(
         options=options, key=key, board=board, board_j=board_j, boards=boards, limits=limits, plan_limits=plan_limits,
         problem=problem, problem_j=problem_j, scene=scene, chain=chain, drag=drag, params_k=params_k, results=results,
         reports=[r for _, r in plans], aims=aims, nlp_violation=np.asarray(ev.max_violation),
-        feasible_fraction=len(feasible) / options.n_starts, cfg=cfg, sim=sim, position_limit=fit, stats=stats, t0=t0,
+        feasible_fraction=len(feasible) / options.n_starts, cfg=cfg, n_steps=n_steps, sim=sim, position_limit=fit, stats=stats, t0=t0,
         dragged=dragged, retarget=retarget, gn_step=gn_step, shaper=shaper, shaping_limits=slim,
     )  # fmt: skip
 
@@ -596,13 +610,14 @@ def solve_throw(
     _, params, result, sol, rep, aim = best
     plan = trajectory.make_plan(params, cfg.trajectory, chain=chain)
     ctrl, _ = trajectory.actuator_commands(scene, plan)
+    ctrl = ctrl[: c.n_steps]  # the simulated horizon's commands (the grid runs on, unsimulated)
     qpos0 = rollout.initial_data(scene, chain, plan.q_start).qpos
     stats["wall_s"] = time.perf_counter() - c.t0
     stats["device"] = jax.devices()[0].device_kind
     throw_plan = ThrowPlan(
         params=params,
         kind=options.kind,
-        steps=cfg.trajectory.steps,
+        steps=c.n_steps,
         dt=scene.timestep,
         board=board,
         limits_name=limits.name,
@@ -614,5 +629,6 @@ def solve_throw(
         aim=np.asarray(aim),
         position_limit=fit,
         sim_batch=k,
+        grid_steps=cfg.trajectory.steps,
     )
     return throw_plan, result, stats

@@ -129,6 +129,7 @@ BAD_PLANS = [
     (lambda d: d["trajectory"].update(kind="rrt"), "trajectory.kind"),
     (lambda d: d["trajectory"].update(steps=0), "trajectory.steps"),
     (lambda d: d["trajectory"].update(steps=1.5), "trajectory.steps"),
+    (lambda d: d["trajectory"].update(grid_steps=10), "trajectory.grid_steps"),  # shorter than steps
     (lambda d: d["scene"].update(timestep=1.0), "scene.timestep"),
     (lambda d: d["trajectory"].pop("params"), "trajectory.params"),
     (lambda d: d.update(scene=[]), "scene"),
@@ -214,21 +215,25 @@ def test_saved_plan_resimulates_to_its_recorded_hit(scene, tmp_path, capsys):
 
     chain = kinematics.chain_from_scene(scene)
     params, board = rollout.reference_throw(scene, chain)
-    cfg = search.rollout_config(trajectory.release_clear_time(params, "ballistic"), "ballistic", scene.timestep)
-    steps = cfg.trajectory.steps
+    # as the search records it: the horizon `steps` simulated on a 1 s grid (a dynamic trip count)
+    steps = search.rollout_config(trajectory.release_clear_time(params, "ballistic"), "ballistic", scene.timestep).trajectory.steps
+    cfg = search.grid_config(search.rollout_config(trajectory.release_clear_time(params, "ballistic"), "ballistic", scene.timestep))
+    assert cfg.trajectory.steps > steps
     drag = drag_mod.WeathervaneDrag()
-    result = jax.jit(lambda p, b: rollout.simulate_throw(scene, chain, cfg, p, b, drag))(
-        params, jax.tree.map(jnp.asarray, board)
+    result = jax.jit(lambda p, b, n: rollout.simulate_throw(scene, chain, cfg, p, b, drag, n_steps=n))(
+        params, jax.tree.map(jnp.asarray, board), steps
     )
     plan = trajectory.make_plan(params, cfg.trajectory, chain=chain)
     ctrl, _ = trajectory.actuator_commands(scene, plan)
+    ctrl = ctrl[:steps]
     lim = get_limits("paper")
     sol = release.ReleaseSolution("feasible", np.asarray(params.q_release), np.asarray(params.v_release), 0.0, {}, (),
                                   np.zeros(2), 0.0, None, np.zeros(2), 1.0, 1, "")  # fmt: skip
     tp = search.ThrowPlan(params=params, kind="ballistic", steps=steps, dt=scene.timestep, board=board, limits_name="paper",
                           problem=release.ReleaseProblem.from_limits(lim), release=sol,
                           limit_report=rollout.ramp_limit_report(scene, params, lim), ctrl=np.asarray(ctrl),
-                          qpos0=np.asarray(rollout.initial_data(scene, chain, plan.q_start).qpos), aim=np.zeros(2))  # fmt: skip
+                          qpos0=np.asarray(rollout.initial_data(scene, chain, plan.q_start).qpos), aim=np.zeros(2),
+                          grid_steps=cfg.trajectory.steps)  # fmt: skip
     path = tmp_path / "plan.json"
     plan_io.write_plan(path, tp, result, scene, drag)
     d = plan_io.read_plan(path)

@@ -116,6 +116,32 @@ def test_hit_does_not_depend_on_the_full_scene_horizon(scene, throw_setup, throw
     np.testing.assert_allclose(np.asarray(r.hit_board), np.asarray(throw_result.hit_board), atol=1e-4)
 
 
+def test_dynamic_horizon_shares_one_compile_and_matches_the_static_scan(scene, throw_setup, batched_static):
+    """n_steps as a traced argument (the search's new targets reuse one program): on a grid 150 steps
+    longer, n = the static horizon reproduces the static scan's throws (same vmap width); more steps
+    change nothing after the handoff (bit-identical); too few end before it and the flight starts
+    from the horizon state; the NaN lane stays isolated."""
+    s = throw_setup
+    _, batch, boards, static_cfg, out = batched_static
+    n = static_cfg.trajectory.steps
+    cfg = rollout.RolloutConfig(trajectory=dataclasses.replace(static_cfg.trajectory, steps=n + 150))
+    run = rollout.throw_program(scene, s["chain"], cfg, dynamic_horizon=True)
+    r_n, r_more = run(batch, boards, s["drag"], n), run(batch, boards, s["drag"], n + 150)
+    hand = int(round(float(r_n.handoff_time[0]) / DT))
+    r_short = run(batch, boards, s["drag"], hand - 20)
+    assert run._cache_size() == 1  # three horizons, one compile
+    ok = np.array([0, 2])  # lane 1 is the NaN lane
+    # measured 1 um apart on the CPU (the unbatched recording program rounds differently: 0.45 mm)
+    np.testing.assert_allclose(np.asarray(r_n.hit_board)[ok], np.asarray(out.hit_board)[ok], atol=1e-5)
+    np.testing.assert_allclose(np.asarray(r_n.handoff_time)[ok], np.asarray(out.handoff_time)[ok])
+    assert bool(r_n.diverged[1]) and not bool(r_n.diverged[0])
+    assert hand < n and np.array_equal(np.asarray(r_more.hit_board)[ok], np.asarray(r_n.hit_board)[ok])
+    assert float(r_short.handoff_time[0]) == pytest.approx((hand - 20) * DT)
+    with pytest.raises(ValueError, match="record"):
+        rollout.simulate_throw(scene, s["chain"], s["cfg"], s["params"], jax.tree.map(jnp.asarray, s["board"]),
+                               s["drag"], n_steps=n)  # fmt: skip
+
+
 def _numpy_weathervane(p, R, v_world, w_body):
     """The weathervane drag written again in NumPy (world [F; tau])."""
     v = R.T @ v_world
@@ -162,7 +188,10 @@ def test_c_mujoco_replay_lands_within_5mm(scene, throw_setup, throw_result):
     assert err <= 5e-3
 
 
-def test_batched_equals_per_throw_and_nan_is_isolated(scene, throw_setup, throw_result):
+@pytest.fixture(scope="session")
+def batched_static(scene, throw_setup):
+    """Three lanes (the reference throw, one with a NaN velocity, one opening later) through the
+    vmapped static-scan program without recording: (run, batch, boards, cfg, out)."""
     s = throw_setup
     p = s["params"]
     v_bad = p.v_release.at[3].set(jnp.nan)
@@ -170,7 +199,12 @@ def test_batched_equals_per_throw_and_nan_is_isolated(scene, throw_setup, throw_
     boards = jax.tree.map(lambda x: jnp.stack([jnp.asarray(x, jnp.float32)] * 3), s["board"])
     cfg = rollout.RolloutConfig(trajectory=s["cfg"].trajectory, record=False)
     run = jax.jit(jax.vmap(lambda pp, bb: rollout.simulate_throw(scene, s["chain"], cfg, pp, bb, s["drag"])))
-    out = run(batch, boards)
+    return run, batch, boards, cfg, run(batch, boards)
+
+
+def test_batched_equals_per_throw_and_nan_is_isolated(scene, throw_setup, throw_result, batched_static):
+    s = throw_setup
+    run, batch, boards, cfg, out = batched_static
     # vmapped and unbatched programs round differently in float32; the contact release amplifies that
     # to ~40 um (measured), far below anything that matters for a 451 mm board.
     np.testing.assert_allclose(np.asarray(out.hit_board[0]), np.asarray(throw_result.hit_board), atol=1e-4)
