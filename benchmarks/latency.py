@@ -35,15 +35,19 @@ def main() -> None:
     ap.add_argument("--batches", type=int, nargs="+", default=[32, 256])
     ap.add_argument("--steps", type=int, default=540, help="full-scene steps (the default search's horizon)")
     ap.add_argument("--unroll", type=int, default=1)
+    ap.add_argument("--dynamic", action="store_true",
+                    help="the search's program: horizon as a traced argument on a 1 s grid (throw_program(dynamic_horizon=True))")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
     scene = scene_mod.load_scene()
     chain = kinematics.chain_from_scene(scene)
     params, board = rollout.reference_throw(scene, chain)
-    cfg = rollout.RolloutConfig(trajectory=trajectory.TrajectoryConfig(kind="smooth", steps=args.steps),
+    grid = max(args.steps, 1000) if args.dynamic else args.steps
+    cfg = rollout.RolloutConfig(trajectory=trajectory.TrajectoryConfig(kind="smooth", steps=grid),
                                 scan_unroll=args.unroll)  # fmt: skip
-    program = rollout.throw_program(scene, chain, cfg)
+    program = rollout.throw_program(scene, chain, cfg, dynamic_horizon=args.dynamic)
+    extra = (args.steps,) if args.dynamic else ()
     drag = drag_mod.WeathervaneDrag()
     rows = []
     for B in args.batches:
@@ -51,17 +55,17 @@ def main() -> None:
         pb = pb.replace(v_release=pb.v_release * (1.0 + 0.01 * jax.random.normal(jax.random.PRNGKey(B), (B, 7))))
         bb = jax.tree.map(lambda x, B=B: jnp.broadcast_to(jnp.asarray(x, jnp.float32), (B,) + jnp.shape(x)), board)
         t = time.perf_counter()
-        compiled = program.lower(pb, bb, drag).compile()
+        compiled = program.lower(pb, bb, drag, *extra).compile()
         compile_s = time.perf_counter() - t
-        jax.block_until_ready(compiled(pb, bb, drag))
+        jax.block_until_ready(compiled(pb, bb, drag, *extra))
         times = []
         for _ in range(args.repeats):
             t = time.perf_counter()
-            jax.block_until_ready(compiled(pb, bb, drag))
+            jax.block_until_ready(compiled(pb, bb, drag, *extra))
             times.append(time.perf_counter() - t)
         call_s = statistics.median(times)
         row = dict(date=datetime.date.today().isoformat(), commit=git_commit(), device=jax.devices()[0].device_kind, batch=B,
-                   steps=args.steps, unroll=args.unroll, xla_flags=os.environ.get("XLA_FLAGS", ""),
+                   steps=args.steps, dynamic=args.dynamic, unroll=args.unroll, xla_flags=os.environ.get("XLA_FLAGS", ""),
                    compile_s=round(compile_s, 2), call_s=round(call_s, 4), us_per_step=round(call_s / args.steps * 1e6, 1))  # fmt: skip
         rows.append(row)
         print(row, flush=True)
