@@ -2,10 +2,12 @@
 for new targets in the same process (compiled functions reused).
 
 Run: python benchmarks/time_to_solution.py [--starts N] [--candidates K] [--refine R] [--kind K]
-[--margins 1.2,0.9]; appends (row by row) to time_to_solution.csv (--out) and every timed progress
-line of the search to time_to_solution.log beside it: the breakdown of each target. With several --margins (the ramp-room acceleration margin of the release NLP,
-SearchOptions.accel_margin) the default board is solved once per margin first (the first solve
-compiles; the margin is a pytree leaf, so the others do not), then the new targets with the last.
+[--margins 1.2,0.9] [--warm]; appends (row by row) to time_to_solution.csv (--out) and every timed
+progress line of the search to time_to_solution.log beside it: the breakdown of each target. With
+several --margins (the ramp-room acceleration margin of the release NLP, SearchOptions.accel_margin)
+the default board is solved once per margin first (the first solve compiles; the margin is a pytree
+leaf, so the others do not), then the new targets with the last. With --warm each new target starts
+from the previous target's feasible release states (search.solve_throw's warm_states).
 """
 
 from __future__ import annotations
@@ -45,6 +47,9 @@ def main() -> None:
     ap.add_argument("--ramp-torque", type=float, default=search.SearchOptions().ramp_torque,
                     help="SearchOptions.ramp_torque (share of the torque limits after gravity)")
     ap.add_argument("--refine", type=int, default=12, help="closed-loop iterations (SearchOptions.refine_iterations)")
+    ap.add_argument("--warm", action="store_true",
+                    help="new targets start from the previous target's feasible release states (solve_throw's "
+                         "warm_states; the NLP runs only if none stays feasible)")
     args = ap.parse_args()
     gpu = jax.devices()[0].platform == "gpu"
     margins = [float(m) for m in args.margins.split(",")]
@@ -53,7 +58,7 @@ def main() -> None:
         refine_iterations=args.refine, ramp_torque=args.ramp_torque,
     )
     runs = [(0, TARGETS[0], m) for m in margins] + [(i, c, margins[-1]) for i, c in enumerate(TARGETS) if i > 0]
-    rows = []
+    rows, warm = [], None
     log_path = pathlib.Path(args.out).with_suffix(".log")  # the timed progress lines, beside the CSV
     log_path.parent.mkdir(parents=True, exist_ok=True)
     for n, (i, centre, margin) in enumerate(runs):
@@ -63,11 +68,14 @@ def main() -> None:
         # the search's progress lines with the time since this target's start: the breakdown of a target
         log = lambda s, t=t: _log(log_path, f"  [{time.perf_counter() - t:7.2f} s] {s}")  # noqa: E731
         _log(log_path, f"target {centre} (first: {n == 0}), commit {git_commit()}, {jax.devices()[0].device_kind}")
-        plan, result, stats = search.solve_throw(jax.random.PRNGKey(i), board, get_limits("paper"), opts, progress=log)
+        plan, result, stats = search.solve_throw(jax.random.PRNGKey(i), board, get_limits("paper"), opts, progress=log,
+                                                 warm_states=warm if args.warm and n > 0 else None)  # fmt: skip
+        if len(stats["release_states"]):
+            warm = stats["release_states"]
         wall = time.perf_counter() - t
         row = dict(date=datetime.date.today().isoformat(), commit=git_commit(), device=jax.devices()[0].device_kind, target=str(centre),
                    first=(n == 0), accel_margin=margin, kind=opts.kind, method=opts.method, refine=opts.refine_iterations, ramp_torque=opts.ramp_torque, starts=opts.n_starts, candidates=opts.candidates, wall_s=round(wall, 2),
-                   error_mm=round(float(result.error) * 1e3, 2), rollouts=stats["rollouts"],
+                   error_mm=round(float(result.error) * 1e3, 2), rollouts=stats["rollouts"], warm_start=stats["warm_start"],
                    flags=",".join(k for k in ("torque_saturated", "saturated_before_release", "contact_after_release", "missed_board")
                                   if bool(getattr(result, k))),
                    limits_violated=",".join(plan.limit_report.violated))  # fmt: skip

@@ -61,6 +61,8 @@ class SearchOptions:
         rollout; the best simulated one is refined.
       refine_iterations: closed-loop corrections against the full simulation.
       tol: stop when the simulated radial error is below this, m.
+      warm_accept: a warm-started solve (solve_throw's warm_states) whose best simulated error is above
+        this, m, is thrown away and the target solved again from the multi-start NLP.
       kind: trajectory kind (mjxdart.trajectory.KINDS; 'ballistic' releases without finger recontact).
       method: refinement method (METHODS; see the module docstring).
       cma_generations: CMA-ES generations ('cmaes'; 'auto' after its Gauss-Newton iterations); None:
@@ -88,6 +90,7 @@ class SearchOptions:
     candidates: int = 8
     refine_iterations: int = 12
     tol: float = 1e-3
+    warm_accept: float = 5e-3
     kind: str = "trapezoid"
     method: str = "gauss-newton"
     speed_limit: float | None = 6.5
@@ -391,10 +394,16 @@ def first_rollout(
     drag: drag_mod.DragModel | None = None,
     scene: scene_mod.Scene | None = None,
     progress=print,
+    warm_states: np.ndarray | None = None,
 ) -> Candidates:
     """Steps 1-3: release NLP over options.n_starts starts, drag aim-off and ramps of options.candidates
     lanes, and their first batched full rollout. Every method refines from the same Candidates (the
-    experiments compare methods from one first rollout this way)."""
+    experiments compare methods from one first rollout this way).
+
+    warm_states: (m, 14) feasible release states of an earlier target (stats["release_states"] of
+      solve_throw). They are moved onto this board's constraints by the Gauss-Newton retargeter (the
+      aim-off's, no new compile); if any lands feasible, those replace the multi-start NLP (a board
+      sweep's next target then skips its most expensive step); if none does, the NLP runs as usual."""
     if options.method not in METHODS:
         raise ValueError(f"method {options.method!r}: allowed {', '.join(METHODS)}")
     t0 = time.perf_counter()
@@ -407,16 +416,37 @@ def first_rollout(
     board_j = board_mod.as_device(board)  # same avals for every board: no recompiles for a new target
     stats = dict(rollouts=0, nlp_solves=0, method=options.method)
 
-    # 1. Release NLP over many starts (vacuum flight, aim at the bull).
-    progress(f"release NLP: solving {options.n_starts} starts (the first target also compiles the solver)")
-    solver = _cached(("solver", str(scene.path)), lambda: release.make_solver(chain, body))
-    target0 = release.ReleaseTarget(board_j, jnp.zeros(2))
-    res = solver(problem_j, target0, release.starts(key, problem_j, chain, target0, options.n_starts))
-    stats["nlp_solves"] += options.n_starts
-    mv = np.nan_to_num(np.asarray(res.max_violation), nan=np.inf)
-    feasible = np.nonzero(mv <= 1e-5)[0]
-    progress(f"release NLP: {options.n_starts} starts, {len(feasible) / options.n_starts:.1%} feasible")
     k = options.candidates
+    retarget = _cached(("retarget", str(scene.path)), lambda: release.make_retargeter(chain, body, batched=True))
+    res, warm = None, False
+    if warm_states is not None and len(warm_states):
+        # 1'. Warm start: an earlier target's feasible states moved onto this board (k lanes, one batch);
+        #     lanes beyond the m states repeat them with a small jitter (0.02 rad, 0.05 rad/s).
+        W = np.asarray(warm_states, np.float32)[:k]
+        jitter = np.array(jax.random.normal(jax.random.fold_in(key, 7), (k, 14)), np.float32)
+        jitter *= np.r_[np.full(7, 0.02), np.full(7, 0.05)].astype(np.float32) * (np.arange(k) >= len(W))[:, None]
+        Zw = jnp.asarray(W[np.resize(np.arange(len(W)), k)] + jitter)
+        res = retarget(problem_j, board_j, jnp.zeros((k, 2), Zw.dtype), Zw)
+        mv = np.nan_to_num(np.asarray(res.max_violation), nan=np.inf)
+        n_ok = len(np.unique(np.asarray(res.z)[mv <= 1e-5], axis=0))
+        progress(f"warm start: {n_ok} of {k} lanes (from {len(W)} earlier release states) feasible on this board")
+        if n_ok == 0:
+            res = None
+        else:
+            warm, n_tried = True, k
+    if res is None:
+        # 1. Release NLP over many starts (vacuum flight, aim at the bull).
+        progress(f"release NLP: solving {options.n_starts} starts (the first target also compiles the solver)")
+        solver = _cached(("solver", str(scene.path)), lambda: release.make_solver(chain, body))
+        target0 = release.ReleaseTarget(board_j, jnp.zeros(2))
+        res = solver(problem_j, target0, release.starts(key, problem_j, chain, target0, options.n_starts))
+        stats["nlp_solves"] += options.n_starts
+        mv = np.nan_to_num(np.asarray(res.max_violation), nan=np.inf)
+        n_tried = options.n_starts
+        progress(f"release NLP: {options.n_starts} starts, {np.mean(mv <= 1e-5):.1%} feasible")
+    feasible = np.nonzero(mv <= 1e-5)[0]
+    stats["warm_start"] = warm
+    stats["release_states"] = np.asarray(res.z)[feasible[np.argsort(np.asarray(res.cost)[feasible])]]
     if len(feasible):
         order = feasible[np.argsort(np.asarray(res.cost)[feasible])]
     else:
@@ -431,7 +461,6 @@ def first_rollout(
     Z = res.z[idx]
 
     # 2. Drag aim-off of every candidate (Gauss-Newton retargeting, batched).
-    retarget = _cached(("retarget", str(scene.path)), lambda: release.make_retargeter(chain, body, batched=True))
     dragged_fn = _cached(("dragged", str(scene.path)), lambda: jax.jit(jax.vmap(
         lambda z, b, dm: _predicted_hit(chain, body, dm, b, z[:7], z[7:]), in_axes=(0, None, None))))  # fmt: skip
     dragged = lambda Z: dragged_fn(Z, board_j, drag)  # noqa: E731
@@ -495,7 +524,7 @@ def first_rollout(
         options=options, key=key, board=board, board_j=board_j, boards=boards, limits=limits, plan_limits=plan_limits,
         problem=problem, problem_j=problem_j, scene=scene, chain=chain, drag=drag, params_k=params_k, results=results,
         reports=[r for _, r in plans], aims=aims, nlp_violation=np.asarray(ev.max_violation),
-        feasible_fraction=len(feasible) / options.n_starts, cfg=cfg, n_steps=n_steps, sim=sim, position_limit=fit, stats=stats, t0=t0,
+        feasible_fraction=len(feasible) / n_tried, cfg=cfg, n_steps=n_steps, sim=sim, position_limit=fit, stats=stats, t0=t0,
         dragged=dragged, retarget=retarget, gn_step=gn_step, shaper=shaper, shaping_limits=slim,
     )  # fmt: skip
 
@@ -542,9 +571,33 @@ def solve_throw(
     drag: drag_mod.DragModel | None = None,
     scene: scene_mod.Scene | None = None,
     progress=print,
+    warm_states: np.ndarray | None = None,
 ) -> tuple[ThrowPlan, rollout.ThrowResult, dict]:
-    """Board pose -> (ThrowPlan, ThrowResult, stats). See the module docstring."""
-    c = first_rollout(key, board, limits, options, drag, scene, progress)
+    """Board pose -> (ThrowPlan, ThrowResult, stats). See the module docstring.
+
+    warm_states: an earlier target's stats["release_states"] (first_rollout: they replace the NLP when
+    any stays feasible on this board); if the warm solve's best error is above options.warm_accept,
+    the target is solved again from the NLP (times and rollouts of both counted). stats: "release_states"
+    this solve's feasible release states, cheapest first; "warm_start" True (the NLP was skipped),
+    False, or "rejected" (warm tried, then the NLP)."""
+    if warm_states is not None and len(warm_states):
+        plan, result, stats = _solve(key, board, limits, options, drag, scene, progress, warm_states)
+        if not stats["warm_start"] or float(result.error) <= options.warm_accept:
+            return plan, result, stats
+        progress(f"warm start: {float(result.error) * 1e3:.1f} mm is above {options.warm_accept * 1e3:.0f} mm; "
+                 "solving again from the multi-start NLP")  # fmt: skip
+        t_warm, rollouts = stats["wall_s"], stats["rollouts"]
+        plan, result, stats = _solve(key, board, limits, options, drag, scene, progress, None)
+        stats["wall_s"] += t_warm
+        stats["rollouts"] += rollouts
+        stats["warm_start"] = "rejected"
+        return plan, result, stats
+    return _solve(key, board, limits, options, drag, scene, progress, None)
+
+
+def _solve(key, board, limits, options, drag, scene, progress, warm_states):
+    """solve_throw for one start policy (warm_states or the multi-start NLP)."""
+    c = first_rollout(key, board, limits, options, drag, scene, progress, warm_states)
     scene, chain, drag, problem, problem_j = c.scene, c.chain, c.drag, c.problem, c.problem_j
     board_j, boards, plan_limits, stats, cfg = c.board_j, c.boards, c.plan_limits, c.stats, c.cfg
     fit, sim, k = c.position_limit, c.sim, options.candidates

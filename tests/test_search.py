@@ -74,3 +74,33 @@ def test_killed_throw_leaves_no_corrupt_output(tmp_path):
     assert subprocess.run(cmd, capture_output=True).returncode == 0
     check()
     assert (out / "plan.json").exists() and (out / "hit.png").exists()
+
+
+@pytest.mark.slow
+def test_warm_start_skips_the_nlp_for_a_nearby_target():
+    """A board sweep's next target starts from the last one's feasible release states: the NLP is
+    skipped when they stay feasible there; a warm result worse than warm_accept is solved again cold."""
+    import dataclasses
+
+    import jax
+    import numpy as np
+
+    from mjxdart import board as board_mod
+    from mjxdart import search
+    from mjxdart.limits import get_limits
+
+    quiet = lambda s: None  # noqa: E731
+    lim = get_limits("paper")
+    opts = search.SearchOptions(n_starts=256, candidates=4, refine_iterations=2)
+    _, _, s0 = search.solve_throw(jax.random.PRNGKey(0), board_mod.board_at((2.0, -0.3, 1.5)), lim, opts, progress=quiet)
+    assert s0["warm_start"] is False and s0["nlp_solves"] == 256
+    assert len(s0["release_states"]) >= 1, "no feasible state on the default board to warm-start from"
+    near = board_mod.board_at((2.0, 0.0, 1.6))
+    accept = dataclasses.replace(opts, warm_accept=np.inf)
+    _, r1, s1 = search.solve_throw(jax.random.PRNGKey(1), near, lim, accept, progress=quiet, warm_states=s0["release_states"])
+    assert s1["warm_start"] is True and s1["nlp_solves"] == 0 and bool(r1.valid)
+    assert len(s1["release_states"]) >= 1  # feasible on the new board: the next target can chain on
+    reject = dataclasses.replace(opts, warm_accept=0.0)  # nothing is good enough: the NLP runs after all
+    _, r2, s2 = search.solve_throw(jax.random.PRNGKey(1), near, lim, reject, progress=quiet, warm_states=s0["release_states"])
+    assert s2["warm_start"] == "rejected" and s2["nlp_solves"] == 256
+    assert s2["rollouts"] >= 4 + 4  # the warm try's first rollout and the cold solve's are both counted
