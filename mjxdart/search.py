@@ -1,7 +1,8 @@
 """From a board pose to a verified throw: release NLP, ramp, full MJX rollout, closed-loop refinement.
 
 `solve_throw` runs the pipeline:
-  1. release state by the batched Eq. (2) solver with the drag-aware aim-off (mjxdart.release);
+  1. release state by the batched Eq. (2) solver with the drag-aware aim-off (mjxdart.release), or,
+     for a board sweep's next target, an earlier target's feasible states retargeted (`warm_states`);
   2. the shortest ramp of the chosen kind that keeps the preset's limits (mjxdart.rollout.plan_ramp_times),
      starting from the accelerations the NLP's ramp-room rows assumed;
   3. the full throw of every candidate in MJX, one batch (grasp, WSG release, drag, board crossing);
@@ -422,7 +423,10 @@ def first_rollout(
     if warm_states is not None and len(warm_states):
         # 1'. Warm start: an earlier target's feasible states moved onto this board (k lanes, one batch);
         #     lanes beyond the m states repeat them with a small jitter (0.02 rad, 0.05 rad/s).
-        W = np.asarray(warm_states, np.float32)[:k]
+        W = np.asarray(warm_states, np.float32)
+        if W.ndim != 2 or W.shape[1] != 14 or not np.all(np.isfinite(W)):
+            raise ValueError(f"warm_states: shape {W.shape}, allowed (m, 14) finite release states [q rad; v rad/s]")
+        W = W[:k]
         jitter = np.array(jax.random.normal(jax.random.fold_in(key, 7), (k, 14)), np.float32)
         jitter *= np.r_[np.full(7, 0.02), np.full(7, 0.05)].astype(np.float32) * (np.arange(k) >= len(W))[:, None]
         Zw = jnp.asarray(W[np.resize(np.arange(len(W)), k)] + jitter)

@@ -1,4 +1,4 @@
-"""End to end: `mjxdart throw` on a small budget writes a valid plan that `simulate` reproduces (slow)."""
+"""End to end: `mjxdart throw` on a small budget writes a valid plan that `simulate` reproduces, warm starts (slow); bad warm states are refused."""
 
 import json
 
@@ -104,3 +104,16 @@ def test_warm_start_skips_the_nlp_for_a_nearby_target():
     _, r2, s2 = search.solve_throw(jax.random.PRNGKey(1), near, lim, reject, progress=quiet, warm_states=s0["release_states"])
     assert s2["warm_start"] == "rejected" and s2["nlp_solves"] == 256
     assert s2["rollouts"] >= 4 + 4  # the warm try's first rollout and the cold solve's are both counted
+
+
+def test_warm_states_of_the_wrong_shape_are_refused_before_any_work():
+    import jax
+    import numpy as np
+
+    from mjxdart import board as board_mod
+    from mjxdart import search
+    from mjxdart.limits import get_limits
+
+    with pytest.raises(ValueError, match=r"warm_states: shape \(3, 5\)"):
+        search.first_rollout(jax.random.PRNGKey(0), board_mod.board_at((2.0, -0.3, 1.5)), get_limits("paper"),
+                             warm_states=np.zeros((3, 5)), progress=lambda s: None)  # fmt: skip
