@@ -193,7 +193,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         return _simulate_samples(args, d, scene, chain, cfg, params, board, drag, noise)
     horizon = rollout.plan_horizon(d)  # None: a static scan of the plan's steps
     extra = () if horizon is None else (horizon,)  # a traced argument, as in the search's program
-    one = lambda p, b, *n: rollout.simulate_throw(scene, chain, cfg, p, b, drag, key, noise, n_steps=(n or [None])[0])  # noqa: E731
+    one = lambda p, b, n=None: rollout.simulate_throw(scene, chain, cfg, p, b, drag, key, noise, n_steps=n)  # noqa: E731
     if width == 1 or noise is not None:
         r = jax.jit(one)(params, board, *extra)
     else:

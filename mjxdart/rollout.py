@@ -45,8 +45,9 @@ class RolloutConfig:
       flight_dt: RK4 step of the dart-only phase, s.
       flight_horizon: longest dart-only flight, s.
       record: also return per-step series (the paper's Figs. 5-7 data).
-      scan_unroll: `lax.scan` unroll of the full-scene phase (a latency knob for small batches on the
-        GPU, benchmarks/latency.py; same results, longer compile).
+      scan_unroll: `lax.scan` unroll of the full-scene phase with a static horizon (a latency knob for
+        small batches on the GPU, benchmarks/latency.py; same results, longer compile; measured no
+        gain). The dynamic-horizon loop (simulate_throw's n_steps) does not unroll.
     """
 
     trajectory: trajectory.TrajectoryConfig = trajectory.TrajectoryConfig()
@@ -350,9 +351,10 @@ def plan_horizon(d: dict) -> int | None:
 
 def throw_from_plan(d: dict, record: bool = False):
     """A validated plan dict (mjxdart.plan_io.read_plan) -> (ThrowParams, RolloutConfig, BoardPose): the
-    inputs that re-simulate it (`mjxdart simulate`, the paper-figure script). The config's grid is the
-    recording program's (trajectory.grid_steps, if any: pass plan_horizon(d) as n_steps to replay it
-    exactly), or with `record` the simulated horizon itself (a static scan that records series)."""
+    inputs that re-simulate it (`mjxdart simulate`, the paper-figure script). The config's time grid is
+    that of the program which produced the plan's result (trajectory.grid_steps, if any: pass
+    plan_horizon(d) as n_steps to replay it exactly), or with `record` the simulated horizon itself
+    (a static scan that records per-step series)."""
     tp = d["trajectory"]["params"]
     params = trajectory.ThrowParams(
         q_release=jnp.asarray(tp["q_release"], jnp.float32),
