@@ -186,12 +186,12 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     # program, so a replay is exact even for a chaotic (slipping, saturated) throw, where programs of
     # other widths round differently and the contact amplifies it to ~0.1 mm or more.
     width = int(d["trajectory"].get("sim_batch", 1))
+    horizon = rollout.plan_horizon(d)  # None: a static scan of the plan's steps
     if args.samples > 1:
         if noise is None:
             raise UserError("--samples: more than 1 needs --noise-timing or --noise-velocity (without noise every "
                             "sample is the same throw)")  # fmt: skip
-        return _simulate_samples(args, d, scene, chain, cfg, params, board, drag, noise)
-    horizon = rollout.plan_horizon(d)  # None: a static scan of the plan's steps
+        return _simulate_samples(args, d, scene, chain, cfg, params, board, drag, noise, horizon)
     extra = () if horizon is None else (horizon,)  # a traced argument, as in the search's program
     one = lambda p, b, n=None: rollout.simulate_throw(scene, chain, cfg, p, b, drag, key, noise, n_steps=n)  # noqa: E731
     if width == 1 or noise is not None:
@@ -214,7 +214,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _simulate_samples(args, d, scene, chain, cfg, params, board, drag, noise) -> int:
+def _simulate_samples(args, d, scene, chain, cfg, params, board, drag, noise, horizon) -> int:
     """`simulate --samples N`: N noise draws of one plan (keys split from --seed), batched, in chunks
     that fit the device; prints the error distribution and the score counts."""
     import collections
@@ -227,7 +227,6 @@ def _simulate_samples(args, d, scene, chain, cfg, params, board, drag, noise) ->
 
     n = args.samples
     keys = jax.random.split(jax.random.PRNGKey(args.seed), n)
-    horizon = rollout.plan_horizon(d)
     many = jax.jit(jax.vmap(lambda k: rollout.simulate_throw(scene, chain, cfg, params, board, drag, k, noise, n_steps=horizon)))
     # Chunks: what fits the device, at most 4096; on the CPU at most 64 (a 256-wide batch of this
     # program sat mostly idle without progress for minutes on the 2-core dev machine; 64 runs in ~20 s).

@@ -449,10 +449,11 @@ def first_rollout(
         n_tried = options.n_starts
         progress(f"release NLP: {options.n_starts} starts, {np.mean(mv <= 1e-5):.1%} feasible")
     feasible = np.nonzero(mv <= 1e-5)[0]
+    by_cost = feasible[np.argsort(np.asarray(res.cost)[feasible])]  # the feasible states, cheapest first
     stats["warm_start"] = warm
-    stats["release_states"] = np.asarray(res.z)[feasible[np.argsort(np.asarray(res.cost)[feasible])]]
+    stats["release_states"] = np.asarray(res.z)[by_cost]
     if len(feasible):
-        order = feasible[np.argsort(np.asarray(res.cost)[feasible])]
+        order = by_cost
     else:
         order = np.argsort(mv)
         progress(
