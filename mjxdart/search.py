@@ -226,17 +226,21 @@ def _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board
         valid = np.asarray(best_r.valid)
         miss = jnp.where(jnp.asarray(valid)[:, None], best_r.hit_board, 0.0).astype(params_k.v_release.dtype)
         Z = jnp.concatenate([best_p.q_release, best_p.v_release], axis=1)
-        Zn = gn_step(Z, board_j, drag, miss, scale, jnp.asarray(v_max, Z.dtype))
+        t_it = time.perf_counter()
+        Zn = jax.block_until_ready(gn_step(Z, board_j, drag, miss, scale, jnp.asarray(v_max, Z.dtype)))
         trial = best_p.replace(q_release=Zn[:, :7], v_release=Zn[:, 7:])
+        t_sim = time.perf_counter()
         res = sim(trial, boards)
         stats["rollouts"] += len(best_err)
         err = np.asarray(res.error)
+        t_end = time.perf_counter()
         better = valid & (err < best_err)
         m = jnp.asarray(better)
         best_p, best_r = _take(m, trial, best_p), _take(m, res, best_r)
         best_err = np.where(better, err, best_err)
         scale = jnp.where(m, jnp.minimum(scale * 1.5, 1.0), scale * 0.5)
-        progress(f"refine {it + 1}: lane errors {np.round(best_err * 1e3, 1)} mm")
+        progress(f"refine {it + 1}: lane errors {np.round(best_err * 1e3, 1)} mm (step {t_sim - t_it:.2f} s, rollout "
+                 f"{t_end - t_sim:.2f} s, bookkeeping {time.perf_counter() - t_end:.2f} s)")  # fmt: skip
     return best_p, best_r, best_err
 
 
@@ -484,6 +488,7 @@ def first_rollout(
     widen = lambda tree: jax.tree.map(lambda x: jnp.broadcast_to(x, (k,) + jnp.shape(x)), tree)  # noqa: E731
     boards = widen(board_j)
     fit = shaper = slim = None
+    t_ramps = time.perf_counter()
     if options.shape:
         scfg = shaping.ShapingConfig(kind=options.kind, t_coast=options.coast())
         shaper = _cached(("shaper", str(scene.path), scfg), lambda: shaping.make_shaper(scene, chain, body, scfg))
@@ -520,11 +525,14 @@ def first_rollout(
     cfg = grid_config(rollout_config(horizon, options.kind, scene.timestep, position_limit=fit))
     sim_fn = _cached(("sim", str(scene.path), cfg), lambda: rollout.throw_program(scene, chain, cfg, dynamic_horizon=True))
     sim = lambda p, b: sim_fn(p, b, drag, n_steps)  # noqa: E731
+    t_sim = time.perf_counter()
     results = sim(params_k, boards)
     stats["rollouts"] += k
     err = np.asarray(results.error)
+    t_ramps, t_sim = t_sim - t_ramps, time.perf_counter() - t_sim
     clean = np.array([not r.violated for _, r in plans]) & ~np.asarray(results.torque_saturated)
-    progress(f"{k} candidate throws simulated: errors {np.round(err * 1e3, 1)} mm; limit-clean {clean.astype(int)}")
+    progress(f"{k} candidate throws simulated: errors {np.round(err * 1e3, 1)} mm; limit-clean {clean.astype(int)} "
+             f"(ramps {t_ramps:.2f} s, rollout {t_sim:.2f} s)")  # fmt: skip
     return Candidates(
         options=options, key=key, board=board, board_j=board_j, boards=boards, limits=limits, plan_limits=plan_limits,
         problem=problem, problem_j=problem_j, scene=scene, chain=chain, drag=drag, params_k=params_k, results=results,
@@ -559,13 +567,16 @@ def refine(c: Candidates, progress=print, method: str | None = None):
 
 
 def _best_lane(err, reports, results, recontact: bool):
-    """(index, clean (k,)) of the lane solve_throw keeps: the smallest error among clean lanes (plan
-    within every limit, no servo saturation, and with `recontact` no pad touch after release), else the
-    smallest error overall (a clean lane always wins: +10 m for the others)."""
-    clean = np.array([not r.violated for r in reports]) & ~np.asarray(results.torque_saturated)
-    if recontact:
-        clean &= ~np.asarray(results.contact_after_release)
-    return int(np.argmin(np.where(clean, err, err + 10.0))), clean
+    """(index, clean (k,)) of the lane solve_throw keeps: the smallest error among clean lanes (on the
+    board plane, plan within every limit, no servo saturation, and with `recontact` no pad touch after release); with
+    none clean, the smallest error among the lanes without a pad touch after release (with `recontact`:
+    a recontact is a failed release, whatever the hit), else the smallest error overall. Tiers by
+    penalty: a lane of a better tier always wins, whatever the errors."""
+    touch = np.asarray(results.contact_after_release) if recontact else np.zeros(len(err), bool)
+    clean = np.array([not r.violated for r in reports]) & ~np.asarray(results.torque_saturated) & ~touch
+    clean &= np.isfinite(err)  # a throw that never reached the board is not clean
+    penalty = np.where(clean, 0.0, 1e3) + np.where(touch, 1e3, 0.0)  # m; errors are below 1e3 m or inf
+    return int(np.argmin(np.asarray(err) + penalty)), clean
 
 
 def solve_throw(

@@ -117,3 +117,30 @@ def test_warm_states_of_the_wrong_shape_are_refused_before_any_work():
     with pytest.raises(ValueError, match=r"warm_states: shape \(3, 5\)"):
         search.first_rollout(jax.random.PRNGKey(0), board_mod.board_at((2.0, -0.3, 1.5)), get_limits("paper"),
                              warm_states=np.zeros((3, 5)), progress=lambda s: None)  # fmt: skip
+
+
+def test_best_lane_prefers_clean_then_no_recontact_then_error():
+    """The kept lane: a clean one (plan within limits, no saturation, no recontact) beats any error;
+    with none clean, a lane without a pad touch after release beats a more accurate one with it."""
+    import types
+
+    import numpy as np
+
+    from mjxdart import search
+
+    def pick(err, violated, saturated, touch, recontact=True):
+        reports = [types.SimpleNamespace(violated=("position",) if v else ()) for v in violated]
+        results = types.SimpleNamespace(torque_saturated=np.array(saturated), contact_after_release=np.array(touch))
+        return search._best_lane(np.array(err), reports, results, recontact)
+
+    # lane 2 is the only clean one: it wins although it is the least accurate finite lane
+    j, clean = pick([0.0, 0.001, 0.3, np.inf], [0, 1, 0, 0], [1, 0, 0, 0], [0, 0, 0, 0])
+    assert j == 2 and clean.tolist() == [False, False, True, False]
+    # none clean: the recontact lane 0 (0 mm) loses to lane 1 (saturated, 20 mm, released cleanly)
+    j, clean = pick([0.0, 0.02, 0.05], [0, 0, 1], [0, 1, 0], [1, 0, 1])
+    assert j == 1 and not clean.any()
+    # without the recontact rule (the first rollout's pick) the smallest error among the unclean wins
+    assert pick([0.0, 0.02, 0.05], [0, 0, 1], [0, 1, 0], [1, 0, 1], recontact=False)[0] == 0
+    # every lane invalid (inf): index 0, nothing clean, no NaN
+    j, clean = pick([np.inf, np.inf], [0, 0], [0, 0], [0, 0])
+    assert j == 0 and clean.tolist() == [False, False]
