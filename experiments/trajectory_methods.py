@@ -71,7 +71,7 @@ def make_evaluator(scene, chain, checker, limits, kind):
 
     def one(params):
         plan = trajectory.make_plan(params, cfg, chain=chain if kind in trajectory.NEEDS_CHAIN else None)
-        tau = trajectory.inverse_dynamics(scene, plan.q, plan.qd, plan.qdd)
+        tau = trajectory.servo_torque(scene, plan.q, plan.qd, plan.qdd)
         ratio = lambda x, l: jnp.max(jnp.abs(x) / l)  # noqa: E731
         rel = kinematics.dart_release_state(chain, params.q_release, params.v_release)
         # ideal free dart (vacuum) from the planned release state, at every sample time

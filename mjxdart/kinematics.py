@@ -36,6 +36,9 @@ class ArmChain:
         cost of a unit joint acceleration in squared fractions of that joint's torque limit (M with
         the armature). Differential IK (mjxdart.task_space) minimises joint motion in this metric, so
         it spares the wrist, whose 40 N m servo carries a 1.16 kg m^2 reflected rotor.
+      inertia_diag: (7,) kg m^2, M_ii at scene.REFERENCE_ARM_Q (with the armature) plus
+        scene.index.arm_implicit_inertia (the integrator's implicit servo damping, which the clamped
+        explicit servo force also drives): the release NLP's ramp-room rows divide torque by it.
     """
 
     link_pos: np.ndarray
@@ -113,7 +116,7 @@ def chain_from_scene(scene: Scene) -> ArmChain:
         effort_weight=w / np.mean(w),
         link_mass=mass,
         link_com=com,
-        inertia_diag=np.diag(M)[:7].copy(),
+        inertia_diag=np.diag(M)[:7].copy() + scene.index.arm_implicit_inertia,
     )
 
 

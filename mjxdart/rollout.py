@@ -425,7 +425,7 @@ def _plan_evaluator(scene, kind: str, position_limit=None):
         t = jnp.linspace(0.0, 1.0, _REPORT_SAMPLES) * total
         cfg = trajectory.TrajectoryConfig(kind=kind, steps=_REPORT_SAMPLES, position_limit=position_limit)
         (q, qd, qdd), _, _ = trajectory.joint_trajectory(params, cfg, t, chain)
-        return q, qd, qdd, trajectory.inverse_dynamics(scene, q, qd, qdd)
+        return q, qd, qdd, trajectory.servo_torque(scene, q, qd, qdd)
 
     key = (str(scene.path), kind, position_limit)
     if key not in _EVALUATORS:
@@ -462,8 +462,8 @@ STRETCHED_Q = np.array([0.0, np.pi / 2, 0.0, 0.0, 0.0, 0.0, 0.0])
 
 
 def torque_limited_acceleration(scene, limits, margin: float = 0.6, gravity: bool = False) -> np.ndarray:
-    """(7,) rad/s^2 each joint can reach on its own: margin * (torque limit - worst gravity torque) / M_ii
-    at the reference pose (M includes the armature: the reflected rotor inertia dominates J1-J4 and
+    """(7,) rad/s^2 each joint can reach on its own: margin * (torque limit - worst gravity torque) /
+    (M_ii + the integrator's implicit inertia, scene.index.arm_implicit_inertia) at the reference pose (M includes the armature: the reflected rotor inertia dominates J1-J4 and
     the wrist), capped by the preset's acceleration. The worst gravity torque is that of the arm
     stretched horizontally (STRETCHED_Q), if `gravity`: without it the shoulder (J2), which holds the
     arm up, is planned past its 320 N m (default board, 'paper' preset); with it the release NLP
@@ -483,7 +483,7 @@ def torque_limited_acceleration(scene, limits, margin: float = 0.6, gravity: boo
     mujoco.mj_forward(m, d)
     M = np.zeros((m.nv, m.nv))
     mujoco.mj_fullM(m, d, M)
-    a = margin * np.maximum(np.asarray(limits.torque) - g, 0.0) / np.diag(M)[:7]
+    a = margin * np.maximum(np.asarray(limits.torque) - g, 0.0) / (np.diag(M)[:7] + scene.index.arm_implicit_inertia)
     return np.minimum(a, np.asarray(limits.acceleration))
 
 

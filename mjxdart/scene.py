@@ -67,6 +67,9 @@ class SceneIndex:
     arm_kp: np.ndarray  # (7,) servo stiffness, N m/rad
     arm_kv: np.ndarray  # (7,) servo damping, N m s/rad
     arm_torque_limit: np.ndarray  # (7,) actuator force range, N m
+    arm_implicit_inertia: np.ndarray  # (7,) kg m^2: dt x the velocity derivative the integrator treats
+    #   implicitly (implicit, implicitfast: servo kv + joint damping; Euler: joint damping; RK4: 0). The
+    #   explicit servo force, which forcerange clamps, must also drive it: tau_ID + this * qdd.
     finger_contact_q: np.ndarray  # (2,) finger joint positions where the pads touch the barrel
 
 
@@ -160,8 +163,28 @@ def build_index(m: mujoco.MjModel) -> SceneIndex:
         arm_kp=m.actuator_gainprm[arm_act, 0].copy(),
         arm_kv=-m.actuator_biasprm[arm_act, 2].copy(),
         arm_torque_limit=m.actuator_forcerange[arm_act, 1].copy(),
+        arm_implicit_inertia=_implicit_inertia(m, arm_act, m.jnt_dofadr[arm_j]),
         finger_contact_q=np.array([-contact, contact]),
     )
+
+
+def _implicit_inertia(m: mujoco.MjModel, act: np.ndarray, dofs: np.ndarray) -> np.ndarray:
+    """(len(act),) dt * (servo velocity gain + joint damping) the integrator takes implicitly, kg m^2.
+
+    Under implicitfast the step solves (M + dt D) qacc = f(qvel_k) with D the velocity derivative of
+    the actuator and passive forces, so to follow a planned qacc the explicit forces must carry
+    dt D qacc on top of the inverse dynamics (measured on the default plan's J6: 0.2 kg m^2 x 25
+    rad/s^2 = 5 N m, 12 % of its 40 N m limit, which the feed-forward missed and the clamp then cut)."""
+    integ = m.opt.integrator
+    kv = -m.actuator_biasprm[act, 2]
+    damping = m.dof_damping[dofs]
+    if integ in (mujoco.mjtIntegrator.mjINT_IMPLICIT, mujoco.mjtIntegrator.mjINT_IMPLICITFAST):
+        d = kv + damping
+    elif integ == mujoco.mjtIntegrator.mjINT_EULER and not m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_EULERDAMP:
+        d = damping
+    else:
+        d = np.zeros_like(kv)
+    return (m.opt.timestep * d).astype(np.float64)
 
 
 def dart_quat_in_gripper() -> np.ndarray:

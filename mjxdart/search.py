@@ -77,8 +77,12 @@ class SearchOptions:
         but for ~3x fewer starts.
       ramp_torque: None, or the share of the preset's torque limits the NLP's ramp-room rows may
         spend after gravity (ReleaseProblem.ramp_torque: per-configuration accelerations, torque left
-        after gravity at the release configuration and both ramp ends, over the link inertia); None
-        uses the constant accelerations of accel_margin.
+        after gravity at the release configuration and both ramp ends, over the link inertia plus
+        the integrator's implicit servo damping, kinematics.ArmChain.inertia_diag); None uses the
+        constant accelerations of accel_margin. 0.95: the servo feed-forward now carries that
+        damping (trajectory.servo_torque), so the PD terms add < 0.3 % of a limit where 0.9 had left
+        10 % for them; the rest is for the coupling terms the rows ignore (on the 2-core CPU's 256
+        starts: 0.9 -> no feasible start, 0.95 -> 1).
       t_coast: constant-velocity segment around the release, s (None: trajectory.DEFAULT_T_COAST of
         the kind); the NLP's ramp-room rows and the ramps use the same value.
       shape: move every candidate (release state and ramp durations) by mjxdart.shaping until its
@@ -98,7 +102,7 @@ class SearchOptions:
     accel_margin: float = 1.2
     bb_min: tuple | None = (-0.5, -1.5, 0.3)
     bb_max: tuple | None = (1.2, 0.8, 2.0)
-    ramp_torque: float | None = 0.9
+    ramp_torque: float | None = 0.95
     t_coast: float | None = None
     shape: bool = False
     cma_generations: int | None = None

@@ -12,9 +12,9 @@ are those of the plan the rollout will actually execute:
 * parallel (3): velocity of the tool along the dart axis (the paper's two det(.) rows), per mrad;
 * omega, forward, time of flight (1 each): the NLP's inequality rows;
 * over `samples` points of the sampled plan (`trajectory.joint_trajectory`, any kind): joint
-  position beyond q_max - position_margin, speed beyond v_max, and inverse-dynamics torque (the
-  welded-dart arm model, `trajectory.inverse_dynamics`: gravity, Coriolis, armature, coupling)
-  beyond torque_margin * tau_max; hinge residuals, each per 1 % of the limit.
+  position beyond q_max - position_margin, speed beyond v_max, and servo torque (inverse dynamics
+  of the welded-dart arm model plus the integrator's implicit damping, `trajectory.servo_torque`:
+  gravity, Coriolis, armature, coupling) beyond torque_margin * tau_max; hinge residuals, each per 1 % of the limit.
 
 Levenberg-Marquardt on the residual vector (Marquardt scaling with a floor, a step cap, fixed iterations in a lax.scan, steps
 that do not lower |r|^2 rejected; jittable and vmappable over candidates). A start that is already
@@ -175,7 +175,7 @@ def make_residuals(scene: scene_mod.Scene, chain: kinematics.ArmChain, body: fli
         speed = jnp.sqrt(jnp.sum(uvel**2) + 1e-12)
         total = tcfg.t_start + trajectory.duration(params, cfg.kind) + 0.02
         (q, qd, qdd), _, _ = trajectory.joint_trajectory(params, tcfg, (u * total).astype(dt), chain)
-        tau = trajectory.inverse_dynamics(scene, q, qd, qdd)
+        tau = trajectory.servo_torque(scene, q, qd, qdd)
         relu = jax.nn.relu
         q_lim = jnp.asarray(lim.q_max, dt) - cfg.position_margin
         return {

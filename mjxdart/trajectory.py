@@ -403,10 +403,20 @@ def inverse_dynamics(scene: scene_mod.Scene, q: jax.Array, qd: jax.Array, qdd: j
     return jax.vmap(one)(q, qd, qdd)
 
 
+def servo_torque(scene: scene_mod.Scene, q: jax.Array, qd: jax.Array, qdd: jax.Array) -> jax.Array:
+    """(N, 7) explicit servo forces, N m, that make the scene's step follow (q, qd, qdd): the inverse
+    dynamics plus scene.index.arm_implicit_inertia * qdd (the integrator's implicit servo damping and
+    joint damping). This is the force the actuators' forcerange clamps, so the limit reports and the
+    feed-forward use it."""
+    extra = jnp.asarray(scene.index.arm_implicit_inertia, qdd.dtype) * qdd
+    return inverse_dynamics(scene, q, qd, qdd) + extra
+
+
 def actuator_commands(scene: scene_mod.Scene, plan: Plan) -> tuple[jax.Array, jax.Array]:
-    """(ctrl (N, nu), tau_ff (N, 7)): servo commands u = q + (kv qd + tau_ff) / kp and finger commands."""
+    """(ctrl (N, nu), tau_ff (N, 7)): servo commands u = q + (kv qd + tau_ff) / kp and finger commands,
+    tau_ff = servo_torque (the step then tracks the plan without a lag for the PD terms to make up)."""
     ix = scene.index
-    tau = inverse_dynamics(scene, plan.q, plan.qd, plan.qdd)
+    tau = servo_torque(scene, plan.q, plan.qd, plan.qdd)
     kp, kv = jnp.asarray(ix.arm_kp, plan.q.dtype), jnp.asarray(ix.arm_kv, plan.q.dtype)
     arm = plan.q + (kv * plan.qd + tau) / kp
     nu = scene.mj_model.nu

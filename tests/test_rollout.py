@@ -131,8 +131,13 @@ def test_dynamic_horizon_shares_one_compile_and_matches_the_static_scan(scene, t
     r_short = run(batch, boards, s["drag"], hand - 20)
     assert run._cache_size() == 1  # three horizons, one compile
     ok = np.array([0, 2])  # lane 1 is the NaN lane
-    # measured 1 um apart on the CPU (the unbatched recording program rounds differently: 0.45 mm)
-    np.testing.assert_allclose(np.asarray(r_n.hit_board)[ok], np.asarray(out.hit_board)[ok], atol=1e-5)
+    # The two grids' command series differ only by float32 rounding (the inverse dynamics vectorised
+    # over 150 more points: 3e-5 N m, 6e-7 in ctrl), which the contact release amplifies: hits
+    # measured 1 um apart with the bare inverse dynamics as feed-forward, 0.16 mm with servo_torque.
+    ctrl = [trajectory.actuator_commands(scene, trajectory.make_plan(s["params"], c, chain=s["chain"]))[0]
+            for c in (static_cfg.trajectory, cfg.trajectory)]  # fmt: skip
+    np.testing.assert_allclose(np.asarray(ctrl[1][:n]), np.asarray(ctrl[0]), atol=2e-6)
+    np.testing.assert_allclose(np.asarray(r_n.hit_board)[ok], np.asarray(out.hit_board)[ok], atol=1e-3)
     np.testing.assert_allclose(np.asarray(r_n.handoff_time)[ok], np.asarray(out.handoff_time)[ok])
     assert bool(r_n.diverged[1]) and not bool(r_n.diverged[0])
     assert hand < n and np.array_equal(np.asarray(r_more.hit_board)[ok], np.asarray(r_n.hit_board)[ok])
@@ -205,9 +210,10 @@ def batched_static(scene, throw_setup):
 def test_batched_equals_per_throw_and_nan_is_isolated(scene, throw_setup, throw_result, batched_static):
     s = throw_setup
     run, batch, boards, cfg, out = batched_static
-    # vmapped and unbatched programs round differently in float32; the contact release amplifies that
-    # to ~40 um (measured), far below anything that matters for a 451 mm board.
-    np.testing.assert_allclose(np.asarray(out.hit_board[0]), np.asarray(throw_result.hit_board), atol=1e-4)
+    # vmapped and unbatched (recording) programs round differently in float32; the contact release
+    # amplifies that (measured 40 um with the bare inverse dynamics as feed-forward, 0.86 mm with
+    # servo_torque's commands for the same throw), below the 5 mm the search accepts.
+    np.testing.assert_allclose(np.asarray(out.hit_board[0]), np.asarray(throw_result.hit_board), atol=1.5e-3)
     assert bool(out.diverged[1]) and not bool(out.valid[1])
     assert np.isinf(float(out.error[1])) and int(out.points[1]) == 0
     assert not bool(out.diverged[0]) and not bool(out.diverged[2])

@@ -170,6 +170,34 @@ def test_inverse_dynamics_matches_c_mujoco(scene):
         np.testing.assert_allclose(tau[k], d.qfrc_inverse[:7], rtol=2e-5, atol=1e-4)
 
 
+def test_servo_feed_forward_is_the_force_the_c_mujoco_step_applies(scene, chain):
+    """The command series' feed-forward (trajectory.servo_torque: inverse dynamics plus the
+    integrator's implicit damping times qdd) is the force plain C MuJoCo's servos then produce, float64,
+    all through the reference throw's ramp up: within 1 % of each torque limit. The bare inverse
+    dynamics is 6.6 % of J6's limit off here (the implicit servo damping's dt kv qdd), which the
+    forcerange clamp cut on fast throws."""
+    from mjxdart import rollout
+
+    ix, m = scene.index, scene.mj_model
+    params, _ = rollout.reference_throw(scene, chain)
+    plan = trajectory.make_plan(params, trajectory.TrajectoryConfig(kind="smooth", steps=460), chain=chain)
+    ctrl, tau_ff = (np.asarray(x, float) for x in trajectory.actuator_commands(scene, plan))
+    n_open = int(float(plan.open_time) / m.opt.timestep)
+    d = mujoco.MjData(m)
+    d.qpos[:] = np.asarray(rollout.initial_data(scene, chain, plan.q_start).qpos)
+    mujoco.mj_forward(m, d)
+    force = np.zeros((n_open, 7))
+    for k in range(n_open):
+        d.ctrl[:] = ctrl[k]
+        mujoco.mj_step(m, d)
+        force[k] = d.actuator_force[ix.arm_actuators]
+    assert np.max(np.abs(np.asarray(plan.qdd))[:, 5]) > 10.0  # J6 accelerates hard enough to tell
+    off = np.max(np.abs(force - tau_ff[:n_open]), axis=0) / ix.arm_torque_limit
+    assert np.all(off < 0.01), off
+    tau_id = np.asarray(trajectory.inverse_dynamics(scene, plan.q, plan.qd, plan.qdd), float)
+    np.testing.assert_allclose(tau_ff - tau_id, ix.arm_implicit_inertia * np.asarray(plan.qdd), atol=1e-3)
+
+
 def test_task_space_kinds_need_the_chain():
     with pytest.raises(ValueError, match="needs the arm chain"):
         trajectory.make_plan(_params("ballistic"), trajectory.TrajectoryConfig(kind="ballistic", steps=10))
