@@ -10,10 +10,11 @@ the ramp, four pad contacts active; small velocity perturbations per lane):
   dart drag (mjxdart.drag.apply_to_data). The stages do not add up to the step exactly (fusion,
   the integrator); they show which part dominates.
 * variants: a 100-step lax.scan of mjx.step under model changes (solver iterations 10 / 4 / 1,
-  contacts off, all constraints off) and the throw program itself (mjxdart.rollout.throw_program,
+  line-search iterations 3, the CG solver, joint limits off, contacts off, all constraints off) and the throw program itself (mjxdart.rollout.throw_program,
   per full-scene step: control lookup, drag, grasp bookkeeping, flight and scoring on top).
 
-Run: python benchmarks/profile_step.py [--batch B] [--repeats 5] [--out benchmarks/profile.csv]
+Run: python benchmarks/profile_step.py [--batch B] [--repeats 5] [--out benchmarks/profile.csv] [--no-stages]
+     [--variants WORD ...]  (only the variants whose name contains a word, e.g. "scene" CG limits)
 """
 
 from __future__ import annotations
@@ -54,10 +55,12 @@ def _time(fn, *args, repeats: int) -> tuple[float, float]:
     return first, statistics.median(times)
 
 
-def _model(scene, iterations=None, disable=0):
+def _model(scene, disable=0, **opt):
+    """The scene's MJX model with option fields changed (iterations=, ls_iterations=, solver=, ...) and
+    disable flags added."""
     m = copy.deepcopy(scene.mj_model)
-    if iterations is not None:
-        m.opt.iterations = iterations
+    for name, value in opt.items():
+        setattr(m.opt, name, value)
     m.opt.disableflags |= disable
     return mjx.put_model(m)
 
@@ -67,6 +70,9 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=None)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--out", default=str(RESULTS))
+    ap.add_argument("--no-stages", action="store_true", help="skip the single-stage timings")
+    ap.add_argument("--variants", nargs="*", default=None,
+                    help="only the variants whose name contains one of these words (default: all)")
     args = ap.parse_args()
     gpu = jax.default_backend() == "gpu"
     B = args.batch or (8192 if gpu else 8)
@@ -124,7 +130,7 @@ def main() -> None:
         "drag (mjxdart)": lambda d: drag_mod.apply_to_data(drag, d, ix.dart_body, ix.dart_qpos, ix.dart_dof),
         "mjx.step": lambda d: mjx.step(mx, d),
     }
-    for name, f in stages.items():
+    for name, f in (stages if not args.no_stages else {k: v for k, v in stages.items() if k.startswith("identity")}).items():
         fn = jax.jit(jax.vmap(lambda d, f=f: f(d.replace(ctrl=u_mid))))
         first, t = _time(fn, batch, repeats=args.repeats)
         add("stage", name, first, t, 1)
@@ -133,10 +139,15 @@ def main() -> None:
         "scan mjx.step (scene: iterations 10)": mx,
         "scan mjx.step, iterations 4": _model(scene, iterations=4),
         "scan mjx.step, iterations 1": _model(scene, iterations=1),
+        "scan mjx.step, line-search iterations 3 (scene: 8)": _model(scene, ls_iterations=3),
+        "scan mjx.step, solver CG (scene: Newton)": _model(scene, solver=int(mujoco.mjtSolver.mjSOL_CG)),
+        "scan mjx.step, joint limits off (pad contacts stay)": _model(scene, disable=int(mujoco.mjtDisableBit.mjDSBL_LIMIT)),
         "scan mjx.step, contacts off": _model(scene, disable=int(mujoco.mjtDisableBit.mjDSBL_CONTACT)),
         "scan mjx.step, constraints off": _model(scene, disable=int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT)),
     }
     u = ctrl[WARM_STEPS : WARM_STEPS + SCAN_STEPS]
+    if args.variants is not None:
+        variants = {k: v for k, v in variants.items() if any(w in k for w in args.variants)}
     for name, m in variants.items():
 
         def run(qpos, qvel, m=m):
