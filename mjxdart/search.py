@@ -570,17 +570,28 @@ def refine(c: Candidates, progress=print, method: str | None = None):
     return params_k, results, err, reps
 
 
+ACCEPT_ERROR = 5e-3  # m: a throw this close to the target is accurate enough to be ranked by how executable it is
+
+
 def _best_lane(err, reports, results, recontact: bool):
-    """(index, clean (k,)) of the lane solve_throw keeps: the smallest error among clean lanes (on the
-    board plane, plan within every limit, no servo saturation, and with `recontact` no pad touch after release); with
-    none clean, the smallest error among the lanes without a pad touch after release (with `recontact`:
-    a recontact is a failed release, whatever the hit), else the smallest error overall. Tiers by
-    penalty: a lane of a better tier always wins, whatever the errors."""
+    """(index, clean (k,)) of the lane solve_throw keeps, by tiers (a lane of a better tier always wins):
+    1. clean lanes (on the board plane, plan within every limit, no servo saturation, and with
+       `recontact` no pad touch after release): the smallest error;
+    2. with `recontact`, lanes without a pad touch within ACCEPT_ERROR: the smallest worst limit
+       ratio of the planned ramp (the most nearly executable throw: a saturated throw slips in the
+       grasp, so it replays worse in C MuJoCo and under timing noise);
+    3. lanes without a pad touch after release (with `recontact`: a recontact is a failed release
+       whatever the hit), then all others: the smallest error.
+    Without `recontact` (the first rollout's pick) tiers 2 and 3's touch rule are off."""
+    err = np.asarray(err)
     touch = np.asarray(results.contact_after_release) if recontact else np.zeros(len(err), bool)
     clean = np.array([not r.violated for r in reports]) & ~np.asarray(results.torque_saturated) & ~touch
     clean &= np.isfinite(err)  # a throw that never reached the board is not clean
-    penalty = np.where(clean, 0.0, 1e3) + np.where(touch, 1e3, 0.0)  # m; errors are below 1e3 m or inf
-    return int(np.argmin(np.asarray(err) + penalty)), clean
+    worst = np.array([max(r.position, r.velocity, r.acceleration, r.torque) for r in reports])
+    accurate = ~touch & (err <= ACCEPT_ERROR) & recontact
+    key = np.where(clean, err, np.where(accurate, 1e3 + np.minimum(worst, 1e3), 3e3 + err))  # m or ratio
+    key = key + np.where(touch, 1e4, 0.0)  # errors are below 1e3 m or inf
+    return int(np.argmin(key)), clean
 
 
 def solve_throw(

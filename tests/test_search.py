@@ -128,8 +128,10 @@ def test_best_lane_prefers_clean_then_no_recontact_then_error():
 
     from mjxdart import search
 
-    def pick(err, violated, saturated, touch, recontact=True):
-        reports = [types.SimpleNamespace(violated=("position",) if v else ()) for v in violated]
+    def pick(err, violated, saturated, touch, recontact=True, worst=None):
+        worst = [1.2 if v else 0.9 for v in violated] if worst is None else worst
+        reports = [types.SimpleNamespace(violated=("position",) if v else (), position=w, velocity=0.5,
+                                         acceleration=0.3, torque=0.8) for v, w in zip(violated, worst, strict=True)]  # fmt: skip
         results = types.SimpleNamespace(torque_saturated=np.array(saturated), contact_after_release=np.array(touch))
         return search._best_lane(np.array(err), reports, results, recontact)
 
@@ -141,6 +143,11 @@ def test_best_lane_prefers_clean_then_no_recontact_then_error():
     assert j == 1 and not clean.any()
     # without the recontact rule (the first rollout's pick) the smallest error among the unclean wins
     assert pick([0.0, 0.02, 0.05], [0, 0, 1], [0, 1, 0], [1, 0, 1], recontact=False)[0] == 0
+    # none clean, two within 5 mm: the one nearer to executable (worst limit ratio 1.02) beats the
+    # more accurate one (1.12); a lane beyond 5 mm competes only on error, after them
+    j, clean = pick([0.0001, 0.004, 0.03, 0.006], [1, 1, 0, 1], [1, 1, 1, 1], [0, 0, 0, 0], worst=[1.12, 1.02, 0.9, 1.0])
+    assert j == 1 and not clean.any()
+    assert pick([0.0001, 0.004, 0.03], [1, 1, 0], [1, 1, 1], [0, 0, 0], recontact=False, worst=[1.12, 1.02, 0.9])[0] == 0
     # every lane invalid (inf): index 0, nothing clean, no NaN
     j, clean = pick([np.inf, np.inf], [0, 0], [0, 0], [0, 0])
     assert j == 0 and clean.tolist() == [False, False]
