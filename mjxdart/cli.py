@@ -187,6 +187,11 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     # other widths round differently and the contact amplifies it to ~0.1 mm or more.
     width = int(d["trajectory"].get("sim_batch", 1))
     horizon = rollout.plan_horizon(d)  # None: a static scan of the plan's steps
+    du = rollout.stored_commands_error(d, scene, chain, cfg, params)
+    if du > rollout.COMMANDS_TOL:
+        print(f"simulate: note: the plan's stored command series differs from the one this mjxdart derives from "
+              f"its parameters (max {du:.2g} rad): it was written by another version; this re-simulation runs "
+              f"this version's commands (`mjxdart render` replays the stored ones in C MuJoCo)", file=sys.stderr)  # fmt: skip
     if args.samples > 1:
         if noise is None:
             raise UserError("--samples: more than 1 needs --noise-timing or --noise-velocity (without noise every "
@@ -207,6 +212,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         "score": board_mod.describe(int(r.points), int(r.sector), int(r.ring)),
         "recorded_hit_board_m": d.get("simulated", {}).get("hit_board"),
     }
+    out["commands_match_plan"] = bool(du <= rollout.COMMANDS_TOL)
     rec = out["recorded_hit_board_m"]
     if rec is not None and noise is None:
         out["reproduces_recorded_hit"] = bool(np.allclose(out["hit_board_m"], rec, atol=1e-4))

@@ -378,6 +378,23 @@ def throw_from_plan(d: dict, record: bool = False):
     return params, cfg, board
 
 
+COMMANDS_TOL = 1e-5  # rad: stored and re-derived command series agree to float32 rounding (~6e-7) below this
+
+
+def stored_commands_error(d: dict, scene, chain, cfg: RolloutConfig, params: trajectory.ThrowParams) -> float:
+    """Largest |u_stored - u_derived| (rad of servo command) between a validated plan dict's command
+    series and the one this mjxdart derives from its parameters on cfg's grid (throw_from_plan's).
+    Above COMMANDS_TOL the plan was written by another version (e.g. before the servo feed-forward
+    carried the integrator's implicit damping): a re-simulation then runs this version's commands."""
+    stored = np.asarray(d["actuator_commands"]["ctrl"], np.float64)
+    plan = trajectory.make_plan(params, cfg.trajectory, chain=chain)
+    derived = np.asarray(trajectory.actuator_commands(scene, plan)[0], np.float64)
+    n = min(len(stored), len(derived))
+    if n == 0 or stored.shape[1] != derived.shape[1]:
+        return float("inf")
+    return float(np.max(np.abs(stored[:n] - derived[:n])))
+
+
 def throw_program(scene, chain, cfg: RolloutConfig, dynamic_horizon: bool = False):
     """jit(vmap(simulate_throw)) over (params, boards) with the drag model as an unbatched ARGUMENT:
     the one program that both the search and `mjxdart simulate` run, so that a replay at the same

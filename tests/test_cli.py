@@ -240,7 +240,13 @@ def test_saved_plan_resimulates_to_its_recorded_hit(scene, tmp_path, capsys):
     assert len(d["actuator_commands"]["ctrl"]) == steps
     assert cli.main(["simulate", str(path), "--json"]) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert out["reproduces_recorded_hit"] is True
+    assert out["reproduces_recorded_hit"] is True and out["commands_match_plan"] is True
+    # a plan whose stored commands are not what this version derives from its parameters (another
+    # version wrote it) is measured as such; simulate then notes it and reports commands_match_plan false
+    params_d, cfg_d, _ = rollout.throw_from_plan(d)
+    assert rollout.stored_commands_error(d, scene, chain, cfg_d, params_d) <= rollout.COMMANDS_TOL
+    d["actuator_commands"]["ctrl"][40][2] += 2e-3
+    assert rollout.stored_commands_error(d, scene, chain, cfg_d, params_d) == pytest.approx(2e-3, rel=1e-3)
     # several draws need noise (checked before anything is compiled): exit 2 naming the option
     assert cli.main(["simulate", str(path), "--samples", "3"]) == 2
     assert "--samples" in capsys.readouterr().err
