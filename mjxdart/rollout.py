@@ -387,8 +387,9 @@ def stored_commands_error(d: dict, scene, chain, cfg: RolloutConfig, params: tra
     Above COMMANDS_TOL the plan was written by another version (e.g. before the servo feed-forward
     carried the integrator's implicit damping): a re-simulation then runs this version's commands."""
     stored = np.asarray(d["actuator_commands"]["ctrl"], np.float64)
-    plan = trajectory.make_plan(params, cfg.trajectory, chain=chain)
-    derived = np.asarray(trajectory.actuator_commands(scene, plan)[0], np.float64)
+    # jitted: eagerly, the inverse dynamics over the grid took 26 s on the 2-core CPU
+    commands = jax.jit(lambda p: trajectory.actuator_commands(scene, trajectory.make_plan(p, cfg.trajectory, chain=chain))[0])
+    derived = np.asarray(commands(params), np.float64)
     n = min(len(stored), len(derived))
     if n == 0 or stored.shape[1] != derived.shape[1]:
         return float("inf")
