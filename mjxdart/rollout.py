@@ -378,7 +378,9 @@ def throw_from_plan(d: dict, record: bool = False):
     return params, cfg, board
 
 
-COMMANDS_TOL = 1e-5  # rad: stored and re-derived command series agree to float32 rounding (~6e-7) below this
+COMMANDS_TOL = 5e-4  # rad: a stored and a re-derived command series of the same version differ by float32
+#   rounding only (jitted vs eager derivation: up to 8.3e-5 on the ballistic reference throw, 5e-7 on the
+#   default plan); the servo feed-forward change moved the default plan's commands by 3e-3
 
 
 def stored_commands_error(d: dict, scene, chain, cfg: RolloutConfig, params: trajectory.ThrowParams) -> float:

@@ -246,7 +246,7 @@ def test_saved_plan_resimulates_to_its_recorded_hit(scene, tmp_path, capsys):
     params_d, cfg_d, _ = rollout.throw_from_plan(d)
     assert rollout.stored_commands_error(d, scene, chain, cfg_d, params_d) <= rollout.COMMANDS_TOL
     d["actuator_commands"]["ctrl"][40][2] += 2e-3
-    assert rollout.stored_commands_error(d, scene, chain, cfg_d, params_d) == pytest.approx(2e-3, rel=1e-3)
+    assert rollout.stored_commands_error(d, scene, chain, cfg_d, params_d) == pytest.approx(2e-3, abs=1e-4)
     # several draws need noise (checked before anything is compiled): exit 2 naming the option
     assert cli.main(["simulate", str(path), "--samples", "3"]) == 2
     assert "--samples" in capsys.readouterr().err
