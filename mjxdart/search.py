@@ -213,6 +213,19 @@ def make_gauss_newton_step(chain: kinematics.ArmChain, body: flight.DartBody):
     return jax.jit(jax.vmap(step, in_axes=(0, None, None, 0, 0, None)))
 
 
+def _healthy_batch(params_k, valid: np.ndarray):
+    """params_k with every lane that has no valid throw (valid (k,) False) replaced by the first valid
+    lane. Such lanes take no step in the closed loop and their re-simulation is discarded, but a
+    diverged (NaN) lane keeps MJX's vmapped constraint solver at its iteration caps for the whole
+    batch: one NaN lane made an 8-lane rollout call 3.3x slower on the CPU (0.17 -> 0.56 s), the
+    other lanes' results bit-identical."""
+    if valid.all() or not valid.any():
+        return params_k
+    donor = int(np.argmax(valid))
+    keep = jnp.asarray(valid)
+    return jax.tree.map(lambda x: jnp.where(keep.reshape((-1,) + (1,) * (x.ndim - 1)), x, x[donor]), params_k)
+
+
 def _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board_j, drag, v_max, stats, progress):
     """Closed loop on the full simulation for all k lanes at once: each lane takes a Gauss-Newton step
     on its simulated miss (make_gauss_newton_step), all lanes are re-simulated in one batch, a lane that
@@ -234,7 +247,7 @@ def _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board
         Zn = jax.block_until_ready(gn_step(Z, board_j, drag, miss, scale, jnp.asarray(v_max, Z.dtype)))
         trial = best_p.replace(q_release=Zn[:, :7], v_release=Zn[:, 7:])
         t_sim = time.perf_counter()
-        res = sim(trial, boards)
+        res = sim(_healthy_batch(trial, valid), boards)
         stats["rollouts"] += len(best_err)
         err = np.asarray(res.error)
         t_end = time.perf_counter()

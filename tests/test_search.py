@@ -151,3 +151,51 @@ def test_best_lane_prefers_clean_then_no_recontact_then_error():
     # every lane invalid (inf): index 0, nothing clean, no NaN
     j, clean = pick([np.inf, np.inf], [0, 0], [0, 0], [0, 0])
     assert j == 0 and clean.tolist() == [False, False]
+
+
+def test_closed_loop_keeps_invalid_lanes_out_of_the_rollout_batch():
+    """A lane without a valid throw takes no step and its re-simulation is discarded, so the batch
+    re-simulates a copy of a valid lane in its place (a NaN lane slows the whole vmapped solver down);
+    the valid lanes' parameters and the loop's result are as before."""
+    import collections
+
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from mjxdart import search, trajectory
+
+    R = collections.namedtuple("R", "error valid hit_board torque_saturated contact_after_release")
+    k = 3
+    params = trajectory.ThrowParams(q_release=jnp.arange(k * 7, dtype=jnp.float32).reshape(k, 7),
+                                    v_release=jnp.ones((k, 7)) * jnp.array([[1.0], [jnp.nan], [3.0]]),
+                                    t_up=jnp.array([0.2, 0.3, 0.4]), t_coast=jnp.full(k, 0.04),
+                                    t_down=jnp.full(k, 0.2), open_lead=jnp.full(k, 0.023),
+                                    sep_accel=jnp.full(k, 15.0), sep_distance=jnp.full(k, 0.035))  # fmt: skip
+    first = R(error=jnp.array([0.02, jnp.inf, 0.03]), valid=jnp.array([True, False, True]),
+              hit_board=jnp.array([[0.02, 0.0], [jnp.nan, jnp.nan], [0.0, 0.03]]),
+              torque_saturated=jnp.zeros(k, bool), contact_after_release=jnp.zeros(k, bool))  # fmt: skip
+    seen = []
+
+    def sim(p, boards):
+        seen.append(p)
+        return R(error=jnp.array([0.01, 0.5, 0.02]), valid=jnp.ones(k, bool), hit_board=jnp.zeros((k, 2)),
+                 torque_saturated=jnp.zeros(k, bool), contact_after_release=jnp.zeros(k, bool))  # fmt: skip
+
+    step = lambda Z, board, dm, miss, scale, v_max: Z + 0.5  # noqa: E731
+    opts = search.SearchOptions(refine_iterations=1, tol=1e-6)
+    stats = {"rollouts": 0}
+    best_p, best_r, err = search._refine_gauss_newton(opts, params, first, None, sim, step, None, None, np.full(7, 9.0),
+                                                      stats, lambda s: None)  # fmt: skip
+    (p,) = seen
+    for a, b in zip(jax.tree.leaves(p), jax.tree.leaves(params), strict=True):
+        a, b = np.asarray(a), np.asarray(b)
+        assert np.isfinite(a).all()  # the NaN lane is not in the batch
+        if a.shape[1:] == (7,):
+            np.testing.assert_array_equal(a[1], a[0])  # lane 1 runs lane 0's trial
+            np.testing.assert_array_equal(a[[0, 2]], b[[0, 2]] + 0.5)  # the valid lanes' own steps
+        else:
+            np.testing.assert_array_equal(a, b[[0, 0, 2]])
+    # the invalid lane keeps its old (invalid) result; the valid ones improved
+    np.testing.assert_allclose(err, [0.01, np.inf, 0.02])
+    assert np.isnan(np.asarray(best_p.v_release[1])).all() and stats["rollouts"] == k
