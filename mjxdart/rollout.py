@@ -483,8 +483,10 @@ STRETCHED_Q = np.array([0.0, np.pi / 2, 0.0, 0.0, 0.0, 0.0, 0.0])
 
 def torque_limited_acceleration(scene, limits, margin: float = 0.6, gravity: bool = False) -> np.ndarray:
     """(7,) rad/s^2 each joint can reach on its own: margin * (torque limit - worst gravity torque) /
-    (M_ii + the integrator's implicit inertia, scene.index.arm_implicit_inertia) at the reference pose (M includes the armature: the reflected rotor inertia dominates J1-J4 and
-    the wrist), capped by the preset's acceleration. The worst gravity torque is that of the arm
+    (M_ii + scene.index.arm_implicit_inertia) at the reference pose (M includes the armature: the
+    reflected rotor inertia dominates J1-J4 and the wrist; the second term is the integrator's
+    implicit servo damping, which the clamped servo force also drives), capped by the preset's
+    acceleration. The worst gravity torque is that of the arm
     stretched horizontally (STRETCHED_Q), if `gravity`: without it the shoulder (J2), which holds the
     arm up, is planned past its 320 N m (default board, 'paper' preset); with it the release NLP
     found 1 feasible start of 256 instead of 7 on the CPU, so it is off by default for now. The
