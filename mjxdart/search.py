@@ -221,9 +221,9 @@ def _healthy_batch(params_k, valid: np.ndarray):
     other lanes' results bit-identical."""
     if valid.all() or not valid.any():
         return params_k
-    donor = int(np.argmax(valid))
-    keep = jnp.asarray(valid)
-    return jax.tree.map(lambda x: jnp.where(keep.reshape((-1,) + (1,) * (x.ndim - 1)), x, x[donor]), params_k)
+    j = int(np.argmax(valid))
+    donor = jax.tree.map(lambda x: jnp.broadcast_to(x[j], x.shape), params_k)
+    return _take(jnp.asarray(valid), params_k, donor)
 
 
 def _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board_j, drag, v_max, stats, progress):
