@@ -500,12 +500,8 @@ def torque_limited_acceleration(scene, limits, margin: float = 0.6, gravity: boo
         dg.qpos[:7] = STRETCHED_Q
         mujoco.mj_forward(m, dg)
         g = np.abs(dg.qfrc_bias[:7])
-    d = mujoco.MjData(m)
-    d.qpos[:7] = scene_mod.REFERENCE_ARM_Q
-    mujoco.mj_forward(m, d)
-    M = np.zeros((m.nv, m.nv))
-    mujoco.mj_fullM(m, d, M)
-    a = margin * np.maximum(np.asarray(limits.torque) - g, 0.0) / (np.diag(M)[:7] + scene.index.arm_implicit_inertia)
+    inertia = kinematics.chain_from_scene(scene).inertia_diag  # M_ii at REFERENCE_ARM_Q + the implicit term
+    a = margin * np.maximum(np.asarray(limits.torque) - g, 0.0) / inertia
     return np.minimum(a, np.asarray(limits.acceleration))
 
 
