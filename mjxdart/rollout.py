@@ -477,6 +477,19 @@ def batched_limit_excess(scene, limits, kind: str, position_limit=None):
     return jax.jit(jax.vmap(one))
 
 
+def batched_joint_use(scene, limits, kind: str, position_limit=None):
+    """jit: params (batched over k) -> (k, 7) each joint's largest limit ratio over its ramp (|q|,
+    |qd|, |qdd|, servo torque over the limits; 1 = at a limit), on the same samples as
+    ramp_limit_report. For the closed loop's limit-aware steps (search.make_gauss_newton_step)."""
+    run = _plan_evaluator(scene, kind, position_limit)
+    lim = [jnp.asarray(np.asarray(getattr(limits, f), np.float32)) for f in ("position", "velocity", "acceleration", "torque")]
+
+    def one(params):
+        return jnp.max(jnp.stack([jnp.max(jnp.abs(x) / l, axis=0) for x, l in zip(run(params), lim, strict=True)]), axis=0)
+
+    return jax.jit(jax.vmap(one))
+
+
 # The arm stretched out horizontally: the largest gravity torque each joint can carry.
 STRETCHED_Q = np.array([0.0, np.pi / 2, 0.0, 0.0, 0.0, 0.0, 0.0])
 

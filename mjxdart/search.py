@@ -14,14 +14,21 @@
        all candidates are re-simulated in one batch; a candidate that got worse returns to its best
        and halves its step. It corrects what the predictor leaves out (release dynamics, tracking
        error, drag during the grasp) as long as that part changes slowly with the release velocity.
+       The steps are limit-aware: a joint whose planned ramp is over a torque or range limit is
+       slowed (a trapezoid ramp's torque and travel both grow with its speed) and joints near a
+       limit are kept out of the correction, the hit carried by the joints with room (the weighted
+       least-change step of make_gauss_newton_step); "worse" counts the limit excess too. Before it
+       the loop converged on throws over a limit (the default board's kept throw: 100.04 % of J6's
+       torque, 0.5 % beyond the range, saturating in C MuJoCo); with it that board ends within every
+       limit (CPU run: 0.9 mm, J6 at 92 % of its torque).
      * 'aim-off': the best candidate alone; the NLP's aim point is moved by the simulated miss and the
        NLP re-solved warm (a fixed-point iteration; slower and it stops when the NLP cannot follow).
      * 'cmaes': CMA-ES (mjxdart.cmaes) over full MJX rollouts, no derivatives at all: the best
        candidates each run their own search over (release joint velocities, gripper-open time), one
        population member per rollout, all populations in one batch of the same width as the
        candidates (so the compiled rollout is reused). Fitness: simulated error plus a penalty for
-       servo saturation, finger recontact or a planned ramp beyond a limit (rollout.batched_limit_excess),
-       none of which the Gauss-Newton step can see.
+       servo saturation, finger recontact or a planned ramp beyond a limit (rollout.batched_limit_excess;
+       the Gauss-Newton step sees only the last, through the plan, not what the rollout does).
      * 'auto': Gauss-Newton first (fast where the predictor's Jacobian is right), then CMA-ES from its
        lanes when no lane without saturation, recontact or a planned ramp beyond a limit reached tol.
 """
@@ -193,24 +200,53 @@ def _predicted_hit(chain, body, drag, board, q, v) -> jax.Array:
     return flight.simulate_flight(body, drag, board, kinematics.dart_release_state(chain, q, v)).hit_board
 
 
+LIMIT_USE_TARGET = 0.99  # the closed loop slows a joint whose planned ramp uses more of a limit than this
+LIMIT_SHRINK_GAIN = 1.5  # x the first-order speed cut (a ramp's limit use is partly fixed: q_r, gravity)
+LIMIT_STIFFNESS = 100.0  # how much less a joint near its limits (use 0.9 -> 1) moves in the miss's step
+LIMIT_MERIT = 0.1  # m of error per unit of summed limit excess in the loop's accept rule (1 % ~ 1 mm)
+
+
 def make_gauss_newton_step(chain: kinematics.ArmChain, body: flight.DartBody):
-    """jit(vmap) step (Z (k, 14), board, drag, miss (k, 2) m, scale (k,), v_max (7,)) -> Z (k, 14).
+    """jit(vmap) step (Z (k, 14), board, drag, miss (k, 2) m, scale (k,), v_max (7,), use (k, 7) or
+    None) -> Z (k, 14).
 
     Moves each lane's release joint velocities v_r by the damped minimum-norm Gauss-Newton step that
     cancels its SIMULATED miss, with the Jacobian d hit / d v_r (2, 7) of the drag flight predictor
     (forward mode through mjxdart.flight's RK4 scan: 7 tangents, cheap; the contact-rich MJX rollout
     is not differentiated). The release configuration stays put (its box, range and ramp room), the
     speeds stay within v_max. `scale` shortens the step of lanes whose last step made things worse.
+
+    `use`: each joint's largest limit ratio over its planned ramp (rollout.batched_joint_use). Where
+    given, the step is the weighted least-change step that still cancels the miss to first order:
+    minimise sum_j w_j (dv_j - d_j)^2 subject to J dv = -miss, where d_j slows a joint above
+    LIMIT_USE_TARGET in proportion to its excess (a trapezoid ramp's torque and travel both grow with
+    v_j) and w_j = 1 + LIMIT_STIFFNESS (use_j - 0.9) / 0.1 (clipped) keeps joints near a limit out of
+    the correction: the speed a limited joint gives up moves to joints with room, keeping the hit.
+    With use = 0 it is the plain minimum-norm step.
     """
 
-    def step(z, board, dm, miss, scale, v_max):
+    def step(z, board, dm, miss, scale, v_max, use):
         q, v = z[:7], z[7:]
         J = jax.jacfwd(lambda v: _predicted_hit(chain, body, dm, board, q, v))(v)  # (2, 7) m per rad/s
-        JJ = J @ J.T
-        dv = -J.T @ jnp.linalg.solve(JJ + 1e-6 * jnp.trace(JJ) * jnp.eye(2, dtype=J.dtype), miss)
+        d = -LIMIT_SHRINK_GAIN * v * jnp.maximum(use - LIMIT_USE_TARGET, 0.0) / jnp.maximum(use, 1e-6)
+        w_inv = 1.0 / (1.0 + LIMIT_STIFFNESS * jnp.clip((use - 0.9) / 0.1, 0.0, 1.0))
+        JW = J * w_inv  # J W^-1
+        A = JW @ J.T
+        dv = d + JW.T @ jnp.linalg.solve(A + 1e-6 * jnp.trace(A) * jnp.eye(2, dtype=J.dtype), -miss - J @ d)
         return jnp.concatenate([q, jnp.clip(v + scale * dv, -v_max, v_max)])
 
-    return jax.jit(jax.vmap(step, in_axes=(0, None, None, 0, 0, None)))
+    batched = jax.jit(jax.vmap(step, in_axes=(0, None, None, 0, 0, None, 0)))
+
+    def gauss_newton_step(Z, board, dm, miss, scale, v_max, use=None):
+        use = jnp.zeros(Z.shape[:1] + (7,), Z.dtype) if use is None else jnp.asarray(use, Z.dtype)
+        return batched(Z, board, dm, miss, scale, v_max, use)
+
+    return gauss_newton_step
+
+
+def _limit_excess(use) -> np.ndarray:
+    """(k,) summed excess of each lane's joint limit use (k, 7) over 1; 0 = within every limit."""
+    return np.sum(np.maximum(np.asarray(use, np.float64) - 1.0, 0.0), axis=1)
 
 
 def _healthy_batch(params_k, valid: np.ndarray):
@@ -226,38 +262,57 @@ def _healthy_batch(params_k, valid: np.ndarray):
     return _take(jnp.asarray(valid), params_k, donor)
 
 
-def _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board_j, drag, v_max, stats, progress):
+def _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board_j, drag, v_max, stats, progress,
+                         joint_use=None):  # fmt: skip
     """Closed loop on the full simulation for all k lanes at once: each lane takes a Gauss-Newton step
     on its simulated miss (make_gauss_newton_step), all lanes are re-simulated in one batch, a lane that
     got worse goes back to its best and halves its step. Stops when a lane without servo saturation or
-    recontact is within options.tol (or after refine_iterations). Returns the best (params_k, results,
-    error (k,))."""
+    recontact is within options.tol (or after refine_iterations).
+
+    joint_use: None, or params_k -> (k, 7) each joint's limit use over its planned ramp
+    (rollout.batched_joint_use). Where given, the steps also slow the joints over a limit (moving their
+    share of the hit to joints with room), "worse" means a larger error + LIMIT_MERIT x the summed limit
+    excess, and the loop stops only at a lane that is also within every limit. Returns the best
+    (params_k, results, error (k,))."""
     best_p, best_r = params_k, results
     best_err = np.asarray(results.error)
-    scale = jnp.ones(best_err.shape[0], params_k.v_release.dtype)
+    k = best_err.shape[0]
+    best_use = np.zeros((k, 7)) if joint_use is None else np.asarray(joint_use(params_k))
+    merit = lambda err, use: err + LIMIT_MERIT * _limit_excess(use)  # noqa: E731
+    best_f = merit(best_err, best_use)
+    scale = jnp.ones(k, params_k.v_release.dtype)
     for it in range(options.refine_iterations):
-        # Done once a lane the search would pick (no servo saturation, no recontact) is within tol.
-        clean = ~np.asarray(best_r.torque_saturated) & ~np.asarray(best_r.contact_after_release)
+        # Done once a lane the search would pick (no servo saturation, no recontact, within limits) is within tol.
+        clean = ~np.asarray(best_r.torque_saturated) & ~np.asarray(best_r.contact_after_release) & (_limit_excess(best_use) == 0)
         if not np.isfinite(best_err).any() or np.where(clean, best_err, np.inf).min() < options.tol:
             break
         valid = np.asarray(best_r.valid)
         miss = jnp.where(jnp.asarray(valid)[:, None], best_r.hit_board, 0.0).astype(params_k.v_release.dtype)
         Z = jnp.concatenate([best_p.q_release, best_p.v_release], axis=1)
         t_it = time.perf_counter()
-        Zn = jax.block_until_ready(gn_step(Z, board_j, drag, miss, scale, jnp.asarray(v_max, Z.dtype)))
+        v_lim = jnp.asarray(v_max, Z.dtype)
+        if joint_use is None:
+            Zn = jax.block_until_ready(gn_step(Z, board_j, drag, miss, scale, v_lim))
+        else:
+            Zn = jax.block_until_ready(gn_step(Z, board_j, drag, miss, scale, v_lim, jnp.asarray(best_use, Z.dtype)))
         trial = best_p.replace(q_release=Zn[:, :7], v_release=Zn[:, 7:])
         t_sim = time.perf_counter()
         res = sim(_healthy_batch(trial, valid), boards)
         stats["rollouts"] += len(best_err)
         err = np.asarray(res.error)
         t_end = time.perf_counter()
-        better = valid & (err < best_err)
+        use = best_use if joint_use is None else np.asarray(joint_use(trial))
+        f = merit(err, use)
+        better = valid & (f < best_f)
         m = jnp.asarray(better)
         best_p, best_r = _take(m, trial, best_p), _take(m, res, best_r)
         best_err = np.where(better, err, best_err)
+        best_use = np.where(better[:, None], use, best_use)
+        best_f = np.where(better, f, best_f)
         scale = jnp.where(m, jnp.minimum(scale * 1.5, 1.0), scale * 0.5)
-        progress(f"refine {it + 1}: lane errors {np.round(best_err * 1e3, 1)} mm (step {t_sim - t_it:.2f} s, rollout "
-                 f"{t_end - t_sim:.2f} s, bookkeeping {time.perf_counter() - t_end:.2f} s)")  # fmt: skip
+        over = "" if joint_use is None else f"; over limits by {np.round(_limit_excess(best_use) * 100, 1)} %"
+        progress(f"refine {it + 1}: lane errors {np.round(best_err * 1e3, 1)} mm{over} (step {t_sim - t_it:.2f} s, "
+                 f"rollout {t_end - t_sim:.2f} s, bookkeeping {time.perf_counter() - t_end:.2f} s)")  # fmt: skip
     return best_p, best_r, best_err
 
 
@@ -523,7 +578,7 @@ def first_rollout(
         lanes = [_lane(params_k, j) for j in range(k)]
         plans = [(p, rollout.ramp_limit_report(scene, p, plan_limits, options.kind)) for p in lanes]
     else:
-        fit = tuple(float(x) for x in limits.position) if options.kind == "smooth" else None
+        fit = tuple(float(x) for x in limits.position) if options.kind in ("smooth", "trapezoid") else None
         # The ramps start from the accelerations the NLP's ramp-room rows assumed for each state.
         ramp_steps = dict(start=1.0, growth=1.05, tries=8) if options.ramp_torque is not None else {}
         accel_fn = _cached(("ramp_accel", str(scene.path)), lambda: jax.jit(jax.vmap(
@@ -572,7 +627,10 @@ def refine(c: Candidates, progress=print, method: str | None = None):
                       tuple(np.asarray(c.plan_limits.velocity).tolist())),
                      lambda: rollout.batched_limit_excess(c.scene, c.plan_limits, o.kind, c.position_limit))  # fmt: skip
     if method in ("gauss-newton", "auto"):
-        params_k, results, err = _refine_gauss_newton(o, params_k, results, *args)
+        use = _cached(("use", str(c.scene.path), o.kind, c.position_limit, c.plan_limits.name,
+                       tuple(np.asarray(c.plan_limits.velocity).tolist())),
+                      lambda: rollout.batched_joint_use(c.scene, c.plan_limits, o.kind, c.position_limit))  # fmt: skip
+        params_k, results, err = _refine_gauss_newton(o, params_k, results, *args, joint_use=use)
     # 'auto' goes on with CMA-ES unless a lane is clean (no saturation, recontact or plan limit) within tol
     if method == "cmaes" or (method == "auto" and np.min(_fitness(results, excess(params_k))) >= o.tol):
         params_k, results, err = _refine_cmaes(o, jax.random.fold_in(c.key, 1), params_k, results, *args,
@@ -589,20 +647,25 @@ ACCEPT_ERROR = 5e-3  # m: a throw this close to the target is accurate enough to
 def _best_lane(err, reports, results, recontact: bool):
     """(index, clean (k,)) of the lane solve_throw keeps, by tiers (a lane of a better tier always wins):
     1. clean lanes (on the board plane, plan within every limit, no servo saturation, and with
-       `recontact` no pad touch after release): the smallest error;
-    2. with `recontact`, lanes without a pad touch within ACCEPT_ERROR: the smallest worst limit
-       ratio of the planned ramp (the most nearly executable throw: a saturated throw slips in the
-       grasp, so it replays worse in C MuJoCo and under timing noise);
-    3. lanes without a pad touch after release (with `recontact`: a recontact is a failed release
+       `recontact` no pad touch after release), with `recontact` only those within ACCEPT_ERROR:
+       the smallest error;
+    2. with `recontact`, the other lanes without a pad touch within ACCEPT_ERROR: the smallest worst
+       limit ratio of the planned ramp (the most nearly executable throw: a saturated throw slips in
+       the grasp, so it replays worse in C MuJoCo and under timing noise). The error bound is the
+       hard requirement, the limits a quality: an accurate throw 0.04 % over a torque limit beats a
+       clean one 11 mm off (measured: the default board's CPU run at the per-joint trapezoid fit);
+    3. with `recontact`, clean lanes beyond ACCEPT_ERROR: the smallest error;
+    4. lanes without a pad touch after release (with `recontact`: a recontact is a failed release
        whatever the hit), then all others: the smallest error.
-    Without `recontact` (the first rollout's pick) tiers 2 and 3's touch rule are off."""
+    Without `recontact` (the first rollout's pick) tiers 2 and 3 are empty and the touch rule is off."""
     err = np.asarray(err)
     touch = np.asarray(results.contact_after_release) if recontact else np.zeros(len(err), bool)
     clean = np.array([not r.violated for r in reports]) & ~np.asarray(results.torque_saturated) & ~touch
     clean &= np.isfinite(err)  # a throw that never reached the board is not clean
     worst = np.array([max(r.position, r.velocity, r.acceleration, r.torque) for r in reports])
     accurate = ~touch & (err <= ACCEPT_ERROR) & recontact
-    key = np.where(clean, err, np.where(accurate, 1e3 + np.minimum(worst, 1e3), 3e3 + err))  # m or ratio
+    first = clean & (accurate | (not recontact))
+    key = np.where(first, err, np.where(accurate, 1e3 + np.minimum(worst, 1e3), np.where(clean, 2e3 + err, 3e3 + err)))
     key = key + np.where(touch, 1e4, 0.0)  # errors are below 1e3 m or inf
     return int(np.argmin(key)), clean
 

@@ -123,10 +123,12 @@ class TrajectoryConfig:
       steps: number of grid points N (the rollout horizon of the full scene).
       t_start: idle time at rest before the ramp starts, s.
       nodes: differential-IK integration steps per side of the release (ballistic, task_linear).
-      position_limit: (7,) tuple, rad, or None (smooth only). When given, the ramp's rest ends are
-        pulled in towards the coast so that they stay LIMIT_MARGIN inside the range: the quintic's
-        travel shrinks from v T / 2 to at most 0.8 v T / 2 (below that it would first move backwards),
-        at the price of a higher peak acceleration (the limit report checks torque).
+      position_limit: (7,) tuple, rad, or None (smooth and trapezoid only). When given, the ramp's
+        rest ends are pulled in towards the coast so that they stay LIMIT_MARGIN inside the range:
+        the quintic's travel shrinks from v T / 2 to at most 0.8 v T / 2 (below that it would first
+        move backwards); the trapezoid's joints ramp over shorter times of their own
+        (trapezoid_ramp_times). Either at the price of a higher peak acceleration (the limit report
+        checks torque).
     """
 
     kind: str = "smooth"
@@ -139,8 +141,8 @@ class TrajectoryConfig:
     def __post_init__(self):
         if self.kind not in KINDS:
             raise ValueError(f"trajectory kind {self.kind!r}: allowed {', '.join(KINDS)}")
-        if self.position_limit is not None and self.kind != "smooth":
-            raise ValueError(f"position_limit: only the 'smooth' kind shortens its ramps, not {self.kind!r}")
+        if self.position_limit is not None and self.kind not in ("smooth", "trapezoid"):
+            raise ValueError(f"position_limit: only the 'smooth' and 'trapezoid' kinds shorten their ramps, not {self.kind!r}")
 
 
 @jax.tree_util.register_dataclass
@@ -225,6 +227,32 @@ def smooth_segments(params: ThrowParams, position_limit=None):
         up = fit(up, lim + sgn * q_cb)
         down = fit(down, lim - sgn * q_ce)
     return q_cb - up, q_cb, q_ce, q_ce + down
+
+
+TRAPEZOID_MIN_FRACTION = 0.6  # shortest per-joint trapezoid ramp under a position_limit, x t_up (or t_down)
+
+
+def trapezoid_ramp_times(params: ThrowParams, position_limit=None):
+    """Per-joint ramp durations (T_up, T_down), each (7,) s, of the trapezoid kind.
+
+    Without a position_limit every joint ramps over t_up and t_down. With one, a joint whose travel
+    v T / 2 would leave the range (less LIMIT_MARGIN) ramps over the shorter 2 room / |v| instead,
+    ending at the same release time (it rests until then), down to TRAPEZOID_MIN_FRACTION of the
+    ramp: the slowest joint sets t_up, but the others need not travel as far as it does. A shorter
+    ramp needs 1 / fraction x the acceleration; the limit report checks the torque.
+    """
+    v = params.v_release
+    t_up = jnp.broadcast_to(jnp.asarray(params.t_up, v.dtype), v.shape)
+    t_down = jnp.broadcast_to(jnp.asarray(params.t_down, v.dtype), v.shape)
+    if position_limit is None:
+        return t_up, t_down
+    lim = jnp.asarray(position_limit, v.dtype) - LIMIT_MARGIN
+    sgn, speed = jnp.sign(v), jnp.maximum(jnp.abs(v), 1e-6)
+    half = 0.5 * params.t_coast * v
+    room_up = lim + sgn * (params.q_release - half)  # from the coast's start back to the stop behind it
+    room_down = lim - sgn * (params.q_release + half)  # from the coast's end on to the stop ahead
+    fit = lambda T, room: jnp.clip(2.0 * room / speed, TRAPEZOID_MIN_FRACTION * T, T)  # noqa: E731
+    return fit(t_up, room_up), fit(t_down, room_down)
 
 
 def _ballistic(params: ThrowParams, cfg: TrajectoryConfig, T: jax.Array, chain):
@@ -329,10 +357,12 @@ def joint_trajectory(params: ThrowParams, cfg: TrajectoryConfig, t: jax.Array, c
         t3 = t2 + params.t_down
         coast = (q_cb + v_r * (T - t1), v_r + 0 * T, zero + 0 * T)
         if cfg.kind == "trapezoid":
-            pu, vu, au = trapezoid_ramp(v_r, params.t_up, T)
+            T_up, T_down = trapezoid_ramp_times(params, cfg.position_limit)
+            q0, q_end = q_cb - 0.5 * v_r * T_up, q_ce + 0.5 * v_r * T_down
+            pu, vu, au = trapezoid_ramp(v_r, T_up, T - (t1 - T_up))  # joint j rests until t1 - T_up[j]
             up = (q0 + pu, vu, au)
-            sd = jnp.clip(T - t2, 0.0, params.t_down)
-            pd, vd, ad = trapezoid_ramp(v_r, params.t_down, sd)
+            sd = jnp.clip(T - t2, 0.0, T_down)
+            pd, vd, ad = trapezoid_ramp(v_r, T_down, sd)
             down = (q_ce + v_r * sd - pd, v_r - vd, -ad)
         else:
             up = _quintic(q0, zero, q_cb, v_r, params.t_up, jnp.clip(T, 0.0, t1))

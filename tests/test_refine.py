@@ -45,6 +45,35 @@ def test_step_cancels_the_linearised_miss(setup):
     assert float(jnp.max(jnp.abs(capped[:, 7:]))) <= 1.0
 
 
+def test_limit_aware_step_slows_the_limited_joint_and_keeps_the_hit(setup):
+    """With J6 planned 5 % over a limit, the step on a zero miss slows J6 by about the excess while the
+    other joints keep the predicted hit (to first order: it moves < 20 % of what the J6 cut alone
+    would move it); with J2 near a limit, J2 moves much less than in the plain step and the step
+    still cancels a real miss (to < 10 %)."""
+    _, board, drag, predict, step, z0 = setup
+    Z = z0[None].at[:, 7:].multiply(1.02)
+    use = jnp.array([[0.5, 0.97, 0.5, 0.5, 0.5, 1.05, 0.5]])
+    hit0 = np.asarray(predict(Z))
+    Zn = step(Z, board, drag, jnp.zeros((1, 2)), jnp.ones(1), jnp.full(7, 10.0), use)
+    v0, v1 = np.asarray(Z[0, 7:]), np.asarray(Zn[0, 7:])
+    cut = 1.0 - abs(v1[5]) / abs(v0[5])
+    assert 0.5 * 0.05 / 1.05 < cut < 3 * 0.05 / 1.05  # J6 slowed by about its excess
+    alone = Z.at[0, 12].set(Zn[0, 12])  # the same J6 cut with the other joints unchanged
+    moved_alone = np.linalg.norm(np.asarray(predict(alone)) - hit0)
+    assert np.linalg.norm(np.asarray(predict(Zn)) - hit0) < 0.2 * moved_alone  # the others keep the hit
+    np.testing.assert_array_equal(np.asarray(Zn[:, :7]), np.asarray(Z[:, :7]))
+    miss = jnp.asarray(hit0)
+    plain = np.asarray(step(Z, board, drag, miss, jnp.ones(1), jnp.full(7, 10.0)))[0, 7:]
+    near = use.at[0, 5].set(0.5)  # only J2 near a limit (none over): no speed cut, just weights
+    aware = np.asarray(step(Z, board, drag, miss, jnp.ones(1), jnp.full(7, 10.0), near))[0, 7:]
+    assert abs(aware[1] - v0[1]) < 0.2 * abs(plain[1] - v0[1])  # J2 (use 0.97) stays out of the correction
+    Zn = jnp.concatenate([Z[:, :7], aware[None]], axis=1)
+    assert np.linalg.norm(np.asarray(predict(Zn))) < 0.1 * np.linalg.norm(hit0)  # and the miss is cancelled
+    # use = 0 is the plain step
+    zero = step(Z, board, drag, miss, jnp.ones(1), jnp.full(7, 10.0), jnp.zeros((1, 7)))
+    np.testing.assert_allclose(np.asarray(zero)[0, 7:], plain, atol=1e-6)
+
+
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class _Sim:

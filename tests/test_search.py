@@ -120,8 +120,10 @@ def test_warm_states_of_the_wrong_shape_are_refused_before_any_work():
 
 
 def test_best_lane_prefers_clean_then_no_recontact_then_error():
-    """The kept lane: a clean one (plan within limits, no saturation, no recontact) beats any error;
-    with none clean, a lane without a pad touch after release beats a more accurate one with it."""
+    """The kept lane: a clean one (plan within limits, no saturation, no recontact) within 5 mm beats
+    any other; then an accurate one nearest to executable; a clean lane beyond 5 mm loses to an
+    accurate unclean one; with none clean, a lane without a pad touch after release beats a more
+    accurate one with it."""
     import types
 
     import numpy as np
@@ -135,9 +137,16 @@ def test_best_lane_prefers_clean_then_no_recontact_then_error():
         results = types.SimpleNamespace(torque_saturated=np.array(saturated), contact_after_release=np.array(touch))
         return search._best_lane(np.array(err), reports, results, recontact)
 
-    # lane 2 is the only clean one: it wins although it is the least accurate finite lane
-    j, clean = pick([0.0, 0.001, 0.3, np.inf], [0, 1, 0, 0], [1, 0, 0, 0], [0, 0, 0, 0])
+    # lane 2 is the only clean one: within 5 mm it wins although it is the least accurate finite lane
+    j, clean = pick([0.0, 0.001, 0.003, np.inf], [0, 1, 0, 0], [1, 0, 0, 0], [0, 0, 0, 0])
     assert j == 2 and clean.tolist() == [False, False, True, False]
+    # a clean lane 11 mm off loses to an accurate one that is over a limit (the error bound is the
+    # hard requirement), but beats unclean lanes that are off by more than 5 mm as well
+    j, clean = pick([0.0, 0.001, 0.011, np.inf], [0, 1, 0, 0], [1, 0, 0, 0], [0, 0, 0, 0])
+    assert j == 0 and clean.tolist() == [False, False, True, False]  # lane 0: worst ratio 0.9 < 1.2
+    assert pick([0.008, 0.02, 0.011], [0, 1, 0], [1, 0, 0], [0, 0, 0])[0] == 2
+    # in the first rollout's pick (no recontact rule) a clean lane still wins on any error
+    assert pick([0.0, 0.001, 0.3], [0, 1, 0], [1, 0, 0], [0, 0, 0], recontact=False)[0] == 2
     # none clean: the recontact lane 0 (0 mm) loses to lane 1 (saturated, 20 mm, released cleanly)
     j, clean = pick([0.0, 0.02, 0.05], [0, 0, 1], [0, 1, 0], [1, 0, 1])
     assert j == 1 and not clean.any()

@@ -1,6 +1,8 @@
 """Ramps pass through the release state, are continuous, keep the WSG's limits; the feed-forward
 torques match C MuJoCo's inverse dynamics."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -135,6 +137,41 @@ def test_peak_ramp_acceleration_and_travel(kind, factor):
         assert trajectory.min_ramp_time(V_R, accel, kind) == pytest.approx(0.3)
         q = np.asarray(plan.q)
         np.testing.assert_allclose(q[-1] - q[0], V_R * (0.3 + 0.04 + 0.25) / 2 + V_R * 0.04 / 2, rtol=1e-9)
+
+
+@pytest.mark.parametrize("kind", ["smooth", "trapezoid"])
+def test_position_limit_keeps_the_ramp_inside_the_range(kind):
+    """With a position_limit that the plain ramps would leave (J2 at the start, J1 at the end), the
+    fitted plan stays LIMIT_MARGIN inside it, still passes through the release state, is continuous
+    with qd the derivative of q, and leaves the joints with room unchanged; a trapezoid joint that
+    ramps over its own shorter time reaches the 1.25 v / T_j peak acceleration."""
+    with jax.enable_x64(True):
+        p = _params(kind)
+        cfg = trajectory.TrajectoryConfig(kind=kind, dt=1e-4, steps=7000)
+        plain = trajectory.make_plan(p, cfg)
+        span = np.abs(np.asarray(plain.q)).max(axis=0)
+        lim = np.full(7, 3.0)
+        lim[1] = abs(float(plain.q[0, 1])) - 0.03  # J2's rest start is 30 mrad beyond it
+        lim[0] = abs(float(plain.q[-1, 0])) - 0.01  # J1's rest end 10 mrad beyond it
+        assert span[1] > lim[1] and span[0] > lim[0]  # the plain ramps leave the range
+        fit_cfg = dataclasses.replace(cfg, position_limit=tuple(lim))
+        plan = trajectory.make_plan(p, fit_cfg)
+        q, qd, qdd = np.asarray(plan.q), np.asarray(plan.qd), np.asarray(plan.qdd)
+        assert np.all(np.abs(q).max(axis=0) <= lim - trajectory.LIMIT_MARGIN + 1e-9)
+        others = [2, 3, 4, 5, 6]
+        np.testing.assert_allclose(q[:, others], np.asarray(plain.q)[:, others], atol=1e-12)
+        (qr, vr, _), _, _ = trajectory.joint_trajectory(p, fit_cfg, jnp.array([float(plan.release_time)]))
+        np.testing.assert_allclose(qr[0], Q_R, atol=1e-9)
+        np.testing.assert_allclose(vr[0], V_R, atol=1e-9)
+        assert np.max(np.abs(np.diff(q, axis=0))) <= np.max(np.abs(qd)) * 1e-4 * 1.01
+        np.testing.assert_allclose((q[2:] - q[:-2]) / 2e-4, qd[1:-1], atol=5e-3)
+        if kind == "trapezoid":
+            T_up, T_down = (np.asarray(x) for x in trajectory.trapezoid_ramp_times(p, tuple(lim)))
+            assert T_up[1] < 0.3 and T_down[0] < 0.25 and T_up[0] == 0.3 and T_down[1] == 0.25
+            t = np.asarray(plan.t)
+            up = (t > cfg.t_start) & (t < cfg.t_start + 0.3)
+            np.testing.assert_allclose(np.max(np.abs(qdd[up, 1])), 1.25 * abs(V_R[1]) / T_up[1], rtol=1e-3)
+            assert np.all(qd[t < cfg.t_start + 0.3 - T_up[1] - 1e-4, 1] == 0)  # J2 rests until its ramp
 
 
 def test_finger_schedule_respects_wsg_limits():
