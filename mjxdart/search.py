@@ -204,6 +204,7 @@ LIMIT_USE_TARGET = 0.99  # the closed loop slows a joint whose planned ramp uses
 LIMIT_SHRINK_GAIN = 1.5  # x the first-order speed cut (a ramp's limit use is partly fixed: q_r, gravity)
 LIMIT_STIFFNESS = 100.0  # how much less a joint near its limits (use 0.9 -> 1) moves in the miss's step
 LIMIT_MERIT = 0.1  # m of error per unit of summed limit excess in the loop's accept rule (1 % ~ 1 mm)
+LIMIT_AWARE_WITHIN = 0.05  # m: lanes farther off take the plain step (first the hit, then the limits)
 
 
 def make_gauss_newton_step(chain: kinematics.ArmChain, body: flight.DartBody):
@@ -270,8 +271,8 @@ def _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board
     recontact is within options.tol (or after refine_iterations).
 
     joint_use: None, or params_k -> (k, 7) each joint's limit use over its planned ramp
-    (rollout.batched_joint_use). Where given, the steps also slow the joints over a limit (moving their
-    share of the hit to joints with room), "worse" means a larger error + LIMIT_MERIT x the summed limit
+    (rollout.batched_joint_use). Where given, the steps of lanes within LIMIT_AWARE_WITHIN also slow
+    the joints over a limit (moving their share of the hit to joints with room), "worse" means a larger error + LIMIT_MERIT x the summed limit
     excess, and the loop stops only at a lane that is also within every limit. Returns the best
     (params_k, results, error (k,))."""
     best_p, best_r = params_k, results
@@ -294,7 +295,11 @@ def _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board
         if joint_use is None:
             Zn = jax.block_until_ready(gn_step(Z, board_j, drag, miss, scale, v_lim))
         else:
-            Zn = jax.block_until_ready(gn_step(Z, board_j, drag, miss, scale, v_lim, jnp.asarray(best_use, Z.dtype)))
+            # Far from the target the weights only slow the convergence (CPU warm target 0.3 m from the
+            # default board: 670 -> 287 mm in 12 iterations, the plain step 670 -> 21 mm).
+            near = np.isfinite(best_err) & (best_err < LIMIT_AWARE_WITHIN)
+            use_k = np.where(near[:, None], best_use, 0.0)
+            Zn = jax.block_until_ready(gn_step(Z, board_j, drag, miss, scale, v_lim, jnp.asarray(use_k, Z.dtype)))
         trial = best_p.replace(q_release=Zn[:, :7], v_release=Zn[:, 7:])
         t_sim = time.perf_counter()
         res = sim(_healthy_batch(trial, valid), boards)

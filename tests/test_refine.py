@@ -113,6 +113,27 @@ def test_closed_loop_converges_on_a_biased_simulation_and_keeps_each_lanes_best(
     assert stats["rollouts"] % k == 0 and stats["rollouts"] > 0
 
 
+def test_limit_aware_loop_ends_within_the_limits_where_the_plain_loop_does_not(setup):
+    """Stand-in simulation (predictor + 40 mm bias) and a stand-in limit use: each joint's speed over
+    a cap, J6's cap 3 % below its starting speed. The plain loop hits the target over the limit; the
+    limit-aware loop must end within 1 mm AND within every cap."""
+    params, board, drag, predict, step, z0 = setup
+    sim = _stand_in(predict, jnp.array([0.04, -0.03]))
+    k = 2
+    params_k = _lanes(params, k, [1.0, 1.005])
+    cap = np.maximum(np.abs(np.asarray(params_k.v_release[0])), 1e-3) * 1.5
+    cap[5] = 0.97 * abs(float(params_k.v_release[0, 5]))
+    use = lambda p: jnp.abs(p.v_release) / jnp.asarray(cap, jnp.float32)  # noqa: E731
+    options = search.SearchOptions(refine_iterations=12, tol=1e-3)
+    run = lambda ju: search._refine_gauss_newton(options, params_k, sim(params_k, None), None, sim, step, board, drag,  # noqa: E731
+                                                 jnp.full(7, 10.0), dict(rollouts=0), lambda s: None, joint_use=ju)  # fmt: skip
+    plain_p, _, plain_err = run(None)
+    aware_p, _, aware_err = run(use)
+    assert plain_err.min() < 1e-3 and np.max(np.asarray(use(plain_p))[np.argmin(plain_err)]) > 1.0
+    j = int(np.argmin(aware_err))
+    assert aware_err[j] < 1e-3 and np.max(np.asarray(use(aware_p))[j]) <= 1.0
+
+
 def _stand_in(predict, bias, nan_lane=None, saturated_if=None):
     """Stand-in batched 'simulation': predictor + a fixed bias, optional NaN lane and saturation rule."""
 
