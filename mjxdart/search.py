@@ -20,7 +20,8 @@
        least-change step of make_gauss_newton_step); "worse" counts the limit excess too. Before it
        the loop converged on throws over a limit (the default board's kept throw: 100.04 % of J6's
        torque, 0.5 % beyond the range, saturating in C MuJoCo); with it that board ends within every
-       limit (CPU run: 0.9 mm, J6 at 92 % of its torque).
+       limit (CPU run at 0cae8c8: 0.7 mm, J6 at 86 % of its torque; lanes farther than
+       LIMIT_AWARE_WITHIN take the plain step).
      * 'aim-off': the best candidate alone; the NLP's aim point is moved by the simulated miss and the
        NLP re-solved warm (a fixed-point iteration; slower and it stops when the NLP cannot follow).
      * 'cmaes': CMA-ES (mjxdart.cmaes) over full MJX rollouts, no derivatives at all: the best
