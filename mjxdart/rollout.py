@@ -463,31 +463,28 @@ def ramp_limit_report(
                                                    open_time=None, q_start=None), tau, limits)  # fmt: skip
 
 
+def _joint_ratios(scene, limits, kind: str, position_limit=None):
+    """params -> (4, 7): each joint's largest |q|, |qd|, |qdd| and servo-torque ratio to the limits
+    over its ramp (rows in that order), on the same samples as ramp_limit_report (traceable)."""
+    run = _plan_evaluator(scene, kind, position_limit)
+    lim = [jnp.asarray(np.asarray(getattr(limits, f), np.float32)) for f in ("position", "velocity", "acceleration", "torque")]
+    return lambda params: jnp.stack([jnp.max(jnp.abs(x) / l, axis=0) for x, l in zip(run(params), lim, strict=True)])
+
+
 def batched_limit_excess(scene, limits, kind: str, position_limit=None):
     """jit: params (batched over k) -> (k,) summed excess of the ramp's limit ratios over 1 (position,
     velocity, acceleration, inverse-dynamics torque; 0 = within every limit), on the same samples as
     ramp_limit_report. For the derivative-free search's fitness."""
-    run = _plan_evaluator(scene, kind, position_limit)
-    lim = [jnp.asarray(np.asarray(getattr(limits, f), np.float32)) for f in ("position", "velocity", "acceleration", "torque")]
-
-    def one(params):
-        ratios = [jnp.max(jnp.abs(x) / l) for x, l in zip(run(params), lim, strict=True)]
-        return sum(jnp.maximum(r - 1.0, 0.0) for r in ratios)
-
-    return jax.jit(jax.vmap(one))
+    ratios = _joint_ratios(scene, limits, kind, position_limit)
+    return jax.jit(jax.vmap(lambda params: jnp.sum(jnp.maximum(jnp.max(ratios(params), axis=1) - 1.0, 0.0))))
 
 
 def batched_joint_use(scene, limits, kind: str, position_limit=None):
     """jit: params (batched over k) -> (k, 7) each joint's largest limit ratio over its ramp (|q|,
     |qd|, |qdd|, servo torque over the limits; 1 = at a limit), on the same samples as
     ramp_limit_report. For the closed loop's limit-aware steps (search.make_gauss_newton_step)."""
-    run = _plan_evaluator(scene, kind, position_limit)
-    lim = [jnp.asarray(np.asarray(getattr(limits, f), np.float32)) for f in ("position", "velocity", "acceleration", "torque")]
-
-    def one(params):
-        return jnp.max(jnp.stack([jnp.max(jnp.abs(x) / l, axis=0) for x, l in zip(run(params), lim, strict=True)]), axis=0)
-
-    return jax.jit(jax.vmap(one))
+    ratios = _joint_ratios(scene, limits, kind, position_limit)
+    return jax.jit(jax.vmap(lambda params: jnp.max(ratios(params), axis=0)))
 
 
 # The arm stretched out horizontally: the largest gravity torque each joint can carry.

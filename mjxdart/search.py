@@ -273,9 +273,9 @@ def _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board
 
     joint_use: None, or params_k -> (k, 7) each joint's limit use over its planned ramp
     (rollout.batched_joint_use). Where given, the steps of lanes within LIMIT_AWARE_WITHIN also slow
-    the joints over a limit (moving their share of the hit to joints with room), "worse" means a larger error + LIMIT_MERIT x the summed limit
-    excess, and the loop stops only at a lane that is also within every limit. Returns the best
-    (params_k, results, error (k,))."""
+    the joints over a limit (moving their share of the hit to joints with room), "worse" means a
+    larger error + LIMIT_MERIT x the summed limit excess, and the loop stops only at a lane that is
+    also within every limit. Returns the best (params_k, results, error (k,))."""
     best_p, best_r = params_k, results
     best_err = np.asarray(results.error)
     k = best_err.shape[0]
@@ -629,13 +629,11 @@ def refine(c: Candidates, progress=print, method: str | None = None):
     o = c.options
     params_k, results, err = c.params_k, c.results, np.asarray(c.results.error)
     args = (c.boards, c.sim, c.gn_step, c.board_j, c.drag, c.problem_j.v_max, c.stats, progress)
-    excess = _cached(("excess", str(c.scene.path), o.kind, c.position_limit, c.plan_limits.name,
-                      tuple(np.asarray(c.plan_limits.velocity).tolist())),
-                     lambda: rollout.batched_limit_excess(c.scene, c.plan_limits, o.kind, c.position_limit))  # fmt: skip
+    plan_key = (str(c.scene.path), o.kind, c.position_limit, c.plan_limits.name, tuple(np.asarray(c.plan_limits.velocity).tolist()))
+    plan_args = (c.scene, c.plan_limits, o.kind, c.position_limit)
+    excess = _cached(("excess",) + plan_key, lambda: rollout.batched_limit_excess(*plan_args))
     if method in ("gauss-newton", "auto"):
-        use = _cached(("use", str(c.scene.path), o.kind, c.position_limit, c.plan_limits.name,
-                       tuple(np.asarray(c.plan_limits.velocity).tolist())),
-                      lambda: rollout.batched_joint_use(c.scene, c.plan_limits, o.kind, c.position_limit))  # fmt: skip
+        use = _cached(("use",) + plan_key, lambda: rollout.batched_joint_use(*plan_args))
         params_k, results, err = _refine_gauss_newton(o, params_k, results, *args, joint_use=use)
     # 'auto' goes on with CMA-ES unless a lane is clean (no saturation, recontact or plan limit) within tol
     if method == "cmaes" or (method == "auto" and np.min(_fitness(results, excess(params_k))) >= o.tol):

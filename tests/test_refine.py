@@ -224,8 +224,9 @@ def test_cmaes_avoids_a_penalised_region_the_gradient_step_walks_into(setup):
 
 
 def test_batched_limit_excess_matches_the_host_limit_report(scene):
-    """rollout.batched_limit_excess (the CMA-ES fitness term) against ramp_limit_report lane by lane: a
-    gentle throw within every limit (0) and the same throw at 3x speed (beyond several)."""
+    """rollout.batched_limit_excess (the CMA-ES fitness term) and batched_joint_use against
+    ramp_limit_report lane by lane: a gentle throw within every limit (0) and the same throw at 3x
+    speed (beyond several)."""
     from mjxdart.limits import get_limits
 
     chain = kinematics.chain_from_scene(scene)
@@ -240,3 +241,9 @@ def test_batched_limit_excess_matches_the_host_limit_report(scene):
         want.append(sum(max(getattr(r, f) - 1.0, 0.0) for f in ("position", "velocity", "acceleration", "torque")))
     assert want[0] == 0.0 and want[1] > 0.5
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+    # the per-joint use (the Gauss-Newton loop's) peaks at the report's worst ratio of each lane
+    use = np.asarray(rollout.batched_joint_use(scene, limits, "smooth")(batched))
+    worst = [max(getattr(r, f) for f in ("position", "velocity", "acceleration", "torque"))
+             for r in (rollout.ramp_limit_report(scene, p, limits, "smooth") for p in lanes)]  # fmt: skip
+    assert use.shape == (2, 7)
+    np.testing.assert_allclose(use.max(axis=1), worst, rtol=1e-5)
