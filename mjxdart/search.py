@@ -292,15 +292,12 @@ def _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board
         miss = jnp.where(jnp.asarray(valid)[:, None], best_r.hit_board, 0.0).astype(params_k.v_release.dtype)
         Z = jnp.concatenate([best_p.q_release, best_p.v_release], axis=1)
         t_it = time.perf_counter()
-        v_lim = jnp.asarray(v_max, Z.dtype)
-        if joint_use is None:
-            Zn = jax.block_until_ready(gn_step(Z, board_j, drag, miss, scale, v_lim))
-        else:
-            # Far from the target the weights only slow the convergence (CPU warm target 0.3 m from the
-            # default board: 670 -> 287 mm in 12 iterations, the plain step 670 -> 21 mm).
-            near = np.isfinite(best_err) & (best_err < LIMIT_AWARE_WITHIN)
-            use_k = np.where(near[:, None], best_use, 0.0)
-            Zn = jax.block_until_ready(gn_step(Z, board_j, drag, miss, scale, v_lim, jnp.asarray(use_k, Z.dtype)))
+        # Far from the target the weights only slow the convergence (CPU warm target 0.3 m from the
+        # default board: 670 -> 287 mm in 12 iterations, the plain step 670 -> 21 mm); use 0 (also
+        # without joint_use) is the plain step.
+        near = np.isfinite(best_err) & (best_err < LIMIT_AWARE_WITHIN)
+        use_k = jnp.asarray(np.where(near[:, None], best_use, 0.0), Z.dtype)
+        Zn = jax.block_until_ready(gn_step(Z, board_j, drag, miss, scale, jnp.asarray(v_max, Z.dtype), use_k))
         trial = best_p.replace(q_release=Zn[:, :7], v_release=Zn[:, 7:])
         t_sim = time.perf_counter()
         res = sim(_healthy_batch(trial, valid), boards)
@@ -584,7 +581,7 @@ def first_rollout(
         lanes = [_lane(params_k, j) for j in range(k)]
         plans = [(p, rollout.ramp_limit_report(scene, p, plan_limits, options.kind)) for p in lanes]
     else:
-        fit = tuple(float(x) for x in limits.position) if options.kind in ("smooth", "trapezoid") else None
+        fit = tuple(float(x) for x in limits.position) if options.kind in trajectory.FIT_KINDS else None
         # The ramps start from the accelerations the NLP's ramp-room rows assumed for each state.
         ramp_steps = dict(start=1.0, growth=1.05, tries=8) if options.ramp_torque is not None else {}
         accel_fn = _cached(("ramp_accel", str(scene.path)), lambda: jax.jit(jax.vmap(

@@ -62,6 +62,7 @@ WSG_REL_ACCEL = 5.0  # m/s^2 between the fingers
 KINDS = ("ballistic", "smooth", "trapezoid", "paper_linear", "task_linear")
 NEEDS_CHAIN = ("ballistic", "task_linear")
 COAST_KINDS = ("smooth", "trapezoid", "ballistic")  # kinds with a coast of duration t_coast around the release
+FIT_KINDS = ("smooth", "trapezoid")  # kinds whose ramps fit inside a TrajectoryConfig.position_limit
 DEFAULT_T_COAST = {"smooth": 0.08, "ballistic": 0.08, "trapezoid": 0.04}  # s, the search's coast per kind
 TRAPEZOID_JERK_FRACTION = 0.2  # each jerk phase of a trapezoid ramp, as a fraction of the ramp time
 # Ramp time from rest to v at peak acceleration a is RAMP_TIME_FACTOR[kind] * v / a.
@@ -141,7 +142,7 @@ class TrajectoryConfig:
     def __post_init__(self):
         if self.kind not in KINDS:
             raise ValueError(f"trajectory kind {self.kind!r}: allowed {', '.join(KINDS)}")
-        if self.position_limit is not None and self.kind not in ("smooth", "trapezoid"):
+        if self.position_limit is not None and self.kind not in FIT_KINDS:
             raise ValueError(f"position_limit: only the 'smooth' and 'trapezoid' kinds shorten their ramps, not {self.kind!r}")
 
 

@@ -191,7 +191,7 @@ def test_closed_loop_keeps_invalid_lanes_out_of_the_rollout_batch():
         return R(error=jnp.array([0.01, 0.5, 0.02]), valid=jnp.ones(k, bool), hit_board=jnp.zeros((k, 2)),
                  torque_saturated=jnp.zeros(k, bool), contact_after_release=jnp.zeros(k, bool))  # fmt: skip
 
-    step = lambda Z, board, dm, miss, scale, v_max: Z + 0.5  # noqa: E731
+    step = lambda Z, board, dm, miss, scale, v_max, use=None: Z + 0.5  # noqa: E731
     opts = search.SearchOptions(refine_iterations=1, tol=1e-6)
     stats = {"rollouts": 0}
     best_p, best_r, err = search._refine_gauss_newton(opts, params, first, None, sim, step, None, None, np.full(7, 9.0),
