@@ -252,8 +252,9 @@ def _limit_excess(use) -> np.ndarray:
 
 
 def _healthy_batch(params_k, valid: np.ndarray):
-    """params_k with every lane that has no valid throw (valid (k,) False) replaced by the first valid
-    lane. Such lanes take no step in the closed loop and their re-simulation is discarded, but a
+    """params_k with every lane not in `valid` (k,) (the closed loop's retired lanes: no valid throw,
+    or a trial that did not reach the board) replaced by the first lane in it. Such lanes take no step
+    in the closed loop and their re-simulation is discarded, but a
     diverged (NaN) lane keeps MJX's vmapped constraint solver at its iteration caps for the whole
     batch: one NaN lane made an 8-lane rollout call 3.3x slower on the CPU (0.17 -> 0.56 s), the
     other lanes' results bit-identical."""
@@ -268,8 +269,10 @@ def _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board
                          joint_use=None):  # fmt: skip
     """Closed loop on the full simulation for all k lanes at once: each lane takes a Gauss-Newton step
     on its simulated miss (make_gauss_newton_step), all lanes are re-simulated in one batch, a lane that
-    got worse goes back to its best and halves its step. Stops when a lane without servo saturation or
-    recontact is within options.tol (or after refine_iterations).
+    got worse goes back to its best and halves its step, a lane whose trial does not reach the board
+    (diverged, no crossing) is retired (keeps its best, re-simulated as a copy of a live lane). Stops
+    when a lane without servo saturation or recontact is within options.tol (or after
+    refine_iterations, or when every lane is retired).
 
     joint_use: None, or params_k -> (k, 7) each joint's limit use over its planned ramp
     (rollout.batched_joint_use). Where given, the steps of lanes within LIMIT_AWARE_WITHIN also slow
@@ -283,13 +286,19 @@ def _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board
     merit = lambda err, use: err + LIMIT_MERIT * _limit_excess(use)  # noqa: E731
     best_f = merit(best_err, best_use)
     scale = jnp.ones(k, params_k.v_release.dtype)
+    # Lanes still stepping: a lane whose trial does not reach the board (diverged, or no crossing) is
+    # retired, as are lanes that never had a valid throw. A trial that diverges tends to diverge again
+    # (a far lane's step is huge; halving it keeps it far), and one such lane keeps MJX's vmapped
+    # solver at its iteration caps for the whole batch (H200, 32 lanes: 0.47 s -> 1.47 s a call).
+    alive = np.asarray(results.valid).copy()
     for it in range(options.refine_iterations):
         # Done once a lane the search would pick (no servo saturation, no recontact, within limits) is within tol.
         clean = ~np.asarray(best_r.torque_saturated) & ~np.asarray(best_r.contact_after_release) & (_limit_excess(best_use) == 0)
         if not np.isfinite(best_err).any() or np.where(clean, best_err, np.inf).min() < options.tol:
             break
-        valid = np.asarray(best_r.valid)
-        miss = jnp.where(jnp.asarray(valid)[:, None], best_r.hit_board, 0.0).astype(params_k.v_release.dtype)
+        if not alive.any():
+            break
+        miss = jnp.where(jnp.asarray(alive)[:, None], best_r.hit_board, 0.0).astype(params_k.v_release.dtype)
         Z = jnp.concatenate([best_p.q_release, best_p.v_release], axis=1)
         t_it = time.perf_counter()
         # Far from the target the weights only slow the convergence (CPU warm target 0.3 m from the
@@ -300,13 +309,14 @@ def _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board
         Zn = jax.block_until_ready(gn_step(Z, board_j, drag, miss, scale, jnp.asarray(v_max, Z.dtype), use_k))
         trial = best_p.replace(q_release=Zn[:, :7], v_release=Zn[:, 7:])
         t_sim = time.perf_counter()
-        res = sim(_healthy_batch(trial, valid), boards)
+        res = sim(_healthy_batch(trial, alive), boards)
         stats["rollouts"] += len(best_err)
         err = np.asarray(res.error)
         t_end = time.perf_counter()
         use = best_use if joint_use is None else np.asarray(joint_use(trial))
         f = merit(err, use)
-        better = valid & (f < best_f)
+        better = alive & (f < best_f)
+        alive &= np.asarray(res.valid)
         m = jnp.asarray(better)
         best_p, best_r = _take(m, trial, best_p), _take(m, res, best_r)
         best_err = np.where(better, err, best_err)
@@ -314,6 +324,7 @@ def _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board
         best_f = np.where(better, f, best_f)
         scale = jnp.where(m, jnp.minimum(scale * 1.5, 1.0), scale * 0.5)
         over = "" if joint_use is None else f"; over limits by {np.round(_limit_excess(best_use) * 100, 1)} %"
+        over += f"; {int(np.sum(~alive))} lanes retired" if not alive.all() else ""
         progress(f"refine {it + 1}: lane errors {np.round(best_err * 1e3, 1)} mm{over} (step {t_sim - t_it:.2f} s, "
                  f"rollout {t_end - t_sim:.2f} s, bookkeeping {time.perf_counter() - t_end:.2f} s)")  # fmt: skip
     return best_p, best_r, best_err

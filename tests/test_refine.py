@@ -113,6 +113,40 @@ def test_closed_loop_converges_on_a_biased_simulation_and_keeps_each_lanes_best(
     assert stats["rollouts"] % k == 0 and stats["rollouts"] > 0
 
 
+def test_a_lane_whose_trial_diverges_is_retired_and_simulated_as_a_live_lanes_copy(setup):
+    """Lane 1 is valid at the start but every trial that moves it diverges (NaN): after its first such
+    trial it takes no more steps and is re-simulated as a copy of a live lane (a diverged lane keeps
+    MJX's vmapped solver at its caps for the whole batch), keeps its starting throw, and lane 0 still
+    converges."""
+    params, board, drag, predict, step, z0 = setup
+    bias = jnp.array([0.04, -0.03])
+    calls = []
+
+    def sim(p, boards):
+        calls.append(np.asarray(p.v_release))
+        hit = predict(jnp.concatenate([p.q_release, p.v_release], axis=1)) + bias
+        moved = jnp.max(jnp.abs(p.v_release[1] - v1)) > 1e-6
+        hit = hit.at[1].set(jnp.where(moved, jnp.nan, hit[1]))
+        ok = jnp.all(jnp.isfinite(hit), axis=1)
+        no = jnp.zeros(hit.shape[0], bool)
+        return _Sim(error=jnp.where(ok, jnp.linalg.norm(hit, axis=1), jnp.inf), valid=ok, hit_board=hit,
+                    torque_saturated=no, contact_after_release=no)  # fmt: skip
+
+    params_k = _lanes(params, 2, [1.0, 1.02])
+    v1 = params_k.v_release[1]
+    start = sim(params_k, None)
+    calls.clear()
+    options = search.SearchOptions(refine_iterations=6, tol=1e-3)
+    best_p, best_r, err = search._refine_gauss_newton(options, params_k, start, None, sim, step, board, drag,
+                                                      jnp.full(7, 10.0), dict(rollouts=0), lambda s: None)  # fmt: skip
+    assert len(calls) >= 2
+    assert np.max(np.abs(calls[0][1] - np.asarray(v1))) > 1e-6  # its first trial moved (and diverged)
+    for v in calls[1:]:
+        np.testing.assert_array_equal(v[1], v[0])  # then only a copy of the live lane
+    np.testing.assert_array_equal(np.asarray(best_p.v_release[1]), np.asarray(v1))
+    assert err[1] == pytest.approx(float(start.error[1])) and err[0] < 1e-3
+
+
 def test_limit_aware_loop_ends_within_the_limits_where_the_plain_loop_does_not(setup):
     """Stand-in simulation (predictor + 40 mm bias) and a stand-in limit use: each joint's speed over
     a cap, J6's cap 3 % below its starting speed. The plain loop hits the target over the limit; the
