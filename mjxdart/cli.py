@@ -354,8 +354,8 @@ def build_parser() -> argparse.ArgumentParser:
     th.add_argument("--kind", choices=list(_plan_io.TRAJECTORY_KINDS), default="trapezoid",
                     help="ramp kind (mjxdart.trajectory; default trapezoid)")  # fmt: skip
     th.add_argument("--starts", type=_positive_int("--starts", 1, 1_000_000), default=256, help="NLP multi-starts")
-    th.add_argument("--candidates", type=_positive_int("--candidates", 1, 4096), default=8,
-                    help="release states simulated and refined side by side (default 8)")  # fmt: skip
+    th.add_argument("--candidates", type=_positive_int("--candidates", 1, 4096), default=16,
+                    help="release states simulated and refined side by side (default 16)")  # fmt: skip
     th.add_argument("--method", choices=list(THROW_METHODS), default=THROW_METHODS[0],
                     help="closed-loop refinement on the simulated miss: gauss-newton (predictor Jacobian), "
                          "aim-off (NLP re-aim), cmaes (CMA-ES over rollouts), auto (gauss-newton, then "

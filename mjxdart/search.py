@@ -66,8 +66,13 @@ class SearchOptions:
 
     Attributes:
       n_starts: release-NLP multi-starts.
-      candidates: cheapest feasible release states carried through aim-off, ramps and one batched
-        rollout; the best simulated one is refined.
+      candidates: lanes: the cheapest feasible release states (then the least violating starts)
+        carried through aim-off, ramps, one batched rollout and the closed loop side by side. 16:
+        on the 2-core CPU only 1-5 of the 256 starts come out feasible, and which ones changes with
+        the machine's float rounding; the closed loop turns some of the least violating starts into
+        clean throws too (CPU, same NLP starts, boards (2.0, -0.3, 1.5), (2.0, 0.0, 1.6),
+        (2.2, -0.5, 1.4): 8 lanes 22.2 / 7.6 / 2.4 mm, 16 lanes 0.87 / 20.1 / 4.3 mm, all clean)
+        for ~10 s more per solve. The GPU benchmarks use 32.
       refine_iterations: closed-loop corrections against the full simulation.
       tol: stop when the simulated radial error is below this, m.
       warm_accept: a warm-started solve (solve_throw's warm_states) whose best simulated error is above
@@ -100,7 +105,7 @@ class SearchOptions:
     """
 
     n_starts: int = 256
-    candidates: int = 8
+    candidates: int = 16
     refine_iterations: int = 12
     tol: float = 1e-3
     warm_accept: float = 5e-3
