@@ -259,10 +259,9 @@ def _limit_excess(use) -> np.ndarray:
 def _healthy_batch(params_k, valid: np.ndarray):
     """params_k with every lane not in `valid` (k,) (the closed loop's retired lanes: no valid throw,
     or a trial that did not reach the board) replaced by the first lane in it. Such lanes take no step
-    in the closed loop and their re-simulation is discarded, but a
-    diverged (NaN) lane keeps MJX's vmapped constraint solver at its iteration caps for the whole
-    batch: one NaN lane made an 8-lane rollout call 3.3x slower on the CPU (0.17 -> 0.56 s), the
-    other lanes' results bit-identical."""
+    in the closed loop and their re-simulation is discarded, but a diverged (NaN) lane keeps MJX's
+    vmapped constraint solver at its iteration caps for the whole batch: one NaN lane made an 8-lane
+    rollout call 3.3x slower on the CPU (0.17 -> 0.56 s), the other lanes' results bit-identical."""
     if valid.all() or not valid.any():
         return params_k
     j = int(np.argmax(valid))
@@ -299,10 +298,8 @@ def _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board
     for it in range(options.refine_iterations):
         # Done once a lane the search would pick (no servo saturation, no recontact, within limits) is within tol.
         clean = ~np.asarray(best_r.torque_saturated) & ~np.asarray(best_r.contact_after_release) & (_limit_excess(best_use) == 0)
-        if not np.isfinite(best_err).any() or np.where(clean, best_err, np.inf).min() < options.tol:
-            break
-        if not alive.any():
-            break
+        if not alive.any() or np.where(clean, best_err, np.inf).min() < options.tol:
+            break  # (a lane alive has a finite best error: it started from a valid throw)
         miss = jnp.where(jnp.asarray(alive)[:, None], best_r.hit_board, 0.0).astype(params_k.v_release.dtype)
         Z = jnp.concatenate([best_p.q_release, best_p.v_release], axis=1)
         t_it = time.perf_counter()
