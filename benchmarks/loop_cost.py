@@ -64,7 +64,8 @@ copy = lambda p, j: jax.tree.map(lambda x: jnp.broadcast_to(x[j], x.shape), p)
 np.set_printoptions(precision=3, suppress=True, linewidth=250)
 print("first batch", T(c.params_k), "first copies of lane 0", T(copy(c.params_k, 0)), flush=True)
 params_k, results, err, reps = search.refine(c, progress=lambda s: print(s[:200], flush=True))
-rec = dict(device=jax.devices()[0].device_kind, commit=git_commit(), n_steps=int(c.n_steps), loop_call_s=[x[0] for x in calls])
+rec = dict(device=jax.devices()[0].device_kind, commit=git_commit(), n_steps=int(c.n_steps),
+           warm_states=sys.argv[1] if W is not None else "none (multi-start NLP)", loop_call_s=[x[0] for x in calls])
 print("loop call times", np.array(rec["loop_call_s"]), flush=True)
 for i in sorted({0, len(calls) // 2, len(calls) - 1}):
     dt, p, r = calls[i]
