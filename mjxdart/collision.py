@@ -115,7 +115,7 @@ def build_checker(scene: scene_mod.Scene) -> Checker:
     m.geom_contype[:] = 0
     m.geom_conaffinity[:] = 0
     return Checker(
-        model=mjx.put_model(m),
+        model=scene_mod.put_model(m),
         geom=geoms,
         body=body,
         half=np.asarray(half, float),

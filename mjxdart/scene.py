@@ -40,6 +40,30 @@ GRASP_FORCE = 20.0  # N per finger at rest (squeeze command = contact position -
 FINGER_OPEN = 0.02  # m per finger, the width commanded at release (well clear of the barrel)
 
 
+def put_model(m: mujoco.MjModel):
+    """``mjx.put_model`` with a clear error when mujoco and mujoco-mjx come from different releases.
+
+    mujoco-mjx reads every MjModel field it knows by name; paired with a mujoco that renamed or
+    dropped one (mujoco-mjx 3.17 with mujoco 4.1 lacks ``geom_solmix``) it fails with a bare
+    AttributeError deep inside its io module. This names both versions and the fix instead.
+    """
+    from mujoco import mjx
+
+    try:
+        return mjx.put_model(m)
+    except AttributeError as e:
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            mjx_version = version("mujoco-mjx")
+        except PackageNotFoundError:
+            mjx_version = "unknown"
+        raise RuntimeError(
+            f"mujoco {mujoco.__version__} and mujoco-mjx {mjx_version} do not match ({e}); install "
+            "the pair pyproject.toml allows (pip install -e .) or the same release of both"
+        ) from e
+
+
 @dataclasses.dataclass(frozen=True)
 class SceneIndex:
     """Integer ids and addresses of everything mjxdart touches (host-side, static)."""
@@ -89,19 +113,17 @@ class Scene:
     def mjx_model(self):
         """The full throw scene on the default jax device (concrete even when first used under jit)."""
         import jax
-        from mujoco import mjx
 
         with jax.ensure_compile_time_eval():
-            return mjx.put_model(self.mj_model)
+            return put_model(self.mj_model)
 
     @functools.cached_property
     def mjx_arm_model(self):
         """The welded-dart kinematic/inverse-dynamics model on the default jax device."""
         import jax
-        from mujoco import mjx
 
         with jax.ensure_compile_time_eval():
-            return mjx.put_model(self.arm_model)
+            return put_model(self.arm_model)
 
     @property
     def timestep(self) -> float:

@@ -183,3 +183,16 @@ def test_grasp_holds_with_arm_still(scene, q0):
     p1, R1 = _relative_dart_pose(scene, d)
     assert np.linalg.norm(p1 - p0) < 0.5e-3
     assert _angle(R0, R1) < 0.5
+
+
+def test_mismatched_mujoco_and_mjx_get_a_clear_error(monkeypatch):
+    """mujoco-mjx 3.17 under mujoco 4.1 fails with a bare AttributeError (geom_solmix); CI met it."""
+    from mujoco import mjx
+
+    def stale_put_model(m, device=None):
+        raise AttributeError("'mujoco._structs.MjModel' object has no attribute 'geom_solmix'")
+
+    monkeypatch.setattr(mjx, "put_model", stale_put_model)
+    m = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom size='0.1'/></worldbody></mujoco>")
+    with pytest.raises(RuntimeError, match=r"mujoco .* and mujoco-mjx .* do not match .*geom_solmix"):
+        scene_mod.put_model(m)
