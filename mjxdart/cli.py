@@ -198,12 +198,12 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
                             "sample is the same throw)")  # fmt: skip
         return _simulate_samples(args, d, scene, chain, cfg, params, board, drag, noise, horizon)
     extra = () if horizon is None else (horizon,)  # a traced argument, as in the search's program
-    one = lambda p, b, n=None: rollout.simulate_throw(scene, chain, cfg, p, b, drag, key, noise, n_steps=n)  # noqa: E731
-    if width == 1 or noise is not None:
+    if noise is not None:
+        one = lambda p, b, n=None: rollout.simulate_throw(scene, chain, cfg, p, b, drag, key, noise, n_steps=n)  # noqa: E731
         r = jax.jit(one)(params, board, *extra)
-    else:
+    else:  # the search's own program at its width (shared: in one process it is compiled once)
         wide = lambda tree: jax.tree.map(lambda x: jnp.broadcast_to(x, (width,) + jnp.shape(x)), tree)  # noqa: E731
-        program = rollout.throw_program(scene, chain, cfg, dynamic_horizon=horizon is not None)
+        program = rollout.shared_throw_program(scene, chain, cfg, dynamic_horizon=horizon is not None)
         out = program(wide(params), wide(board), drag, *extra)
         r = jax.tree.map(lambda x: x[0], out)
     out = {

@@ -389,8 +389,9 @@ def stored_commands_error(d: dict, scene, chain, cfg: RolloutConfig, params: tra
     Above COMMANDS_TOL the plan was written by another version (e.g. before the servo feed-forward
     carried the integrator's implicit damping): a re-simulation then runs this version's commands."""
     stored = np.asarray(d["actuator_commands"]["ctrl"], np.float64)
-    # jitted: eagerly, the inverse dynamics over the grid took 26 s on the 2-core CPU
-    commands = jax.jit(lambda p: trajectory.actuator_commands(scene, trajectory.make_plan(p, cfg.trajectory, chain=chain))[0])
+    # jitted (eagerly, the inverse dynamics over the grid took 26 s on the 2-core CPU), once per grid
+    commands = _shared(scene, chain, ("commands", cfg.trajectory), lambda: jax.jit(
+        lambda p: trajectory.actuator_commands(scene, trajectory.make_plan(p, cfg.trajectory, chain=chain))[0]))  # fmt: skip
     derived = np.asarray(commands(params), np.float64)
     n = min(len(stored), len(derived))
     if n == 0 or stored.shape[1] != derived.shape[1]:
@@ -408,6 +409,27 @@ def throw_program(scene, chain, cfg: RolloutConfig, dynamic_horizon: bool = Fals
         one = lambda p, b, dm, n: simulate_throw(scene, chain, cfg, p, b, dm, n_steps=n)  # noqa: E731
         return jax.jit(jax.vmap(one, in_axes=(0, 0, None, None)))
     return jax.jit(jax.vmap(lambda p, b, dm: simulate_throw(scene, chain, cfg, p, b, dm), in_axes=(0, 0, None)))
+
+
+_SHARED: dict = {}
+
+
+def _shared(scene, chain, key, build):
+    """One jitted function per (scene object, chain contents, key) in a process. The scene is kept in
+    the entry, so its id is not reused while the entry lives (load_scene returns one object per file)."""
+    chain_bytes = tuple(np.asarray(x).tobytes() for x in jax.tree.leaves(chain))
+    full = (id(scene), chain_bytes, key)
+    if full not in _SHARED:
+        _SHARED[full] = (scene, build())
+    return _SHARED[full][1]
+
+
+def shared_throw_program(scene, chain, cfg: RolloutConfig, dynamic_horizon: bool = False):
+    """throw_program, built once per (scene, chain, cfg, dynamic_horizon) in a process: the search's
+    lanes, `mjxdart simulate`'s replay and the tests then share one compile (a full-length MJX throw
+    compiles in 30-90 s on a 2-core CPU) and, at one width, one bit-identical program. Benchmarks that
+    time compilation call throw_program itself."""
+    return _shared(scene, chain, ("throw", cfg, dynamic_horizon), lambda: throw_program(scene, chain, cfg, dynamic_horizon))
 
 
 BYTES_PER_THROW = 1.6e6  # device memory per throw at batch >= 8192 (H100, benchmarks/README.md: 1.45-1.54 MB)

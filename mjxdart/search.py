@@ -611,7 +611,7 @@ def first_rollout(
     horizon = max(float(trajectory.release_clear_time(p, options.kind)) for p, _ in plans)
     n_steps = rollout_config(horizon, options.kind, scene.timestep).trajectory.steps
     cfg = grid_config(rollout_config(horizon, options.kind, scene.timestep, position_limit=fit))
-    sim_fn = _cached(("sim", str(scene.path), cfg), lambda: rollout.throw_program(scene, chain, cfg, dynamic_horizon=True))
+    sim_fn = rollout.shared_throw_program(scene, chain, cfg, dynamic_horizon=True)
     sim = lambda p, b: sim_fn(p, b, drag, n_steps)  # noqa: E731
     t_sim = time.perf_counter()
     results = sim(params_k, boards)

@@ -415,12 +415,19 @@ def make_plan(params: ThrowParams, cfg: TrajectoryConfig, open_width: float | No
 
 
 def inverse_dynamics(scene: scene_mod.Scene, q: jax.Array, qd: jax.Array, qdd: jax.Array) -> jax.Array:
-    """(N, 7) joint torques, N m, of the arm carrying the (welded) dart, by mjx.inverse; fingers at rest."""
+    """(N, 7) joint torques, N m, of the arm carrying the (welded) dart, by mjx.inverse; fingers at rest.
+
+    One jitted program per input shape (the model is its argument): op-by-op, MJX's inverse over a
+    throw grid took 26-40 s on the 2-core CPU; under an outer jit it is inlined as before."""
+    fingers = jnp.asarray(scene.index.finger_contact_q, q.dtype)
+    return _inverse_dynamics(scene.mjx_arm_model, fingers, q, qd, qdd)
+
+
+@jax.jit
+def _inverse_dynamics(mx, fingers: jax.Array, q: jax.Array, qd: jax.Array, qdd: jax.Array) -> jax.Array:
     from mujoco import mjx
 
-    mx = scene.mjx_arm_model
     d0 = mjx.make_data(mx)
-    fingers = jnp.asarray(scene.index.finger_contact_q, q.dtype)
 
     def one(qi, qdi, qddi):
         pad = jnp.zeros(2, q.dtype)

@@ -220,9 +220,12 @@ def test_saved_plan_resimulates_to_its_recorded_hit(scene, tmp_path, capsys):
     cfg = search.grid_config(search.rollout_config(trajectory.release_clear_time(params, "ballistic"), "ballistic", scene.timestep))
     assert cfg.trajectory.steps > steps
     drag = drag_mod.WeathervaneDrag()
-    result = jax.jit(lambda p, b, n: rollout.simulate_throw(scene, chain, cfg, p, b, drag, n_steps=n))(
-        params, jax.tree.map(jnp.asarray, board), steps
-    )
+    # recorded as the search records it: its shared program at a batch width (3, the width of
+    # test_rollout's dynamic-horizon batch on this grid, so the suite compiles this program once)
+    width = 3
+    program = rollout.shared_throw_program(scene, chain, cfg, dynamic_horizon=True)
+    wide = lambda tree: jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x), (width,) + jnp.shape(x)), tree)  # noqa: E731
+    result = jax.tree.map(lambda x: x[0], program(wide(params), wide(board), drag, steps))
     plan = trajectory.make_plan(params, cfg.trajectory, chain=chain)
     ctrl, _ = trajectory.actuator_commands(scene, plan)
     ctrl = ctrl[:steps]
@@ -233,7 +236,7 @@ def test_saved_plan_resimulates_to_its_recorded_hit(scene, tmp_path, capsys):
                           problem=release.ReleaseProblem.from_limits(lim), release=sol,
                           limit_report=rollout.ramp_limit_report(scene, params, lim), ctrl=np.asarray(ctrl),
                           qpos0=np.asarray(rollout.initial_data(scene, chain, plan.q_start).qpos), aim=np.zeros(2),
-                          grid_steps=cfg.trajectory.steps)  # fmt: skip
+                          grid_steps=cfg.trajectory.steps, sim_batch=width)  # fmt: skip
     path = tmp_path / "plan.json"
     plan_io.write_plan(path, tp, result, scene, drag)
     d = plan_io.read_plan(path)
@@ -241,6 +244,7 @@ def test_saved_plan_resimulates_to_its_recorded_hit(scene, tmp_path, capsys):
     assert cli.main(["simulate", str(path), "--json"]) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert out["reproduces_recorded_hit"] is True and out["commands_match_plan"] is True
+    assert program._cache_size() == 1  # simulate replayed it with the recording program, not a new compile
     # a plan whose stored commands are not what this version derives from its parameters (another
     # version wrote it) is measured as such; simulate then notes it and reports commands_match_plan false
     params_d, cfg_d, _ = rollout.throw_from_plan(d)

@@ -117,22 +117,26 @@ def test_hit_does_not_depend_on_the_full_scene_horizon(scene, throw_setup, throw
 
 
 def test_dynamic_horizon_shares_one_compile_and_matches_the_static_scan(scene, throw_setup, batched_static):
-    """n_steps as a traced argument (the search's new targets reuse one program): on a grid 150 steps
-    longer, n = the static horizon reproduces the static scan's throws (same vmap width); more steps
-    change nothing after the handoff (bit-identical); too few end before it and the flight starts
-    from the horizon state; the NaN lane stays isolated."""
+    """n_steps as a traced argument (the search's new targets reuse one program): on the search's
+    longer grid, n = the static horizon reproduces the static scan's throws (same vmap width); more
+    steps change nothing after the handoff (bit-identical); too few end before it and the flight
+    starts from the horizon state; the NaN lane stays isolated. (The search's shared program on its
+    grid: test_cli's replay test runs the same compile.)"""
+    from mjxdart import search
+
     s = throw_setup
     _, batch, boards, static_cfg, out = batched_static
     n = static_cfg.trajectory.steps
-    cfg = rollout.RolloutConfig(trajectory=dataclasses.replace(static_cfg.trajectory, steps=n + 150))
-    run = rollout.throw_program(scene, s["chain"], cfg, dynamic_horizon=True)
-    r_n, r_more = run(batch, boards, s["drag"], n), run(batch, boards, s["drag"], n + 150)
+    cfg = search.grid_config(static_cfg)
+    assert cfg.trajectory.steps >= n + 100
+    run = rollout.shared_throw_program(scene, s["chain"], cfg, dynamic_horizon=True)
+    r_n, r_more = run(batch, boards, s["drag"], n), run(batch, boards, s["drag"], cfg.trajectory.steps)
     hand = int(round(float(r_n.handoff_time[0]) / DT))
     r_short = run(batch, boards, s["drag"], hand - 20)
     assert run._cache_size() == 1  # three horizons, one compile
     ok = np.array([0, 2])  # lane 1 is the NaN lane
     # The two grids' command series differ only by float32 rounding (the inverse dynamics vectorised
-    # over 150 more points: 3e-5 N m, 6e-7 in ctrl), which the contact release amplifies: hits
+    # over more points: 3e-5 N m, 6e-7 in ctrl), which the contact release amplifies: hits
     # measured 1 um apart with the bare inverse dynamics as feed-forward, 0.16 mm with servo_torque.
     ctrl = [trajectory.actuator_commands(scene, trajectory.make_plan(s["params"], c, chain=s["chain"]))[0]
             for c in (static_cfg.trajectory, cfg.trajectory)]  # fmt: skip
