@@ -17,6 +17,10 @@ clearance, not at the horizon, makes the hit independent of the horizon's length
 
 Failure is data: a throw whose state goes non-finite is flagged `diverged`, its error is +inf and
 its score 0; nothing about it leaks into other throws of the batch (vmap lanes are independent).
+Nor does its cost: a NaN state fails every convergence test of MJX's constraint solver, which then
+runs to its iteration caps on every step, and a vmapped batch waits for its slowest lane (one NaN
+lane of 4 doubled a batch's time on the CPU). A diverged lane is therefore restarted, from the next
+step on, from a finite held state with a hold command; it stays flagged `diverged`.
 """
 
 from __future__ import annotations
@@ -48,6 +52,9 @@ class RolloutConfig:
       scan_unroll: `lax.scan` unroll of the full-scene phase with a static horizon (a latency knob for
         small batches on the GPU, benchmarks/latency.py; same results, longer compile; measured no
         gain). The dynamic-horizon loop (simulate_throw's n_steps) does not unroll.
+      restart_diverged: restart a lane whose state went non-finite from a finite held state (module
+        docstring; its result is the same: flagged diverged). Off only to measure what it saves
+        (benchmarks/diverged_lane.py).
     """
 
     trajectory: trajectory.TrajectoryConfig = trajectory.TrajectoryConfig()
@@ -55,6 +62,7 @@ class RolloutConfig:
     flight_horizon: float = 1.0
     record: bool = False
     scan_unroll: int = 1
+    restart_diverged: bool = True
 
 
 @jax.tree_util.register_dataclass
@@ -146,6 +154,19 @@ def initial_data(scene: scene_mod.Scene, chain: kinematics.ArmChain, q_start: ja
     return d.replace(qpos=qpos)
 
 
+def _restart_state(scene: scene_mod.Scene, chain: kinematics.ArmChain, d0: mjx.Data, u0: jax.Array):
+    """(qpos, qvel, qacc_warmstart, ctrl) a diverged lane restarts from: its own start state and first
+    command where finite, else the held dart at scene.REFERENCE_ARM_Q with the arm servoed there."""
+    ix = scene.index
+    safe = mjx.kinematics(scene.mjx_model, initial_data(scene, chain, jnp.asarray(scene_mod.REFERENCE_ARM_Q, d0.qpos.dtype)))
+    ok = jnp.all(jnp.isfinite(d0.qpos)) & jnp.all(jnp.isfinite(d0.qvel)) & jnp.all(jnp.isfinite(u0))
+    closed, _ = scene_mod.finger_commands()
+    u_safe = jnp.zeros_like(u0).at[jnp.asarray(ix.arm_actuators)].set(jnp.asarray(scene_mod.REFERENCE_ARM_Q, u0.dtype))
+    u_safe = u_safe.at[jnp.asarray(ix.finger_actuators)].set(jnp.asarray(closed, u0.dtype))
+    pick = lambda a, b: jnp.where(ok, a, b)  # noqa: E731
+    return (pick(d0.qpos, safe.qpos), jnp.zeros_like(d0.qvel), jnp.zeros_like(d0.qacc_warmstart), pick(u0, u_safe))
+
+
 def _rel_pose(d: mjx.Data, ix: scene_mod.SceneIndex):
     """Dart pose in the link 7 frame (the frame of scene.grasp_reference)."""
     R7 = d.xmat[ix.link7_body]
@@ -205,6 +226,7 @@ def simulate_throw(
     torque_lim = jnp.asarray(ix.arm_torque_limit, dtype)
     # mj_kinematics of the start state, so the first rel-pose reading is the grasp's.
     d0 = mjx.kinematics(mx, d0)
+    reset_qpos, reset_qvel, reset_warm, reset_u = _restart_state(scene, chain, d0, ctrl[0])
 
     carry0 = dict(
         d=d0,
@@ -228,7 +250,14 @@ def simulate_throw(
     )
 
     def step(c, k):
-        d = c["d"].replace(ctrl=ctrl[k])
+        dead = ~c["finite"] & cfg.restart_diverged  # restarted (module docstring): still flagged diverged
+        d = c["d"]
+        d = d.replace(
+            qpos=jnp.where(dead, reset_qpos, d.qpos),
+            qvel=jnp.where(dead, reset_qvel, d.qvel),
+            qacc_warmstart=jnp.where(dead, reset_warm, d.qacc_warmstart),
+            ctrl=jnp.where(dead, reset_u, ctrl[k]),
+        )
         d = drag_mod.apply_to_data(drag, d, ix.dart_body, ix.dart_qpos, ix.dart_dof)
         d = mjx.step(mx, d)
         pad = _pad_distances(d, ix)

@@ -234,6 +234,23 @@ def test_batched_equals_per_throw_and_nan_is_isolated(scene, throw_setup, throw_
     np.testing.assert_array_equal(np.asarray(chunked.diverged), np.asarray(out.diverged))
 
 
+def test_diverged_throw_is_restarted_from_a_held_state_and_stays_flagged(throw_setup, throw_result):
+    """A NaN state runs MJX's solver to its caps every step and a vmapped batch waits for its worst
+    lane, so a diverged lane goes on from a finite held state (here: NaN from the start, so the held
+    dart at the scene's reference pose), still flagged diverged with no hit and no score."""
+    s = throw_setup
+    bad = s["params"].replace(v_release=s["params"].v_release.at[3].set(jnp.nan))
+    r = s["one"](bad, jax.tree.map(jnp.asarray, s["board"]), s["drag"])  # the recording program, compiled once
+    assert bool(r.diverged) and not bool(r.valid) and np.isinf(float(r.error)) and int(r.points) == 0
+    assert np.all(np.isnan(np.asarray(r.hit_board)))
+    path = np.asarray(r.series["dart_pos"])
+    assert np.all(np.isnan(path[0]))  # the step it diverged on
+    assert np.all(np.isfinite(path[1:]))  # restarted from the next step on
+    assert np.max(np.linalg.norm(path[1:] - path[1], axis=1)) < 0.01  # and held there, not thrown
+    clean = np.asarray(throw_result.series["dart_pos"])
+    assert np.all(np.isfinite(clean))
+
+
 def test_grasp_holds_during_the_ramp(throw_result):
     """Under the throw's ramp (peak tool acceleration ~15 m/s^2) the dart moves < 1 mm / 1 deg in the grasp."""
     r = throw_result
