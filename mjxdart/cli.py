@@ -182,7 +182,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     if args.noise_timing or args.noise_velocity:
         noise = rollout.ThrowNoise(release_timing=args.noise_timing, joint_velocity=args.noise_velocity)
         key = jax.random.PRNGKey(args.seed)
-    # The same vmap width as the rollout that recorded the result (1: unbatched): the same compiled
+    # The same vmap width as the rollout that recorded the result (1: a batch of one): the same compiled
     # program, so a replay is exact even for a chaotic (slipping, saturated) throw, where programs of
     # other widths round differently and the contact amplifies it to ~0.1 mm or more.
     width = int(d["trajectory"].get("sim_batch", 1))
