@@ -244,10 +244,13 @@ def test_saved_plan_resimulates_to_its_recorded_hit(scene, tmp_path, capsys):
     assert cli.main(["simulate", str(path), "--json"]) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert out["reproduces_recorded_hit"] is True and out["commands_match_plan"] is True
-    assert program._cache_size() == 1  # simulate replayed it with the recording program, not a new compile
     # a plan whose stored commands are not what this version derives from its parameters (another
     # version wrote it) is measured as such; simulate then notes it and reports commands_match_plan false
     params_d, cfg_d, _ = rollout.throw_from_plan(d)
+    # simulate replayed with the recording program (the plan's config maps to the same shared program)
+    # and at its shapes: no second compile
+    assert rollout.shared_throw_program(scene, chain, cfg_d, dynamic_horizon=True) is program
+    assert program._cache_size() == 1
     assert rollout.stored_commands_error(d, scene, chain, cfg_d, params_d) <= rollout.COMMANDS_TOL
     d["actuator_commands"]["ctrl"][40][2] += 2e-3
     assert rollout.stored_commands_error(d, scene, chain, cfg_d, params_d) == pytest.approx(2e-3, abs=1e-4)
