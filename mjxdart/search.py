@@ -259,9 +259,11 @@ def _limit_excess(use) -> np.ndarray:
 def _healthy_batch(params_k, valid: np.ndarray):
     """params_k with every lane not in `valid` (k,) (the closed loop's retired lanes: no valid throw,
     or a trial that did not reach the board) replaced by the first lane in it. Such lanes take no step
-    in the closed loop and their re-simulation is discarded, but a diverged (NaN) lane keeps MJX's
-    vmapped constraint solver at its iteration caps for the whole batch: one NaN lane made an 8-lane
-    rollout call 3.3x slower on the CPU (0.17 -> 0.56 s), the other lanes' results bit-identical."""
+    in the closed loop and their re-simulation is discarded, so a live lane's copy costs what a live
+    lane costs. (Written for NaN lanes, which kept MJX's vmapped solver at its iteration caps for the
+    whole batch: one made an 8-lane call 3.3x slower on the CPU, 0.17 -> 0.56 s. Since 3c507a7 the
+    rollout restarts a diverged lane itself, rollout.RolloutConfig.restart_diverged; the copy still
+    spares the batch a retired lane's finite but far-off trial.)"""
     if valid.all() or not valid.any():
         return params_k
     j = int(np.argmax(valid))
