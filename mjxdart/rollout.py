@@ -514,6 +514,26 @@ def ramp_limit_report(
                                                    open_time=None, q_start=None), tau, limits)  # fmt: skip
 
 
+def _peak_evaluator(scene, kind: str, position_limit=None):
+    """jit: params batched over n -> (n, 4, 7) each joint's largest |q|, |qd|, |qdd| and |servo
+    torque| over its ramp (trajectory.LIMIT_FIELDS order), on the samples of ramp_limit_report."""
+    key = ("peaks", str(scene.path), kind, position_limit)
+    if key not in _EVALUATORS:
+        run = _plan_evaluator(scene, kind, position_limit)
+        _EVALUATORS[key] = jax.jit(jax.vmap(lambda p: jnp.stack([jnp.max(jnp.abs(x), axis=0) for x in run(p)])))
+    return _EVALUATORS[key]
+
+
+def batched_limit_reports(
+    scene, params: trajectory.ThrowParams, limits, kind: str = "smooth", position_limit=None
+) -> list[trajectory.LimitReport]:
+    """ramp_limit_report for every lane of params (batched over n) in one device call: n LimitReports.
+    One compile per (scene, kind, position_limit, n). The closed loop's k reports took 32 calls (0.5 s
+    on an H100) one lane at a time."""
+    peaks = np.asarray(_peak_evaluator(scene, kind, position_limit)(params))
+    return [trajectory.limit_report_from_peaks(p, limits) for p in peaks]
+
+
 def _joint_ratios(scene, limits, kind: str, position_limit=None):
     """params -> (4, 7): each joint's largest |q|, |qd|, |qdd| and servo-torque ratio to the limits
     over its ramp (rows in that order), on the same samples as ramp_limit_report (traceable)."""
@@ -595,27 +615,56 @@ def plan_ramp_times(scene, q_r, v_r, limits, kind: str = "smooth", t_coast: floa
     but travel further (v T / 2), so with ramp-room rows from the torque left after gravity
     (ReleaseProblem.ramp_torque) the search starts at exactly the rows' ramp (start 1.0) and grows
     in small steps. `position_limit` as TrajectoryConfig's (the rollout must use the same).
-    Returns (params, LimitReport)."""
+    Returns (params, LimitReport). One release state of plan_ramp_times_batched."""
+    Z = np.concatenate([np.asarray(q_r, np.float32), np.asarray(v_r, np.float32)])[None]
+    a_max = None if a_max is None else np.asarray(a_max)[None]
+    params, reports = plan_ramp_times_batched(scene, Z, limits, kind, t_coast, a_max, position_limit, start, growth, tries)
+    return jax.tree.map(lambda x: x[0], params), reports[0]
+
+
+def _ramp_params(Z: np.ndarray, t_up: np.ndarray, t_coast: float, kind: str) -> trajectory.ThrowParams:
+    """ThrowParams batched over k: release states Z (k, 14) [q rad; v rad/s], symmetric ramps t_up (k,) s."""
+    k = len(Z)
+    full = lambda x: jnp.full((k,), x, jnp.float32)  # noqa: E731
+    return trajectory.ThrowParams(
+        q_release=jnp.asarray(Z[:, :7], jnp.float32),
+        v_release=jnp.asarray(Z[:, 7:], jnp.float32),
+        t_up=jnp.asarray(t_up, jnp.float32),
+        t_coast=full(t_coast if kind in COAST_KINDS else 0.0),
+        t_down=jnp.asarray(t_up, jnp.float32),
+        open_lead=full(default_open_lead(t_coast, kind)),
+        sep_accel=full(trajectory.ThrowParams.sep_accel),  # the dataclass defaults, batched like every field
+        sep_distance=full(trajectory.ThrowParams.sep_distance),
+    )
+
+
+def plan_ramp_times_batched(scene, Z, limits, kind: str = "smooth", t_coast: float = 0.08, a_max=None,
+                            position_limit=None, start: float = 1.1, growth: float = 1.25, tries: int = 7):  # fmt: skip
+    """plan_ramp_times for k release states Z (k, 14) [q rad; v rad/s] at once: each round checks one
+    ramp length of every lane still over a limit in one device call (batched_limit_reports), so k
+    lanes take at most `tries` calls instead of up to k x tries (the search's 32 lanes: 3.0 s on an
+    H100 one lane at a time). a_max: None (torque_limited_acceleration), (7,) or (k, 7) rad/s^2.
+    Returns (params batched over k, k LimitReports); lane j is exactly plan_ramp_times' choice for
+    Z[j], up to the float rounding of the batched evaluation."""
+    Z = np.asarray(Z, np.float32)
+    k = len(Z)
     a_max = torque_limited_acceleration(scene, limits) if a_max is None else np.asarray(a_max)
-    t_up = max(0.1, start * trajectory.min_ramp_time(np.asarray(v_r), a_max, kind))
-    best = None
+    a_max = np.broadcast_to(a_max, (k, 7))
+    # python max, as one lane at a time: a NaN release speed gives the 0.1 s floor, not a NaN ramp
+    t_up = np.array([max(0.1, start * trajectory.min_ramp_time(Z[j, 7:], a_max[j], kind)) for j in range(k)])
+    best_t, best_worst, reports = t_up.copy(), np.full(k, np.inf), [None] * k
+    done = np.zeros(k, bool)
     for _ in range(tries):
-        p = trajectory.ThrowParams(
-            q_release=jnp.asarray(q_r, jnp.float32),
-            v_release=jnp.asarray(v_r, jnp.float32),
-            t_up=jnp.float32(t_up),
-            t_coast=jnp.float32(t_coast if kind in COAST_KINDS else 0.0),
-            t_down=jnp.float32(t_up),
-            open_lead=jnp.float32(default_open_lead(t_coast, kind)),
-        )
-        rep = ramp_limit_report(scene, p, limits, kind, position_limit)
-        worst = max(rep.position, rep.velocity, rep.acceleration, rep.torque)
-        if best is None or worst < best[2]:
-            best = (p, rep, worst)
-        if not rep.violated:
-            return p, rep
-        t_up *= growth
-    return best[0], best[1]
+        reps = batched_limit_reports(scene, _ramp_params(Z, t_up, t_coast, kind), limits, kind, position_limit)
+        for j in np.nonzero(~done)[0]:
+            worst = max(reps[j].position, reps[j].velocity, reps[j].acceleration, reps[j].torque)
+            if reports[j] is None or worst < best_worst[j] or not reps[j].violated:
+                best_t[j], best_worst[j], reports[j] = t_up[j], worst, reps[j]
+            done[j] = not reps[j].violated
+        if done.all():
+            break
+        t_up = np.where(done, t_up, t_up * growth)
+    return _ramp_params(Z, best_t, t_coast, kind), reports
 
 
 # A configuration whose tool points 18 deg up and forward, 1.13 m high, with a well-conditioned

@@ -57,6 +57,7 @@ GRID_BUCKET = 1.0  # s: the rollout program's static time grid is a multiple of 
 #   ~29 s compiling a new bucket: benchmarks/README.md.)
 CMA_POPSIZE = 8  # population of each CMA-ES lane (rollouts per lane and generation)
 CMA_OPEN_LEAD_UNIT = 0.01  # s of gripper-open time per CMA-ES search unit (velocities: 1 rad/s per unit)
+STALL_GAIN = 0.1  # the share of its error the best accepted lane must lose within stall_iterations
 CMA_PENALTY = 0.05  # m added to the fitness of a throw with servo saturation, recontact or a ramp beyond a limit
 
 
@@ -75,6 +76,10 @@ class SearchOptions:
         for ~10 s more per solve. The GPU benchmarks use 32.
       refine_iterations: closed-loop corrections against the full simulation.
       tol: stop when the simulated radial error is below this, m.
+      stall_iterations: the Gauss-Newton loop also stops once its best accepted lane (clean, within
+        ACCEPT_ERROR: what solve_throw would keep) has not gained STALL_GAIN in this many iterations
+        (0: off). Such a lane creeps (H100, a warm target: 4.0 -> 3.7 mm over the last 9 of its 12
+        iterations, ~1 s each) while the lanes that do converge are the ones the pick rejects.
       warm_accept: a warm-started solve (solve_throw's warm_states) whose best simulated error is above
         this, m, is thrown away and the target solved again from the multi-start NLP.
       kind: trajectory kind (mjxdart.trajectory.KINDS; 'ballistic' releases without finger recontact).
@@ -108,6 +113,7 @@ class SearchOptions:
     candidates: int = 16
     refine_iterations: int = 12
     tol: float = 1e-3
+    stall_iterations: int = 3
     warm_accept: float = 5e-3
     kind: str = "trapezoid"
     method: str = "gauss-newton"
@@ -271,6 +277,17 @@ def _healthy_batch(params_k, valid: np.ndarray):
     return _take(jnp.asarray(valid), params_k, donor)
 
 
+def _loop_clean(results, use) -> np.ndarray:
+    """(k,) lanes the closed loop counts as clean: no servo saturation, no recontact, the planned ramp
+    within every limit (use: (k, 7) joint limit use)."""
+    return ~np.asarray(results.torque_saturated) & ~np.asarray(results.contact_after_release) & (_limit_excess(use) == 0)
+
+
+def _accepted_error(clean: np.ndarray, err: np.ndarray) -> float:
+    """The smallest error (m) of a clean lane within ACCEPT_ERROR; inf if there is none."""
+    return float(np.where(clean & (err <= ACCEPT_ERROR), err, np.inf).min())
+
+
 def _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board_j, drag, v_max, stats, progress,
                          joint_use=None):  # fmt: skip
     """Closed loop on the full simulation for all k lanes at once: each lane takes a Gauss-Newton step
@@ -278,7 +295,8 @@ def _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board
     got worse goes back to its best and halves its step, a lane whose trial does not reach the board
     (diverged, no crossing) is retired (keeps its best, re-simulated as a copy of a live lane). Stops
     when a lane without servo saturation or recontact is within options.tol (or after
-    refine_iterations, or when every lane is retired).
+    refine_iterations, when every lane is retired, or when the best accepted lane stalls:
+    SearchOptions.stall_iterations).
 
     joint_use: None, or params_k -> (k, 7) each joint's limit use over its planned ramp
     (rollout.batched_joint_use). Where given, the steps of lanes within LIMIT_AWARE_WITHIN also slow
@@ -297,11 +315,18 @@ def _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board
     # (a far lane's step is huge; halving it keeps it far), and one such lane keeps MJX's vmapped
     # solver at its iteration caps for the whole batch (H200, 32 lanes: 0.47 s -> 1.47 s a call).
     alive = np.asarray(results.valid).copy()
+    accepted = []  # the best accepted lane's error (clean, within ACCEPT_ERROR; inf: none) before each iteration
     for it in range(options.refine_iterations):
         # Done once a lane the search would pick (no servo saturation, no recontact, within limits) is within tol.
-        clean = ~np.asarray(best_r.torque_saturated) & ~np.asarray(best_r.contact_after_release) & (_limit_excess(best_use) == 0)
+        clean = _loop_clean(best_r, best_use)
         if not alive.any() or np.where(clean, best_err, np.inf).min() < options.tol:
             break  # (a lane alive has a finite best error: it started from a valid throw)
+        accepted.append(_accepted_error(clean, best_err))
+        s = options.stall_iterations
+        if s and len(accepted) > s and np.isfinite(accepted[-1 - s]) and accepted[-1] > (1 - STALL_GAIN) * accepted[-1 - s]:
+            progress(f"refine: stalled: the best accepted lane went {accepted[-1 - s] * 1e3:.2f} -> "
+                     f"{accepted[-1] * 1e3:.2f} mm in {s} iterations; stopping")  # fmt: skip
+            break
         miss = jnp.where(jnp.asarray(alive)[:, None], best_r.hit_board, 0.0).astype(params_k.v_release.dtype)
         Z = jnp.concatenate([best_p.q_release, best_p.v_release], axis=1)
         t_it = time.perf_counter()
@@ -329,6 +354,7 @@ def _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board
         scale = jnp.where(m, jnp.minimum(scale * 1.5, 1.0), scale * 0.5)
         over = "" if joint_use is None else f"; over limits by {np.round(_limit_excess(best_use) * 100, 1)} %"
         over += f"; {int(np.sum(~alive))} lanes retired" if not alive.all() else ""
+        over += f"; best accepted {_accepted_error(_loop_clean(best_r, best_use), best_err) * 1e3:.2f} mm"
         progress(f"refine {it + 1}: lane errors {np.round(best_err * 1e3, 1)} mm{over} (step {t_sim - t_it:.2f} s, "
                  f"rollout {t_end - t_sim:.2f} s, bookkeeping {time.perf_counter() - t_end:.2f} s)")  # fmt: skip
     return best_p, best_r, best_err
@@ -593,8 +619,7 @@ def first_rollout(
             f"shaping: {int(np.sum(np.asarray(shaped.feasible)))}/{k} within every limit; worst torque "
             f"{np.round(np.asarray(shaped.worst['torque']), 1)} %, joint range {np.round(np.asarray(shaped.worst['position']), 1)} cm-rad over"
         )
-        lanes = [_lane(params_k, j) for j in range(k)]
-        plans = [(p, rollout.ramp_limit_report(scene, p, plan_limits, options.kind)) for p in lanes]
+        reports = rollout.batched_limit_reports(scene, params_k, plan_limits, options.kind)
     else:
         fit = tuple(float(x) for x in limits.position) if options.kind in trajectory.FIT_KINDS else None
         # The ramps start from the accelerations the NLP's ramp-room rows assumed for each state.
@@ -602,15 +627,13 @@ def first_rollout(
         accel_fn = _cached(("ramp_accel", str(scene.path)), lambda: jax.jit(jax.vmap(
             lambda p, z: release.ramp_accel(p, chain, z[:7], z[7:]), in_axes=(None, 0))))  # fmt: skip
         accel = accel_fn(problem_j, Z)
-        plans = [rollout.plan_ramp_times(scene, np.asarray(Z[j, :7]), np.asarray(Z[j, 7:]), plan_limits, options.kind,
-                                         t_coast=options.coast(), a_max=np.asarray(accel[j]), position_limit=fit,
-                                         **ramp_steps)
-                 for j in range(k)]  # fmt: skip
-        params_k = jax.tree.map(lambda *xs: jnp.stack(xs), *[p for p, _ in plans])
+        params_k, reports = rollout.plan_ramp_times_batched(scene, np.asarray(Z), plan_limits, options.kind,
+                                                            t_coast=options.coast(), a_max=np.asarray(accel),
+                                                            position_limit=fit, **ramp_steps)  # fmt: skip
     Z = jnp.concatenate([params_k.q_release, params_k.v_release], axis=1)
     # The horizon this target needs, simulated on a time grid of GRID_BUCKET multiples: one compile for
     # every target whose horizon fits the grid.
-    horizon = max(float(trajectory.release_clear_time(p, options.kind)) for p, _ in plans)
+    horizon = float(np.max(np.asarray(trajectory.release_clear_time(params_k, options.kind))))
     n_steps = rollout_config(horizon, options.kind, scene.timestep).trajectory.steps
     cfg = grid_config(rollout_config(horizon, options.kind, scene.timestep, position_limit=fit))
     sim_fn = rollout.shared_throw_program(scene, chain, cfg, dynamic_horizon=True)
@@ -620,13 +643,13 @@ def first_rollout(
     stats["rollouts"] += k
     err = np.asarray(results.error)
     t_ramps, t_sim = t_sim - t_ramps, time.perf_counter() - t_sim
-    clean = np.array([not r.violated for _, r in plans]) & ~np.asarray(results.torque_saturated)
+    clean = np.array([not r.violated for r in reports]) & ~np.asarray(results.torque_saturated)
     progress(f"{k} candidate throws simulated: errors {np.round(err * 1e3, 1)} mm; limit-clean {clean.astype(int)} "
              f"(ramps {t_ramps:.2f} s, rollout {t_sim:.2f} s)")  # fmt: skip
     return Candidates(
         options=options, key=key, board=board, board_j=board_j, boards=boards, limits=limits, plan_limits=plan_limits,
         problem=problem, problem_j=problem_j, scene=scene, chain=chain, drag=drag, params_k=params_k, results=results,
-        reports=[r for _, r in plans], aims=aims, nlp_violation=np.asarray(ev.max_violation),
+        reports=reports, aims=aims, nlp_violation=np.asarray(ev.max_violation),
         feasible_fraction=len(feasible) / n_tried, cfg=cfg, n_steps=n_steps, sim=sim, position_limit=fit, stats=stats, t0=t0,
         dragged=dragged, retarget=retarget, gn_step=gn_step, shaper=shaper, shaping_limits=slim,
     )  # fmt: skip
@@ -651,9 +674,7 @@ def refine(c: Candidates, progress=print, method: str | None = None):
     if method == "cmaes" or (method == "auto" and np.min(_fitness(results, excess(params_k))) >= o.tol):
         params_k, results, err = _refine_cmaes(o, jax.random.fold_in(c.key, 1), params_k, results, *args,
                                                limit_excess=excess)  # fmt: skip
-    k = len(err)
-    reps = [rollout.ramp_limit_report(c.scene, _lane(params_k, i), c.plan_limits, o.kind, c.position_limit)
-            for i in range(k)]  # fmt: skip
+    reps = rollout.batched_limit_reports(c.scene, params_k, c.plan_limits, o.kind, c.position_limit)
     return params_k, results, err, reps
 
 

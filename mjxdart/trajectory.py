@@ -480,14 +480,21 @@ class LimitReport:
         return dataclasses.asdict(self)
 
 
+LIMIT_FIELDS = ("position", "velocity", "acceleration", "torque")
+
+
 def limit_report(plan: Plan, tau: jax.Array, limits) -> LimitReport:
     """Host-side check of a plan against a limits preset (never silent: every ratio is reported)."""
-    ratios = {
-        "position": float(np.max(np.abs(np.asarray(plan.q)) / limits.position)),
-        "velocity": float(np.max(np.abs(np.asarray(plan.qd)) / limits.velocity)),
-        "acceleration": float(np.max(np.abs(np.asarray(plan.qdd)) / limits.acceleration)),
-        "torque": float(np.max(np.abs(np.asarray(tau)) / limits.torque)),
-    }
+    series = (plan.q, plan.qd, plan.qdd, tau)
+    return limit_report_from_peaks(np.stack([np.max(np.abs(np.asarray(x)), axis=0) for x in series]), limits)
+
+
+def limit_report_from_peaks(peaks: np.ndarray, limits) -> LimitReport:
+    """LimitReport from peaks (4, 7): each joint's largest |q| rad, |qd| rad/s, |qdd| rad/s^2 and
+    |servo torque| N m over a plan (rows in LIMIT_FIELDS order). The ratios are formed on the host in
+    float64, so a peak taken on the device gives the same report as the full series would."""
+    peaks = np.asarray(peaks, np.float64)
+    ratios = {f: float(np.max(peaks[i] / np.asarray(getattr(limits, f), np.float64))) for i, f in enumerate(LIMIT_FIELDS)}
     return LimitReport(**ratios, violated=tuple(k for k, v in ratios.items() if not v <= 1.0))
 
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from mjxdart import drag as drag_mod
-from mjxdart import flight, kinematics, rollout, search
+from mjxdart import flight, kinematics, rollout, search, trajectory
 
 
 @pytest.fixture(scope="module")
@@ -147,6 +147,34 @@ def test_a_lane_whose_trial_diverges_is_retired_and_simulated_as_a_live_lanes_co
     assert err[1] == pytest.approx(float(start.error[1])) and err[0] < 1e-3
 
 
+def test_loop_stops_once_its_best_accepted_lane_stalls(setup):
+    """Lane 0 is clean and 3 mm off whatever it does (accepted by the pick, nothing left to gain);
+    lane 1 converges but is saturated (the pick rejects it), so tol never ends the loop. With
+    stall_iterations=3 the loop stops after 3 iterations; with 0 it runs all 10."""
+    params, board, drag, predict, step, z0 = setup
+    calls = []
+
+    def sim(p, boards):
+        calls.append(1)
+        hit = predict(jnp.concatenate([p.q_release, p.v_release], axis=1)) + jnp.array([0.04, -0.03])
+        hit = hit.at[0].set(jnp.array([0.003, 0.0]))
+        ok = jnp.all(jnp.isfinite(hit), axis=1)
+        return _Sim(error=jnp.linalg.norm(hit, axis=1), valid=ok, hit_board=hit,
+                    torque_saturated=jnp.array([False, True]), contact_after_release=jnp.zeros(2, bool))  # fmt: skip
+
+    params_k = _lanes(params, 2, [1.0, 1.02])
+    for stall, want in ((3, 3), (0, 10)):
+        options = search.SearchOptions(refine_iterations=10, tol=1e-3, stall_iterations=stall)
+        start = sim(params_k, None)
+        calls.clear()
+        lines = []
+        _, _, err = search._refine_gauss_newton(options, params_k, start, None, sim, step, board, drag,
+                                                jnp.full(7, 10.0), dict(rollouts=0), lines.append)  # fmt: skip
+        assert len(calls) == want, (stall, lines)
+        assert err[0] == pytest.approx(0.003) and err[1] < 0.01  # lane 1 did converge meanwhile
+        assert any("stalled" in s for s in lines) == (stall > 0)
+
+
 def test_limit_aware_loop_ends_within_the_limits_where_the_plain_loop_does_not(setup):
     """Stand-in simulation (predictor + 40 mm bias) and a stand-in limit use: each joint's speed over
     a cap, J6's cap 3 % below its starting speed. The plain loop hits the target over the limit; the
@@ -281,3 +309,53 @@ def test_batched_limit_excess_matches_the_host_limit_report(scene):
              for r in (rollout.ramp_limit_report(scene, p, limits, "smooth") for p in lanes)]  # fmt: skip
     assert use.shape == (2, 7)
     np.testing.assert_allclose(use.max(axis=1), worst, rtol=1e-5)
+    # and the k reports of one device call (the search's) are the lane-by-lane reports
+    reports = rollout.batched_limit_reports(scene, batched, limits, "smooth")
+    for r, p in zip(reports, lanes, strict=True):
+        w = rollout.ramp_limit_report(scene, p, limits, "smooth")
+        assert r.violated == w.violated
+        np.testing.assert_allclose([getattr(r, f) for f in trajectory.LIMIT_FIELDS],
+                                   [getattr(w, f) for f in trajectory.LIMIT_FIELDS], rtol=1e-5)  # fmt: skip
+
+
+def test_batched_ramp_planner_picks_what_the_one_lane_search_picks(scene):
+    """rollout.plan_ramp_times_batched (one device call per ramp length for all lanes) against the
+    planner's definition run one lane and one length at a time with ramp_limit_report: start at
+    max(0.1, 1.1 min_ramp_time), lengthen by 1.25 until a ramp keeps every limit, else keep the least
+    violating. Three lanes: within the limits at once, torque-limited (a_max 3x too high: two
+    lengthenings), and too fast for any length (the fallback); the batched reports match too."""
+    from mjxdart.limits import get_limits
+
+    chain = kinematics.chain_from_scene(scene)
+    params, _ = rollout.reference_throw(scene, chain)
+    limits = get_limits("paper")
+    a_one = rollout.torque_limited_acceleration(scene, limits)
+    lanes = [(1.0, 1.0), (1.0, 3.0), (3.0, 1.0)]  # (speed scale, a_max scale)
+    Z = np.stack([np.r_[np.asarray(params.q_release), s * np.asarray(params.v_release)] for s, _ in lanes]).astype(np.float32)
+    a_max = np.stack([m * a_one for _, m in lanes])
+
+    def one_lane(z, a):
+        t_up, best = max(0.1, 1.1 * trajectory.min_ramp_time(z[7:], a, "smooth")), None
+        for _ in range(7):
+            p = params.replace(q_release=jnp.asarray(z[:7]), v_release=jnp.asarray(z[7:]), t_up=jnp.float32(t_up),
+                               t_down=jnp.float32(t_up), t_coast=jnp.float32(0.08),
+                               open_lead=jnp.float32(rollout.default_open_lead(0.08, "smooth")))  # fmt: skip
+            rep = rollout.ramp_limit_report(scene, p, limits, "smooth")
+            worst = max(getattr(rep, f) for f in trajectory.LIMIT_FIELDS)
+            if best is None or worst < best[2]:
+                best = (t_up, rep, worst)
+            if not rep.violated:
+                return t_up, rep
+            t_up *= 1.25
+        return best[0], best[1]
+
+    want = [one_lane(z, a) for z, a in zip(Z, a_max, strict=True)]
+    got, reports = rollout.plan_ramp_times_batched(scene, Z, limits, "smooth", a_max=a_max)
+    np.testing.assert_allclose(np.asarray(got.t_up), [t for t, _ in want], rtol=1e-6)
+    np.testing.assert_array_equal(np.asarray(got.t_down), np.asarray(got.t_up))
+    assert [r.violated for r in reports] == [r.violated for _, r in want]
+    assert not reports[0].violated and not reports[1].violated and reports[2].violated
+    assert np.isclose(float(got.t_up[1]), 0.1 * 1.25**2, rtol=1e-6)  # two lengthenings from the 0.1 s floor
+    for r, (_, w) in zip(reports, want, strict=True):
+        np.testing.assert_allclose([getattr(r, f) for f in trajectory.LIMIT_FIELDS],
+                                   [getattr(w, f) for f in trajectory.LIMIT_FIELDS], rtol=1e-5)  # fmt: skip
