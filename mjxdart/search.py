@@ -3,8 +3,9 @@
 `solve_throw` runs the pipeline:
   1. release state by the batched Eq. (2) solver with the drag-aware aim-off (mjxdart.release), or,
      for a board sweep's next target, an earlier target's feasible states retargeted (`warm_states`);
-  2. the shortest ramp of the chosen kind that keeps the preset's limits (mjxdart.rollout.plan_ramp_times),
-     starting from the accelerations the NLP's ramp-room rows assumed;
+  2. the shortest ramp of the chosen kind that keeps the preset's limits, every candidate at once
+     (mjxdart.rollout.plan_ramp_times_batched), starting from the accelerations the NLP's ramp-room
+     rows assumed;
   3. the full throw of every candidate in MJX, one batch (grasp, WSG release, drag, board crossing);
   4. refinement against the SIMULATED hit, all candidates at once:
      * 'gauss-newton' (default): each candidate's release joint velocities take the damped
@@ -12,8 +13,10 @@
        differentiable drag flight predictor (forward mode through the RK4 flight; the contact-rich
        MJX rollout itself is not differentiated: its release is where contact breaks gradients), and
        all candidates are re-simulated in one batch; a candidate that got worse returns to its best
-       and halves its step. It corrects what the predictor leaves out (release dynamics, tracking
-       error, drag during the grasp) as long as that part changes slowly with the release velocity.
+       and halves its step; the loop ends at a clean lane within tol, or when the best lane the
+       pick would keep (clean, within ACCEPT_ERROR) stops gaining (stall_iterations). It corrects
+       what the predictor leaves out (release dynamics, tracking error, drag during the grasp) as
+       long as that part changes slowly with the release velocity.
        The steps are limit-aware: a joint whose planned ramp is over a torque or range limit is
        slowed (a trapezoid ramp's torque and travel both grow with its speed) and joints near a
        limit are kept out of the correction, the hit carried by the joints with room (the weighted

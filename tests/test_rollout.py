@@ -5,7 +5,6 @@ One gentle throw (2 m/s tool speed, no torque saturation, the default 'ballistic
 per session on the CPU.
 """
 
-import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -102,26 +101,18 @@ def test_ideal_release_in_vacuum_lands_at_the_rigid_prediction(throw_setup):
     assert err <= 6e-3
 
 
-@pytest.mark.slow
-def test_hit_does_not_depend_on_the_full_scene_horizon(scene, throw_setup, throw_result):
-    """The dart-only flight takes over at the pads' clearance, so 0.15 s more of full scene changes
-    nothing (handing off at the horizon, the Euler flight would drop the dart by g dt t / 2 = 0.74 mm)."""
-    s = throw_setup
-    longer = dataclasses.replace(s["cfg"].trajectory, steps=s["cfg"].trajectory.steps + 150)
-    cfg = rollout.RolloutConfig(trajectory=longer)
-    r = jax.jit(lambda p, b: rollout.simulate_throw(scene, s["chain"], cfg, p, b, s["drag"]))(
-        s["params"], jax.tree.map(jnp.asarray, s["board"])
-    )
-    assert float(r.handoff_time) == pytest.approx(float(throw_result.handoff_time))
-    np.testing.assert_allclose(np.asarray(r.hit_board), np.asarray(throw_result.hit_board), atol=1e-4)
-
-
 def test_dynamic_horizon_shares_one_compile_and_matches_the_static_scan(scene, throw_setup, batched_static):
     """n_steps as a traced argument (the search's new targets reuse one program): on the search's
     longer grid, n = the static horizon reproduces the static scan's throws (same vmap width); more
-    steps change nothing after the handoff (bit-identical); too few end before it and the flight
+    steps change nothing after the handoff (bit-identical: the hit does not depend on the full-scene
+    horizon, the dart-only flight takes over at the pads' clearance; handing off at the horizon the
+    Euler flight would drop the dart by g dt t / 2 = 0.74 mm); too few end before it and the flight
     starts from the horizon state; the NaN lane stays isolated. (The search's shared program on its
-    grid: test_cli's replay test runs the same compile.)"""
+    grid: test_cli's replay test runs the same compile.) The horizon's independence is checked in
+    one program only: between differently compiled programs on the same commands the reference
+    throw's hit moved 0.86 mm at 0c375a9 (float rounding amplified by the contact release; the slow
+    static-scan test that compared a 150-step longer scan with the short one at 0.1 mm was removed
+    for that reason)."""
     from mjxdart import search
 
     s = throw_setup
