@@ -514,13 +514,18 @@ def ramp_limit_report(
                                                    open_time=None, q_start=None), tau, limits)  # fmt: skip
 
 
+def _joint_peaks(scene, kind: str, position_limit=None):
+    """params -> (4, 7): each joint's largest |q|, |qd|, |qdd| and |servo torque| over its ramp (rows in
+    trajectory.LIMIT_FIELDS order), on the same samples as ramp_limit_report (traceable)."""
+    run = _plan_evaluator(scene, kind, position_limit)
+    return lambda params: jnp.stack([jnp.max(jnp.abs(x), axis=0) for x in run(params)])
+
+
 def _peak_evaluator(scene, kind: str, position_limit=None):
-    """jit: params batched over n -> (n, 4, 7) each joint's largest |q|, |qd|, |qdd| and |servo
-    torque| over its ramp (trajectory.LIMIT_FIELDS order), on the samples of ramp_limit_report."""
+    """jit(vmap(_joint_peaks)): params batched over n -> (n, 4, 7)."""
     key = ("peaks", str(scene.path), kind, position_limit)
     if key not in _EVALUATORS:
-        run = _plan_evaluator(scene, kind, position_limit)
-        _EVALUATORS[key] = jax.jit(jax.vmap(lambda p: jnp.stack([jnp.max(jnp.abs(x), axis=0) for x in run(p)])))
+        _EVALUATORS[key] = jax.jit(jax.vmap(_joint_peaks(scene, kind, position_limit)))
     return _EVALUATORS[key]
 
 
@@ -535,11 +540,11 @@ def batched_limit_reports(
 
 
 def _joint_ratios(scene, limits, kind: str, position_limit=None):
-    """params -> (4, 7): each joint's largest |q|, |qd|, |qdd| and servo-torque ratio to the limits
-    over its ramp (rows in that order), on the same samples as ramp_limit_report (traceable)."""
-    run = _plan_evaluator(scene, kind, position_limit)
-    lim = [jnp.asarray(np.asarray(getattr(limits, f), np.float32)) for f in ("position", "velocity", "acceleration", "torque")]
-    return lambda params: jnp.stack([jnp.max(jnp.abs(x) / l, axis=0) for x, l in zip(run(params), lim, strict=True)])
+    """params -> (4, 7): _joint_peaks over the limits (traceable). max(|x|) / l is max(|x| / l) exactly:
+    a correctly rounded division by a positive constant keeps the order."""
+    peaks = _joint_peaks(scene, kind, position_limit)
+    lim = jnp.asarray(np.stack([np.asarray(getattr(limits, f), np.float32) for f in trajectory.LIMIT_FIELDS]))
+    return lambda params: peaks(params) / lim
 
 
 def batched_limit_excess(scene, limits, kind: str, position_limit=None):
@@ -657,7 +662,7 @@ def plan_ramp_times_batched(scene, Z, limits, kind: str = "smooth", t_coast: flo
     for _ in range(tries):
         reps = batched_limit_reports(scene, _ramp_params(Z, t_up, t_coast, kind), limits, kind, position_limit)
         for j in np.nonzero(~done)[0]:
-            worst = max(reps[j].position, reps[j].velocity, reps[j].acceleration, reps[j].torque)
+            worst = max(getattr(reps[j], f) for f in trajectory.LIMIT_FIELDS)
             if reports[j] is None or worst < best_worst[j] or not reps[j].violated:
                 best_t[j], best_worst[j], reports[j] = t_up[j], worst, reps[j]
             done[j] = not reps[j].violated

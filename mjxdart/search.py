@@ -318,13 +318,12 @@ def _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board
     # (a far lane's step is huge; halving it keeps it far), and one such lane keeps MJX's vmapped
     # solver at its iteration caps for the whole batch (H200, 32 lanes: 0.47 s -> 1.47 s a call).
     alive = np.asarray(results.valid).copy()
-    accepted = []  # the best accepted lane's error (clean, within ACCEPT_ERROR; inf: none) before each iteration
+    clean = _loop_clean(best_r, best_use)
+    accepted = [_accepted_error(clean, best_err)]  # the best accepted lane's error (inf: none) before each iteration
     for it in range(options.refine_iterations):
         # Done once a lane the search would pick (no servo saturation, no recontact, within limits) is within tol.
-        clean = _loop_clean(best_r, best_use)
         if not alive.any() or np.where(clean, best_err, np.inf).min() < options.tol:
             break  # (a lane alive has a finite best error: it started from a valid throw)
-        accepted.append(_accepted_error(clean, best_err))
         s = options.stall_iterations
         if s and len(accepted) > s and np.isfinite(accepted[-1 - s]) and accepted[-1] > (1 - STALL_GAIN) * accepted[-1 - s]:
             progress(f"refine: stalled: the best accepted lane went {accepted[-1 - s] * 1e3:.2f} -> "
@@ -357,7 +356,9 @@ def _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board
         scale = jnp.where(m, jnp.minimum(scale * 1.5, 1.0), scale * 0.5)
         over = "" if joint_use is None else f"; over limits by {np.round(_limit_excess(best_use) * 100, 1)} %"
         over += f"; {int(np.sum(~alive))} lanes retired" if not alive.all() else ""
-        over += f"; best accepted {_accepted_error(_loop_clean(best_r, best_use), best_err) * 1e3:.2f} mm"
+        clean = _loop_clean(best_r, best_use)
+        accepted.append(_accepted_error(clean, best_err))
+        over += f"; best accepted {accepted[-1] * 1e3:.2f} mm"
         progress(f"refine {it + 1}: lane errors {np.round(best_err * 1e3, 1)} mm{over} (step {t_sim - t_it:.2f} s, "
                  f"rollout {t_end - t_sim:.2f} s, bookkeeping {time.perf_counter() - t_end:.2f} s)")  # fmt: skip
     return best_p, best_r, best_err
