@@ -28,11 +28,15 @@ class PlanError(ValueError):
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:
-    """Writes `text` to `path` via a temporary file in the same folder and os.replace."""
+    """Writes `text` to `path` via a temporary file in the same folder and os.replace. The file gets the
+    permissions a plain open() would give it (0666 less the umask), not mkstemp's owner-only 0600."""
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     try:
+        umask = os.umask(0)
+        os.umask(umask)
+        os.fchmod(fd, 0o666 & ~umask)
         with os.fdopen(fd, "w") as f:
             f.write(text)
             f.flush()

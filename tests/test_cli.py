@@ -207,6 +207,18 @@ def test_atomic_write_keeps_the_old_file_on_failure(tmp_path, monkeypatch):
     assert [f.name for f in tmp_path.iterdir()] == ["plan.json"]  # no temporary left behind
 
 
+def test_atomic_write_gives_the_permissions_of_a_plain_write(tmp_path):
+    """plan.json is shared and replayed by others: not mkstemp's owner-only 0600."""
+    old = os.umask(0o022)
+    try:
+        plan_io.atomic_write_text(tmp_path / "plan.json", "x")
+        (tmp_path / "plain.json").write_text("x")
+    finally:
+        os.umask(old)
+    mode = lambda name: (tmp_path / name).stat().st_mode & 0o777  # noqa: E731
+    assert mode("plan.json") == mode("plain.json") == 0o644
+
+
 def test_saved_plan_resimulates_to_its_recorded_hit(scene, tmp_path, capsys):
     """simulate reads plan.json and reproduces the hit recorded in it (reference throw, no NLP)."""
     from mjxdart import drag as drag_mod
