@@ -1,0 +1,208 @@
+"""Timestep convergence of the simulated throw: the same continuous-time throw on finer and coarser grids.
+
+Every simulated hit mjxdart reports (the search's, `mjxdart simulate`'s, the C MuJoCo replay's) is
+the hit of the scene's 1 ms discretisation. This experiment asks how far that is from the
+continuous-time model: it takes a throw's parameters (trajectory.ThrowParams: release state, ramp
+durations, gripper-open lead), derives its command series on grids of 2, 1, 0.5, 0.25 and
+0.125 ms (trajectory.actuator_commands, the servo feed-forward for each grid's implicit damping),
+runs each in plain C MuJoCo in float64 with the scene's timestep set to the grid step (drag applied
+every step in float64, as `render.replay` does), and reports each grid's board hit and its shift
+from the finest grid's. As a yardstick of how strongly the release amplifies small differences, each
+grid also runs the same commands with every arm command moved by PERTURBATION rad (float32 rounding
+of a command of ~2 rad is ~1e-7). Optionally the pad contacts' solref time constant is varied too (the scene's is
+2 ms), to see whether a softer contact converges sooner.
+
+Cases: the reference throw (rollout.reference_throw, a gentle 2 m/s tool throw) always; a saved
+plan (e.g. the main job's plan.json) with --plan. A plan's parameters are taken from its
+`trajectory.params`; its recorded hit is that of the 1 ms grid in MJX float32, so the 1 ms row here
+is its float64 C MuJoCo replay.
+
+Run: python experiments/timestep_convergence.py [--plan PLAN.json] [--time-constants 0.002,0.005]
+Writes experiments/results/timestep_convergence_cpu.json and experiments/figures/timestep_convergence_cpu.png
+(the shift from the finest grid against the grid step, one line per case and time constant) and prints one
+line per case. experiments/results/default_plan_cpu.json is a main-job plan (`mjxdart throw`, 2-core CPU,
+commit 306bc46) kept as an input for --plan.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import tempfile
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)  # the drag rows in float64 like the rest of the C MuJoCo run
+import jax.numpy as jnp  # noqa: E402
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+
+from mjxdart import board as board_mod  # noqa: E402
+from mjxdart import drag as drag_mod  # noqa: E402
+from mjxdart import kinematics, plan_io, rollout, trajectory  # noqa: E402
+from mjxdart import scene as scene_mod  # noqa: E402
+
+GRIDS = (0.002, 0.001, 0.0005, 0.00025, 0.000125)  # s
+TRACE_EVERY = 0.01  # s between the traced states
+PERTURBATION = 1e-7  # rad added to every arm servo command for the sensitivity yardstick
+RESULTS = pathlib.Path(__file__).resolve().parent / "results"
+
+
+def scene_variant(tmp: pathlib.Path, dt: float, pad_time_constant: float | None) -> scene_mod.Scene:
+    """The throw scene with timestep dt (s) and, if given, every pad pair's solref time constant (s)."""
+    spec = mujoco.MjSpec.from_file(str(scene_mod.SCENE_DIR / scene_mod.DEFAULT_SCENE))
+    spec.option.timestep = dt
+    if pad_time_constant is not None:
+        for pair in spec.pairs:
+            pair.solref = [pad_time_constant, pair.solref[1]]
+    path = tmp / f"scene_dt{dt:g}_tc{pad_time_constant}.xml"
+    path.write_text(spec.to_xml())
+    return scene_mod.load_scene(str(path))
+
+
+def c_mujoco_hit(scene, ctrl: np.ndarray, qpos0: np.ndarray, board: board_mod.BoardPose, drag, t_max: float = 2.0,
+                 trace: list | None = None):  # fmt: skip
+    """Float64 C MuJoCo run of a command series (N, nu) held per step, drag on the dart every step.
+    Returns (hit (2,) m in board coordinates or NaN, time of the crossing s, last pad contact s).
+    With `trace` (a list), appends every TRACE_EVERY s (t s, arm q (7,) rad, arm qdot (7,) rad/s,
+    dart [v; omega] (6,) world m/s and rad/s, contacts) to it."""
+    m, ix = scene.mj_model, scene.index
+    dt = m.opt.timestep
+    drag_row = jax.jit(lambda R, v, w: drag_mod.xfrc_applied_world(drag, R, v, w))
+    d = mujoco.MjData(m)
+    d.qpos[:] = qpos0
+    centre, rot = np.asarray(board.centre, float), np.asarray(board.rot, float)
+    d.mocap_pos[ix.board_mocap] = centre
+    d.mocap_quat[ix.board_mocap] = board_mod.board_quat(board)
+    mujoco.mj_forward(m, d)
+    va = ix.dart_dof
+    side_prev, tip_prev, last_contact = float(rot[:, 2] @ (d.site_xpos[ix.tip_site] - centre)), None, np.nan
+    every = int(round(TRACE_EVERY / dt))
+    for k in range(int(np.ceil(t_max / dt))):
+        if trace is not None and k % every == 0:
+            trace.append((k * dt, d.qpos[:7].copy(), d.qvel[:7].copy(), d.qvel[va : va + 6].copy(), int(d.ncon)))
+        d.ctrl[:] = ctrl[min(k, len(ctrl) - 1)]
+        R = d.xmat[ix.dart_body].reshape(3, 3)
+        d.xfrc_applied[ix.dart_body] = np.asarray(
+            drag_row(jnp.asarray(R), jnp.asarray(d.qvel[va : va + 3]), jnp.asarray(d.qvel[va + 3 : va + 6]))
+        )
+        tip_prev = d.site_xpos[ix.tip_site].copy()
+        mujoco.mj_step(m, d)
+        if d.ncon:
+            last_contact = (k + 1) * dt
+        tip = d.site_xpos[ix.tip_site]
+        side = float(rot[:, 2] @ (tip - centre))
+        if side_prev > 0.0 >= side:
+            p = tip_prev + (tip - tip_prev) * side_prev / (side_prev - side)
+            return (rot.T @ (p - centre))[:2], (k + 1) * dt, last_contact
+        side_prev = side
+    return np.full(2, np.nan), np.nan, last_contact
+
+
+def convergence(params, kind: str, duration: float, board, pad_time_constant, tmp, drag) -> dict:
+    """One throw on every grid of GRIDS: hits (m), shifts from the finest grid (m), contact times (s)."""
+    rows, traces = [], []
+    for dt in GRIDS:
+        scene = scene_variant(tmp, dt, pad_time_constant)
+        chain = kinematics.chain_from_scene(scene)
+        cfg = trajectory.TrajectoryConfig(kind=kind, dt=dt, steps=int(np.ceil(duration / dt)))
+        plan = trajectory.make_plan(params, cfg, chain=chain)
+        ctrl = np.asarray(trajectory.actuator_commands(scene, plan)[0], np.float64)
+        qpos0 = np.asarray(rollout.initial_data(scene, chain, plan.q_start).qpos, np.float64)
+        traces.append([])
+        hit, t_hit, t_contact = c_mujoco_hit(scene, ctrl, qpos0, board, drag, trace=traces[-1])
+        nudged = ctrl.copy()
+        nudged[:, scene.index.arm_actuators] += PERTURBATION
+        hit_nudged, _, _ = c_mujoco_hit(scene, nudged, qpos0, board, drag)
+        rows.append({"dt": dt, "hit_board": hit.tolist(), "t_hit": t_hit, "last_pad_contact": t_contact,
+                     "shift_from_perturbation_m": float(np.linalg.norm(hit_nudged - hit))})  # fmt: skip
+    finest = np.asarray(rows[-1]["hit_board"])
+    for r, tr in zip(rows, traces, strict=True):
+        r["shift_from_finest_m"] = float(np.linalg.norm(np.asarray(r["hit_board"]) - finest))
+        # State differences from the finest grid at the same times (until either run's trace ends).
+        r["states_vs_finest"] = [
+            {"t": round(a[0], 6), "arm_q_rad": float(np.abs(a[1] - b[1]).max()),
+             "arm_qdot_rad_s": float(np.abs(a[2] - b[2]).max()),
+             "dart_v_m_s": float(np.linalg.norm(a[3][:3] - b[3][:3])),
+             "dart_omega_rad_s": float(np.linalg.norm(a[3][3:] - b[3][3:])), "contacts": a[4], "contacts_finest": b[4]}
+            for a, b in zip(tr, traces[-1], strict=False)
+        ]  # fmt: skip
+    return {"grids": rows}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--plan", default=None, help="a saved plan.json to study besides the reference throw")
+    ap.add_argument("--time-constants", default="scene",
+                    help="comma-separated pad solref time constants, s ('scene': the scene's own)")  # fmt: skip
+    ap.add_argument("--out", default=None)
+    args = ap.parse_args()
+    tcs = [None if t == "scene" else float(t) for t in args.time_constants.split(",")]
+    for t in tcs:
+        if t is not None and not 0.0 < t <= 1.0:
+            raise SystemExit(f"--time-constants: {t!r}, allowed 0 < value <= 1 s (or 'scene')")
+    scene = scene_mod.load_scene()
+    chain = kinematics.chain_from_scene(scene)
+    params, board = rollout.reference_throw(scene, chain)
+    cases = [("reference throw", params, "smooth", 0.46, board)]
+    if args.plan:
+        d = plan_io.read_plan(args.plan)
+        p, cfg, b = rollout.throw_from_plan(d)
+        cases.append((f"plan {args.plan}", p, cfg.trajectory.kind, cfg.trajectory.steps * cfg.trajectory.dt, b))
+    drag = drag_mod.WeathervaneDrag()
+    device = "cpu"
+    out = {"date": time.strftime("%Y-%m-%d"), "engine": "C MuJoCo float64", "mujoco": mujoco.__version__,
+           "perturbation_rad": PERTURBATION, "cases": []}  # fmt: skip
+    with tempfile.TemporaryDirectory() as tmp:
+        for label, p, kind, duration, b in cases:
+            for tc in tcs:
+                r = convergence(p, kind, duration, b, tc, pathlib.Path(tmp), drag)
+                r.update(case=label, kind=kind, pad_time_constant=tc or float(scene.mj_model.pair_solref[0, 0]))
+                out["cases"].append(r)
+                shifts = ", ".join(f"{g['dt'] * 1e3:g} ms {g['shift_from_finest_m'] * 1e3:.1f}" for g in r["grids"][:-1])
+                nudge = ", ".join(f"{g['dt'] * 1e3:g} ms {g['shift_from_perturbation_m'] * 1e3:.2f}" for g in r["grids"])
+                print(f"{label}, pad time constant {r['pad_time_constant'] * 1e3:g} ms: hit on the 0.125 ms grid "
+                      f"{np.round(np.asarray(r['grids'][-1]['hit_board']) * 1e3, 1)} mm; shift from it (mm): {shifts}; "
+                      f"shift from a {PERTURBATION:g} rad command nudge (mm): {nudge}",
+                      flush=True)  # fmt: skip
+                one_ms = next(g for g in r["grids"] if g["dt"] == 0.001)
+                for s in one_ms["states_vs_finest"]:
+                    if 0.25 <= s["t"] <= 0.45 and tc is tcs[0]:  # the release window, the first time constant
+                        print(f"    1 ms vs finest at t={s['t']:.2f} s: arm q {s['arm_q_rad']:.1e} rad, qdot "
+                              f"{s['arm_qdot_rad_s']:.1e} rad/s; dart v {s['dart_v_m_s'] * 1e3:.1f} mm/s, omega "
+                              f"{s['dart_omega_rad_s']:.2f} rad/s; contacts {s['contacts']}/{s['contacts_finest']}")  # fmt: skip
+    path = pathlib.Path(args.out) if args.out else RESULTS / f"timestep_convergence_{device}.json"
+    path.write_text(json.dumps(out, indent=1))
+    figure = path.parent.parent / "figures" / (path.stem + ".png") if not args.out else path.with_suffix(".png")
+    plot(out, figure)
+    print(f"wrote {path}, {figure}")
+
+
+def plot(out: dict, path: pathlib.Path) -> None:
+    """Shift from the finest grid (mm) against the grid step (ms), log-log."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    for r in out["cases"]:
+        g = r["grids"][:-1]
+        label = f"{r['case'].split(' /')[0].split(' experiments')[0]}, pad tc {r['pad_time_constant'] * 1e3:g} ms"
+        ax.loglog([x["dt"] * 1e3 for x in g], [max(x["shift_from_finest_m"] * 1e3, 1e-2) for x in g], "o-", label=label)
+    ax.axhline(5.0, color="k", ls=":", lw=1)
+    ax.text(0.26, 5.6, "5 mm (the issue's accuracy bar)", fontsize=8)
+    ax.set_xlabel("grid step = scene timestep, ms")
+    ax.set_ylabel(f"hit shift from the {GRIDS[-1] * 1e3:g} ms grid, mm")
+    ax.set_title("Same continuous-time throw, C MuJoCo float64")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    main()
