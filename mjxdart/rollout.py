@@ -662,7 +662,7 @@ def plan_ramp_times_batched(scene, Z, limits, kind: str = "smooth", t_coast: flo
     for _ in range(tries):
         reps = batched_limit_reports(scene, _ramp_params(Z, t_up, t_coast, kind), limits, kind, position_limit)
         for j in np.nonzero(~done)[0]:
-            worst = max(getattr(reps[j], f) for f in trajectory.LIMIT_FIELDS)
+            worst = reps[j].worst
             if reports[j] is None or worst < best_worst[j] or not reps[j].violated:
                 best_t[j], best_worst[j], reports[j] = t_up[j], worst, reps[j]
             done[j] = not reps[j].violated

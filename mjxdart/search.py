@@ -703,7 +703,7 @@ def _best_lane(err, reports, results, recontact: bool):
     touch = np.asarray(results.contact_after_release) if recontact else np.zeros(len(err), bool)
     clean = np.array([not r.violated for r in reports]) & ~np.asarray(results.torque_saturated) & ~touch
     clean &= np.isfinite(err)  # a throw that never reached the board is not clean
-    worst = np.array([max(r.position, r.velocity, r.acceleration, r.torque) for r in reports])
+    worst = np.array([r.worst for r in reports])
     accurate = ~touch & (err <= ACCEPT_ERROR) & recontact
     first = clean & (accurate | (not recontact))
     key = np.where(first, err, np.where(accurate, 1e3 + np.minimum(worst, 1e3), np.where(clean, 2e3 + err, 3e3 + err)))

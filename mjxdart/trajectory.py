@@ -479,6 +479,11 @@ class LimitReport:
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
 
+    @property
+    def worst(self) -> float:
+        """The largest of the four ratios (LIMIT_FIELDS)."""
+        return max(getattr(self, f) for f in LIMIT_FIELDS)
+
 
 LIMIT_FIELDS = ("position", "velocity", "acceleration", "torque")
 

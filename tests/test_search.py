@@ -128,12 +128,12 @@ def test_best_lane_prefers_clean_then_no_recontact_then_error():
 
     import numpy as np
 
-    from mjxdart import search
+    from mjxdart import search, trajectory
 
     def pick(err, violated, saturated, touch, recontact=True, worst=None):
         worst = [1.2 if v else 0.9 for v in violated] if worst is None else worst
-        reports = [types.SimpleNamespace(violated=("position",) if v else (), position=w, velocity=0.5,
-                                         acceleration=0.3, torque=0.8) for v, w in zip(violated, worst, strict=True)]  # fmt: skip
+        reports = [trajectory.LimitReport(violated=("position",) if v else (), position=w, velocity=0.5,
+                                          acceleration=0.3, torque=0.8) for v, w in zip(violated, worst, strict=True)]  # fmt: skip
         results = types.SimpleNamespace(torque_saturated=np.array(saturated), contact_after_release=np.array(touch))
         return search._best_lane(np.array(err), reports, results, recontact)
 

@@ -247,6 +247,7 @@ def test_limit_report_names_violations(scene):
     _, tau = trajectory.actuator_commands(scene, plan)
     rep = trajectory.limit_report(plan, tau, get_limits("iiwa14"))
     assert "velocity" in rep.violated and "acceleration" in rep.violated and rep.velocity > 1
+    assert rep.worst == max(rep.position, rep.velocity, rep.acceleration, rep.torque) > 1
 
 
 def test_bad_kind_is_rejected():
