@@ -114,7 +114,7 @@ def _cmd_throw(args: argparse.Namespace) -> int:
     log = (lambda s: None) if args.json else (lambda s: print(f"[{time.strftime('%H:%M:%S')}] {s}", flush=True))
     board = board_mod.board_at(centre)
     options = search.SearchOptions(n_starts=args.starts, candidates=args.candidates, refine_iterations=args.refine,
-                                   kind=args.kind, method=args.method, speed_limit=args.speed_limit)  # fmt: skip
+                                   stall_iterations=args.stall, kind=args.kind, method=args.method, speed_limit=args.speed_limit)  # fmt: skip
     scene = scene_mod.load_scene()
     drag = drag_mod.WeathervaneDrag()
     plan, result, stats = search.solve_throw(jax.random.PRNGKey(args.seed), board, limits, options, drag, scene, log)
@@ -361,6 +361,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "aim-off (NLP re-aim), cmaes (CMA-ES over rollouts), auto (gauss-newton, then "
                          "cmaes if no clean lane is within 1 mm); default gauss-newton")  # fmt: skip
     th.add_argument("--refine", type=_positive_int("--refine", 0, 100), default=12, help="closed-loop iterations (CMA-ES: generations; default 12)")
+    th.add_argument("--stall", type=_positive_int("--stall", 0, 100), default=3,
+                    help="stop the Gauss-Newton loop when its best accepted lane gains < 10 %% in this many "
+                         "iterations (0: off; default 3)")  # fmt: skip
     th.add_argument("--seed", type=_positive_int("--seed", 0, 2**31 - 1), default=0)
     th.add_argument("--out", default="out", help="output directory (default ./out)")
     th.add_argument("--json", action="store_true", help="print one JSON summary line")

@@ -31,6 +31,8 @@ BAD_THROW_ARGS = [
     (["--speed-limit", "nan"], "--speed-limit"),
     (["--speed-limit", "100"], "--speed-limit"),
     (["--refine", "-1"], "--refine"),
+    (["--stall", "-1"], "--stall"),
+    (["--stall", "1000"], "--stall"),
     (["--seed", "-1"], "--seed"),
     (["--kind", "rrt"], "--kind"),
     (["--method", "newton"], "--method"),
@@ -45,6 +47,10 @@ def test_cli_lists_match_the_library():
 
     assert tuple(cli.THROW_METHODS) == search.METHODS
     assert tuple(plan_io.TRAJECTORY_KINDS) == trajectory.KINDS
+    args = cli.build_parser().parse_args(["throw"])
+    o = search.SearchOptions()
+    assert (args.refine, args.stall, args.candidates, args.starts) == (
+        o.refine_iterations, o.stall_iterations, o.candidates, o.n_starts)  # fmt: skip
 
 
 @pytest.mark.parametrize(("args", "field"), BAD_THROW_ARGS)
