@@ -12,7 +12,10 @@ grid also runs the same commands with every arm command moved by PERTURBATION ra
 of a command of ~2 rad is ~1e-7). Optionally the pad contacts' solref time constant is varied too (the scene's is
 2 ms), to see whether a softer contact converges sooner.
 
-Cases: the reference throw (rollout.reference_throw, a gentle 2 m/s tool throw) always; a saved
+Cases: the reference throw (rollout.reference_throw, a gentle 2 m/s tool throw) with a joint-space
+coast (`smooth`: the tool path curves, so the pads carry the dart sideways while they open) and with
+the `ballistic` coast (the gripper moves as the free dart would: no load on the pads while they
+open), always; a saved
 plan (e.g. the main job's plan.json) with --plan. A plan's parameters are taken from its
 `trajectory.params`; its recorded hit is that of the 1 ms grid in MJX float32, so the 1 ms row here
 is its float64 C MuJoCo replay.
@@ -137,16 +140,22 @@ def main() -> None:
     ap.add_argument("--plan", default=None, help="a saved plan.json to study besides the reference throw")
     ap.add_argument("--time-constants", default="scene",
                     help="comma-separated pad solref time constants, s ('scene': the scene's own)")  # fmt: skip
+    ap.add_argument("--reference-kinds", default="smooth,ballistic",
+                    help="trajectory kinds to run the reference throw's release state with (comma-separated)")  # fmt: skip
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
     tcs = [None if t == "scene" else float(t) for t in args.time_constants.split(",")]
+    for k in args.reference_kinds.split(","):
+        if k not in trajectory.KINDS:
+            raise SystemExit(f"--reference-kinds: {k!r}, allowed {', '.join(trajectory.KINDS)}")
     for t in tcs:
         if t is not None and not 0.0 < t <= 1.0:
             raise SystemExit(f"--time-constants: {t!r}, allowed 0 < value <= 1 s (or 'scene')")
     scene = scene_mod.load_scene()
     chain = kinematics.chain_from_scene(scene)
     params, board = rollout.reference_throw(scene, chain)
-    cases = [("reference throw", params, "smooth", 0.46, board)]
+    params = params.replace(q_release=jnp.asarray(params.q_release, jnp.float64), v_release=jnp.asarray(params.v_release, jnp.float64))
+    cases = [(f"reference throw, {k}", params, k, 0.5, board) for k in args.reference_kinds.split(",")]
     if args.plan:
         d = plan_io.read_plan(args.plan)
         p, cfg, b = rollout.throw_from_plan(d)
@@ -190,7 +199,7 @@ def plot(out: dict, path: pathlib.Path) -> None:
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
     for r in out["cases"]:
         g = r["grids"][:-1]
-        label = f"{r['case'].split(' /')[0].split(' experiments')[0]}, pad tc {r['pad_time_constant'] * 1e3:g} ms"
+        label = f"{r['case'].split(' experiments')[0]}, pad tc {r['pad_time_constant'] * 1e3:g} ms"
         ax.loglog([x["dt"] * 1e3 for x in g], [max(x["shift_from_finest_m"] * 1e3, 1e-2) for x in g], "o-", label=label)
     ax.axhline(5.0, color="k", ls=":", lw=1)
     ax.text(0.26, 5.6, "5 mm (the issue's accuracy bar)", fontsize=8)
