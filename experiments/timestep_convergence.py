@@ -42,83 +42,26 @@ import jax.numpy as jnp  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from mjxdart import board as board_mod  # noqa: E402
+from mjxdart import c_reference, kinematics, plan_io, rollout, trajectory  # noqa: E402
 from mjxdart import drag as drag_mod  # noqa: E402
-from mjxdart import kinematics, plan_io, rollout, trajectory  # noqa: E402
 from mjxdart import scene as scene_mod  # noqa: E402
 
 GRIDS = (0.002, 0.001, 0.0005, 0.00025, 0.000125)  # s
-TRACE_EVERY = 0.01  # s between the traced states
 PERTURBATION = 1e-7  # rad added to every arm servo command for the sensitivity yardstick
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
-
-
-def scene_variant(tmp: pathlib.Path, dt: float, pad_time_constant: float | None) -> scene_mod.Scene:
-    """The throw scene with timestep dt (s) and, if given, every pad pair's solref time constant (s)."""
-    spec = mujoco.MjSpec.from_file(str(scene_mod.SCENE_DIR / scene_mod.DEFAULT_SCENE))
-    spec.option.timestep = dt
-    if pad_time_constant is not None:
-        for pair in spec.pairs:
-            pair.solref = [pad_time_constant, pair.solref[1]]
-    path = tmp / f"scene_dt{dt:g}_tc{pad_time_constant}.xml"
-    path.write_text(spec.to_xml())
-    return scene_mod.load_scene(str(path))
-
-
-def c_mujoco_hit(scene, ctrl: np.ndarray, qpos0: np.ndarray, board: board_mod.BoardPose, drag, t_max: float = 2.0,
-                 trace: list | None = None):  # fmt: skip
-    """Float64 C MuJoCo run of a command series (N, nu) held per step, drag on the dart every step.
-    Returns (hit (2,) m in board coordinates or NaN, time of the crossing s, last pad contact s).
-    With `trace` (a list), appends every TRACE_EVERY s (t s, arm q (7,) rad, arm qdot (7,) rad/s,
-    dart [v; omega] (6,) world m/s and rad/s, contacts) to it."""
-    m, ix = scene.mj_model, scene.index
-    dt = m.opt.timestep
-    drag_row = jax.jit(lambda R, v, w: drag_mod.xfrc_applied_world(drag, R, v, w))
-    d = mujoco.MjData(m)
-    d.qpos[:] = qpos0
-    centre, rot = np.asarray(board.centre, float), np.asarray(board.rot, float)
-    d.mocap_pos[ix.board_mocap] = centre
-    d.mocap_quat[ix.board_mocap] = board_mod.board_quat(board)
-    mujoco.mj_forward(m, d)
-    va = ix.dart_dof
-    side_prev, tip_prev, last_contact = float(rot[:, 2] @ (d.site_xpos[ix.tip_site] - centre)), None, np.nan
-    every = int(round(TRACE_EVERY / dt))
-    for k in range(int(np.ceil(t_max / dt))):
-        if trace is not None and k % every == 0:
-            trace.append((k * dt, d.qpos[:7].copy(), d.qvel[:7].copy(), d.qvel[va : va + 6].copy(), int(d.ncon)))
-        d.ctrl[:] = ctrl[min(k, len(ctrl) - 1)]
-        R = d.xmat[ix.dart_body].reshape(3, 3)
-        d.xfrc_applied[ix.dart_body] = np.asarray(
-            drag_row(jnp.asarray(R), jnp.asarray(d.qvel[va : va + 3]), jnp.asarray(d.qvel[va + 3 : va + 6]))
-        )
-        tip_prev = d.site_xpos[ix.tip_site].copy()
-        mujoco.mj_step(m, d)
-        if d.ncon:
-            last_contact = (k + 1) * dt
-        tip = d.site_xpos[ix.tip_site]
-        side = float(rot[:, 2] @ (tip - centre))
-        if side_prev > 0.0 >= side:
-            p = tip_prev + (tip - tip_prev) * side_prev / (side_prev - side)
-            return (rot.T @ (p - centre))[:2], (k + 1) * dt, last_contact
-        side_prev = side
-    return np.full(2, np.nan), np.nan, last_contact
 
 
 def convergence(params, kind: str, duration: float, board, pad_time_constant, tmp, drag) -> dict:
     """One throw on every grid of GRIDS: hits (m), shifts from the finest grid (m), contact times (s)."""
     rows, traces = [], []
     for dt in GRIDS:
-        scene = scene_variant(tmp, dt, pad_time_constant)
-        chain = kinematics.chain_from_scene(scene)
-        cfg = trajectory.TrajectoryConfig(kind=kind, dt=dt, steps=int(np.ceil(duration / dt)))
-        plan = trajectory.make_plan(params, cfg, chain=chain)
-        ctrl = np.asarray(trajectory.actuator_commands(scene, plan)[0], np.float64)
-        qpos0 = np.asarray(rollout.initial_data(scene, chain, plan.q_start).qpos, np.float64)
+        scene = c_reference.scene_variant(tmp, dt, pad_time_constant)
+        ctrl, qpos0 = c_reference.command_series(scene, params, kind, duration)
         traces.append([])
-        hit, t_hit, t_contact = c_mujoco_hit(scene, ctrl, qpos0, board, drag, trace=traces[-1])
+        hit, t_hit, t_contact = c_reference.c_mujoco_hit(scene, ctrl, qpos0, board, drag, trace=traces[-1])
         nudged = ctrl.copy()
         nudged[:, scene.index.arm_actuators] += PERTURBATION
-        hit_nudged, _, _ = c_mujoco_hit(scene, nudged, qpos0, board, drag)
+        hit_nudged, _, _ = c_reference.c_mujoco_hit(scene, nudged, qpos0, board, drag)
         rows.append({"dt": dt, "hit_board": hit.tolist(), "t_hit": t_hit, "last_pad_contact": t_contact,
                      "shift_from_perturbation_m": float(np.linalg.norm(hit_nudged - hit))})  # fmt: skip
     finest = np.asarray(rows[-1]["hit_board"])

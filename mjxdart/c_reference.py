@@ -1,0 +1,96 @@
+"""Plain C MuJoCo in float64 as an independent reference for a throw, on any grid step.
+
+The search, `mjxdart simulate` and the tests' replays run the scene at its own 1 ms step. This module
+runs the same continuous-time throw (trajectory.ThrowParams) on another grid: the scene with another
+timestep (and optionally another pad-contact time constant), the command series derived on that
+grid, stepped in C MuJoCo with the dart's drag applied every step in float64. What it answers: how
+far a hit of the 1 ms model is from the continuous-time model (experiments/timestep_convergence.py,
+tests/test_convergence.py).
+"""
+
+from __future__ import annotations
+
+import pathlib
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from mjxdart import board as board_mod
+from mjxdart import drag as drag_mod
+from mjxdart import kinematics, rollout, trajectory
+from mjxdart import scene as scene_mod
+
+
+def scene_variant(directory: str | pathlib.Path, dt: float, pad_time_constant: float | None = None) -> scene_mod.Scene:
+    """The bundled throw scene with timestep `dt` (s) and, if given, every pad pair's solref time
+    constant (s), written as an MJCF file into `directory` and loaded from there."""
+    if not 1e-6 <= dt <= 0.01:
+        raise ValueError(f"dt: {dt!r}, allowed 1e-6 .. 0.01 s")
+    if pad_time_constant is not None and not 0.0 < pad_time_constant <= 1.0:
+        raise ValueError(f"pad_time_constant: {pad_time_constant!r}, allowed 0 < value <= 1 s")
+    spec = mujoco.MjSpec.from_file(str(scene_mod.SCENE_DIR / scene_mod.DEFAULT_SCENE))
+    spec.option.timestep = dt
+    if pad_time_constant is not None:
+        for pair in spec.pairs:
+            pair.solref = [pad_time_constant, pair.solref[1]]
+    path = pathlib.Path(directory) / f"scene_dt{dt:g}_tc{pad_time_constant}.xml"
+    path.write_text(spec.to_xml())
+    return scene_mod.load_scene(str(path))
+
+
+def command_series(scene: scene_mod.Scene, params: trajectory.ThrowParams, kind: str, duration: float):
+    """(ctrl (N, nu) float64, qpos0 (nq,) float64): the throw's servo and finger commands on the
+    scene's own grid (N = ceil(duration / timestep)) and the settled grasp it starts from."""
+    dt = scene.timestep
+    chain = kinematics.chain_from_scene(scene)
+    cfg = trajectory.TrajectoryConfig(kind=kind, dt=dt, steps=int(np.ceil(duration / dt)))
+    plan = trajectory.make_plan(params, cfg, chain=chain)
+    ctrl = np.array(trajectory.actuator_commands(scene, plan)[0], np.float64)
+    qpos0 = np.asarray(rollout.initial_data(scene, chain, plan.q_start).qpos, np.float64)
+    return ctrl, qpos0
+
+
+def c_mujoco_hit(scene, ctrl: np.ndarray, qpos0: np.ndarray, board: board_mod.BoardPose, drag, t_max: float = 2.0,
+                 trace: list | None = None, trace_every: float = 0.01):  # fmt: skip
+    """Float64 C MuJoCo run of a command series (N, nu), each row held for one step (the last held
+    after the end), the drag (mjxdart.drag, evaluated in float64) on the dart every step, until the
+    dart tip crosses the board face or t_max (s).
+
+    Returns (hit (2,) m in board coordinates or NaN, time of the crossing s, last pad contact s).
+    With `trace` (a list), appends every trace_every s a tuple (t s, arm q (7,) rad, arm qdot (7,)
+    rad/s, dart [v; omega] (6,) world m/s and rad/s, number of contacts)."""
+    m, ix = scene.mj_model, scene.index
+    dt = m.opt.timestep
+    d = mujoco.MjData(m)
+    d.qpos[:] = qpos0
+    centre, rot = np.asarray(board.centre, np.float64), np.asarray(board.rot, np.float64)
+    d.mocap_pos[ix.board_mocap] = centre
+    d.mocap_quat[ix.board_mocap] = board_mod.board_quat(board)
+    mujoco.mj_forward(m, d)
+    va = ix.dart_dof
+    side_prev, last_contact = float(rot[:, 2] @ (d.site_xpos[ix.tip_site] - centre)), np.nan
+    every = max(1, int(round(trace_every / dt)))
+    with jax.enable_x64(True):
+        drag_row = jax.jit(lambda R, v, w: drag_mod.xfrc_applied_world(drag, R, v, w))
+        for k in range(int(np.ceil(t_max / dt))):
+            if trace is not None and k % every == 0:
+                trace.append((k * dt, d.qpos[:7].copy(), d.qvel[:7].copy(), d.qvel[va : va + 6].copy(), int(d.ncon)))
+            d.ctrl[:] = ctrl[min(k, len(ctrl) - 1)]
+            R = d.xmat[ix.dart_body].reshape(3, 3)
+            d.xfrc_applied[ix.dart_body] = np.asarray(
+                drag_row(jnp.asarray(R), jnp.asarray(d.qvel[va : va + 3]), jnp.asarray(d.qvel[va + 3 : va + 6]))
+            )
+            tip_prev = d.site_xpos[ix.tip_site].copy()
+            mujoco.mj_step(m, d)
+            mujoco.mj_kinematics(m, d)  # mj_step leaves the poses of the state before it
+            if d.ncon:
+                last_contact = (k + 1) * dt
+            tip = d.site_xpos[ix.tip_site]
+            side = float(rot[:, 2] @ (tip - centre))
+            if side_prev > 0.0 >= side:
+                p = tip_prev + (tip - tip_prev) * side_prev / (side_prev - side)
+                return (rot.T @ (p - centre))[:2], (k + 1) * dt, last_contact
+            side_prev = side
+    return np.full(2, np.nan), np.nan, last_contact
