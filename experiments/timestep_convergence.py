@@ -47,6 +47,7 @@ from mjxdart import drag as drag_mod  # noqa: E402
 from mjxdart import scene as scene_mod  # noqa: E402
 
 GRIDS = (0.002, 0.001, 0.0005, 0.00025, 0.000125)  # s
+STATES_UNTIL = 0.6  # s: the state differences are kept up to here (ramp, release, early flight)
 PERTURBATION = 1e-7  # rad added to every arm servo command for the sensitivity yardstick
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 
@@ -74,6 +75,7 @@ def convergence(params, kind: str, duration: float, board, pad_time_constant, tm
              "dart_v_m_s": float(np.linalg.norm(a[3][:3] - b[3][:3])),
              "dart_omega_rad_s": float(np.linalg.norm(a[3][3:] - b[3][3:])), "contacts": a[4], "contacts_finest": b[4]}
             for a, b in zip(tr, traces[-1], strict=False)
+            if a[0] <= STATES_UNTIL + 1e-9
         ]  # fmt: skip
     return {"grids": rows}
 
@@ -126,10 +128,28 @@ def main() -> None:
                               f"{s['arm_qdot_rad_s']:.1e} rad/s; dart v {s['dart_v_m_s'] * 1e3:.1f} mm/s, omega "
                               f"{s['dart_omega_rad_s']:.2f} rad/s; contacts {s['contacts']}/{s['contacts_finest']}")  # fmt: skip
     path = pathlib.Path(args.out) if args.out else RESULTS / f"timestep_convergence_{device}.json"
-    path.write_text(json.dumps(out, indent=1))
+    path.write_text(to_json(out))
     figure = path.parent.parent / "figures" / (path.stem + ".png") if not args.out else path.with_suffix(".png")
     plot(out, figure)
     print(f"wrote {path}, {figure}")
+
+
+def to_json(out: dict) -> str:
+    """The results as JSON, one line per case, the traced state differences to 4 significant digits."""
+
+    def short(x):
+        if isinstance(x, float):
+            return float(f"{x:.4g}")
+        if isinstance(x, dict):
+            return {k: short(v) for k, v in x.items()}
+        if isinstance(x, list):
+            return [short(v) for v in x]
+        return x
+
+    head = {k: v for k, v in out.items() if k != "cases"}
+    cases = ",\n".join(json.dumps({**c, "grids": [{**g, "states_vs_finest": short(g["states_vs_finest"])} for g in c["grids"]]})
+                         for c in out["cases"])  # fmt: skip
+    return json.dumps(head)[:-1] + ', "cases": [\n' + cases + "\n]}\n"
 
 
 def plot(out: dict, path: pathlib.Path) -> None:
