@@ -76,6 +76,8 @@ def c_mujoco_hit(scene, ctrl: np.ndarray, qpos0: np.ndarray, board: board_mod.Bo
         drag_row = jax.jit(lambda R, v, w: drag_mod.xfrc_applied_world(drag, R, v, w))
         for k in range(int(np.ceil(t_max / dt))):
             if trace is not None and k % every == 0:
+                # d.ncon is of the state before the last step; the position stage gives this state's
+                mujoco.mj_fwdPosition(m, d)
                 trace.append((k * dt, d.qpos[:7].copy(), d.qvel[:7].copy(), d.qvel[va : va + 6].copy(), int(d.ncon)))
             d.ctrl[:] = ctrl[min(k, len(ctrl) - 1)]
             R = d.xmat[ix.dart_body].reshape(3, 3)
@@ -83,10 +85,10 @@ def c_mujoco_hit(scene, ctrl: np.ndarray, qpos0: np.ndarray, board: board_mod.Bo
                 drag_row(jnp.asarray(R), jnp.asarray(d.qvel[va : va + 3]), jnp.asarray(d.qvel[va + 3 : va + 6]))
             )
             tip_prev = d.site_xpos[ix.tip_site].copy()
-            mujoco.mj_step(m, d)
-            mujoco.mj_kinematics(m, d)  # mj_step leaves the poses of the state before it
+            mujoco.mj_step(m, d)  # its collision stage saw the state at k dt
             if d.ncon:
-                last_contact = (k + 1) * dt
+                last_contact = k * dt
+            mujoco.mj_kinematics(m, d)  # mj_step leaves the poses of the state before it
             tip = d.site_xpos[ix.tip_site]
             side = float(rot[:, 2] @ (tip - centre))
             if side_prev > 0.0 >= side:
