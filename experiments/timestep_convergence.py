@@ -52,12 +52,12 @@ PERTURBATION = 1e-7  # rad added to every arm servo command for the sensitivity 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 
 
-def convergence(params, kind: str, duration: float, board, pad_time_constant, tmp, drag) -> dict:
+def convergence(params, kind: str, duration: float, board, pad_time_constant, tmp, drag, position_limit=None) -> dict:
     """One throw on every grid of GRIDS: hits (m), shifts from the finest grid (m), contact times (s)."""
     rows, traces = [], []
     for dt in GRIDS:
         scene = c_reference.scene_variant(tmp, dt, pad_time_constant)
-        ctrl, qpos0 = c_reference.command_series(scene, params, kind, duration)
+        ctrl, qpos0 = c_reference.command_series(scene, params, kind, duration, position_limit)
         traces.append([])
         hit, t_hit, t_contact = c_reference.c_mujoco_hit(scene, ctrl, qpos0, board, drag, trace=traces[-1])
         nudged = ctrl.copy()
@@ -100,19 +100,20 @@ def main() -> None:
     chain = kinematics.chain_from_scene(scene)
     params, board = rollout.reference_throw(scene, chain)
     params = params.replace(q_release=jnp.asarray(params.q_release, jnp.float64), v_release=jnp.asarray(params.v_release, jnp.float64))
-    cases = [(f"reference throw, {k}", params, k, 0.5, board) for k in args.reference_kinds.split(",")]
+    cases = [(f"reference throw, {k}", params, k, 0.5, board, None) for k in args.reference_kinds.split(",")]
     if args.plan:
         d = plan_io.read_plan(args.plan)
         p, cfg, b = rollout.throw_from_plan(d)
-        cases.append((f"plan {args.plan}", p, cfg.trajectory.kind, cfg.trajectory.steps * cfg.trajectory.dt, b))
+        cases.append((f"plan {args.plan}", p, cfg.trajectory.kind, cfg.trajectory.steps * cfg.trajectory.dt, b,
+                      cfg.trajectory.position_limit))  # fmt: skip
     drag = drag_mod.WeathervaneDrag()
     device = "cpu"
     out = {"date": time.strftime("%Y-%m-%d"), "engine": "C MuJoCo float64", "mujoco": mujoco.__version__,
            "perturbation_rad": PERTURBATION, "cases": []}  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
-        for label, p, kind, duration, b in cases:
+        for label, p, kind, duration, b, limit in cases:
             for tc in tcs:
-                r = convergence(p, kind, duration, b, tc, pathlib.Path(tmp), drag)
+                r = convergence(p, kind, duration, b, tc, pathlib.Path(tmp), drag, limit)
                 r.update(case=label, kind=kind, pad_time_constant=tc or float(scene.mj_model.pair_solref[0, 0]))
                 out["cases"].append(r)
                 shifts = ", ".join(f"{g['dt'] * 1e3:g} ms {g['shift_from_finest_m'] * 1e3:.1f}" for g in r["grids"][:-1])

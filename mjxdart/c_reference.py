@@ -23,29 +23,44 @@ from mjxdart import kinematics, rollout, trajectory
 from mjxdart import scene as scene_mod
 
 
-def scene_variant(directory: str | pathlib.Path, dt: float, pad_time_constant: float | None = None) -> scene_mod.Scene:
+def scene_variant(directory: str | pathlib.Path, dt: float, pad_time_constant: float | None = None,
+                  pad_solimp: tuple | None = None) -> scene_mod.Scene:  # fmt: skip
     """The bundled throw scene with timestep `dt` (s) and, if given, every pad pair's solref time
-    constant (s), written as an MJCF file into `directory` and loaded from there."""
+    constant (s) and solimp (3 or 5 numbers: dmin, dmax, width m[, midpoint, power]), written as an
+    MJCF file into `directory` and loaded from there."""
     if not 1e-6 <= dt <= 0.01:
         raise ValueError(f"dt: {dt!r}, allowed 1e-6 .. 0.01 s")
     if pad_time_constant is not None and not 0.0 < pad_time_constant <= 1.0:
         raise ValueError(f"pad_time_constant: {pad_time_constant!r}, allowed 0 < value <= 1 s")
+    if pad_solimp is not None:
+        ok = len(pad_solimp) in (3, 5) and all(0.0 < x < 1.0 for x in pad_solimp[:2]) and pad_solimp[2] > 0.0
+        if not ok:
+            raise ValueError(f"pad_solimp: {pad_solimp!r}, allowed (dmin, dmax, width[, midpoint, power]) with "
+                             "0 < dmin, dmax < 1 and width > 0 m")  # fmt: skip
     spec = mujoco.MjSpec.from_file(str(scene_mod.SCENE_DIR / scene_mod.DEFAULT_SCENE))
     spec.option.timestep = dt
-    if pad_time_constant is not None:
-        for pair in spec.pairs:
+    for pair in spec.pairs:
+        if pad_time_constant is not None:
             pair.solref = [pad_time_constant, pair.solref[1]]
-    path = pathlib.Path(directory) / f"scene_dt{dt:g}_tc{pad_time_constant}.xml"
+        if pad_solimp is not None:
+            pair.solimp = list(pad_solimp) + list(pair.solimp[len(pad_solimp) :])
+    tag = "" if pad_solimp is None else "_si" + "_".join(f"{x:g}" for x in pad_solimp)
+    path = pathlib.Path(directory) / f"scene_dt{dt:g}_tc{pad_time_constant}{tag}.xml"
     path.write_text(spec.to_xml())
     return scene_mod.load_scene(str(path))
 
 
-def command_series(scene: scene_mod.Scene, params: trajectory.ThrowParams, kind: str, duration: float):
+def command_series(scene: scene_mod.Scene, params: trajectory.ThrowParams, kind: str, duration: float,
+                   position_limit: tuple | None = None):  # fmt: skip
     """(ctrl (N, nu) float64, qpos0 (nq,) float64): the throw's servo and finger commands on the
-    scene's own grid (N = ceil(duration / timestep)) and the settled grasp it starts from."""
+    scene's own grid (N = ceil(duration / timestep)) and the settled grasp it starts from.
+
+    position_limit: (7,) rad or None, as TrajectoryConfig.position_limit (a saved plan's
+    `trajectory.position_limit`): the ramps' rest ends pulled inside it. A plan made with one must be
+    re-derived with it, or its ramps run past the joint range."""
     dt = scene.timestep
     chain = kinematics.chain_from_scene(scene)
-    cfg = trajectory.TrajectoryConfig(kind=kind, dt=dt, steps=int(np.ceil(duration / dt)))
+    cfg = trajectory.TrajectoryConfig(kind=kind, dt=dt, steps=int(np.ceil(duration / dt)), position_limit=position_limit)
     plan = trajectory.make_plan(params, cfg, chain=chain)
     ctrl = np.array(trajectory.actuator_commands(scene, plan)[0], np.float64)
     qpos0 = np.asarray(rollout.initial_data(scene, chain, plan.q_start).qpos, np.float64)

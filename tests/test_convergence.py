@@ -54,3 +54,25 @@ def test_scene_variant_rejects_bad_steps(tmp_path):
         c_reference.scene_variant(tmp_path, 0.0)
     with pytest.raises(ValueError, match="pad_time_constant"):
         c_reference.scene_variant(tmp_path, 0.001, pad_time_constant=-1.0)
+    with pytest.raises(ValueError, match="pad_solimp"):
+        c_reference.scene_variant(tmp_path, 0.001, pad_solimp=(0.9, 1.5, 0.001))
+
+
+def test_command_series_honours_a_position_limit(scene, reference):
+    """A plan made with TrajectoryConfig.position_limit (the search's) must be re-derived with it: its
+    ramp starts inside the range, where the unlimited ramp of the same throw starts outside it."""
+    params, _ = reference
+    limit = (2.9, 1.13, 2.9, 2.0, 2.9, 2.0, 2.9)  # joint 2's unlimited ramp starts at -1.18 rad
+    _, free = c_reference.command_series(scene, params, "smooth", 0.5)
+    _, held = c_reference.command_series(scene, params, "smooth", 0.5, position_limit=limit)
+    arm = scene.index.arm_qpos
+    assert abs(free[arm][1]) > limit[1] + 0.03
+    assert (np.abs(held[arm]) <= np.asarray(limit) + 1e-3).all()
+
+
+def test_scene_variant_sets_the_pads_contact_parameters(tmp_path):
+    s = c_reference.scene_variant(tmp_path, 0.0005, pad_time_constant=0.004, pad_solimp=(0.99, 0.9999, 0.002))
+    m = s.mj_model
+    assert m.opt.timestep == 0.0005 and m.npair == 4
+    np.testing.assert_allclose(m.pair_solref[:, 0], 0.004)
+    np.testing.assert_allclose(m.pair_solimp[:, :3], [[0.99, 0.9999, 0.002]] * 4)
