@@ -111,3 +111,28 @@ def c_mujoco_hit(scene, ctrl: np.ndarray, qpos0: np.ndarray, board: board_mod.Bo
                 return (rot.T @ (p - centre))[:2], (k + 1) * dt, last_contact
             side_prev = side
     return np.full(2, np.nan), np.nan, last_contact
+
+
+def plan_hits(d: dict, steps, directory: str | pathlib.Path, progress=None) -> list[dict]:
+    """A saved plan's throw in C MuJoCo float64 on each grid step of `steps` (s): its ThrowParams and
+    kind, ramps inside its position_limit, commands derived on each grid (as `command_series`), the
+    scene's pads as they are. `d` is a validated plan dict (plan_io.read_plan); `directory` holds the
+    scene variants. progress(msg) is called before each grid. Returns per step {"step_s",
+    "hit_board_m" (2,) or NaN, "error_m", "points", "sector", "ring", "t_hit_s", "last_pad_contact_s"}."""
+    params, cfg, board = rollout.throw_from_plan(d)
+    tc = cfg.trajectory
+    out = []
+    with jax.enable_x64(True):
+        params = params.replace(q_release=jnp.asarray(params.q_release, jnp.float64),
+                                v_release=jnp.asarray(params.v_release, jnp.float64))  # fmt: skip
+        for dt in steps:
+            if progress is not None:
+                progress(f"C MuJoCo float64 at a {dt:g} s step ({int(round(tc.steps * tc.dt / dt))} command rows)")
+            scene = scene_variant(directory, dt)
+            ctrl, qpos0 = command_series(scene, params, tc.kind, tc.steps * tc.dt, tc.position_limit)
+            hit, t_hit, t_contact = c_mujoco_hit(scene, ctrl, qpos0, board, drag_mod.WeathervaneDrag())
+            points, sector, ring = (int(x) for x in board_mod.score(jnp.asarray(np.nan_to_num(hit, nan=1.0))))
+            out.append({"step_s": dt, "hit_board_m": hit.tolist(), "error_m": float(np.linalg.norm(hit)),
+                        "points": points, "sector": sector, "ring": ring, "t_hit_s": t_hit,
+                        "last_pad_contact_s": t_contact})  # fmt: skip
+    return out

@@ -182,6 +182,10 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     if args.noise_timing or args.noise_velocity:
         noise = rollout.ThrowNoise(release_timing=args.noise_timing, joint_velocity=args.noise_velocity)
         key = jax.random.PRNGKey(args.seed)
+    if args.reference_step is not None and noise is not None:
+        raise UserError("--reference-step: runs the plan as saved, not with --noise-timing or --noise-velocity")
+    if args.reference_step is not None and args.reference_step > scene.timestep:
+        raise UserError(f"--reference-step: {args.reference_step:g} s, allowed 1e-05 .. {scene.timestep:g} s (the scene's step)")
     # The same vmap width as the rollout that recorded the result (1: a batch of one): the same compiled
     # program, so a replay is exact even for a chaotic (slipping, saturated) throw, where programs of
     # other widths round differently and the contact amplifies it to ~0.1 mm or more.
@@ -216,8 +220,32 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     rec = out["recorded_hit_board_m"]
     if rec is not None and noise is None:
         out["reproduces_recorded_hit"] = bool(np.allclose(out["hit_board_m"], rec, atol=1e-4))
+    if args.reference_step is not None:
+        out.update(_reference_hits(d, scene, args.reference_step, quiet=args.json))
     print(json.dumps(out) if args.json else "\n".join(f"{k}: {v}" for k, v in out.items()))
     return 0
+
+
+def _reference_hits(d: dict, scene, step: float, quiet: bool) -> dict:
+    """`simulate --reference-step`: the plan in C MuJoCo float64 at the scene's step and at `step` (s)."""
+    import tempfile
+
+    import numpy as np
+
+    from mjxdart import board as board_mod
+    from mjxdart import c_reference
+
+    log = (lambda msg: None) if quiet else (lambda msg: print(f"[simulate] {msg}", file=sys.stderr, flush=True))
+    with tempfile.TemporaryDirectory() as tmp:
+        coarse, fine = c_reference.plan_hits(d, (scene.timestep, step), tmp, progress=log)
+    return {
+        "c_float64_hit_board_m": coarse["hit_board_m"],
+        "reference_step_s": step,
+        "reference_hit_board_m": fine["hit_board_m"],
+        "reference_error_mm": fine["error_m"] * 1e3,
+        "reference_score": board_mod.describe(fine["points"], fine["sector"], fine["ring"]),
+        "step_shift_mm": float(np.linalg.norm(np.subtract(fine["hit_board_m"], coarse["hit_board_m"]))) * 1e3,
+    }
 
 
 def _simulate_samples(args, d, scene, chain, cfg, params, board, drag, noise, horizon) -> int:
@@ -378,6 +406,10 @@ def build_parser() -> argparse.ArgumentParser:
     si.add_argument("--seed", type=_positive_int("--seed", 0, 2**31 - 1), default=0)
     si.add_argument("--samples", type=_positive_int("--samples", 1, 1_000_000), default=1,
                     help="noise draws, batched (needs noise; prints the error distribution)")  # fmt: skip
+    si.add_argument("--reference-step", type=_bounded_float("--reference-step", 1e-5, 1e-3), default=None,
+                    help="also run the plan in plain C MuJoCo float64 at the scene's step and at this finer step, "
+                         "s, and report both hits (README: the release is not converged at 1 ms; 3.125e-5 "
+                         "resolves the default plan to ~3 mm, ~25 s on a 2-core CPU)")  # fmt: skip
     si.add_argument("--json", action="store_true")
     si.set_defaults(func=_cmd_simulate)
 

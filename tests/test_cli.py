@@ -73,6 +73,8 @@ BAD_REPLAY_ARGS = [
     (["simulate", "PLAN", "--seed", "x"], "--seed"),
     (["simulate", "PLAN", "--samples", "0"], "--samples"),
     (["simulate", "PLAN", "--samples", "2e6"], "--samples"),
+    (["simulate", "PLAN", "--reference-step", "0.002"], "--reference-step"),
+    (["simulate", "PLAN", "--reference-step", "0"], "--reference-step"),
     (["render", "PLAN", "--fps", "0"], "--fps"),
     (["render", "PLAN", "--width", "5"], "--width"),
     (["render", "PLAN", "--height", "99999"], "--height"),
@@ -275,3 +277,13 @@ def test_saved_plan_resimulates_to_its_recorded_hit(scene, tmp_path, capsys):
     # several draws need noise (checked before anything is compiled): exit 2 naming the option
     assert cli.main(["simulate", str(path), "--samples", "3"]) == 2
     assert "--samples" in capsys.readouterr().err
+    assert cli.main(["simulate", str(path), "--reference-step", "5e-4", "--noise-timing", "0.001"]) == 2
+    assert "--reference-step" in capsys.readouterr().err
+    # the plan in C MuJoCo float64 at the scene's step and a finer one (the ballistic release converges:
+    # README's timestep finding, 1.3 mm between 1 and 0.5 ms), next to the MJX re-simulation
+    assert cli.main(["simulate", str(path), "--json", "--reference-step", "5e-4"]) == 0
+    ref = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert ref["reference_step_s"] == 5e-4 and ref["reproduces_recorded_hit"] is True
+    assert np.linalg.norm(np.subtract(ref["c_float64_hit_board_m"], ref["hit_board_m"])) < 5e-3  # C vs MJX, same step
+    assert ref["step_shift_mm"] < 5.0
+    assert ref["reference_error_mm"] == pytest.approx(np.linalg.norm(ref["reference_hit_board_m"]) * 1e3)
