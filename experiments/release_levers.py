@@ -18,9 +18,12 @@ plan's ThrowParams, its ramps inside the plan's position limit), C MuJoCo float6
   soft contacts' creep under tangential load (their regularisation) about 100x.
 
 Also printed: the grip's load at the release instant in the gripper frame (m/s^2; x = finger
-travel, y = approach = dart axis), and the last pad contact on each grid.
+travel, y = approach = dart axis), and the last pad contact on each grid. And how smooth the hit
+is in the throw: joint 2's release angle moved by SCAN rad, the hit at the scene's 1 ms and at
+SCAN_FINE (1/16 ms, within ~3 mm of 1/32 ms on the default plan): a loaded release is a rough
+function of the throw in both.
 
-Run: python experiments/release_levers.py [--plan PLAN.json]   (about 2 minutes, CPU)
+Run: python experiments/release_levers.py [--plan PLAN.json]   (about 4 minutes, 2-core CPU)
 Writes experiments/results/release_levers_cpu.json.
 """
 
@@ -49,6 +52,8 @@ RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 DEFAULT_PLAN = RESULTS / "default_plan_cpu.json"
 STIFF_SOLIMP = (0.99, 0.9999, 0.001, 0.5, 2.0)
 G = np.array([0.0, 0.0, -9.81])  # m/s^2, the scene's gravity
+SCAN = (-0.002, -0.001, -0.0005, 0.0, 0.0005, 0.001, 0.002)  # rad added to joint 2's release angle
+SCAN_FINE = 6.25e-5  # s
 
 
 def grip_load(scene, chain, params, cfg: trajectory.TrajectoryConfig, t: float) -> np.ndarray:
@@ -145,6 +150,15 @@ def main() -> None:
             print(f"{label}: grip load at release {np.round(load, 1)} m/s^2 (gripper frame); 0.125 ms hit "
                   f"{np.round(np.asarray(rows[-1]['hit_board']) * 1e3, 1)} mm; shift from it (mm): {shifts}; "
                   f"last pad contact (s): {contact}", flush=True)  # fmt: skip
+        out["joint2_scan"] = []
+        for dt in (0.001, SCAN_FINE):
+            scene_dt = c_reference.scene_variant(pathlib.Path(tmp), dt)
+            for off in SCAN:
+                p = params.replace(q_release=params.q_release.at[1].add(off))
+                ctrl, qpos0 = c_reference.command_series(scene_dt, p, cfg.kind, cfg.steps * cfg.dt, cfg.position_limit)
+                hit = c_reference.c_mujoco_hit(scene_dt, ctrl, qpos0, board, drag)[0]
+                out["joint2_scan"].append({"dt": dt, "offset_rad": off, "hit_board": hit.tolist()})
+                print(f"joint 2 {off * 1e3:+.1f} mrad, {dt * 1e3:g} ms step: hit {np.round(hit * 1e3, 1)} mm", flush=True)
     path = pathlib.Path(args.out)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(out, indent=1) + "\n")
