@@ -116,6 +116,8 @@ def _cmd_throw(args: argparse.Namespace) -> int:
     options = search.SearchOptions(n_starts=args.starts, candidates=args.candidates, refine_iterations=args.refine,
                                    stall_iterations=args.stall, kind=args.kind, method=args.method, speed_limit=args.speed_limit)  # fmt: skip
     scene = scene_mod.load_scene()
+    if args.reference_step is not None and args.reference_step > scene.timestep:
+        raise UserError(f"--reference-step: {args.reference_step:g} s, allowed 1e-05 .. {scene.timestep:g} s (the scene's step)")
     drag = drag_mod.WeathervaneDrag()
     plan, result, stats = search.solve_throw(jax.random.PRNGKey(args.seed), board, limits, options, drag, scene, log)
     out.mkdir(parents=True, exist_ok=True)
@@ -123,6 +125,10 @@ def _cmd_throw(args: argparse.Namespace) -> int:
     summary = _summary(plan, result, stats, centre)
     summary["plan"] = str(out / "plan.json")
     plan_io.atomic_write_text(out / "summary.json", json.dumps(summary, indent=1))
+    if args.reference_step is not None:  # the saved plan against the finer step (C MuJoCo float64)
+        log(f"checking the plan at a {args.reference_step:g} s step (C MuJoCo float64)")
+        summary["reference"] = _reference_hits(plan_io.read_plan(out / "plan.json"), scene, args.reference_step, quiet=True)
+        plan_io.atomic_write_text(out / "summary.json", json.dumps(summary, indent=1))
     summary["figures"] = _throw_figures(out, plan, result, scene, limits)
     if args.json:
         print(json.dumps(summary))
@@ -135,6 +141,12 @@ def _cmd_throw(args: argparse.Namespace) -> int:
         bad = [k for k, v in summary["flags"].items() if v] + summary["limits_violated"]
         if bad:
             print(f"flags: {', '.join(bad)}")
+        ref = summary.get("reference")
+        if ref is not None:
+            h = ref["reference_hit_board_m"]
+            print(f"at a {ref['reference_step_s']:g} s step (C MuJoCo float64): hit ({h[0] * 1e3:+.1f}, {h[1] * 1e3:+.1f}) mm"
+                  f" | error {ref['reference_error_mm']:.1f} mm | {ref['reference_score']}"
+                  f" | {ref['step_shift_mm']:.1f} mm from the same run at the scene's step")  # fmt: skip
         print(f"plan: {out / 'plan.json'}")
     return 0
 
@@ -393,6 +405,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="stop the Gauss-Newton loop when its best accepted lane gains < 10 %% in this many "
                          "iterations (0: off; default 3)")  # fmt: skip
     th.add_argument("--seed", type=_positive_int("--seed", 0, 2**31 - 1), default=0)
+    th.add_argument("--reference-step", type=_bounded_float("--reference-step", 1e-5, 1e-3), default=None,
+                    help="after the search, check the plan in plain C MuJoCo float64 at this finer step, s (as "
+                         "`simulate --reference-step`; summary.json's `reference`)")  # fmt: skip
     th.add_argument("--out", default="out", help="output directory (default ./out)")
     th.add_argument("--json", action="store_true", help="print one JSON summary line")
     th.set_defaults(func=_cmd_throw)

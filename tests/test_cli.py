@@ -13,6 +13,8 @@ from hypothesis import strategies as st
 from mjxdart import cli, plan_io
 
 BAD_THROW_ARGS = [
+    (["--reference-step", "0.002"], "--reference-step"),
+    (["--reference-step", "nan"], "--reference-step"),
     (["--board", "0.1", "0", "1.5"], "--board"),  # behind / inside the robot
     (["--board", "-2", "0", "1.5"], "--board"),
     (["--board", "20", "0", "1.5"], "--board"),  # beyond any throw

@@ -10,9 +10,13 @@ from mjxdart import cli, plan_io
 @pytest.mark.slow
 def test_throw_writes_a_plan_that_resimulates(tmp_path, capsys):
     out = tmp_path / "out"
-    assert cli.main(["throw", "--out", str(out), "--starts", "64", "--refine", "1", "--json"]) == 0
+    assert cli.main(["throw", "--out", str(out), "--starts", "64", "--refine", "1", "--reference-step", "5e-4", "--json"]) == 0
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert summary["error_mm"] > 0 and summary["release_nlp"] in ("feasible", "infeasible")
+    # the plan's check at a finer step, in C MuJoCo float64 (also in summary.json)
+    ref = summary["reference"]
+    assert ref["reference_step_s"] == 5e-4 and len(ref["reference_hit_board_m"]) == 2
+    assert json.loads((out / "summary.json").read_text())["reference"] == ref
     plan = plan_io.read_plan(out / "plan.json")
     assert len(plan["actuator_commands"]["ctrl"]) == plan["trajectory"]["steps"]
     assert cli.main(["simulate", str(out / "plan.json"), "--json"]) == 0
