@@ -23,7 +23,7 @@ is in the throw: joint 2's release angle moved by SCAN rad, the hit at the scene
 SCAN_FINE (1/16 ms, within ~3 mm of 1/32 ms on the default plan): a loaded release is a rough
 function of the throw in both.
 
-Run: python experiments/release_levers.py [--plan PLAN.json]   (about 4 minutes, 2-core CPU)
+Run: python experiments/release_levers.py [--plan PLAN.json]   (about 2 minutes, 2-core CPU)
 Writes experiments/results/release_levers_cpu.json.
 """
 
@@ -44,7 +44,6 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
 from mjxdart import c_reference, kinematics, plan_io, rollout, trajectory  # noqa: E402
-from mjxdart import drag as drag_mod  # noqa: E402
 from mjxdart import scene as scene_mod  # noqa: E402
 
 GRIDS = (0.001, 0.0005, 0.00025, 0.000125)  # s
@@ -105,18 +104,12 @@ def wsg_acceleration(factor: float):
         trajectory.WSG_REL_ACCEL = saved
 
 
-def run_case(params, cfg, board, drag, tmp, solimp=None) -> list[dict]:
-    """The throw on every grid of GRIDS: hit (m), last pad contact (s), shift from the finest (m)."""
-    duration = cfg.steps * cfg.dt
-    rows = []
-    for dt in GRIDS:
-        scene = c_reference.scene_variant(tmp, dt, pad_solimp=solimp)
-        ctrl, qpos0 = c_reference.command_series(scene, params, cfg.kind, duration, cfg.position_limit)
-        hit, t_hit, t_contact = c_reference.c_mujoco_hit(scene, ctrl, qpos0, board, drag)
-        rows.append({"dt": dt, "hit_board": hit.tolist(), "t_hit": t_hit, "last_pad_contact": t_contact})
-    finest = np.asarray(rows[-1]["hit_board"])
+def run_case(params, cfg, board, tmp, solimp=None) -> list[dict]:
+    """The throw on every grid of GRIDS (c_reference.throw_hits), with each hit's shift from the finest (m)."""
+    rows = c_reference.throw_hits(params, cfg, board, GRIDS, tmp, pad_solimp=solimp)
+    finest = np.asarray(rows[-1]["hit_board_m"])
     for r in rows:
-        r["shift_from_finest_m"] = float(np.linalg.norm(np.asarray(r["hit_board"]) - finest))
+        r["shift_from_finest_m"] = float(np.linalg.norm(np.asarray(r["hit_board_m"]) - finest))
     return rows
 
 
@@ -134,7 +127,6 @@ def main() -> None:
     plan = trajectory.make_plan(params, cfg, chain=chain)
     t_release, t_open = float(plan.release_time), float(plan.open_time)
     roll_params, delta = rolled(scene, chain, params, cfg, t_release)
-    drag = drag_mod.WeathervaneDrag()
     cases = [("plan as saved", params, None, 1.0), (f"rolled grasp ({delta:+.2f} rad on joint 7)", roll_params, None, 1.0),
              ("WSG x10", params, None, 10.0), ("WSG x100", params, None, 100.0), ("stiffer pads", params, STIFF_SOLIMP, 1.0)]  # fmt: skip
     out = {"date": time.strftime("%Y-%m-%d"), "engine": "C MuJoCo float64", "mujoco": mujoco.__version__, "plan": args.plan,
@@ -143,22 +135,20 @@ def main() -> None:
         for label, p, solimp, factor in cases:
             load = grip_load(scene, chain, p, cfg, t_release)
             with wsg_acceleration(factor):
-                rows = run_case(p, cfg, board, drag, pathlib.Path(tmp), solimp)
+                rows = run_case(p, cfg, board, pathlib.Path(tmp), solimp)
             out["cases"].append({"case": label, "grip_load_release_m_s2": load.tolist(), "grids": rows})
-            shifts = ", ".join(f"{r['dt'] * 1e3:g} ms {r['shift_from_finest_m'] * 1e3:.1f}" for r in rows[:-1])
-            contact = ", ".join(f"{r['last_pad_contact']:.4f}" for r in rows)
+            shifts = ", ".join(f"{r['step_s'] * 1e3:g} ms {r['shift_from_finest_m'] * 1e3:.1f}" for r in rows[:-1])
+            contact = ", ".join(f"{r['last_pad_contact_s']:.4f}" for r in rows)
             print(f"{label}: grip load at release {np.round(load, 1)} m/s^2 (gripper frame); 0.125 ms hit "
-                  f"{np.round(np.asarray(rows[-1]['hit_board']) * 1e3, 1)} mm; shift from it (mm): {shifts}; "
+                  f"{np.round(np.asarray(rows[-1]['hit_board_m']) * 1e3, 1)} mm; shift from it (mm): {shifts}; "
                   f"last pad contact (s): {contact}", flush=True)  # fmt: skip
         out["joint2_scan"] = []
-        for dt in (0.001, SCAN_FINE):
-            scene_dt = c_reference.scene_variant(pathlib.Path(tmp), dt)
-            for off in SCAN:
-                p = params.replace(q_release=params.q_release.at[1].add(off))
-                ctrl, qpos0 = c_reference.command_series(scene_dt, p, cfg.kind, cfg.steps * cfg.dt, cfg.position_limit)
-                hit = c_reference.c_mujoco_hit(scene_dt, ctrl, qpos0, board, drag)[0]
-                out["joint2_scan"].append({"dt": dt, "offset_rad": off, "hit_board": hit.tolist()})
-                print(f"joint 2 {off * 1e3:+.1f} mrad, {dt * 1e3:g} ms step: hit {np.round(hit * 1e3, 1)} mm", flush=True)
+        for off in SCAN:
+            p = params.replace(q_release=params.q_release.at[1].add(off))
+            for r in c_reference.throw_hits(p, cfg, board, (0.001, SCAN_FINE), pathlib.Path(tmp)):
+                out["joint2_scan"].append({"offset_rad": off, **r})
+                print(f"joint 2 {off * 1e3:+.1f} mrad, {r['step_s'] * 1e3:g} ms step: hit "
+                      f"{np.round(np.asarray(r['hit_board_m']) * 1e3, 1)} mm", flush=True)  # fmt: skip
     path = pathlib.Path(args.out)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(out, indent=1) + "\n")

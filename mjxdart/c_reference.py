@@ -113,26 +113,34 @@ def c_mujoco_hit(scene, ctrl: np.ndarray, qpos0: np.ndarray, board: board_mod.Bo
     return np.full(2, np.nan), np.nan, last_contact
 
 
-def plan_hits(d: dict, steps, directory: str | pathlib.Path, progress=None) -> list[dict]:
-    """A saved plan's throw in C MuJoCo float64 on each grid step of `steps` (s): its ThrowParams and
-    kind, ramps inside its position_limit, commands derived on each grid (as `command_series`), the
-    scene's pads as they are. `d` is a validated plan dict (plan_io.read_plan); `directory` holds the
-    scene variants. progress(msg) is called before each grid. Returns per step {"step_s",
-    "hit_board_m" (2,) or NaN, "error_m", "points", "sector", "ring", "t_hit_s", "last_pad_contact_s"}."""
-    params, cfg, board = rollout.throw_from_plan(d)
-    tc = cfg.trajectory
+def throw_hits(params: trajectory.ThrowParams, cfg: trajectory.TrajectoryConfig, board: board_mod.BoardPose, steps,
+               directory: str | pathlib.Path, pad_time_constant: float | None = None, pad_solimp: tuple | None = None,
+               progress=None) -> list[dict]:  # fmt: skip
+    """A throw in C MuJoCo float64 on each grid step of `steps` (s): the kind, horizon (cfg.steps x
+    cfg.dt) and position_limit of `cfg`, commands derived on each grid (as `command_series`), the pads
+    as the scene has them unless pad_time_constant / pad_solimp are given (as `scene_variant`).
+    `directory` holds the scene variants; progress(msg) is called before each grid. Returns per step
+    {"step_s", "hit_board_m" (2,) or NaN, "error_m", "points", "sector", "ring", "t_hit_s",
+    "last_pad_contact_s"}."""
     out = []
     with jax.enable_x64(True):
         params = params.replace(q_release=jnp.asarray(params.q_release, jnp.float64),
                                 v_release=jnp.asarray(params.v_release, jnp.float64))  # fmt: skip
         for dt in steps:
             if progress is not None:
-                progress(f"C MuJoCo float64 at a {dt:g} s step ({int(round(tc.steps * tc.dt / dt))} command rows)")
-            scene = scene_variant(directory, dt)
-            ctrl, qpos0 = command_series(scene, params, tc.kind, tc.steps * tc.dt, tc.position_limit)
+                progress(f"C MuJoCo float64 at a {dt:g} s step ({int(round(cfg.steps * cfg.dt / dt))} command rows)")
+            scene = scene_variant(directory, dt, pad_time_constant, pad_solimp)
+            ctrl, qpos0 = command_series(scene, params, cfg.kind, cfg.steps * cfg.dt, cfg.position_limit)
             hit, t_hit, t_contact = c_mujoco_hit(scene, ctrl, qpos0, board, drag_mod.WeathervaneDrag())
             points, sector, ring = (int(x) for x in board_mod.score(jnp.asarray(np.nan_to_num(hit, nan=1.0))))
             out.append({"step_s": dt, "hit_board_m": hit.tolist(), "error_m": float(np.linalg.norm(hit)),
                         "points": points, "sector": sector, "ring": ring, "t_hit_s": t_hit,
                         "last_pad_contact_s": t_contact})  # fmt: skip
     return out
+
+
+def plan_hits(d: dict, steps, directory: str | pathlib.Path, progress=None) -> list[dict]:
+    """`throw_hits` of a saved plan (a validated plan dict, plan_io.read_plan): its ThrowParams, kind,
+    grid horizon and position_limit, its board; the scene's pads as they are."""
+    params, cfg, board = rollout.throw_from_plan(d)
+    return throw_hits(params, cfg.trajectory, board, steps, directory, progress=progress)
