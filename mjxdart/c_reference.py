@@ -10,7 +10,13 @@ tests/test_convergence.py).
 
 from __future__ import annotations
 
+import argparse
+import json
+import os
 import pathlib
+import subprocess
+import sys
+import tempfile
 
 import jax
 import jax.numpy as jnp
@@ -119,23 +125,25 @@ def throw_hits(params: trajectory.ThrowParams, cfg: trajectory.TrajectoryConfig,
     """A throw in C MuJoCo float64 on each grid step of `steps` (s): the kind, horizon (cfg.steps x
     cfg.dt) and position_limit of `cfg`, commands derived on each grid (as `command_series`), the pads
     as the scene has them unless pad_time_constant / pad_solimp are given (as `scene_variant`).
+    The commands are derived in the precision jax runs in (float32 unless x64 is on, as in the
+    experiments; a 1e-7 rad change of every command moves no hit by 0.005 mm, README); the stepping
+    and the drag are float64.
     `directory` holds the scene variants; progress(msg) is called before each grid. Returns per step
     {"step_s", "hit_board_m" (2,) or NaN, "error_m", "points", "sector", "ring", "t_hit_s",
     "last_pad_contact_s"}."""
+    f = jnp.result_type(float)  # float64 under x64, else float32
+    params = params.replace(q_release=jnp.asarray(np.asarray(params.q_release), f), v_release=jnp.asarray(np.asarray(params.v_release), f))
     out = []
-    with jax.enable_x64(True):
-        params = params.replace(q_release=jnp.asarray(params.q_release, jnp.float64),
-                                v_release=jnp.asarray(params.v_release, jnp.float64))  # fmt: skip
-        for dt in steps:
-            if progress is not None:
-                progress(f"C MuJoCo float64 at a {dt:g} s step ({int(round(cfg.steps * cfg.dt / dt))} command rows)")
-            scene = scene_variant(directory, dt, pad_time_constant, pad_solimp)
-            ctrl, qpos0 = command_series(scene, params, cfg.kind, cfg.steps * cfg.dt, cfg.position_limit)
-            hit, t_hit, t_contact = c_mujoco_hit(scene, ctrl, qpos0, board, drag_mod.WeathervaneDrag())
-            points, sector, ring = (int(x) for x in board_mod.score(jnp.asarray(np.nan_to_num(hit, nan=1.0))))
-            out.append({"step_s": dt, "hit_board_m": hit.tolist(), "error_m": float(np.linalg.norm(hit)),
-                        "points": points, "sector": sector, "ring": ring, "t_hit_s": t_hit,
-                        "last_pad_contact_s": t_contact})  # fmt: skip
+    for dt in steps:
+        if progress is not None:
+            progress(f"C MuJoCo float64 at a {dt:g} s step ({int(round(cfg.steps * cfg.dt / dt))} command rows)")
+        scene = scene_variant(directory, dt, pad_time_constant, pad_solimp)
+        ctrl, qpos0 = command_series(scene, params, cfg.kind, cfg.steps * cfg.dt, cfg.position_limit)
+        hit, t_hit, t_contact = c_mujoco_hit(scene, ctrl, qpos0, board, drag_mod.WeathervaneDrag())
+        points, sector, ring = (int(x) for x in board_mod.score(jnp.asarray(np.nan_to_num(hit, nan=1.0))))
+        out.append({"step_s": dt, "hit_board_m": hit.tolist(), "error_m": float(np.linalg.norm(hit)),
+                    "points": points, "sector": sector, "ring": ring, "t_hit_s": t_hit,
+                    "last_pad_contact_s": t_contact})  # fmt: skip
     return out
 
 
@@ -144,3 +152,48 @@ def plan_hits(d: dict, steps, directory: str | pathlib.Path, progress=None) -> l
     grid horizon and position_limit, its board; the scene's pads as they are."""
     params, cfg, board = rollout.throw_from_plan(d)
     return throw_hits(params, cfg.trajectory, board, steps, directory, progress=progress)
+
+
+def plan_hits_float64(plan_path: str | pathlib.Path, steps, progress=None) -> list[dict]:
+    """`plan_hits` of a plan file with the commands derived in float64 too, in a fresh interpreter
+    with JAX_ENABLE_X64 (x64 is process-wide in jax; the caller's programs stay float32). The
+    derivation's precision matters at the converged step: the default plan lands 166 mm from the
+    bull at 1/32 ms with float64 commands, 174 mm with float32 ones. progress(msg) gets the child's
+    progress lines. Raises RuntimeError with the child's last error line if it fails."""
+    cmd = [sys.executable, "-m", "mjxdart.c_reference", str(plan_path), "--steps", ",".join(repr(float(x)) for x in steps)]
+    env = {**os.environ, "JAX_ENABLE_X64": "1"}
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    lines = []
+    for line in proc.stderr:
+        line = line.rstrip("\n")
+        if line.startswith("[c_reference] "):
+            if progress is not None:
+                progress(line[len("[c_reference] ") :])
+        elif line.strip():
+            lines.append(line)
+    out = proc.stdout.read()
+    if proc.wait() != 0:
+        raise RuntimeError(f"C MuJoCo reference run failed: {lines[-1] if lines else 'exit ' + str(proc.returncode)}")
+    return json.loads(out.strip().splitlines()[-1])  # the last line (MJX may print import notes before)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m mjxdart.c_reference PLAN --steps 0.001,3.125e-5`: plan_hits as JSON on stdout."""
+    from mjxdart import plan_io
+
+    ap = argparse.ArgumentParser(description=main.__doc__)
+    ap.add_argument("plan")
+    ap.add_argument("--steps", required=True, help="comma-separated grid steps, s")
+    args = ap.parse_args(argv)
+    steps = [float(x) for x in args.steps.split(",")]
+    if not all(1e-6 <= x <= 0.01 for x in steps):
+        ap.error(f"--steps: {args.steps!r}, allowed 1e-6 .. 0.01 s each")
+    d = plan_io.read_plan(args.plan)
+    with tempfile.TemporaryDirectory() as tmp:
+        rows = plan_hits(d, steps, tmp, progress=lambda m: print(f"[c_reference] {m}", file=sys.stderr, flush=True))
+    print(json.dumps(rows))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

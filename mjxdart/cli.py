@@ -127,7 +127,7 @@ def _cmd_throw(args: argparse.Namespace) -> int:
     plan_io.atomic_write_text(out / "summary.json", json.dumps(summary, indent=1))
     if args.reference_step is not None:  # the saved plan against the finer step (C MuJoCo float64)
         log(f"checking the plan at a {args.reference_step:g} s step (C MuJoCo float64)")
-        summary["reference"] = _reference_hits(plan_io.read_plan(out / "plan.json"), scene, args.reference_step, quiet=True)
+        summary["reference"] = _reference_hits(out / "plan.json", scene, args.reference_step, quiet=True)
         plan_io.atomic_write_text(out / "summary.json", json.dumps(summary, indent=1))
     summary["figures"] = _throw_figures(out, plan, result, scene, limits)
     if args.json:
@@ -233,23 +233,23 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     if rec is not None and noise is None:
         out["reproduces_recorded_hit"] = bool(np.allclose(out["hit_board_m"], rec, atol=1e-4))
     if args.reference_step is not None:
-        out.update(_reference_hits(d, scene, args.reference_step, quiet=args.json))
+        out.update(_reference_hits(args.plan, scene, args.reference_step, quiet=args.json))
     print(json.dumps(out) if args.json else "\n".join(f"{k}: {v}" for k, v in out.items()))
     return 0
 
 
-def _reference_hits(d: dict, scene, step: float, quiet: bool) -> dict:
-    """`simulate --reference-step`: the plan in C MuJoCo float64 at the scene's step and at `step` (s)."""
-    import tempfile
-
+def _reference_hits(plan_path, scene, step: float, quiet: bool) -> dict:
+    """`--reference-step`: the plan file in C MuJoCo float64 at the scene's step and at `step` (s)."""
     import numpy as np
 
     from mjxdart import board as board_mod
     from mjxdart import c_reference
 
     log = (lambda msg: None) if quiet else (lambda msg: print(f"[simulate] {msg}", file=sys.stderr, flush=True))
-    with tempfile.TemporaryDirectory() as tmp:
-        coarse, fine = c_reference.plan_hits(d, (scene.timestep, step), tmp, progress=log)
+    try:
+        coarse, fine = c_reference.plan_hits_float64(plan_path, (scene.timestep, step), progress=log)
+    except RuntimeError as e:
+        raise UserError(f"--reference-step: {e}") from None
     return {
         "c_float64_hit_board_m": coarse["hit_board_m"],
         "reference_step_s": step,
