@@ -116,8 +116,7 @@ def _cmd_throw(args: argparse.Namespace) -> int:
     options = search.SearchOptions(n_starts=args.starts, candidates=args.candidates, refine_iterations=args.refine,
                                    stall_iterations=args.stall, kind=args.kind, method=args.method, speed_limit=args.speed_limit)  # fmt: skip
     scene = scene_mod.load_scene()
-    if args.reference_step is not None and args.reference_step > scene.timestep:
-        raise UserError(f"--reference-step: {args.reference_step:g} s, allowed 1e-05 .. {scene.timestep:g} s (the scene's step)")
+    _check_reference_step(args.reference_step, scene)
     drag = drag_mod.WeathervaneDrag()
     plan, result, stats = search.solve_throw(jax.random.PRNGKey(args.seed), board, limits, options, drag, scene, log)
     out.mkdir(parents=True, exist_ok=True)
@@ -196,8 +195,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         key = jax.random.PRNGKey(args.seed)
     if args.reference_step is not None and noise is not None:
         raise UserError("--reference-step: runs the plan as saved, not with --noise-timing or --noise-velocity")
-    if args.reference_step is not None and args.reference_step > scene.timestep:
-        raise UserError(f"--reference-step: {args.reference_step:g} s, allowed 1e-05 .. {scene.timestep:g} s (the scene's step)")
+    _check_reference_step(args.reference_step, scene)
     # The same vmap width as the rollout that recorded the result (1: a batch of one): the same compiled
     # program, so a replay is exact even for a chaotic (slipping, saturated) throw, where programs of
     # other widths round differently and the contact amplifies it to ~0.1 mm or more.
@@ -236,6 +234,12 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         out.update(_reference_hits(args.plan, scene, args.reference_step, quiet=args.json))
     print(json.dumps(out) if args.json else "\n".join(f"{k}: {v}" for k, v in out.items()))
     return 0
+
+
+def _check_reference_step(step: float | None, scene) -> None:
+    """--reference-step (already within 1e-5 .. 1e-3 s) must not be coarser than the scene's step."""
+    if step is not None and step > scene.timestep:
+        raise UserError(f"--reference-step: {step:g} s, allowed 1e-05 .. {scene.timestep:g} s (the scene's step)")
 
 
 def _reference_hits(plan_path, scene, step: float, quiet: bool) -> dict:
@@ -424,7 +428,7 @@ def build_parser() -> argparse.ArgumentParser:
     si.add_argument("--reference-step", type=_bounded_float("--reference-step", 1e-5, 1e-3), default=None,
                     help="also run the plan in plain C MuJoCo float64 at the scene's step and at this finer step, "
                          "s, and report both hits (README: the release is not converged at 1 ms; 3.125e-5 "
-                         "resolves the default plan to ~3 mm, ~25 s on a 2-core CPU)")  # fmt: skip
+                         "resolves the default plan to ~3 mm, ~45 s on a 2-core CPU)")  # fmt: skip
     si.add_argument("--json", action="store_true")
     si.set_defaults(func=_cmd_simulate)
 
