@@ -126,8 +126,8 @@ def throw_hits(params: trajectory.ThrowParams, cfg: trajectory.TrajectoryConfig,
     cfg.dt) and position_limit of `cfg`, commands derived on each grid (as `command_series`), the pads
     as the scene has them unless pad_time_constant / pad_solimp are given (as `scene_variant`).
     The commands are derived in the precision jax runs in (float32 unless x64 is on, as in the
-    experiments; a 1e-7 rad change of every command moves no hit by 0.005 mm, README); the stepping
-    and the drag are float64.
+    experiments); the stepping and the drag are float64. On a loaded release the derivation's
+    precision matters at fine steps (see plan_hits_float64), so check plans with x64 on.
     `directory` holds the scene variants; progress(msg) is called before each grid. Returns per step
     {"step_s", "hit_board_m" (2,) or NaN, "error_m", "points", "sector", "ring", "t_hit_s",
     "last_pad_contact_s"}."""

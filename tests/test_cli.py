@@ -282,7 +282,8 @@ def test_saved_plan_resimulates_to_its_recorded_hit(scene, tmp_path, capsys):
     assert cli.main(["simulate", str(path), "--reference-step", "5e-4", "--noise-timing", "0.001"]) == 2
     assert "--reference-step" in capsys.readouterr().err
     # the plan in C MuJoCo float64 at the scene's step and a finer one (the ballistic release converges:
-    # README's timestep finding, 1.3 mm between 1 and 0.5 ms), next to the MJX re-simulation
+    # README's timestep finding, 2.9 and 1.6 mm from the 0.125 ms grid at 1 and 0.5 ms), next to the
+    # MJX re-simulation
     assert cli.main(["simulate", str(path), "--json", "--reference-step", "5e-4"]) == 0
     ref = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert ref["reference_step_s"] == 5e-4 and ref["reproduces_recorded_hit"] is True
