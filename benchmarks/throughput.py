@@ -1,20 +1,24 @@
 """Full-throw throughput: MJX batched rollouts against C MuJoCo `mujoco.rollout` on all CPU cores.
 
 The work: `mjxdart.rollout.reference_throw` (a fixed, limit-respecting throw: 0.3 s ramp, WSG
-release, 0.46 s of full scene, then the dart-only RK4 flight to the board). MJX runs whole throws
-(full scene + flight + scoring); the baseline runs the SAME command series for the SAME number of
-full-scene steps in `mujoco.rollout` (threads = all cores), without drag (rollout has no per-step
+release, up to 0.46 s of full scene, then the dart-only RK4 flight to the board). MJX runs whole
+throws (full scene + flight + scoring); the baseline runs the SAME command series for the SAME number
+of full-scene steps in `mujoco.rollout` (threads = all cores), without drag (rollout has no per-step
 callback; the held dart's drag is negligible) and without the flight phase, so the ratio is if
-anything flattering to the baseline. Compile time is reported separately; runs are timed after
-`block_until_ready`, median of repeats.
+anything flattering to the baseline. "The same number": the steps MJX ran, i.e. the batch's largest
+`ThrowResult.scene_steps` (the batch steps in lockstep until every throw's pads are
+rollout.WATCH_DISTANCE clear after its handoff, RolloutConfig.stop_after_handoff), or the full 460
+with --no-stop (the program before that change: both in one command with --variants stop no-stop).
+Compile time is reported separately; runs are timed after `block_until_ready`, median of repeats.
 
-Run: python benchmarks/throughput.py [--batches 256 1024 ...] [--repeats 3]
-Appends one row per batch to benchmarks/results.csv (date, commit, device kind, ...).
+Run: python benchmarks/throughput.py [--batches 256 1024 ...] [--repeats 3] [--variants stop no-stop]
+Appends one row per batch and variant to benchmarks/results.csv (date, commit, device kind, ...).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime
 import os
 import pathlib
@@ -37,7 +41,7 @@ STEPS = 460
 
 
 def c_mujoco_baseline(scene, ctrl: np.ndarray, qpos0: np.ndarray, batch: int, repeats: int) -> float:
-    """Seconds for `batch` open-loop rollouts of STEPS steps in mujoco.rollout on all cores."""
+    """Seconds for `batch` open-loop rollouts of len(ctrl) steps in mujoco.rollout on all cores."""
     m = scene.mj_model
     nthread = os.cpu_count() or 1
     datas = [mujoco.MjData(m) for _ in range(nthread)]
@@ -62,14 +66,25 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--baseline-batch", type=int, default=None, help="C MuJoCo batch (default: each batch, <= 4096)")
     ap.add_argument("--out", default=str(RESULTS))
+    ap.add_argument("--variants", nargs="+", choices=("stop", "no-stop"), default=["stop"],
+                    help="stop: the full-scene phase ends after the handoffs (the default program); "
+                         "no-stop: every throw runs all STEPS steps")  # fmt: skip
     args = ap.parse_args()
     device = jax.devices()[0]
     batches = args.batches or ([256, 1024, 4096, 8192, 16384] if device.platform == "gpu" else [16, 64])
     scene = scene_mod.load_scene()
     chain = kinematics.chain_from_scene(scene)
     params, board = rollout.reference_throw(scene, chain)
-    cfg = rollout.RolloutConfig(trajectory=trajectory.TrajectoryConfig(kind="smooth", steps=STEPS))
+    base_cfg = rollout.RolloutConfig(trajectory=trajectory.TrajectoryConfig(kind="smooth", steps=STEPS))
     drag = drag_mod.WeathervaneDrag()
+    for variant in args.variants:
+        cfg = dataclasses.replace(base_cfg, stop_after_handoff=variant == "stop")
+        rows = _run_variant(args, device, batches, scene, chain, params, board, cfg, drag, variant)
+        append_rows(pathlib.Path(args.out), rows)
+        print(f"appended {len(rows)} rows to {args.out}")
+
+
+def _run_variant(args, device, batches, scene, chain, params, board, cfg, drag, variant) -> list[dict]:
     plan = trajectory.make_plan(params, cfg.trajectory, chain=chain)
     ctrl, _ = trajectory.actuator_commands(scene, plan)
     qpos0 = np.asarray(rollout.initial_data(scene, chain, plan.q_start).qpos, np.float64)
@@ -100,29 +115,30 @@ def main() -> None:
             mem = stats.get("peak_bytes_in_use")
         except Exception:  # noqa: BLE001 - CPU devices have no memory stats
             pass
+        steps = int(np.max(np.asarray(out.scene_steps)))  # what the lockstep batch ran
         nb = min(B, args.baseline_batch or 4096)
-        base_s = c_mujoco_baseline(scene, ctrl, qpos0, nb, args.repeats) * (B / nb)
+        base_s = c_mujoco_baseline(scene, ctrl[:steps], qpos0, nb, args.repeats) * (B / nb)
         row = dict(
             date=datetime.date.today().isoformat(),
             commit=git_commit(),
             device=device.device_kind,
             batch=B,
-            full_scene_steps=STEPS,
+            full_scene_steps=steps,
             compile_s=round(compile_s, 2),
             run_s=round(run_s, 4),
             throws_per_s=round(B / run_s, 1),
-            full_scene_steps_per_s=round(B * STEPS / run_s),
+            full_scene_steps_per_s=round(B * steps / run_s),
             c_mujoco_threads=os.cpu_count(),
             c_mujoco_throws_per_s=round(B / base_s, 1),
             ratio_vs_c_mujoco=round(base_s / run_s, 2),
             peak_device_bytes_per_throw=(round(mem / B) if mem else ""),
             valid_fraction=float(np.mean(np.asarray(out.valid))),
+            program=variant,
+            mean_scene_steps=round(float(np.mean(np.asarray(out.scene_steps))), 1),
         )
         rows.append(row)
         print(row, flush=True)
-    path = pathlib.Path(args.out)
-    append_rows(path, rows)
-    print(f"appended {len(rows)} rows to {path}")
+    return rows
 
 
 if __name__ == "__main__":

@@ -270,6 +270,7 @@ def _simulate_samples(args, d, scene, chain, cfg, params, board, drag, noise, ho
     import collections
 
     import jax
+    import jax.numpy as jnp
     import numpy as np
 
     from mjxdart import board as board_mod
@@ -277,7 +278,12 @@ def _simulate_samples(args, d, scene, chain, cfg, params, board, drag, noise, ho
 
     n = args.samples
     keys = jax.random.split(jax.random.PRNGKey(args.seed), n)
-    many = jax.jit(jax.vmap(lambda k: rollout.simulate_throw(scene, chain, cfg, params, board, drag, k, noise, n_steps=horizon)))
+
+    def many(k):  # a batch of noise draws of the one throw
+        wide = lambda tree: jax.tree.map(lambda x: jnp.broadcast_to(x, (k.shape[0],) + jnp.shape(x)), tree)  # noqa: E731
+        return rollout.simulate_throws(scene, chain, cfg, wide(params), wide(board), drag, k, noise, n_steps=horizon)
+
+    many = jax.jit(many)
     # Chunks: what fits the device, at most 4096; on the CPU at most 64 (a 256-wide batch of this
     # program sat mostly idle without progress for minutes on the 2-core dev machine; 64 runs in ~20 s).
     cap = 64 if jax.devices()[0].platform == "cpu" else 4096

@@ -8,9 +8,11 @@
   2. from the dart's state at the HANDOFF, the first step at which every pad is `CLEAR_DISTANCE`
      away from the released dart, the constraint-free dart-only flight of `mjxdart.flight` (RK4 +
      the same drag) to the board plane, where the TIP's crossing of the plane is the hit (segment
-     crossing: no tunnelling at any speed). Phase 1 runs on to its horizon only to catch a late
-     recontact (the follow-through swinging into the dart); if one happens after the handoff, the
-     flight starts from phase 1's end state instead, so the contact's effect is kept.
+     crossing: no tunnelling at any speed). Phase 1 runs on past the handoff only to catch a late
+     recontact (the follow-through swinging into the dart): until every pad is `WATCH_DISTANCE`
+     from the dart (`RolloutConfig.stop_after_handoff`, the default), else to its horizon; if a
+     recontact happens after the handoff, the flight starts from phase 1's end state instead, so
+     the contact's effect is kept.
 Phase 2 is ~35x cheaper per step than the full scene and more accurate (RK4 vs semi-implicit Euler,
 whose O(dt) error drops a dart by g dt t / 2, 1 mm per 0.2 s at dt = 1 ms): handing off at the
 clearance, not at the horizon, makes the hit independent of the horizon's length.
@@ -38,6 +40,9 @@ from mjxdart import flight, kinematics, trajectory
 from mjxdart import scene as scene_mod
 
 CLEAR_DISTANCE = 0.01  # m: every pad this far from the released dart hands it to the dart-only flight
+WATCH_DISTANCE = 0.05  # m: after the handoff, every pad this far from the dart ends the full-scene phase
+#   (RolloutConfig.stop_after_handoff; the default plan's pads are 17 mm away 5 ms after its handoff,
+#   45 mm after 20 ms, 70 mm after 30 ms, and only move away from there)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,6 +60,12 @@ class RolloutConfig:
       restart_diverged: restart a lane whose state went non-finite from a finite held state (module
         docstring; its result is the same: flagged diverged). Off only to measure what it saves
         (benchmarks/diverged_lane.py).
+      stop_after_handoff: end a throw's full-scene phase at the first step after its handoff with
+        every pad WATCH_DISTANCE from the dart, instead of running on to the horizon (module
+        docstring). The hit is the same (the flight starts from the handoff either way); the late
+        recontact watch and the torque-saturation flag then cover the throw up to that step. Not
+        with `record` (its series have the horizon's length). Off only to measure what it saves
+        and that it changes nothing (tests/test_rollout.py).
     """
 
     trajectory: trajectory.TrajectoryConfig = trajectory.TrajectoryConfig()
@@ -63,6 +74,7 @@ class RolloutConfig:
     record: bool = False
     scan_unroll: int = 1
     restart_diverged: bool = True
+    stop_after_handoff: bool = True
 
 
 @jax.tree_util.register_dataclass
@@ -93,13 +105,13 @@ class ThrowResult:
       time_of_flight: from the physical release to the board, s.
       release_time: first step after the opening command with no pad-dart contact, s (NaN: never).
       handoff_time: start of the dart-only flight, s: the first step with every pad CLEAR_DISTANCE
-        from the released dart, else (never clear, or a recontact after it) the full-scene horizon.
+        from the released dart, else (never clear, or a recontact after it) the end of the full-scene phase.
       crossed: bool, the tip reached the board plane.
       missed_board: bool, the hit is off the 451 mm face (or no crossing).
       contact_after_release: bool, a pad touched the dart again after release.
       not_released: bool, the dart was still held at the end of the full-scene phase.
       diverged: bool, non-finite state anywhere.
-      torque_saturated: bool, an arm servo reached its torque limit (at any time).
+      torque_saturated: bool, an arm servo reached its torque limit (at any simulated step).
       saturated_before_release: bool, ... before the dart left the fingers (it changed the throw).
       valid: bool, crossed and not diverged.
       release_velocity_error: |dart velocity - planned dart velocity| at the planned release, m/s.
@@ -108,6 +120,8 @@ class ThrowResult:
       slip_translation: largest translation of the dart relative to the gripper before release, m.
       tracking_error: largest |q - q_plan| over the ramp up to release, rad.
       impact_angle_of_attack: at the board, rad.
+      scene_steps: int32, full-scene steps simulated (the horizon, or fewer with
+        RolloutConfig.stop_after_handoff).
       release_state: flight.DartState of the dart at the physical release (zeros if never released).
       series: dict of per-step arrays when `record` (t (N,), dart_pos (N, 3), slip_angle (N,),
         slip_translation (N,), pad_dist (N, 4), flight_path (M, 3)), else empty.
@@ -135,6 +149,7 @@ class ThrowResult:
     slip_translation: jax.Array
     tracking_error: jax.Array
     impact_angle_of_attack: jax.Array
+    scene_steps: jax.Array
     release_state: flight.DartState
     series: dict
 
@@ -183,27 +198,11 @@ def _pad_distances(d: mjx.Data, ix: scene_mod.SceneIndex) -> jax.Array:
     return d._impl.contact.dist[: len(ix.pad_pairs)]
 
 
-def simulate_throw(
-    scene: scene_mod.Scene,
-    chain: kinematics.ArmChain,
-    cfg: RolloutConfig,
-    params: trajectory.ThrowParams,
-    board: board_mod.BoardPose,
-    drag: drag_mod.DragModel,
-    noise_key: jax.Array | None = None,
-    noise: ThrowNoise | None = None,
-    n_steps: jax.Array | int | None = None,
-) -> ThrowResult:
-    """Simulates one throw. Args are one throw's (no batch axes); see the module docstring.
-
-    n_steps: full-scene steps to simulate, a TRACED int <= cfg.trajectory.steps (the static length of
-      the plan's time grid and command series); None: all of them (a `lax.scan`). With it the phase is
-      a `fori_loop` with a dynamic trip count, so throws of different horizons share one compiled
-      program (the search: a new target needs no new compile). Not with cfg.record (static series).
-    """
-    ix = scene.index
+def _throw_setup(scene, chain, cfg: RolloutConfig, params: trajectory.ThrowParams, board: board_mod.BoardPose,
+                 noise_key: jax.Array | None, noise: ThrowNoise | None):  # fmt: skip
+    """(carry0, ctx) of one throw: the loop state at step 0 and the per-throw constants the steps read
+    (command series, planned path, release bookkeeping, restart state, board)."""
     mx = scene.mjx_model
-    body = flight.dart_body_from_scene(scene)
     if noise_key is not None and noise is not None:
         k_t, k_v, k_g = jax.random.split(noise_key, 3)
         params = params.replace(
@@ -218,16 +217,23 @@ def simulate_throw(
     dt = cfg.trajectory.dt
     dtype = d0.qpos.dtype
     ctrl = ctrl.astype(dtype)
-    rel0_pos, rel0_rot = scene_mod.grasp_reference(scene)[:2]
     # Planned dart velocity at release (rigid grasp), for the release diagnostics.
     planned = kinematics.dart_release_state(chain, params.q_release, params.v_release)
-    release_step_plan = jnp.round(plan.release_time / dt).astype(jnp.int32)
-    open_step = jnp.ceil(plan.open_time / dt).astype(jnp.int32)
-    torque_lim = jnp.asarray(ix.arm_torque_limit, dtype)
     # mj_kinematics of the start state, so the first rel-pose reading is the grasp's.
     d0 = mjx.kinematics(mx, d0)
     reset_qpos, reset_qvel, reset_warm, reset_u = _restart_state(scene, chain, d0, ctrl[0])
-
+    ctx = dict(
+        ctrl=ctrl,
+        plan_q=plan.q.astype(dtype),
+        release_step_plan=jnp.round(plan.release_time / dt).astype(jnp.int32),
+        open_step=jnp.ceil(plan.open_time / dt).astype(jnp.int32),
+        planned_vel=planned.vel.astype(dtype),
+        reset_qpos=reset_qpos,
+        reset_qvel=reset_qvel,
+        reset_warm=reset_warm,
+        reset_u=reset_u,
+        board=jax.tree.map(lambda x: jnp.asarray(x, dtype), board),
+    )
     carry0 = dict(
         d=d0,
         released=jnp.zeros((), bool),
@@ -247,92 +253,112 @@ def simulate_throw(
         hand_qpos=jnp.zeros(7, dtype),
         hand_qvel=jnp.zeros(6, dtype),
         late_contact=jnp.zeros((), bool),
+        done=jnp.zeros((), bool),
+        stop_step=jnp.full((), -1, jnp.int32),
+        stop_qpos=jnp.zeros(7, dtype),
+        stop_qvel=jnp.zeros(6, dtype),
     )
+    return carry0, ctx
 
-    def step(c, k):
-        dead = ~c["finite"] & cfg.restart_diverged  # restarted (module docstring): still flagged diverged
-        d = c["d"]
-        d = d.replace(
-            qpos=jnp.where(dead, reset_qpos, d.qpos),
-            qvel=jnp.where(dead, reset_qvel, d.qvel),
-            qacc_warmstart=jnp.where(dead, reset_warm, d.qacc_warmstart),
-            ctrl=jnp.where(dead, reset_u, ctrl[k]),
-        )
-        d = drag_mod.apply_to_data(drag, d, ix.dart_body, ix.dart_qpos, ix.dart_dof)
-        d = mjx.step(mx, d)
-        pad = _pad_distances(d, ix)
-        touching = jnp.any(pad < 0)
-        after_open = k >= open_step
-        newly = jnp.logical_and(jnp.logical_and(after_open, ~touching), ~c["released"])
-        released = jnp.logical_or(c["released"], newly)
-        rel_p, rel_R = _rel_pose(d, ix)
-        holding = ~released
-        slip_a = jnp.where(holding, _angle_between(jnp.asarray(rel0_rot, dtype), rel_R), 0.0)
-        slip_t = jnp.where(holding, jnp.linalg.norm(rel_p - jnp.asarray(rel0_pos, dtype)), 0.0)
-        qv = d.qvel[ix.dart_dof : ix.dart_dof + 6]
-        hand = released & (c["hand_step"] < 0) & jnp.all(pad > CLEAR_DISTANCE)
-        at_release = k == release_step_plan
-        R_dart = d.xmat[ix.dart_body]
-        axis = R_dart[:, 2]
-        ang = jnp.arccos(jnp.clip(jnp.dot(axis, qv[:3]) / (jnp.linalg.norm(qv[:3]) + 1e-9), -1.0, 1.0))
-        sat = jnp.any(jnp.abs(d.actuator_force[ix.arm_actuators]) >= torque_lim * (1 - 1e-6))
-        before_release = k <= release_step_plan
-        track = jnp.where(before_release, jnp.max(jnp.abs(d.qpos[ix.arm_qpos] - plan.q[k].astype(dtype))), 0.0)
-        finite = jnp.logical_and(c["finite"], jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel)))
-        out = dict(
-            d=d,
-            released=released,
-            release_step=jnp.where(newly, k, c["release_step"]),
-            recontact=jnp.logical_or(c["recontact"], jnp.logical_and(c["released"], touching)),
-            slip_angle=jnp.maximum(c["slip_angle"], slip_a),
-            slip_translation=jnp.maximum(c["slip_translation"], slip_t),
-            saturated=jnp.logical_or(c["saturated"], sat),
-            saturated_early=jnp.logical_or(c["saturated_early"], sat & ~c["released"]),
-            tracking=jnp.maximum(c["tracking"], track),
-            vel_err=jnp.where(at_release, jnp.linalg.norm(qv[:3] - planned.vel.astype(dtype)), c["vel_err"]),
-            rel_angle=jnp.where(at_release, ang, c["rel_angle"]),
-            finite=finite,
-            rel_qpos=jnp.where(newly, d.qpos[ix.dart_qpos : ix.dart_qpos + 7], c["rel_qpos"]),
-            rel_qvel=jnp.where(newly, qv, c["rel_qvel"]),
-            hand_step=jnp.where(hand, k, c["hand_step"]),
-            hand_qpos=jnp.where(hand, d.qpos[ix.dart_qpos : ix.dart_qpos + 7], c["hand_qpos"]),
-            hand_qvel=jnp.where(hand, qv, c["hand_qvel"]),
-            late_contact=jnp.logical_or(c["late_contact"], jnp.logical_and(c["hand_step"] >= 0, touching)),
-        )
-        rec = None
-        if cfg.record:
-            rec = dict(dart_pos=d.qpos[ix.dart_qpos : ix.dart_qpos + 3], slip_angle=slip_a, slip_translation=slip_t,
-                       pad_dist=pad)  # fmt: skip
-        return out, rec
 
-    steps = cfg.trajectory.steps
-    if n_steps is None:
-        c, rec = jax.lax.scan(step, carry0, jnp.arange(steps), unroll=cfg.scan_unroll)
-        horizon = steps
-    else:
-        if cfg.record:
-            raise ValueError("simulate_throw: n_steps (a dynamic horizon) cannot be combined with RolloutConfig.record")
-        horizon = jnp.clip(jnp.asarray(n_steps, jnp.int32), 1, steps)
-        c = jax.lax.fori_loop(0, horizon, lambda k, c: step(c, k)[0], carry0)
+def _throw_step(scene, cfg: RolloutConfig, drag: drag_mod.DragModel, ctx: dict, c: dict, k: jax.Array):
+    """One full-scene step k of one throw: (carry, record or None). A throw that is `done` (stopped
+    after its handoff) keeps every output of its carry; only its mjx.Data moves on (a batch of
+    throws steps in lockstep until all are done, and nothing of a done throw's result reads it)."""
+    ix = scene.index
+    mx = scene.mjx_model
+    dtype = c["d"].qpos.dtype
+    rel0_pos, rel0_rot = scene_mod.grasp_reference(scene)[:2]
+    dead = ~c["finite"] & cfg.restart_diverged  # restarted (module docstring): still flagged diverged
     d = c["d"]
-    # The flight starts at the handoff, or at the horizon (no handoff, or a recontact after it).
+    d = d.replace(
+        qpos=jnp.where(dead, ctx["reset_qpos"], d.qpos),
+        qvel=jnp.where(dead, ctx["reset_qvel"], d.qvel),
+        qacc_warmstart=jnp.where(dead, ctx["reset_warm"], d.qacc_warmstart),
+        ctrl=jnp.where(dead, ctx["reset_u"], ctx["ctrl"][k]),
+    )
+    d = drag_mod.apply_to_data(drag, d, ix.dart_body, ix.dart_qpos, ix.dart_dof)
+    d = mjx.step(mx, d)
+    pad = _pad_distances(d, ix)
+    touching = jnp.any(pad < 0)
+    after_open = k >= ctx["open_step"]
+    newly = jnp.logical_and(jnp.logical_and(after_open, ~touching), ~c["released"])
+    released = jnp.logical_or(c["released"], newly)
+    rel_p, rel_R = _rel_pose(d, ix)
+    holding = ~released
+    slip_a = jnp.where(holding, _angle_between(jnp.asarray(rel0_rot, dtype), rel_R), 0.0)
+    slip_t = jnp.where(holding, jnp.linalg.norm(rel_p - jnp.asarray(rel0_pos, dtype)), 0.0)
+    dart_qpos = d.qpos[ix.dart_qpos : ix.dart_qpos + 7]
+    qv = d.qvel[ix.dart_dof : ix.dart_dof + 6]
+    hand = released & (c["hand_step"] < 0) & jnp.all(pad > CLEAR_DISTANCE)
+    handed = (c["hand_step"] >= 0) | hand
+    stop = _stops(cfg) & handed & jnp.all(pad > WATCH_DISTANCE)
+    at_release = k == ctx["release_step_plan"]
+    axis = d.xmat[ix.dart_body][:, 2]
+    ang = jnp.arccos(jnp.clip(jnp.dot(axis, qv[:3]) / (jnp.linalg.norm(qv[:3]) + 1e-9), -1.0, 1.0))
+    torque_lim = jnp.asarray(ix.arm_torque_limit, dtype)
+    sat = jnp.any(jnp.abs(d.actuator_force[ix.arm_actuators]) >= torque_lim * (1 - 1e-6))
+    before_release = k <= ctx["release_step_plan"]
+    track = jnp.where(before_release, jnp.max(jnp.abs(d.qpos[ix.arm_qpos] - ctx["plan_q"][k])), 0.0)
+    finite = jnp.logical_and(c["finite"], jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel)))
+    out = dict(
+        released=released,
+        release_step=jnp.where(newly, k, c["release_step"]),
+        recontact=jnp.logical_or(c["recontact"], jnp.logical_and(c["released"], touching)),
+        slip_angle=jnp.maximum(c["slip_angle"], slip_a),
+        slip_translation=jnp.maximum(c["slip_translation"], slip_t),
+        saturated=jnp.logical_or(c["saturated"], sat),
+        saturated_early=jnp.logical_or(c["saturated_early"], sat & ~c["released"]),
+        tracking=jnp.maximum(c["tracking"], track),
+        vel_err=jnp.where(at_release, jnp.linalg.norm(qv[:3] - ctx["planned_vel"]), c["vel_err"]),
+        rel_angle=jnp.where(at_release, ang, c["rel_angle"]),
+        finite=finite,
+        rel_qpos=jnp.where(newly, dart_qpos, c["rel_qpos"]),
+        rel_qvel=jnp.where(newly, qv, c["rel_qvel"]),
+        hand_step=jnp.where(hand, k, c["hand_step"]),
+        hand_qpos=jnp.where(hand, dart_qpos, c["hand_qpos"]),
+        hand_qvel=jnp.where(hand, qv, c["hand_qvel"]),
+        late_contact=jnp.logical_or(c["late_contact"], jnp.logical_and(c["hand_step"] >= 0, touching)),
+        done=stop,
+        stop_step=jnp.where(stop, k, -1),
+        stop_qpos=dart_qpos,
+        stop_qvel=qv,
+    )
+    out = {key: jnp.where(c["done"], c[key], v) for key, v in out.items()}
+    out["d"] = d
+    rec = None
+    if cfg.record:
+        rec = dict(dart_pos=dart_qpos[:3], slip_angle=slip_a, slip_translation=slip_t, pad_dist=pad)
+    return out, rec
+
+
+def _throw_finish(scene, cfg: RolloutConfig, drag: drag_mod.DragModel, ctx: dict, c: dict, horizon, rec) -> ThrowResult:
+    """The ThrowResult of one throw from its final carry: the dart-only flight from the handoff (or from
+    where the full-scene phase ended), the hit, the score and the flags."""
+    ix = scene.index
+    dt = cfg.trajectory.dt
+    d = c["d"]
+    simulated = jnp.where(c["done"], c["stop_step"] + 1, jnp.asarray(horizon, jnp.int32))
+    # The flight starts at the handoff, or where phase 1 ended (no handoff, or a recontact after it).
     use_hand = (c["hand_step"] >= 0) & ~c["late_contact"]
-    dart_qpos = jnp.where(use_hand, c["hand_qpos"], d.qpos[ix.dart_qpos : ix.dart_qpos + 7])
-    qv = jnp.where(use_hand, c["hand_qvel"], d.qvel[ix.dart_dof : ix.dart_dof + 6])
+    end_qpos = jnp.where(c["done"], c["stop_qpos"], d.qpos[ix.dart_qpos : ix.dart_qpos + 7])
+    end_qvel = jnp.where(c["done"], c["stop_qvel"], d.qvel[ix.dart_dof : ix.dart_dof + 6])
+    dart_qpos = jnp.where(use_hand, c["hand_qpos"], end_qpos)
+    qv = jnp.where(use_hand, c["hand_qvel"], end_qvel)
     q = dart_qpos[3:]
     state = flight.DartState(pos=dart_qpos[:3], quat=q / jnp.linalg.norm(q), vel=qv[:3], omega=qv[3:])
-    board = jax.tree.map(lambda x: jnp.asarray(x, dtype), board)
-    fl = flight.simulate_flight(body, drag, board, state, cfg.flight_dt, cfg.flight_horizon, record_path=cfg.record)
+    body = flight.dart_body_from_scene(scene)
+    fl = flight.simulate_flight(body, drag, ctx["board"], state, cfg.flight_dt, cfg.flight_horizon, record_path=cfg.record)
     finite = c["finite"] & jnp.all(jnp.isfinite(fl.hit_board))
     valid = finite & fl.crossed
     hit = jnp.where(finite, fl.hit_board, jnp.nan)
     error = jnp.where(valid, jnp.linalg.norm(fl.hit_board), jnp.inf)
     points, sector, ring = board_mod.score(jnp.where(valid, fl.hit_board, jnp.inf))
     release_time = jnp.where(c["release_step"] >= 0, (c["release_step"] + 1) * dt, jnp.nan)
-    t_flight = jnp.where(use_hand, (c["hand_step"] + 1) * dt, horizon * dt)  # flight start, s
+    t_flight = jnp.where(use_hand, (c["hand_step"] + 1) * dt, simulated * dt)  # flight start, s
     series = {}
     if cfg.record:
-        series = dict(t=(jnp.arange(steps) + 1) * dt, flight_path=fl.path, **rec)
+        series = dict(t=(jnp.arange(cfg.trajectory.steps) + 1) * dt, flight_path=fl.path, **rec)
     return ThrowResult(
         hit_board=hit,
         error=error,
@@ -356,6 +382,7 @@ def simulate_throw(
         slip_translation=c["slip_translation"],
         tracking_error=c["tracking"],
         impact_angle_of_attack=fl.angle_of_attack,
+        scene_steps=simulated,
         release_state=flight.DartState(
             pos=c["rel_qpos"][:3], quat=c["rel_qpos"][3:], vel=c["rel_qvel"][:3], omega=c["rel_qvel"][3:]
         ),
@@ -363,13 +390,86 @@ def simulate_throw(
     )
 
 
+def _stops(cfg: RolloutConfig) -> bool:
+    """Whether a throw's full-scene phase ends after its handoff (not with `record`: its series have the
+    horizon's length)."""
+    return cfg.stop_after_handoff and not cfg.record
+
+
+def _horizon(cfg: RolloutConfig, n_steps):
+    if n_steps is not None and cfg.record:
+        raise ValueError("simulate_throw: n_steps (a dynamic horizon) cannot be combined with RolloutConfig.record")
+    return cfg.trajectory.steps if n_steps is None else jnp.clip(jnp.asarray(n_steps, jnp.int32), 1, cfg.trajectory.steps)
+
+
+def simulate_throw(
+    scene: scene_mod.Scene,
+    chain: kinematics.ArmChain,
+    cfg: RolloutConfig,
+    params: trajectory.ThrowParams,
+    board: board_mod.BoardPose,
+    drag: drag_mod.DragModel,
+    noise_key: jax.Array | None = None,
+    noise: ThrowNoise | None = None,
+    n_steps: jax.Array | int | None = None,
+) -> ThrowResult:
+    """Simulates one throw. Args are one throw's (no batch axes); see the module docstring. For a batch
+    use `simulate_throws` (a vmap of this function would step every throw to the batch's longest
+    horizon through a lane-masked loop: slower, measured 2x on the CPU).
+
+    n_steps: full-scene steps to simulate, a TRACED int <= cfg.trajectory.steps (the static length of
+      the plan's time grid and command series); None: all of them. With it the phase is a loop with a
+      dynamic trip count, so throws of different horizons share one compiled program (the search: a
+      new target needs no new compile). Not with cfg.record (static series).
+    """
+    horizon = _horizon(cfg, n_steps)
+    carry0, ctx = _throw_setup(scene, chain, cfg, params, board, noise_key, noise)
+    step = lambda c, k: _throw_step(scene, cfg, drag, ctx, c, k)  # noqa: E731
+    rec = None
+    if cfg.record or (n_steps is None and not _stops(cfg)):
+        c, rec = jax.lax.scan(step, carry0, jnp.arange(cfg.trajectory.steps), unroll=cfg.scan_unroll)
+    elif _stops(cfg):
+        _, c = jax.lax.while_loop(lambda kc: (kc[0] < horizon) & ~kc[1]["done"],
+                                  lambda kc: (kc[0] + 1, step(kc[1], kc[0])[0]), (jnp.zeros((), jnp.int32), carry0))  # fmt: skip
+    else:
+        c = jax.lax.fori_loop(0, horizon, lambda k, c: step(c, k)[0], carry0)
+    return _throw_finish(scene, cfg, drag, ctx, c, horizon, rec)
+
+
+def simulate_throws(
+    scene: scene_mod.Scene,
+    chain: kinematics.ArmChain,
+    cfg: RolloutConfig,
+    params: trajectory.ThrowParams,
+    boards: board_mod.BoardPose,
+    drag: drag_mod.DragModel,
+    noise_keys: jax.Array | None = None,
+    noise: ThrowNoise | None = None,
+    n_steps: jax.Array | int | None = None,
+) -> ThrowResult:
+    """A batch of throws: params and boards (and noise_keys, if given) with a leading batch axis B;
+    drag, noise and n_steps shared. Returns a ThrowResult with the batch axis. Each throw's result is
+    `simulate_throw`'s: the batch steps in lockstep (one vmapped mjx.step per step) and, with
+    cfg.stop_after_handoff, ends its full-scene phase when every throw is done or at the horizon
+    (a done throw keeps its outputs while the others finish)."""
+    if not _stops(cfg):  # every throw runs to the horizon: a vmap of simulate_throw is the same program
+        if noise_keys is None:
+            return jax.vmap(lambda p, b: simulate_throw(scene, chain, cfg, p, b, drag, n_steps=n_steps))(params, boards)
+        one = lambda p, b, k: simulate_throw(scene, chain, cfg, p, b, drag, k, noise, n_steps)  # noqa: E731
+        return jax.vmap(one)(params, boards, noise_keys)
+    horizon = _horizon(cfg, n_steps)
+    keys = noise_keys if noise_keys is not None else jnp.zeros(jax.tree.leaves(params)[0].shape[:1])
+    setup = lambda p, b, k: _throw_setup(scene, chain, cfg, p, b, None if noise_keys is None else k, noise)  # noqa: E731
+    carry0, ctx = jax.vmap(setup)(params, boards, keys)
+    step = jax.vmap(lambda x, c, k: _throw_step(scene, cfg, drag, x, c, k)[0], in_axes=(0, 0, None))
+    _, c = jax.lax.while_loop(lambda kc: (kc[0] < horizon) & ~jnp.all(kc[1]["done"]),
+                              lambda kc: (kc[0] + 1, step(ctx, kc[1], kc[0])), (jnp.zeros((), jnp.int32), carry0))  # fmt: skip
+    return jax.vmap(lambda x, ci: _throw_finish(scene, cfg, drag, x, ci, horizon, None))(ctx, c)
+
+
 def batched_throws(scene, chain, cfg: RolloutConfig, drag: drag_mod.DragModel):
-    """jit(vmap(simulate_throw)) over (params, board): a batch of throws, each with its own board."""
-
-    def one(params, board):
-        return simulate_throw(scene, chain, cfg, params, board, drag)
-
-    return jax.jit(jax.vmap(one))
+    """jit(simulate_throws) over (params, board): a batch of throws, each with its own board."""
+    return jax.jit(lambda params, boards: simulate_throws(scene, chain, cfg, params, boards, drag))
 
 
 def plan_horizon(d: dict) -> int | None:
@@ -429,15 +529,14 @@ def stored_commands_error(d: dict, scene, chain, cfg: RolloutConfig, params: tra
 
 
 def throw_program(scene, chain, cfg: RolloutConfig, dynamic_horizon: bool = False):
-    """jit(vmap(simulate_throw)) over (params, boards) with the drag model as an unbatched ARGUMENT:
+    """jit(simulate_throws) over (params, boards) with the drag model as an unbatched ARGUMENT:
     the one program that both the search and `mjxdart simulate` run, so that a replay at the same
     batch width is bit-identical (a constant-folded drag, or another width, rounds differently).
     With `dynamic_horizon` it takes a 4th unbatched argument, the full-scene steps n_steps <=
     cfg.trajectory.steps (simulate_throw's), so one compile serves every horizon up to the grid's."""
     if dynamic_horizon:
-        one = lambda p, b, dm, n: simulate_throw(scene, chain, cfg, p, b, dm, n_steps=n)  # noqa: E731
-        return jax.jit(jax.vmap(one, in_axes=(0, 0, None, None)))
-    return jax.jit(jax.vmap(lambda p, b, dm: simulate_throw(scene, chain, cfg, p, b, dm), in_axes=(0, 0, None)))
+        return jax.jit(lambda p, b, dm, n: simulate_throws(scene, chain, cfg, p, b, dm, n_steps=n))
+    return jax.jit(lambda p, b, dm: simulate_throws(scene, chain, cfg, p, b, dm))
 
 
 _SHARED: dict = {}

@@ -191,14 +191,15 @@ def test_c_mujoco_replay_lands_within_5mm(scene, throw_setup, throw_result):
 @pytest.fixture(scope="session")
 def batched_static(scene, throw_setup):
     """Three lanes (the reference throw, one with a NaN velocity, one opening later) through the
-    vmapped static-scan program without recording: (run, batch, boards, cfg, out)."""
+    batched program without recording (rollout.simulate_throws: the full-scene phase ends after the
+    handoffs): (run, batch, boards, cfg, out)."""
     s = throw_setup
     p = s["params"]
     v_bad = p.v_release.at[3].set(jnp.nan)
     batch = jax.tree.map(lambda *xs: jnp.stack(xs), p, p.replace(v_release=v_bad), p.replace(open_lead=0.03))
     boards = jax.tree.map(lambda x: jnp.stack([jnp.asarray(x, jnp.float32)] * 3), s["board"])
     cfg = rollout.RolloutConfig(trajectory=s["cfg"].trajectory, record=False)
-    run = jax.jit(jax.vmap(lambda pp, bb: rollout.simulate_throw(scene, s["chain"], cfg, pp, bb, s["drag"])))
+    run = jax.jit(lambda pp, bb: rollout.simulate_throws(scene, s["chain"], cfg, pp, bb, s["drag"]))
     return run, batch, boards, cfg, run(batch, boards)
 
 
@@ -209,6 +210,18 @@ def test_batched_equals_per_throw_and_nan_is_isolated(scene, throw_setup, throw_
     # amplifies that (measured 40 um with the bare inverse dynamics as feed-forward, 0.86 mm with
     # servo_torque's commands for the same throw), below the 5 mm the search accepts.
     np.testing.assert_allclose(np.asarray(out.hit_board[0]), np.asarray(throw_result.hit_board), atol=1.5e-3)
+    # The recording program runs every step of the horizon; the batched one stops once every pad is
+    # rollout.WATCH_DISTANCE from the handed-off dart: same handoff and flags, fewer steps (here 556 of
+    # 559, handoff at 400: the ballistic kind's gripper follows the dart away slowly; the default
+    # trapezoid plan's batch stops 150-170 steps before its 584).
+    steps = cfg.trajectory.steps
+    assert int(throw_result.scene_steps) == steps
+    hand = int(round(float(out.handoff_time[0]) / DT))
+    assert hand < int(out.scene_steps[0]) < steps, (hand, int(out.scene_steps[0]), steps)
+    assert float(out.handoff_time[0]) == pytest.approx(float(throw_result.handoff_time))
+    for flag in ("contact_after_release", "torque_saturated", "saturated_before_release", "not_released", "valid"):
+        assert bool(getattr(out, flag)[0]) == bool(getattr(throw_result, flag)), flag
+    assert int(out.scene_steps[1]) == steps  # the diverged lane never hands off: it runs to the horizon
     assert bool(out.diverged[1]) and not bool(out.valid[1])
     assert np.isinf(float(out.error[1])) and int(out.points[1]) == 0
     assert not bool(out.diverged[0]) and not bool(out.diverged[2])
