@@ -11,7 +11,12 @@ rollout.WATCH_DISTANCE clear after its handoff, RolloutConfig.stop_after_handoff
 with --no-stop (the program before that change: both in one command with --variants stop no-stop).
 Compile time is reported separately; runs are timed after `block_until_ready`, median of repeats.
 
+With --throw default-plan the work is the main job's default throw instead
+(experiments/results/default_plan_cpu.json: trapezoid ramp, 584 full-scene steps at most, the
+torque-limited fast release), each lane's release velocity perturbed by 1 % as for the reference.
+
 Run: python benchmarks/throughput.py [--batches 256 1024 ...] [--repeats 3] [--variants stop no-stop]
+[--throw reference|default-plan]
 Appends one row per batch and variant to benchmarks/results.csv (date, commit, device kind, ...).
 """
 
@@ -33,10 +38,11 @@ from mujoco import rollout as mj_rollout
 from results_file import append_rows, git_commit  # noqa: I001 (benchmarks/ is the script dir)
 
 from mjxdart import drag as drag_mod
-from mjxdart import kinematics, rollout, trajectory
+from mjxdart import kinematics, plan_io, rollout, trajectory
 from mjxdart import scene as scene_mod
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results.csv"
+DEFAULT_PLAN = pathlib.Path(__file__).resolve().parent.parent / "experiments" / "results" / "default_plan_cpu.json"
 STEPS = 460
 
 
@@ -69,13 +75,22 @@ def main() -> None:
     ap.add_argument("--variants", nargs="+", choices=("stop", "no-stop"), default=["stop"],
                     help="stop: the full-scene phase ends after the handoffs (the default program); "
                          "no-stop: every throw runs all STEPS steps")  # fmt: skip
+    ap.add_argument("--throw", choices=("reference", "default-plan"), default="reference",
+                    help="reference: rollout.reference_throw (460 steps); default-plan: the main job's plan "
+                         "(experiments/results/default_plan_cpu.json, 584 steps)")  # fmt: skip
     args = ap.parse_args()
     device = jax.devices()[0]
     batches = args.batches or ([256, 1024, 4096, 8192, 16384] if device.platform == "gpu" else [16, 64])
     scene = scene_mod.load_scene()
     chain = kinematics.chain_from_scene(scene)
-    params, board = rollout.reference_throw(scene, chain)
-    base_cfg = rollout.RolloutConfig(trajectory=trajectory.TrajectoryConfig(kind="smooth", steps=STEPS))
+    if args.throw == "reference":
+        params, board = rollout.reference_throw(scene, chain)
+        base_cfg = rollout.RolloutConfig(trajectory=trajectory.TrajectoryConfig(kind="smooth", steps=STEPS))
+    else:
+        d = plan_io.read_plan(DEFAULT_PLAN)
+        params, grid_cfg, board = rollout.throw_from_plan(d)
+        tc = dataclasses.replace(grid_cfg.trajectory, steps=int(d["trajectory"]["steps"]))
+        base_cfg = rollout.RolloutConfig(trajectory=tc)
     drag = drag_mod.WeathervaneDrag()
     for variant in args.variants:
         cfg = dataclasses.replace(base_cfg, stop_after_handoff=variant == "stop")
@@ -134,6 +149,7 @@ def _run_variant(args, device, batches, scene, chain, params, board, cfg, drag, 
             peak_device_bytes_per_throw=(round(mem / B) if mem else ""),
             valid_fraction=float(np.mean(np.asarray(out.valid))),
             program=variant,
+            throw=args.throw,
             mean_scene_steps=round(float(np.mean(np.asarray(out.scene_steps))), 1),
         )
         rows.append(row)

@@ -406,10 +406,10 @@ def build_parser() -> argparse.ArgumentParser:
     th.add_argument("--starts", type=_positive_int("--starts", 1, 1_000_000), default=256, help="NLP multi-starts")
     th.add_argument("--candidates", type=_positive_int("--candidates", 1, 4096), default=16,
                     help="release states simulated and refined side by side (default 16)")  # fmt: skip
-    th.add_argument("--method", choices=list(THROW_METHODS), default=THROW_METHODS[0],
+    th.add_argument("--method", choices=list(THROW_METHODS), default="auto",
                     help="closed-loop refinement on the simulated miss: gauss-newton (predictor Jacobian), "
                          "aim-off (NLP re-aim), cmaes (CMA-ES over rollouts), auto (gauss-newton, then "
-                         "cmaes if no clean lane is within 1 mm); default gauss-newton")  # fmt: skip
+                         "cmaes if no clean lane is within 1 mm); default auto")  # fmt: skip
     th.add_argument("--refine", type=_positive_int("--refine", 0, 100), default=12, help="closed-loop iterations (CMA-ES: generations; default 12)")
     th.add_argument("--stall", type=_positive_int("--stall", 0, 100), default=3,
                     help="stop the Gauss-Newton loop when its best accepted lane gains < 10 %% in this many "

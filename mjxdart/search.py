@@ -8,7 +8,7 @@
      rows assumed;
   3. the full throw of every candidate in MJX, one batch (grasp, WSG release, drag, board crossing);
   4. refinement against the SIMULATED hit, all candidates at once:
-     * 'gauss-newton' (default): each candidate's release joint velocities take the damped
+     * 'gauss-newton': each candidate's release joint velocities take the damped
        minimum-norm Gauss-Newton step that cancels its simulated miss, with the Jacobian of the
        differentiable drag flight predictor (forward mode through the RK4 flight; the contact-rich
        MJX rollout itself is not differentiated: its release is where contact breaks gradients), and
@@ -33,8 +33,11 @@
        candidates (so the compiled rollout is reused). Fitness: simulated error plus a penalty for
        servo saturation, finger recontact or a planned ramp beyond a limit (rollout.batched_limit_excess;
        the Gauss-Newton step sees only the last, through the plan, not what the rollout does).
-     * 'auto': Gauss-Newton first (fast where the predictor's Jacobian is right), then CMA-ES from its
-       lanes when no lane without saturation, recontact or a planned ramp beyond a limit reached tol.
+     * 'auto' (default): Gauss-Newton first (fast where the predictor's Jacobian is right), then
+       CMA-ES from its lanes when no lane without saturation, recontact or a planned ramp beyond a
+       limit reached tol. (The default since the Gauss-Newton loop alone kept a torque-saturating
+       3.7 mm throw on the default board, CPU, 99435b3, where auto went on to a clean 2.9 mm one in
+       28 s more: which of the two a board gets is decided by float rounding, README.)
 """
 
 from __future__ import annotations
@@ -119,7 +122,7 @@ class SearchOptions:
     stall_iterations: int = 3
     warm_accept: float = 5e-3
     kind: str = "trapezoid"
-    method: str = "gauss-newton"
+    method: str = "auto"
     speed_limit: float | None = 6.5
     accel_margin: float = 1.2
     bb_min: tuple | None = (-0.5, -1.5, 0.3)
