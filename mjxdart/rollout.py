@@ -414,8 +414,9 @@ def simulate_throw(
     n_steps: jax.Array | int | None = None,
 ) -> ThrowResult:
     """Simulates one throw. Args are one throw's (no batch axes); see the module docstring. For a batch
-    use `simulate_throws` (a vmap of this function would step every throw to the batch's longest
-    horizon through a lane-masked loop: slower, measured 2x on the CPU).
+    use `simulate_throws`: a vmap of this function turns its stopping loop into a lane-masked one
+    that selects every throw's whole mjx.Data each step (as fast on the CPU, batch 24: 0.449 vs
+    0.444 s; not measured on a GPU, where that select is memory traffic) and rounds differently.
 
     n_steps: full-scene steps to simulate, a TRACED int <= cfg.trajectory.steps (the static length of
       the plan's time grid and command series); None: all of them. With it the phase is a loop with a
