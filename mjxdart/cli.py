@@ -176,7 +176,6 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     except plan_io.PlanError as e:
         raise UserError(str(e)) from None
     import jax
-    import jax.numpy as jnp
     import numpy as np
 
     from mjxdart import board as board_mod
@@ -216,9 +215,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         one = lambda p, b, n=None: rollout.simulate_throw(scene, chain, cfg, p, b, drag, key, noise, n_steps=n)  # noqa: E731
         r = jax.jit(one)(params, board, *extra)
     else:  # the search's own program at its width (shared: in one process it is compiled once)
-        wide = lambda tree: jax.tree.map(lambda x: jnp.broadcast_to(x, (width,) + jnp.shape(x)), tree)  # noqa: E731
         program = rollout.shared_throw_program(scene, chain, cfg, dynamic_horizon=horizon is not None)
-        out = program(wide(params), wide(board), drag, *extra)
+        out = program(rollout.widen(params, width), rollout.widen(board, width), drag, *extra)
         r = jax.tree.map(lambda x: x[0], out)
     out = {
         "hit_board_m": [float(v) for v in r.hit_board],
@@ -270,7 +268,6 @@ def _simulate_samples(args, d, scene, chain, cfg, params, board, drag, noise, ho
     import collections
 
     import jax
-    import jax.numpy as jnp
     import numpy as np
 
     from mjxdart import board as board_mod
@@ -280,8 +277,9 @@ def _simulate_samples(args, d, scene, chain, cfg, params, board, drag, noise, ho
     keys = jax.random.split(jax.random.PRNGKey(args.seed), n)
 
     def many(k):  # a batch of noise draws of the one throw
-        wide = lambda tree: jax.tree.map(lambda x: jnp.broadcast_to(x, (k.shape[0],) + jnp.shape(x)), tree)  # noqa: E731
-        return rollout.simulate_throws(scene, chain, cfg, wide(params), wide(board), drag, k, noise, n_steps=horizon)
+        n = k.shape[0]
+        return rollout.simulate_throws(scene, chain, cfg, rollout.widen(params, n), rollout.widen(board, n), drag, k, noise,
+                                       n_steps=horizon)  # fmt: skip
 
     many = jax.jit(many)
     # Chunks: what fits the device, at most 4096; on the CPU at most 64 (a 256-wide batch of this

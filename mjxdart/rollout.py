@@ -437,6 +437,11 @@ def simulate_throw(
     return _throw_finish(scene, cfg, drag, ctx, c, horizon, rec)
 
 
+def widen(tree, n: int):
+    """`tree` (a pytree of one throw's arrays) with a leading batch axis of n identical copies."""
+    return jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + jnp.shape(x)), tree)
+
+
 def simulate_throws(
     scene: scene_mod.Scene,
     chain: kinematics.ArmChain,

@@ -608,7 +608,7 @@ def first_rollout(
     # 3. Ramps for every candidate, then all simulated in one batch (common horizon). With `shape`, the
     #    whole throw (release state and ramp durations) is moved until the planned ramp keeps the joint
     #    range, the speeds and the inverse-dynamics torques, with its hit on the aim point.
-    widen = lambda tree: jax.tree.map(lambda x: jnp.broadcast_to(x, (k,) + jnp.shape(x)), tree)  # noqa: E731
+    widen = lambda tree: rollout.widen(tree, k)  # noqa: E731
     boards = widen(board_j)
     fit = shaper = slim = None
     t_ramps = time.perf_counter()
@@ -753,7 +753,7 @@ def _solve(key, board, limits, options, drag, scene, progress, warm_states):
     board_j, boards, plan_limits, stats, cfg = c.board_j, c.boards, c.plan_limits, c.stats, c.cfg
     fit, sim, k = c.position_limit, c.sim, options.candidates
     dragged, retarget, shaper, slim, aims = c.dragged, c.retarget, c.shaper, c.shaping_limits, c.aims
-    widen = lambda tree: jax.tree.map(lambda x: jnp.broadcast_to(x, (k,) + jnp.shape(x)), tree)  # noqa: E731
+    widen = lambda tree: rollout.widen(tree, k)  # noqa: E731
     err = np.asarray(c.results.error)
     j, _ = _best_lane(err, c.reports, c.results, recontact=False)
     params, result = _lane(c.params_k, j), _lane(c.results, j)
