@@ -1,9 +1,13 @@
-"""Forward kinematics and Jacobians of the arm in plain JAX, built once from the MuJoCo model.
+"""Forward kinematics, Jacobians and inverse dynamics of the arm in plain JAX, built once from the model.
 
 The release NLP and the trajectory planner evaluate kinematics millions of times; a 7-link product of
 transforms is far cheaper than `mjx.kinematics` of the whole scene and is exactly the same chain: the
 link offsets, joint axes, the tool site and the held dart's COM frame are read from
 `scene.arm_model` (the welded-dart model), and tests compare against `mujoco.mj_kinematics`.
+`inverse_dynamics` is recursive Newton-Euler over the same chain with each link's lumped inertia
+(gripper, fingers at the grasp and the held dart on link 7), the rotor armature and the joint
+damping: MuJoCo's `mj_inverse` of the welded-dart model for the arm rows (tests compare against it),
+at a fraction of `mjx.inverse`'s cost (every throw's command series is one evaluation per step).
 """
 
 from __future__ import annotations
@@ -39,6 +43,10 @@ class ArmChain:
       inertia_diag: (7,) kg m^2, M_ii at scene.REFERENCE_ARM_Q (with the armature) plus
         scene.index.arm_implicit_inertia (the integrator's implicit servo damping, which the clamped
         explicit servo force also drives): the release NLP's ramp-room rows divide torque by it.
+      link_mass: (7,) kg, link_com: (7, 3) m in the link frame, link_inertia: (7, 3, 3) kg m^2 about
+        that COM in the link frame: each body lumped onto its nearest arm-joint ancestor (fingers at
+        the grasp, scene.index.finger_contact_q; the welded dart on link 7).
+      armature: (7,) kg m^2 rotor inertia, damping: (7,) N m s/rad joint damping, gravity: (3,) m/s^2.
     """
 
     link_pos: np.ndarray
@@ -55,6 +63,10 @@ class ArmChain:
     link_mass: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(7))
     link_com: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((7, 3)))
     inertia_diag: np.ndarray = dataclasses.field(default_factory=lambda: np.ones(7))
+    link_inertia: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((7, 3, 3)))
+    armature: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(7))
+    damping: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(7))
+    gravity: np.ndarray = dataclasses.field(default_factory=lambda: np.array([0.0, 0.0, -9.81]))
 
 
 def chain_from_scene(scene: Scene) -> ArmChain:
@@ -84,22 +96,7 @@ def chain_from_scene(scene: Scene) -> ArmChain:
     mujoco.mj_fullM(m, dq, M)
     tau_max = np.asarray(scene.index.arm_torque_limit, float)
     w = (np.diag(M)[:7] / tau_max) ** 2
-    # Lumped link masses: every body is assigned to its nearest arm-joint ancestor (fingers at the grasp).
-    dl = mujoco.MjData(m)
-    dl.qpos[7:9] = scene.index.finger_contact_q
-    mujoco.mj_kinematics(m, dl)
-    mass, com = np.zeros(7), np.zeros((7, 3))
-    for b in range(1, m.nbody):
-        a = b
-        while a and a not in bodies:
-            a = m.body_parentid[a]
-        if a not in bodies:
-            continue  # base and world: carried by the floor
-        i = bodies.index(a)
-        Ri, pi = dl.xmat[a].reshape(3, 3), dl.xpos[a]
-        mass[i] += m.body_mass[b]
-        com[i] += m.body_mass[b] * (Ri.T @ (dl.xipos[b] - pi))
-    com /= np.maximum(mass, 1e-12)[:, None]
+    mass, com, inertia = _lumped_links(m, bodies, scene.index.finger_contact_q)
     flange = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "flange")
     base = m.body_parentid[bodies[0]]
     return ArmChain(
@@ -117,7 +114,38 @@ def chain_from_scene(scene: Scene) -> ArmChain:
         link_mass=mass,
         link_com=com,
         inertia_diag=np.diag(M)[:7].copy() + scene.index.arm_implicit_inertia,
+        link_inertia=inertia,
+        armature=np.array([m.dof_armature[m.jnt_dofadr[m.body_jntadr[b]]] for b in bodies]),
+        damping=np.array([m.dof_damping[m.jnt_dofadr[m.body_jntadr[b]]] for b in bodies]),
+        gravity=m.opt.gravity.copy(),
     )
+
+
+def _lumped_links(m: mujoco.MjModel, bodies: list, finger_q: np.ndarray):
+    """(mass (7,), com (7, 3), inertia (7, 3, 3)) of each arm link with every body below it that no arm
+    joint separates from it (fingers at finger_q), in the link frame; inertia about the lumped COM."""
+    d = mujoco.MjData(m)
+    d.qpos[7:9] = finger_q
+    mujoco.mj_kinematics(m, d)
+    parts = [[] for _ in bodies]  # (mass, com, inertia about the body COM), link frame
+    for b in range(1, m.nbody):
+        a = b
+        while a and a not in bodies:
+            a = m.body_parentid[a]
+        if a not in bodies:
+            continue  # base and world: carried by the floor
+        i = bodies.index(a)
+        Ri, pi = d.xmat[a].reshape(3, 3), d.xpos[a]
+        Rb = Ri.T @ d.ximat[b].reshape(3, 3)
+        parts[i].append((m.body_mass[b], Ri.T @ (d.xipos[b] - pi), Rb @ np.diag(m.body_inertia[b]) @ Rb.T))
+    mass, com, inertia = np.zeros(7), np.zeros((7, 3)), np.zeros((7, 3, 3))
+    for i, link in enumerate(parts):
+        mass[i] = sum(p[0] for p in link)
+        com[i] = sum(p[0] * p[1] for p in link) / max(mass[i], 1e-12)
+        for mb, cb, Ib in link:  # parallel axis theorem onto the lumped COM
+            r = cb - com[i]
+            inertia[i] += Ib + mb * (np.dot(r, r) * np.eye(3) - np.outer(r, r))
+    return mass, com, inertia
 
 
 def _np_quat2mat(q: np.ndarray) -> np.ndarray:
@@ -194,6 +222,49 @@ def gravity_torque(chain: ArmChain, q: jax.Array, g: float = 9.81) -> jax.Array:
     # sum_k (c_k - p_i) x F_k = (sum_k c_k x F_k) - p_i x (sum_k F_k), over k >= i
     moment = below @ jnp.cross(coms, weight) - jnp.cross(origins, below @ weight)
     return -jnp.sum(axes * moment, axis=1)
+
+
+def inverse_dynamics(chain: ArmChain, q: jax.Array, qd: jax.Array, qdd: jax.Array) -> jax.Array:
+    """(7,) joint torques, N m, that give the arm (carrying gripper and held dart, fingers still) the
+    joint accelerations qdd (7,) rad/s^2 at q (7,) rad, qd (7,) rad/s: recursive Newton-Euler over the
+    lumped links, plus armature * qdd and damping * qd (MuJoCo's qfrc_inverse of the welded-dart
+    model, whose constraints are off). World-frame quantities; the base is still and gravity enters
+    as the base's upward acceleration."""
+    dt = q.dtype
+    R = jnp.asarray(chain.base_rot, dt)
+    p = jnp.asarray(chain.base_pos, dt)
+    w = jnp.zeros(3, dt)  # angular velocity of the previous link
+    dw = jnp.zeros(3, dt)  # its angular acceleration
+    a = -jnp.asarray(chain.gravity, dt)  # linear acceleration of its origin (gravity as base acceleration)
+    origins, axes, forces, moments = [], [], [], []
+    for i in range(7):
+        r = R @ jnp.asarray(chain.link_pos[i], dt)  # previous origin -> this origin
+        a = a + jnp.cross(dw, r) + jnp.cross(w, jnp.cross(w, r))
+        p = p + r
+        R = R @ jnp.asarray(chain.link_rot[i], dt)
+        z = R @ jnp.asarray(chain.axis[i], dt)
+        R = R @ _axis_angle(jnp.asarray(chain.axis[i], dt), q[i])
+        dw = dw + z * qdd[i] + jnp.cross(w, z * qd[i])
+        w = w + z * qd[i]
+        c = R @ jnp.asarray(chain.link_com[i], dt)  # origin -> COM
+        a_c = a + jnp.cross(dw, c) + jnp.cross(w, jnp.cross(w, c))
+        I = R @ jnp.asarray(chain.link_inertia[i], dt) @ R.T
+        F = jnp.asarray(chain.link_mass[i], dt) * a_c
+        origins.append(p)
+        axes.append(z)
+        forces.append(F)
+        moments.append(I @ dw + jnp.cross(w, I @ w) + jnp.cross(c, F))  # about this origin
+    f = jnp.zeros(3, dt)
+    n = jnp.zeros(3, dt)
+    tau = [None] * 7
+    for i in reversed(range(7)):
+        if i < 6:
+            n = n + jnp.cross(origins[i + 1] - origins[i], f)  # the child's force, moved to this origin
+        f = f + forces[i]
+        n = n + moments[i]
+        tau[i] = jnp.dot(n, axes[i])
+    tau = jnp.stack(tau)
+    return tau + jnp.asarray(chain.armature, dt) * qdd + jnp.asarray(chain.damping, dt) * qd
 
 
 def point_jacobian(pose: ArmPose, point: jax.Array) -> tuple[jax.Array, jax.Array]:

@@ -118,12 +118,11 @@ class Scene:
             return put_model(self.mj_model)
 
     @functools.cached_property
-    def mjx_arm_model(self):
-        """The welded-dart kinematic/inverse-dynamics model on the default jax device."""
-        import jax
+    def arm_chain(self):
+        """kinematics.chain_from_scene(self), built once (the inverse dynamics of every command series)."""
+        from mjxdart import kinematics
 
-        with jax.ensure_compile_time_eval():
-            return put_model(self.arm_model)
+        return kinematics.chain_from_scene(self)
 
     @property
     def timestep(self) -> float:

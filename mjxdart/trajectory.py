@@ -415,30 +415,21 @@ def make_plan(params: ThrowParams, cfg: TrajectoryConfig, open_width: float | No
 
 
 def inverse_dynamics(scene: scene_mod.Scene, q: jax.Array, qd: jax.Array, qdd: jax.Array) -> jax.Array:
-    """(N, 7) joint torques, N m, of the arm carrying the (welded) dart, by mjx.inverse; fingers at rest.
+    """(N, 7) joint torques, N m, of the arm carrying the (welded) dart for N states (q, qd, qdd each
+    (N, 7)); fingers at rest: `kinematics.inverse_dynamics` (recursive Newton-Euler of the lumped
+    chain, = mj_inverse of scene.arm_model) at each state.
 
-    One jitted program per input shape (the model is its argument): op-by-op, MJX's inverse over a
-    throw grid took 26-40 s on the 2-core CPU; under an outer jit it is inlined as before."""
-    fingers = jnp.asarray(scene.index.finger_contact_q, q.dtype)
-    return _inverse_dynamics(scene.mjx_arm_model, fingers, q, qd, qdd)
+    One jitted program per input shape; under an outer jit it is inlined. It replaced `mjx.inverse`
+    of the welded-dart model (the same numbers; that ran MJX's whole position and velocity stages,
+    mass matrix included, for each of a throw's steps: 15-17 % of a batched throw on the CPU)."""
+    return _inverse_dynamics(scene.arm_chain, q, qd, qdd)
 
 
 @jax.jit
-def _inverse_dynamics(mx, fingers: jax.Array, q: jax.Array, qd: jax.Array, qdd: jax.Array) -> jax.Array:
-    from mujoco import mjx
+def _inverse_dynamics(chain, q: jax.Array, qd: jax.Array, qdd: jax.Array) -> jax.Array:
+    from mjxdart import kinematics
 
-    d0 = mjx.make_data(mx)
-
-    def one(qi, qdi, qddi):
-        pad = jnp.zeros(2, q.dtype)
-        d = d0.replace(
-            qpos=jnp.concatenate([qi, fingers]).astype(d0.qpos.dtype),
-            qvel=jnp.concatenate([qdi, pad]).astype(d0.qvel.dtype),
-            qacc=jnp.concatenate([qddi, pad]).astype(d0.qacc.dtype),
-        )
-        return mjx.inverse(mx, d).qfrc_inverse[:7]
-
-    return jax.vmap(one)(q, qd, qdd)
+    return jax.vmap(lambda a, b, c: kinematics.inverse_dynamics(chain, a, b, c))(q, qd, qdd)
 
 
 def servo_torque(scene: scene_mod.Scene, q: jax.Array, qd: jax.Array, qdd: jax.Array) -> jax.Array:

@@ -194,7 +194,7 @@ def test_finger_schedule_respects_wsg_limits():
 def test_inverse_dynamics_matches_c_mujoco(scene):
     with jax.enable_x64(True):
         rng = np.random.default_rng(5)
-        q, qd, qdd = (rng.uniform(-1, 1, (4, 7)) for _ in range(3))
+        q, qd, qdd = (rng.uniform(-2, 2, (4, 7)) for _ in range(3))
         tau = np.asarray(trajectory.inverse_dynamics(scene, jnp.asarray(q), jnp.asarray(qd), jnp.asarray(qdd)))
     m = scene.arm_model
     d = mujoco.MjData(m)
@@ -203,8 +203,8 @@ def test_inverse_dynamics_matches_c_mujoco(scene):
         d.qpos[7:9] = scene.index.finger_contact_q
         d.qvel[7:], d.qacc[7:] = 0, 0
         mujoco.mj_inverse(m, d)
-        # float32 level: the session-cached mjx model may have been built outside x64 by another test
-        np.testing.assert_allclose(tau[k], d.qfrc_inverse[:7], rtol=2e-5, atol=1e-4)
+        # float64 Newton-Euler of the lumped chain against C MuJoCo's composite-rigid-body inverse
+        np.testing.assert_allclose(tau[k], d.qfrc_inverse[:7], rtol=1e-9, atol=1e-9)
 
 
 def test_servo_feed_forward_is_the_force_the_c_mujoco_step_applies(scene, chain):
