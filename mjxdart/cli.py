@@ -388,7 +388,9 @@ THROW_METHODS = ("gauss-newton", "aim-off", "cmaes", "auto")  # = mjxdart.search
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="mjxdart", description="GPU-batched dart throwing with an iiwa 14 in MJX.")
+    p = _Parser(prog="mjxdart", description="GPU-batched dart throwing with an iiwa 14 in MJX.",
+                epilog="Compiled programs are kept in $MJXDART_CACHE_DIR (default ~/.cache/mjxdart/xla; "
+                       "MJXDART_CACHE_DIR=off turns it off), so a second run skips most compiles.")  # fmt: skip
     sub = p.add_subparsers(dest="command", required=True)
 
     th = sub.add_parser("throw", help="find a throw that hits the board (the main job)")
@@ -457,6 +459,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)  # argparse errors exit 2 with a one-line message
+    if args.command in ("throw", "simulate", "render"):
+        from mjxdart import compile_cache
+
+        compile_cache.enable(compile_cache.cache_dir())
     try:
         return int(args.func(args))
     except UserError as e:

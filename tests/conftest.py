@@ -4,6 +4,12 @@ from mjxdart._xla_env import configure_xla_flags
 
 configure_xla_flags()
 
+import os  # noqa: E402
+
+# Tests run the CLI in-process and in subprocesses: keep them off the user's compilation cache
+# (mjxdart.compile_cache; test_compile_cache turns it on in a temporary directory).
+os.environ["MJXDART_CACHE_DIR"] = "off"
+
 import pytest  # noqa: E402
 
 
