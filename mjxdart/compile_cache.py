@@ -8,8 +8,9 @@ rest being tracing and lowering, which every run repeats; the same results bit f
 
 Where: $MJXDART_CACHE_DIR, else $XDG_CACHE_HOME/mjxdart/xla, else ~/.cache/mjxdart/xla;
 MJXDART_CACHE_DIR=off (or empty) turns it off. Entries are keyed by jax on the program, the jax
-version and the backend, so a stale one is never used. The directory is not size-capped (tens of MB
-per board size and batch); delete it at will. A run killed while jax writes an entry can leave it
+version and the backend, so a stale one is never used. The directory is not size-capped (the
+default main job wrote 6.4 MB in 10 entries; other boards reuse them, other batch widths or scenes
+add their own); delete it at will. A run killed while jax writes an entry can leave it
 truncated: jax then warns ("Error reading persistent compilation cache entry"), compiles again and
 gives the same result; deleting the directory silences it.
 """

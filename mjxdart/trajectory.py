@@ -54,8 +54,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjxdart import kinematics, task_space
 from mjxdart import scene as scene_mod
-from mjxdart import task_space
 
 WSG_REL_SPEED = 0.42  # m/s between the fingers
 WSG_REL_ACCEL = 5.0  # m/s^2 between the fingers
@@ -427,8 +427,6 @@ def inverse_dynamics(scene: scene_mod.Scene, q: jax.Array, qd: jax.Array, qdd: j
 
 @jax.jit
 def _inverse_dynamics(chain, q: jax.Array, qd: jax.Array, qdd: jax.Array) -> jax.Array:
-    from mjxdart import kinematics
-
     return jax.vmap(lambda a, b, c: kinematics.inverse_dynamics(chain, a, b, c))(q, qd, qdd)
 
 
