@@ -23,9 +23,10 @@ facing -x with its centre at (2.0, -0.3, 1.5). The paper's bounding box [0.125, 
 [0.5, 0, 0.875] is read in these axes unchanged: x (toward the board) 0.125-0.5 m in front of the
 base, y 0 to -1.5 m (the board's side), z 0.4-0.875 m.
 
-Solver: augmented Lagrangian with Adam (optax) on the inner problem and projection onto the box,
-vmapped over starts (and over targets by the caller), then a Gauss-Newton feasibility polish on the
-equality and active inequality rows. The flight model is the vacuum closed form (the paper's), and
+Solver: augmented Lagrangian with L-BFGS (optax, backtracking line search) on the inner problem and
+the box kept by a smooth sine map, vmapped over starts (and over targets by the caller), then a short
+descent along the active-constraint manifold and a Gauss-Newton feasibility polish on the equality and
+active inequality rows. The flight model is the vacuum closed form (the paper's), and
 with `flight='drag'` the aim point is corrected by a few fixed-point "aim-off" rounds against the
 drag-integrated predictor, so the DRAGGED dart lands on the target (the paper's main mismatch).
 """
@@ -119,6 +120,10 @@ class SolverOptions:
     """Augmented-Lagrangian settings (static)."""
 
     inner: str = "lbfgs"  # or "adam"
+    # L-BFGS line search: "backtracking" (Armijo) or "zoom" (strong Wolfe). Measured on the default
+    # problem's 256 starts, keys 0-3 (2-core CPU, descent 30): backtracking 11/8/8/7 feasible starts
+    # against zoom's 2/3/3/1, the best |v|^2 lower on every key, solve 40-48 s instead of 64-70 s.
+    linesearch: str = "backtracking"
     outer_iterations: int = 10
     inner_iterations: int = 40
     learning_rate: float = 0.02  # Adam only
@@ -128,7 +133,10 @@ class SolverOptions:
     polish_iterations: int = 8
     feasibility_tol: float = 1e-5
     phase1_iterations: int = 60  # steps on the violation alone, before the cost enters
-    descent_iterations: int = 500  # projected-gradient steps along the constraint manifold
+    # Projected-gradient steps along the constraint manifold. The adaptive step has collapsed by ~30:
+    # 30, 100 and 500 gave the same solutions on the default problem's 256 starts (keys 0 and 1), 500
+    # cost ~55 s more of a 2-core CPU solve.
+    descent_iterations: int = 30
 
 
 class ReleaseTarget(NamedTuple):
@@ -210,8 +218,10 @@ def ramp_accel(problem: ReleaseProblem, chain: kinematics.ArmChain, q: jax.Array
 
     g_r = jnp.abs(kinematics.gravity_torque(chain, q))
     exc = 0.5 * v * (_soft_ramp_time(v, accel(g_r), problem.ramp_factor) + problem.t_coast)
-    grav = jnp.maximum(g_r, jnp.maximum(jnp.abs(kinematics.gravity_torque(chain, q - exc)),
-                                        jnp.abs(kinematics.gravity_torque(chain, q + exc))))  # fmt: skip
+    # Both ramp ends in one vmapped call: one traced copy of the arm recursion instead of two (the rows
+    # sit inside every solver loop; their StableHLO 3480 -> 3041 lines), the same arithmetic.
+    ends = jax.vmap(lambda qq: kinematics.gravity_torque(chain, qq))(jnp.stack([q - exc, q + exc]))
+    grav = jnp.maximum(g_r, jnp.max(jnp.abs(ends), axis=0))
     return accel(grav)
 
 
@@ -274,9 +284,14 @@ def violation(problem, chain, body, target, z) -> dict[str, jax.Array]:
     }
 
 
-def _minimise(fun, y0, iterations, method: str, learning_rate: float):
-    """Unconstrained minimisation of fun(y) by L-BFGS (zoom line search) or Adam; `iterations` may be
-    traced (one compiled loop serves every call site that differs only in its iteration count)."""
+def _minimise(fun, y0, iterations, method: str, learning_rate: float, linesearch: str = "backtracking"):
+    """Unconstrained minimisation of fun(y) by L-BFGS (Armijo backtracking or strong-Wolfe zoom line
+    search) or Adam; `iterations` may be traced (one compiled loop serves every call site that differs
+    only in its iteration count)."""
+    if method not in ("lbfgs", "adam"):
+        raise ValueError(f"SolverOptions.inner={method!r}: allowed 'lbfgs', 'adam'")
+    if linesearch not in ("backtracking", "zoom"):
+        raise ValueError(f"SolverOptions.linesearch={linesearch!r}: allowed 'backtracking', 'zoom'")
     if method == "adam":
         opt = optax.adam(learning_rate)
         grad = jax.grad(fun)
@@ -287,7 +302,9 @@ def _minimise(fun, y0, iterations, method: str, learning_rate: float):
             upd, st = opt.update(jnp.where(jnp.isfinite(g), g, 0.0), st, y)
             return (optax.apply_updates(y, upd), st), None
     else:
-        opt = optax.lbfgs(linesearch=optax.scale_by_zoom_linesearch(max_linesearch_steps=12))
+        ls = (optax.scale_by_backtracking_linesearch(max_backtracking_steps=12, store_grad=True)
+              if linesearch == "backtracking" else optax.scale_by_zoom_linesearch(max_linesearch_steps=12))  # fmt: skip
+        opt = optax.lbfgs(linesearch=ls)
         value_and_grad = optax.value_and_grad_from_state(fun)
 
         def step(c, _):
@@ -327,7 +344,7 @@ def _al_solve_one(problem, options, chain, body, target, z0):
             return weight * cost(problem, to_z(y)) + al_g + jnp.dot(lam_l, h) + 0.5 * rho_l * jnp.sum(h**2)
 
         iterations = jnp.where(phase1, options.phase1_iterations, options.inner_iterations)
-        y = _minimise(lagrangian, y, iterations, options.inner, options.learning_rate)
+        y = _minimise(lagrangian, y, iterations, options.inner, options.learning_rate, options.linesearch)
         g, h = rows(y)
         mu = jnp.where(phase1, mu, jnp.maximum(mu + rho * g, 0.0))
         lam = jnp.where(phase1, lam, lam + rho * h)

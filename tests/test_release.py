@@ -38,13 +38,7 @@ def test_flight_gradients_match_finite_differences(problem_setup):
         np.testing.assert_allclose(Jr, J, rtol=1e-10, atol=1e-12)
 
 
-@pytest.mark.slow  # 90 s on 2 cores to re-confirm a known regression: run by `pytest -m slow`
-@pytest.mark.xfail(
-    strict=True,
-    reason="since the dart-orientation fix (the NLP's hit rows now use the real tip) the batched AL "
-    "solver's best of 20 starts is |v|^2 = 182.4 against SLSQP's 137.5 from the same starts (CPU, x64); "
-    "before the fix it was 77.4 vs 81.2. Open in the release-NLP notes; strict, so a fix shows up.",
-)
+@pytest.mark.slow  # ~3 min on 2 cores (20 SLSQP solves in x64 + the solver's compile): `pytest -m slow`
 def test_release_nlp_matches_slsqp_from_the_same_starts(problem_setup):
     """20 starts, the paper's problem with the speed bound relaxed to 8 rad/s (5 is infeasible)."""
     scipy_optimize = pytest.importorskip("scipy.optimize", reason="scipy is a test dependency")
@@ -95,3 +89,14 @@ def test_cmaes_second_method_finds_a_feasible_release(problem_setup):
     print(f"CMA-ES: {frac:.0%} of restarts feasible, best |v|^2 {float(res.cost[i]):.1f}")
     assert ok
     assert all(float(v[i]) <= 1e-5 for v in res.violations.values())
+
+
+def test_solver_options_name_the_allowed_values(problem_setup):
+    chain, body = problem_setup
+    prob = jax.tree.map(jnp.asarray, release.ReleaseProblem.from_limits(get_limits("paper")))
+    target = release.ReleaseTarget(jax.tree.map(jnp.asarray, board_mod.default_board()), jnp.zeros(2))
+    z0 = jnp.zeros((2, 14))
+    for field, bad, allowed in (("linesearch", "wolfe", "'backtracking', 'zoom'"), ("inner", "bfgs", "'lbfgs', 'adam'")):
+        solver = release.make_solver(chain, body, release.SolverOptions(**{field: bad}))
+        with pytest.raises(ValueError, match=f"SolverOptions.{field}='{bad}': allowed {allowed}"):
+            solver(prob, target, z0)
