@@ -138,6 +138,12 @@ class SolverOptions:
     # cost ~55 s more of a 2-core CPU solve.
     descent_iterations: int = 30
 
+    def __post_init__(self):
+        if self.inner not in ("lbfgs", "adam"):
+            raise ValueError(f"SolverOptions.inner={self.inner!r}: allowed 'lbfgs', 'adam'")
+        if self.linesearch not in ("backtracking", "zoom"):
+            raise ValueError(f"SolverOptions.linesearch={self.linesearch!r}: allowed 'backtracking', 'zoom'")
+
 
 class ReleaseTarget(NamedTuple):
     """Per-target inputs (batchable): the board pose and the aim point in board coordinates (2,) m."""
@@ -288,10 +294,6 @@ def _minimise(fun, y0, iterations, method: str, learning_rate: float, linesearch
     """Unconstrained minimisation of fun(y) by L-BFGS (Armijo backtracking or strong-Wolfe zoom line
     search) or Adam; `iterations` may be traced (one compiled loop serves every call site that differs
     only in its iteration count)."""
-    if method not in ("lbfgs", "adam"):
-        raise ValueError(f"SolverOptions.inner={method!r}: allowed 'lbfgs', 'adam'")
-    if linesearch not in ("backtracking", "zoom"):
-        raise ValueError(f"SolverOptions.linesearch={linesearch!r}: allowed 'backtracking', 'zoom'")
     if method == "adam":
         opt = optax.adam(learning_rate)
         grad = jax.grad(fun)

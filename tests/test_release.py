@@ -91,12 +91,10 @@ def test_cmaes_second_method_finds_a_feasible_release(problem_setup):
     assert all(float(v[i]) <= 1e-5 for v in res.violations.values())
 
 
-def test_solver_options_name_the_allowed_values(problem_setup):
-    chain, body = problem_setup
-    prob = jax.tree.map(jnp.asarray, release.ReleaseProblem.from_limits(get_limits("paper")))
-    target = release.ReleaseTarget(jax.tree.map(jnp.asarray, board_mod.default_board()), jnp.zeros(2))
-    z0 = jnp.zeros((2, 14))
-    for field, bad, allowed in (("linesearch", "wolfe", "'backtracking', 'zoom'"), ("inner", "bfgs", "'lbfgs', 'adam'")):
-        solver = release.make_solver(chain, body, release.SolverOptions(**{field: bad}))
+def test_solver_options_name_the_allowed_values():
+    for field, bad, allowed in (
+        ("linesearch", "wolfe", "'backtracking', 'zoom'"),
+        ("inner", "bfgs", "'lbfgs', 'adam'"),
+    ):
         with pytest.raises(ValueError, match=f"SolverOptions.{field}='{bad}': allowed {allowed}"):
-            solver(prob, target, z0)
+            release.SolverOptions(**{field: bad})
