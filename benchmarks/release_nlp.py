@@ -100,9 +100,8 @@ def main() -> None:
             res = jax.block_until_ready(compiled(prob, target, z0))
             times.append(time.perf_counter() - t)
         run_s = statistics.median(times)
-        mv = np.nan_to_num(np.asarray(res.max_violation), nan=np.inf)
-        feasible = mv <= 1e-5
-        best = float(np.min(np.where(feasible, np.asarray(res.cost), np.inf)))
+        i, ok, frac = release.pick_best(res, 1e-5)
+        best = float(res.cost[i]) if ok else float("inf")
         row = dict(
             date=datetime.date.today().isoformat(),
             commit=git_commit(),
@@ -111,14 +110,14 @@ def main() -> None:
             compile_s=round(compile_s, 1),
             run_s=round(run_s, 3),
             solves_per_s=round(n / run_s, 1),
-            feasible_fraction=round(float(feasible.mean()), 4),
+            feasible_fraction=round(frac, 4),
             slsqp_s_per_solve=round(slsqp_per_solve, 4),
             slsqp_solves_per_s=round(1 / slsqp_per_solve, 2),
             ratio_vs_slsqp=round((n / run_s) * slsqp_per_solve, 1),
             problem=args.problem,
             linesearch=args.linesearch,
             key=key,
-            feasible=int(feasible.sum()),
+            feasible=round(frac * n),
             best_cost=round(best, 3),
         )
         print(row, flush=True)

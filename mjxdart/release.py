@@ -121,8 +121,9 @@ class SolverOptions:
 
     inner: str = "lbfgs"  # or "adam"
     # L-BFGS line search: "backtracking" (Armijo) or "zoom" (strong Wolfe). Measured on the default
-    # problem's 256 starts, keys 0-3 (2-core CPU, descent 30): backtracking 11/8/8/7 feasible starts
-    # against zoom's 2/3/3/1, the best |v|^2 lower on every key, solve 40-48 s instead of 64-70 s.
+    # problem's 256 starts, keys 0-3 (2-core CPU, descent 30, benchmarks/release_nlp.csv): backtracking
+    # 11/8/8/7 feasible starts against zoom's 2/3/3/1, the best |v|^2 lower on every key, solve
+    # 39-45 s instead of 64-70 s.
     linesearch: str = "backtracking"
     outer_iterations: int = 10
     inner_iterations: int = 40
@@ -290,7 +291,7 @@ def violation(problem, chain, body, target, z) -> dict[str, jax.Array]:
     }
 
 
-def _minimise(fun, y0, iterations, method: str, learning_rate: float, linesearch: str = "backtracking"):
+def _minimise(fun, y0, iterations, method: str, learning_rate: float, linesearch: str):
     """Unconstrained minimisation of fun(y) by L-BFGS (Armijo backtracking or strong-Wolfe zoom line
     search) or Adam; `iterations` may be traced (one compiled loop serves every call site that differs
     only in its iteration count)."""
