@@ -291,126 +291,148 @@ def violation(problem, chain, body, target, z) -> dict[str, jax.Array]:
     }
 
 
-def _minimise(fun, y0, iterations, method: str, learning_rate: float, linesearch: str):
-    """Unconstrained minimisation of fun(y) by L-BFGS (Armijo backtracking or strong-Wolfe zoom line
-    search) or Adam; `iterations` may be traced (one compiled loop serves every call site that differs
-    only in its iteration count)."""
+def _minimise(fun, y0, aux, aux_axes, iterations, method: str, learning_rate: float, linesearch: str):
+    """Unconstrained minimisation of fun(y, a) from every row of y0 (n, d) at once, by L-BFGS (Armijo
+    backtracking or strong-Wolfe zoom line search) or Adam; `aux` holds the per-row arguments a
+    (vmapped with `aux_axes`); `iterations` may be traced (one compiled loop serves every call site
+    that differs only in its iteration count). Returns (n, d).
+
+    The loop runs outside the vmap over rows (each iteration one vmapped step): jax batches a vmapped
+    loop by re-tracing its body to a fixed point of which carries are batched, at every level of
+    nesting, and for the solver's scan > L-BFGS loop > line-search loop that made tracing the NLP
+    5x slower than tracing one start (2-core CPU: 24.6 s against 4.6 s)."""
     if method == "adam":
         opt = optax.adam(learning_rate)
-        grad = jax.grad(fun)
 
-        def step(c, _):
-            y, st = c
-            g = grad(y)
+        def step(y, st, a):
+            g = jax.grad(fun)(y, a)
             upd, st = opt.update(jnp.where(jnp.isfinite(g), g, 0.0), st, y)
-            return (optax.apply_updates(y, upd), st), None
+            return optax.apply_updates(y, upd), st
     else:
         ls = (optax.scale_by_backtracking_linesearch(max_backtracking_steps=12, store_grad=True)
               if linesearch == "backtracking" else optax.scale_by_zoom_linesearch(max_linesearch_steps=12))  # fmt: skip
         opt = optax.lbfgs(linesearch=ls)
-        value_and_grad = optax.value_and_grad_from_state(fun)
 
-        def step(c, _):
-            y, st = c
-            value, g = value_and_grad(y, state=st)
-            upd, st_new = opt.update(g, st, y, value=value, grad=g, value_fn=fun)
+        def step(y, st, a):
+            f = lambda y: fun(y, a)  # noqa: E731
+            value, g = optax.value_and_grad_from_state(f)(y, state=st)
+            upd, st_new = opt.update(g, st, y, value=value, grad=g, value_fn=f)
             y_new = optax.apply_updates(y, upd)
             ok = jnp.all(jnp.isfinite(y_new)) & jnp.isfinite(value)
-            return (jnp.where(ok, y_new, y), jax.tree.map(lambda a, b: jnp.where(ok, a, b), st_new, st)), None
+            return jnp.where(ok, y_new, y), jax.tree.map(lambda a, b: jnp.where(ok, a, b), st_new, st)
 
-    y, _ = jax.lax.fori_loop(0, iterations, lambda i, c: step(c, i)[0], (y0, opt.init(y0)))
+    batched_step = jax.vmap(step, in_axes=(0, 0, aux_axes))
+    state = (y0, jax.vmap(opt.init)(y0))
+    y, _ = jax.lax.fori_loop(0, iterations, lambda i, c: batched_step(*c, aux), state)
     return y
 
 
-def _al_solve_one(problem, options, chain, body, target, z0):
-    """Augmented Lagrangian from z0; the box is kept by the smooth map z = hi sin(y)."""
-    lo, hi = _box(problem, z0.dtype)
+def _al_solve(problem, options, chain, body, target, Z, target_axes=None):
+    """Augmented Lagrangian from every start of Z (n, 14) -> (n, 14); the box is kept by the smooth map
+    z = hi sin(y). `target_axes`: vmap axes of `target` (None: one target for all starts)."""
+    lo, hi = _box(problem, Z.dtype)
     to_z = lambda y: hi * jnp.sin(y)  # noqa: E731
-    y0 = jnp.arcsin(jnp.clip(z0 / hi, -0.999, 0.999))
-    n_g, n_h = N_G, N_H
-
-    def rows(y):
-        return constraint_rows(problem, chain, body, target, to_z(y))
+    Y0 = jnp.arcsin(jnp.clip(Z / hi, -0.999, 0.999))
+    n = Z.shape[0]
+    batched_rows = jax.vmap(lambda y, t: constraint_rows(problem, chain, body, t, to_z(y)), in_axes=(0, target_axes))
 
     # Phase 1 (steps on the violation alone) is the augmented Lagrangian with no cost, no multipliers
     # and rho = 2, i.e. exactly sum(max(g, 0)^2) + sum(h^2): it runs as the first outer step of one
     # scan, so the L-BFGS loop is traced and compiled once (CPU: ~50 s less compile, see git log).
     def outer(carry, phase1):
-        y, mu, lam, rho = carry
+        Y, MU, LAM, rho = carry
         rho_l = jnp.where(phase1, 2.0, rho)
-        mu_l, lam_l = jnp.where(phase1, 0.0, mu), jnp.where(phase1, 0.0, lam)
         weight = jnp.where(phase1, 0.0, 1.0)
 
-        def lagrangian(y):
-            g, h = rows(y)
+        def lagrangian(y, a):
+            mu, lam, t = a
+            mu_l, lam_l = jnp.where(phase1, 0.0, mu), jnp.where(phase1, 0.0, lam)
+            g, h = constraint_rows(problem, chain, body, t, to_z(y))
             al_g = (jnp.sum(jnp.maximum(mu_l + rho_l * g, 0.0) ** 2) - jnp.sum(mu_l**2)) / (2 * rho_l)
             return weight * cost(problem, to_z(y)) + al_g + jnp.dot(lam_l, h) + 0.5 * rho_l * jnp.sum(h**2)
 
         iterations = jnp.where(phase1, options.phase1_iterations, options.inner_iterations)
-        y = _minimise(lagrangian, y, iterations, options.inner, options.learning_rate, options.linesearch)
-        g, h = rows(y)
-        mu = jnp.where(phase1, mu, jnp.maximum(mu + rho * g, 0.0))
-        lam = jnp.where(phase1, lam, lam + rho * h)
+        Y = _minimise(lagrangian, Y, (MU, LAM, target), (0, 0, target_axes), iterations, options.inner,
+                      options.learning_rate, options.linesearch)  # fmt: skip
+        G, H = batched_rows(Y, target)
+        MU = jnp.where(phase1, MU, jnp.maximum(MU + rho * G, 0.0))
+        LAM = jnp.where(phase1, LAM, LAM + rho * H)
         rho = jnp.where(phase1, rho, jnp.minimum(rho * options.penalty_growth, options.penalty_max))
-        return (y, mu, lam, rho), None
+        return (Y, MU, LAM, rho), None
 
-    init = (y0, jnp.zeros(n_g, z0.dtype), jnp.zeros(n_h, z0.dtype), jnp.asarray(options.penalty_init, z0.dtype))
+    init = (Y0, jnp.zeros((n, N_G), Z.dtype), jnp.zeros((n, N_H), Z.dtype), jnp.asarray(options.penalty_init, Z.dtype))
     phases = jnp.array([True] * bool(options.phase1_iterations) + [False] * options.outer_iterations)
-    (y, _, _, _), _ = jax.lax.scan(outer, init, phases)
-    return _polish(problem, options, chain, body, target, jnp.clip(to_z(y), lo, hi))
+    (Y, _, _, _), _ = jax.lax.scan(outer, init, phases)
+    return _polish(problem, options, chain, body, target, jnp.clip(to_z(Y), lo, hi), target_axes)
 
 
 def _active_jacobian(problem, chain, body, target, z, lo, hi):
-    """(rows (N_G + N_H,), J (N_G + N_H, 14)) of the equality and near-active inequality rows; bound-active columns zeroed."""
+    """(rows (N_G + N_H,), J (N_G + N_H, 14), infeasibility ()) at z: the equality and near-active
+    inequality rows and their Jacobian, bound-active columns zeroed; the infeasibility is
+    `_infeasibility` of all rows, from the same evaluation."""
 
     def rows(z):
         g, h = constraint_rows(problem, chain, body, target, z)
-        return jnp.concatenate([g, h])
+        c = jnp.concatenate([g, h])
+        return c, c
 
-    c = rows(z)
+    J, c = jax.jacfwd(rows, has_aux=True)(z)
     active = jnp.concatenate([c[:N_G] > -1e-3, jnp.ones(N_H, bool)])
     free = jnp.logical_and(z > lo + 1e-7, z < hi - 1e-7)
-    J = jax.jacfwd(rows)(z) * active[:, None] * free[None, :]
-    return jnp.where(active, c, 0.0), J
+    infeasibility = jnp.sum(jnp.maximum(c[:N_G], 0.0) ** 2) + jnp.sum(c[N_G:] ** 2)
+    return jnp.where(active, c, 0.0), J * active[:, None] * free[None, :], infeasibility
 
 
-def _gauss_newton(problem, chain, body, target, z, lo, hi):
-    r, J = _active_jacobian(problem, chain, body, target, z, lo, hi)
-    dz = -J.T @ jnp.linalg.solve(J @ J.T + 1e-9 * jnp.eye(J.shape[0], dtype=z.dtype), r)
-    z_new = jnp.clip(z + dz, lo, hi)
-    return jnp.where(jnp.all(jnp.isfinite(z_new)), z_new, z)
-
-
-def _polish(problem, options, chain, body, target, z):
+def _polish(problem, options, chain, body, target, Z, target_axes=None):
     """Reduces the cost along the active-constraint manifold (projected gradient + Gauss-Newton
-    restoration, Rosen's method), then Gauss-Newton steps onto {h = 0, active g = 0}."""
-    lo, hi = _box(problem, z.dtype)
-    gcost = jax.grad(lambda z: cost(problem, z))
+    restoration, Rosen's method), then Gauss-Newton steps onto {h = 0, active g = 0}; every start of
+    Z (n, 14) at once -> (n, 14). `target_axes`: vmap axes of `target` (None: one for all starts).
 
-    def descend(carry, _):
-        z, step = carry
-        _, J = _active_jacobian(problem, chain, body, target, z, lo, hi)
-        free = jnp.logical_and(z > lo + 1e-7, z < hi - 1e-7)
-        g = gcost(z) * free
-        P_g = g - J.T @ jnp.linalg.solve(J @ J.T + 1e-9 * jnp.eye(J.shape[0], dtype=z.dtype), J @ g)
-        trial = jnp.clip(z - step * P_g / (jnp.linalg.norm(P_g) + 1e-12), lo, hi)
-        trial = jax.lax.fori_loop(0, 2, lambda i, t: _gauss_newton(problem, chain, body, target, t, lo, hi), trial)
+    One scan runs all of it: a Gauss-Newton step, `descent_iterations` descent steps, then
+    `polish_iterations` Gauss-Newton steps. A descent step is three linearisations of the rows in a
+    loop (the first projects the cost gradient onto the active rows' null space and steps along it,
+    the next two are Gauss-Newton restoration steps), kept only if the cost fell and the
+    infeasibility did not grow; a Gauss-Newton step is one linearisation, always kept. So the rows'
+    Jacobian is traced once, not at every site (the descent with its own Gauss-Newton copies was half
+    the NLP's StableHLO and ~50 s of its CPU compile). The scan runs outside the vmap over starts
+    (see `_minimise`)."""
+    lo, hi = _box(problem, Z.dtype)
+    gcost = jax.grad(lambda z: cost(problem, z))
+    eye = jnp.eye(N_G + N_H, dtype=Z.dtype)
+
+    def linearised_step(k, carry, descending, step, t):
+        p, inf0 = carry
+        r, J, inf = _active_jacobian(problem, chain, body, t, p, lo, hi)
+        free = jnp.logical_and(p > lo + 1e-7, p < hi - 1e-7)
+        g = gcost(p) * free
+        w = jnp.linalg.solve(J @ J.T + 1e-9 * eye, jnp.stack([r, J @ g], axis=1))
+        newton = jnp.clip(p - J.T @ w[:, 0], lo, hi)
+        newton = jnp.where(jnp.all(jnp.isfinite(newton)), newton, p)
+        P_g = g - J.T @ w[:, 1]
+        tangent = jnp.clip(p - step * P_g / (jnp.linalg.norm(P_g) + 1e-12), lo, hi)
+        first = jnp.logical_and(descending, k == 0)
+        return jnp.where(first, tangent, newton), jnp.where(k == 0, inf, inf0)
+
+    def polish_step(z, step, descending, t):
+        n = jnp.where(descending, 3, 1)
+        trial, inf_z = jax.lax.fori_loop(0, n, lambda k, c: linearised_step(k, c, descending, step, t),
+                                         (z, jnp.zeros((), z.dtype)))
         better = jnp.logical_and(
             cost(problem, trial) < cost(problem, z),
-            _infeasibility(problem, chain, body, target, trial)
-            <= jnp.maximum(_infeasibility(problem, chain, body, target, z), 1e-10),
+            _infeasibility(problem, chain, body, t, trial) <= jnp.maximum(inf_z, 1e-10),
         )
-        return (jnp.where(better, trial, z), jnp.where(better, step * 1.5, step * 0.5)), None
+        keep = jnp.logical_or(jnp.logical_not(descending), better)
+        step = jnp.where(descending, jnp.where(better, step * 1.5, step * 0.5), step)
+        return jnp.where(keep, trial, z), step
 
-    if options.descent_iterations:
-        z = _gauss_newton(problem, chain, body, target, z, lo, hi)
-        (z, _), _ = jax.lax.scan(descend, (z, jnp.asarray(0.05, z.dtype)), None, length=options.descent_iterations)
-
-    def restore(z, _):
-        return _gauss_newton(problem, chain, body, target, z, lo, hi), None
-
-    z, _ = jax.lax.scan(restore, z, None, length=options.polish_iterations)
-    return z
+    batched_step = jax.vmap(polish_step, in_axes=(0, 0, None, target_axes))
+    d = options.descent_iterations
+    modes = jnp.array([True] * d + [False] * options.polish_iterations)
+    if d:
+        modes = jnp.concatenate([jnp.array([False]), modes])
+    init = (Z, jnp.full(Z.shape[:1], 0.05, Z.dtype))
+    (Z, _), _ = jax.lax.scan(lambda c, m: (batched_step(*c, m, target), None), init, modes)
+    return Z
 
 
 def _infeasibility(problem, chain, body, target, z):
@@ -522,7 +544,7 @@ def make_solver(chain: kinematics.ArmChain, body: flight.DartBody, options: Solv
     """jit(vmap) solver: (problem, target, starts (n, 14)) -> StartResults for every start."""
 
     def solve_all(problem: ReleaseProblem, target: ReleaseTarget, starts: jax.Array) -> StartResults:
-        z = jax.vmap(lambda z0: _al_solve_one(problem, options, chain, body, target, z0))(starts)
+        z = _al_solve(problem, options, chain, body, target, starts)
         return jax.vmap(lambda zz: evaluate(problem, chain, body, target, zz))(z)
 
     return jax.jit(solve_all)
@@ -535,12 +557,19 @@ def make_retargeter(chain: kinematics.ArmChain, body: flight.DartBody, iteration
     differs, so the fixed point would not converge."""
     opts = SolverOptions(polish_iterations=iterations, descent_iterations=0)
 
+    if batched:
+
+        def run_batch(problem, board, aim, Z):
+            target, axes = ReleaseTarget(board, aim), ReleaseTarget(None, 0)
+            Z = _polish(problem, opts, chain, body, target, Z, axes)
+            return jax.vmap(lambda t, z: evaluate(problem, chain, body, t, z), in_axes=(axes, 0))(target, Z)
+
+        return jax.jit(run_batch)
+
     def run(problem, target, z):
-        z = _polish(problem, opts, chain, body, target, z)
+        z = _polish(problem, opts, chain, body, target, z[None])[0]
         return evaluate(problem, chain, body, target, z)
 
-    if batched:
-        return jax.jit(jax.vmap(lambda p, b, aim, z: run(p, ReleaseTarget(b, aim), z), in_axes=(None, None, 0, 0)))
     return jax.jit(run)
 
 
@@ -705,12 +734,12 @@ def make_cmaes_solver(
             val = cost(problem, z) + penalty * (jnp.sum(jnp.maximum(g, 0.0) ** 2) + jnp.sum(h**2) + outside)
             return jnp.where(jnp.isfinite(val), val, jnp.inf)
 
-        state = cmaes.minimize(cfg, jax.vmap(penalised), key, z0, 0.1, generations)
-        z = _polish(problem, options, chain, body, target, jnp.clip(state.best_x, lo, hi))
-        return evaluate(problem, chain, body, target, z)
+        return jnp.clip(cmaes.minimize(cfg, jax.vmap(penalised), key, z0, 0.1, generations).best_x, lo, hi)
 
     def run(problem, target, starts, key):
         keys = jax.random.split(key, starts.shape[0])
-        return jax.vmap(one, in_axes=(None, None, 0, 0))(problem, target, starts, keys)
+        Z = jax.vmap(one, in_axes=(None, None, 0, 0))(problem, target, starts, keys)
+        Z = _polish(problem, options, chain, body, target, Z)
+        return jax.vmap(lambda z: evaluate(problem, chain, body, target, z))(Z)
 
     return jax.jit(run)
