@@ -403,7 +403,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="joint-speed bound of the release NLP, rad/s (default 6.5: the paper's 5 is infeasible)")  # fmt: skip
     th.add_argument("--kind", choices=list(_plan_io.TRAJECTORY_KINDS), default="trapezoid",
                     help="ramp kind (mjxdart.trajectory; default trapezoid)")  # fmt: skip
-    th.add_argument("--starts", type=_positive_int("--starts", 1, 1_000_000), default=256, help="NLP multi-starts")
+    th.add_argument("--starts", type=_positive_int("--starts", 1, 1_000_000), default=512,
+                    help="NLP multi-starts (default 512: search.SearchOptions.n_starts)")  # fmt: skip
     th.add_argument("--candidates", type=_positive_int("--candidates", 1, 4096), default=16,
                     help="release states simulated and refined side by side (default 16)")  # fmt: skip
     th.add_argument("--method", choices=list(THROW_METHODS), default="auto",

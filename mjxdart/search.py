@@ -72,7 +72,10 @@ class SearchOptions:
     """Settings of `solve_throw` (host, static).
 
     Attributes:
-      n_starts: release-NLP multi-starts.
+      n_starts: release-NLP multi-starts. 512: the main job's search, seeds 0-3 in one process (2-core
+        CPU, 2026-12-17), landed 0.35 / 0.19 / 0.20 / 0.38 mm, every one clean, in 288 / 64 / 64 / 160
+        rollouts; with 256 starts 2.08 mm over the torque limit / 0.78 / 0.45 / 0.49 mm in 400 / 368 /
+        160 / 80 rollouts. The solve is ~2x longer (~70 s instead of ~35 s on that CPU).
       candidates: lanes: the cheapest feasible release states (then the least violating starts)
         carried through aim-off, ramps, one batched rollout and the closed loop side by side. 16:
         on the 2-core CPU only 1-5 of the 256 starts come out feasible, and which ones changes with
@@ -115,7 +118,7 @@ class SearchOptions:
         (rollout.plan_ramp_times) and NLP retargeting.
     """
 
-    n_starts: int = 256
+    n_starts: int = 512
     candidates: int = 16
     refine_iterations: int = 12
     tol: float = 1e-3
