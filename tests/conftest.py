@@ -4,11 +4,24 @@ from mjxdart._xla_env import configure_xla_flags
 
 configure_xla_flags()
 
+import atexit  # noqa: E402
 import os  # noqa: E402
+import pathlib  # noqa: E402
+import shutil  # noqa: E402
+import tempfile  # noqa: E402
 
-# Tests run the CLI in-process and in subprocesses: keep them off the user's compilation cache
-# (mjxdart.compile_cache; test_compile_cache turns it on in a temporary directory).
-os.environ["MJXDART_CACHE_DIR"] = "off"
+from mjxdart import compile_cache  # noqa: E402
+
+# One compilation cache for this session alone (mjxdart.compile_cache), empty at the start and
+# deleted at the end, never the user's: the CLI run in-process and in subprocesses uses it too.
+# _drop_compiled_programs (below) drops jax's in-memory programs after every module, so without it a
+# program that several modules run (the search's shared throw program, the release NLP's solver) is
+# compiled again in each; with it the later modules load it from disk. Subprocesses that need a cold
+# run pass MJXDART_CACHE_DIR=off themselves.
+_SESSION_CACHE = pathlib.Path(tempfile.mkdtemp(prefix="mjxdart-test-xla-"))
+atexit.register(shutil.rmtree, _SESSION_CACHE, True)
+os.environ[compile_cache.ENV] = str(_SESSION_CACHE)
+compile_cache.enable(_SESSION_CACHE)
 
 import pytest  # noqa: E402
 

@@ -42,6 +42,7 @@ def test_killed_throw_leaves_no_corrupt_output(tmp_path):
     """`mjxdart throw` SIGKILLed at random moments of its run (compile, search, writing): every output
     file it leaves is complete (plan.json passes the loader, summary.json parses, figures decode), and a
     rerun into the same folder finishes and overwrites them cleanly."""
+    import os
     import subprocess
     import sys
     import time
@@ -65,17 +66,20 @@ def test_killed_throw_leaves_no_corrupt_output(tmp_path):
                 with Image.open(f) as im:
                     im.load()
 
+    # Every run cold (no compilation cache): a cached rerun would be shorter than the first and the
+    # kills timed on the first could land after it had finished.
+    env = {**os.environ, "MJXDART_CACHE_DIR": "off"}
     t = time.perf_counter()
-    assert subprocess.run(cmd, capture_output=True).returncode == 0  # how long a whole run takes here
+    assert subprocess.run(cmd, capture_output=True, env=env).returncode == 0  # how long a whole run takes here
     full = time.perf_counter() - t
     check()
     for frac in np.random.default_rng(1).uniform(0.3, 1.0, size=2):
-        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
         time.sleep(frac * full)
         proc.kill()
         proc.wait()
         check()
-    assert subprocess.run(cmd, capture_output=True).returncode == 0
+    assert subprocess.run(cmd, capture_output=True, env=env).returncode == 0
     check()
     assert (out / "plan.json").exists() and (out / "hit.png").exists()
 
