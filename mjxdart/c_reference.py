@@ -188,6 +188,9 @@ def main(argv: list[str] | None = None) -> int:
     steps = [float(x) for x in args.steps.split(",")]
     if not all(1e-6 <= x <= 0.01 for x in steps):
         ap.error(f"--steps: {args.steps!r}, allowed 1e-6 .. 0.01 s each")
+    from mjxdart import compile_cache
+
+    compile_cache.enable(compile_cache.cache_dir())  # the command derivation's programs (as the CLI's)
     d = plan_io.read_plan(args.plan)
     with tempfile.TemporaryDirectory() as tmp:
         rows = plan_hits(d, steps, tmp, progress=lambda m: print(f"[c_reference] {m}", file=sys.stderr, flush=True))

@@ -49,6 +49,7 @@ model (mjx.inverse), so a throw is defined by its command series alone and repla
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -256,8 +257,14 @@ def trapezoid_ramp_times(params: ThrowParams, position_limit=None):
     return fit(t_up, room_up), fit(t_down, room_down)
 
 
-def _ballistic(params: ThrowParams, cfg: TrajectoryConfig, T: jax.Array, chain):
-    """Quintic up, free-dart coast (task space), quintic down; T = t - t_start (N, 1)."""
+# The task-space kinds' differential-IK nodes are one jitted program per node count, shared by every
+# grid (cfg.dt, cfg.steps) and inlined under an outer jit. Called eagerly, the RK4 scans were compiled
+# again at every call (their bodies close over the release frame): 9-10 s per ballistic plan on the
+# 2-core CPU; jitted, one compile (~15 s), then milliseconds, and the persistent compilation cache
+# (mjxdart.compile_cache) keeps it across runs.
+@functools.partial(jax.jit, static_argnames=("nodes",))
+def _ballistic_nodes(params: ThrowParams, chain, nodes: int):
+    """(tau (M,), q, qd, qdd (M, 7)): the ballistic kind's coast and separation by differential IK."""
     q_r, v_r = params.q_release, params.v_release
     half = 0.5 * params.t_coast
     t_sep = separation_time(params)
@@ -269,7 +276,31 @@ def _ballistic(params: ThrowParams, cfg: TrajectoryConfig, T: jax.Array, chain):
         return tau - beta * late**3 / 6.0, 1.0 - 0.5 * beta * late**2
 
     f = task_space.velocity_field(chain, q_r, v_r, arc, 1.0)
-    tn, qn, qdn, qddn = task_space.two_sided(f, q_r, half, half + t_sep, cfg.nodes, tau_breaks=(half,))
+    return task_space.two_sided(f, q_r, half, half + t_sep, nodes, tau_breaks=(half,))
+
+
+@functools.partial(jax.jit, static_argnames=("nodes",))
+def _task_linear_nodes(params: ThrowParams, chain, nodes: int):
+    """(tau (M,), q, qd, qdd (M, 7)): the task-space line by differential IK."""
+    q_r, v_r = params.q_release, params.v_release
+    tu, td = params.t_up, params.t_down
+
+    def arc(tau):
+        before = tau < 0
+        s = jnp.where(before, tau + tau**2 / (2 * tu), tau - tau**2 / (2 * td))
+        ds = jnp.where(before, 1.0 + tau / tu, 1.0 - tau / td)
+        return s, ds
+
+    f = task_space.velocity_field(chain, q_r, v_r, arc, 0.0)
+    return task_space.two_sided(f, q_r, tu, td, nodes)
+
+
+def _ballistic(params: ThrowParams, cfg: TrajectoryConfig, T: jax.Array, chain):
+    """Quintic up, free-dart coast (task space), quintic down; T = t - t_start (N, 1)."""
+    v_r = params.v_release
+    half = 0.5 * params.t_coast
+    t_sep = separation_time(params)
+    tn, qn, qdn, qddn = _ballistic_nodes(params, chain, cfg.nodes)
     t1 = params.t_up
     t2 = t1 + params.t_coast + t_sep
     t3 = t2 + params.t_down
@@ -309,17 +340,9 @@ def duration(params: ThrowParams, kind: str):
 
 def _task_linear(params: ThrowParams, cfg: TrajectoryConfig, T: jax.Array, chain):
     """The paper's task-space line: constant dart-point acceleration up, constant deceleration after."""
-    q_r, v_r = params.q_release, params.v_release
+    v_r = params.v_release
     tu, td = params.t_up, params.t_down
-
-    def arc(tau):
-        before = tau < 0
-        s = jnp.where(before, tau + tau**2 / (2 * tu), tau - tau**2 / (2 * td))
-        ds = jnp.where(before, 1.0 + tau / tu, 1.0 - tau / td)
-        return s, ds
-
-    f = task_space.velocity_field(chain, q_r, v_r, arc, 0.0)
-    tn, qn, qdn, qddn = task_space.two_sided(f, q_r, tu, td, 4 * cfg.nodes)
+    tn, qn, qdn, qddn = _task_linear_nodes(params, chain, 4 * cfg.nodes)
     zero = jnp.zeros_like(v_r)
     path = task_space.hermite(tn, qn, qdn, qddn, T[:, 0] - tu)
     segs = [((T < 0), (qn[0] + 0 * T, zero + 0 * T, zero + 0 * T)), ((T < tu + td), path)]
