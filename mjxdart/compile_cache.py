@@ -1,8 +1,8 @@
 """jax's persistent compilation cache for the command line: a second run skips XLA's compiles.
 
 On the CPU much of a first `mjxdart throw` is XLA compiling (the throw program ~35 s, the release
-NLP's solver ~23 s plus ~9 s of tracing since its loops run outside the vmap over starts; ~110 s
-before, on the 2-core dev machine). `mjxdart throw | simulate | render` keep the
+NLP's solver ~43 s of tracing and compiling since its loops run outside the vmap over starts, ~100 s
+before; 2-core dev machine, benchmarks/release_nlp.csv). `mjxdart throw | simulate | render` keep the
 compiled programs in a directory, so a later run with the same jax, scene and shapes loads them
 instead (measured: the batched default-plan throw program 37.6 s cold, 15.4 s from the cache, the
 rest being tracing and lowering, which every run repeats; the same results bit for bit).

@@ -379,8 +379,7 @@ def _active_jacobian(problem, chain, body, target, z, lo, hi):
     J, c = jax.jacfwd(rows, has_aux=True)(z)
     active = jnp.concatenate([c[:N_G] > -1e-3, jnp.ones(N_H, bool)])
     free = jnp.logical_and(z > lo + 1e-7, z < hi - 1e-7)
-    infeasibility = jnp.sum(jnp.maximum(c[:N_G], 0.0) ** 2) + jnp.sum(c[N_G:] ** 2)
-    return jnp.where(active, c, 0.0), J * active[:, None] * free[None, :], infeasibility
+    return jnp.where(active, c, 0.0), J * active[:, None] * free[None, :], _squared_violation(c[:N_G], c[N_G:])
 
 
 def _polish(problem, options, chain, body, target, Z, target_axes=None):
@@ -435,9 +434,13 @@ def _polish(problem, options, chain, body, target, Z, target_axes=None):
     return Z
 
 
-def _infeasibility(problem, chain, body, target, z):
-    g, h = constraint_rows(problem, chain, body, target, z)
+def _squared_violation(g: jax.Array, h: jax.Array) -> jax.Array:
+    """sum(max(g, 0)^2) + sum(h^2) of inequality rows g <= 0 and equality rows h = 0."""
     return jnp.sum(jnp.maximum(g, 0.0) ** 2) + jnp.sum(h**2)
+
+
+def _infeasibility(problem, chain, body, target, z):
+    return _squared_violation(*constraint_rows(problem, chain, body, target, z))
 
 
 def random_starts(key: jax.Array, problem: ReleaseProblem, n: int, dtype=jnp.float32) -> jax.Array:
