@@ -75,7 +75,8 @@ class SearchOptions:
       n_starts: release-NLP multi-starts. 512: the main job's search, seeds 0-3 in one process (2-core
         CPU, 2026-12-17), landed 0.35 / 0.19 / 0.20 / 0.38 mm, every one clean, in 288 / 64 / 64 / 160
         rollouts; with 256 starts 2.08 mm over the torque limit / 0.78 / 0.45 / 0.49 mm in 400 / 368 /
-        160 / 80 rollouts. The solve is ~2x longer (~70 s instead of ~35 s on that CPU).
+        160 / 80 rollouts. The solve is ~2x longer: the main job's NLP took 101 s with 512 starts on
+        that CPU, ~43 s of it tracing and compiling (256 starts solve in 34-40 s, release_nlp.csv).
       candidates: lanes: the cheapest feasible release states (then the least violating starts)
         carried through aim-off, ramps, one batched rollout and the closed loop side by side. 16:
         on the 2-core CPU only 1-5 of the 256 starts come out feasible, and which ones changes with

@@ -260,8 +260,8 @@ def trapezoid_ramp_times(params: ThrowParams, position_limit=None):
 # The task-space kinds' differential-IK nodes are one jitted program per node count, shared by every
 # grid (cfg.dt, cfg.steps) and inlined under an outer jit. Called eagerly, the RK4 scans were compiled
 # again at every call (their bodies close over the release frame): 9-10 s per ballistic plan on the
-# 2-core CPU; jitted, one compile (~15 s), then milliseconds, and the persistent compilation cache
-# (mjxdart.compile_cache) keeps it across runs.
+# 2-core CPU; jitted, the first plan takes 19 s (with the plan's other first compiles), later ones
+# 0.04 s, and the CLI's persistent compilation cache (mjxdart.compile_cache) keeps it across runs.
 @functools.partial(jax.jit, static_argnames=("nodes",))
 def _ballistic_nodes(params: ThrowParams, chain, nodes: int):
     """(tau (M,), q, qd, qdd (M, 7)): the ballistic kind's coast and separation by differential IK."""
