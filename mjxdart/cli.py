@@ -1,4 +1,4 @@
-"""The `mjxdart` command line: throw, simulate, scene.
+"""The `mjxdart` command line: throw, sweep, simulate, render, scene.
 
 Every command validates its options on the host before any jit and exits with code 2 and a one-line
 message naming the field, the value and what is allowed (no traceback) on bad input.
@@ -166,6 +166,88 @@ def _throw_figures(out, plan, result, scene, limits) -> list[str]:
                     ["simulated (full MJX)", "predicted (rigid release + drag)"],
                     title=f"error {err * 1e3:.1f} mm" if np.isfinite(err) else "miss")  # fmt: skip
     return [str(out / "hit.png"), str(out / "joints.png")]
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    """`mjxdart sweep`: the throw search for a grid (or a file) of board centres (mjxdart.sweep)."""
+    import dataclasses
+
+    from mjxdart import limits as limits_mod
+    from mjxdart import sweep
+
+    try:
+        centres = sweep.read_boards_file(args.boards) if args.boards else sweep.grid(args.x, args.y, args.z)
+        limits_mod.get_limits(args.preset)
+    except sweep.SweepError as e:
+        raise UserError(str(e)) from None
+    except ValueError as e:
+        raise UserError(f"--preset: {e}") from None
+    shard, shards = _parse_shard(args.shard)
+    if args.workers > 1 and args.shard is not None:
+        raise UserError("--workers: give --workers N or --shard I/N, not both")
+    out = pathlib.Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out: {str(out)!r} exists and is not a directory")
+    from mjxdart import search
+
+    options = search.SearchOptions(n_starts=args.starts, candidates=args.candidates, refine_iterations=args.refine,
+                                   stall_iterations=args.stall, kind=args.kind, method=args.method, speed_limit=args.speed_limit)  # fmt: skip
+    spec = {"centres": centres.tolist(), "preset": args.preset, "seed": args.seed, "options": dataclasses.asdict(options)}
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        sweep.write_spec(out, spec)
+    except sweep.SweepError as e:
+        raise UserError(str(e)) from None
+    log = (lambda s: print(f"[{time.strftime('%H:%M:%S')}] {s}", file=sys.stderr, flush=True))
+    quiet = (lambda s: None) if args.json else log
+    if args.workers > 1:
+        rc = sweep.spawn_workers(_without_option(args._argv, "--workers"), args.workers, quiet)
+        if rc != 0:
+            print(f"mjxdart sweep: a worker failed (exit {rc}); finished boards are kept, rerun to resume", file=sys.stderr)
+    else:
+        solver = sweep.SearchSolver(args.preset, options, args.seed, progress=quiet)
+        sweep.run_shard(centres, out, solver, shard, shards, progress=quiet)
+        rc = 0
+    summary = sweep.write_summary(centres, out)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        med = summary["error_mm_median"]
+        print(f"sweep: {summary['done']} of {summary['boards']} boards done, {summary['hit_board']} on the board, "
+              f"{summary['within_goal_clean']} clean within {summary['goal_mm']:g} mm"
+              + ("" if med is None else f"; error median {med:.1f} mm, p90 {summary['error_mm_p90']:.1f}, "
+                 f"max {summary['error_mm_max']:.1f}")
+              + f"; {summary['rollouts_total']} rollouts, {summary['wall_s_total']:.0f} s of solves on {', '.join(summary['devices'])}")  # fmt: skip
+        print(f"results: {out / sweep.SUMMARY_FILE}" + "".join(f", {f}" for f in summary["figures"]))
+    return rc
+
+
+def _parse_shard(text: str | None) -> tuple[int, int]:
+    """--shard I/N (1 <= I <= N <= 4096) -> (I - 1, N); None -> (0, 1)."""
+    if text is None:
+        return 0, 1
+    try:
+        i, n = (int(v) for v in text.split("/"))
+    except ValueError:
+        raise UserError(f"--shard: {text!r}, expected I/N (e.g. 2/4)") from None
+    if not 1 <= i <= n <= 4096:
+        raise UserError(f"--shard: {text!r}, allowed I/N with 1 <= I <= N <= 4096")
+    return i - 1, n
+
+
+def _without_option(argv: list[str], name: str) -> list[str]:
+    """argv less `name VALUE` / `name=VALUE` (a worker's command line: the parent's less --workers)."""
+    out, skip = [], False
+    for a in argv:
+        if skip:
+            skip = False
+        elif a == name:
+            skip = True
+        elif not a.startswith(name + "="):
+            out.append(a)
+    if "sweep" in out:  # the subcommand itself (spawn_workers adds it back)
+        out.remove("sweep")
+    return out
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
@@ -423,6 +505,30 @@ def build_parser() -> argparse.ArgumentParser:
     th.add_argument("--json", action="store_true", help="print one JSON summary line")
     th.set_defaults(func=_cmd_throw)
 
+    sw = sub.add_parser("sweep", help="the throw search for many board centres, over workers/GPUs, resumable")
+    sw.add_argument("--x", nargs="+", default=[1.6, 2.4, 3], metavar="V",
+                    help="board centre x, m: START or START STOP COUNT (default 1.6 2.4 3)")  # fmt: skip
+    sw.add_argument("--y", nargs="+", default=[-0.6, 0.0, 3], metavar="V", help="board centre y, m (default -0.6 0.0 3)")
+    sw.add_argument("--z", nargs="+", default=[1.5], metavar="V", help="board centre z, m (default 1.5)")
+    sw.add_argument("--boards", default=None, help="JSON file with a list of [x, y, z] board centres, m (instead of the grid)")
+    sw.add_argument("--preset", default="paper", help="limits preset (as throw; default paper)")
+    sw.add_argument("--speed-limit", type=_bounded_float("--speed-limit", 0.1, 20.0), default=6.5, help="as throw")
+    sw.add_argument("--kind", choices=list(_plan_io.TRAJECTORY_KINDS), default="trapezoid", help="as throw")
+    sw.add_argument("--starts", type=_positive_int("--starts", 1, 1_000_000), default=512, help="as throw")
+    sw.add_argument("--candidates", type=_positive_int("--candidates", 1, 4096), default=16, help="as throw")
+    sw.add_argument("--method", choices=list(THROW_METHODS), default="auto", help="as throw")
+    sw.add_argument("--refine", type=_positive_int("--refine", 0, 100), default=12, help="as throw")
+    sw.add_argument("--stall", type=_positive_int("--stall", 0, 100), default=3, help="as throw")
+    sw.add_argument("--seed", type=_positive_int("--seed", 0, 2**31 - 1), default=0,
+                    help="board i's key is fold_in(PRNGKey(seed), i), whatever shard solves it")  # fmt: skip
+    sw.add_argument("--workers", type=_positive_int("--workers", 1, 64), default=1,
+                    help="worker processes, worker I on GPU I (CUDA_VISIBLE_DEVICES); default 1")  # fmt: skip
+    sw.add_argument("--shard", default=None, metavar="I/N",
+                    help="solve only piece I of N of the boards (one per host; the journals merge in --out)")  # fmt: skip
+    sw.add_argument("--out", default="sweep", help="output directory; a rerun resumes it (default ./sweep)")
+    sw.add_argument("--json", action="store_true", help="no progress; print one JSON summary line")
+    sw.set_defaults(func=_cmd_sweep)
+
     si = sub.add_parser("simulate", help="re-simulate a saved plan.json")
     si.add_argument("plan")
     si.add_argument("--noise-timing", type=_bounded_float("--noise-timing", 0.0, 0.1), default=0.0,
@@ -460,7 +566,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)  # argparse errors exit 2 with a one-line message
-    if args.command in ("throw", "simulate", "render"):
+    args._argv = list(sys.argv[1:] if argv is None else argv)
+    if args.command in ("throw", "sweep", "simulate", "render"):
         from mjxdart import compile_cache
 
         compile_cache.enable(compile_cache.cache_dir())

@@ -1,0 +1,345 @@
+"""Board sweeps: the throw search (search.solve_throw) for many board poses, split over devices and
+machines, resumable on disk.
+
+A sweep is a fixed list of board centres (n, 3) m, stored with its settings in `OUT/sweep.json`. The
+boards are ordered along a nearest-neighbour path (`chain_order`) and the path is cut into `shards`
+contiguous pieces (`shard_indices`): one per worker process, each pinned to one GPU, or one per host
+(`--shard I/N`). Along its piece a worker warm-starts each board from the release states of the
+nearest board already solved (search.solve_throw's `warm_states`; a warm result above
+SearchOptions.warm_accept falls back to the multi-start NLP), so neighbours share the NLP's work.
+
+Why processes and not one program sharded over `jax.devices()`: a board's search is a host-driven
+loop of batched device calls (NLP over starts, rollouts over lanes, Gauss-Newton and CMA-ES steps
+that decide on the host), and boards are independent. One process per device runs boards with no
+cross-device synchronisation and no contention for one Python interpreter; the persistent compilation
+cache (mjxdart.compile_cache) lets every worker on identical devices load what the first one compiled;
+and the same `--shard I/N` that splits a host's GPUs splits hosts, without jax.distributed.
+
+Every board's PRNG key is `fold_in(PRNGKey(seed), index)`: a board gets the same key whatever shard,
+worker or restart solves it. Its result also depends on which warm start it got (the nearest board
+solved before it in its shard, or found in the journals when the shard started), so a sweep is
+reproducible for the same (boards, settings, shards) and a fresh output directory.
+
+Each finished board is one line in its shard's journal `OUT/sweep-I-of-N.jsonl` (mjxdart.journal:
+appended and fsynced when the board is done; a torn last line is ignored), with its plan in
+`OUT/boards/NNNN/plan.json`. A rerun with the same settings skips every board found in any journal
+of OUT, so an interrupted sweep loses at most the boards in progress. `OUT/sweep_summary.json` and
+the error maps `OUT/sweep_z*.png` are rewritten from all journals at the end of each process.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import pathlib
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from mjxdart import journal, plan_io
+
+SPEC_FILE = "sweep.json"
+SUMMARY_FILE = "sweep_summary.json"
+SPEC_SCHEMA = 1
+WARM_RADIUS = 0.75  # m: a board warm-starts only from a solved board at most this far away
+MAX_WARM_STATES = 32  # release states kept per board in its journal line (cheapest first)
+GOAL_MM = 5.0  # the error a solved board must reach to count as within the goal (issue 7's 5 mm)
+
+
+class SweepError(ValueError):
+    """A sweep specification or output directory that cannot be used (the message names the field)."""
+
+
+def axis_values(name: str, spec: Sequence[float]) -> np.ndarray:
+    """One grid axis from `START` or `START STOP COUNT` (COUNT 1..1000 evenly spaced values, m)."""
+    try:
+        vals = [float(v) for v in spec]
+    except (TypeError, ValueError):
+        raise SweepError(f"{name}: {list(spec)} are not all numbers") from None
+    if not all(np.isfinite(vals)):
+        raise SweepError(f"{name}: {list(spec)} must be finite")
+    if len(vals) == 1:
+        return np.asarray(vals)
+    if len(vals) != 3:
+        raise SweepError(f"{name}: expected START or START STOP COUNT, got {len(vals)} numbers")
+    start, stop, count = vals
+    if count != int(count) or not 1 <= count <= 1000:
+        raise SweepError(f"{name}: COUNT {spec[2]}, allowed an integer 1 .. 1000")
+    if count == 1 and start != stop:
+        raise SweepError(f"{name}: COUNT 1 needs START == STOP (got {start} and {stop})")
+    return np.linspace(start, stop, int(count))
+
+
+def grid(x: Sequence[float], y: Sequence[float], z: Sequence[float]) -> np.ndarray:
+    """(n, 3) board centres, m: every combination of the three axes (axis_values), x slowest."""
+    xs, ys, zs = axis_values("--x", x), axis_values("--y", y), axis_values("--z", z)
+    centres = np.stack(np.meshgrid(xs, ys, zs, indexing="ij"), axis=-1).reshape(-1, 3)
+    return validate_centres(centres, "--x/--y/--z")
+
+
+def validate_centres(centres, field: str) -> np.ndarray:
+    """(n, 3) finite board centres the arm could face (plan_io.board_centre_problem), no duplicates."""
+    c = np.asarray(centres, dtype=float)
+    if c.ndim != 2 or c.shape[1] != 3 or len(c) == 0:
+        raise SweepError(f"{field}: expected a non-empty list of [x, y, z] board centres, got shape {c.shape}")
+    if len(c) > 100_000:
+        raise SweepError(f"{field}: {len(c)} boards, allowed 1 .. 100000")
+    for i, (x, y, z) in enumerate(c):
+        problem = plan_io.board_centre_problem(float(x), float(y), float(z)) if np.all(np.isfinite((x, y, z))) else "not finite"
+        if problem:
+            raise SweepError(f"{field}: board {i} at ({x:g}, {y:g}, {z:g}) m: {problem}")
+    rounded = {tuple(np.round(r, 9)) for r in c}
+    if len(rounded) != len(c):
+        raise SweepError(f"{field}: {len(c) - len(rounded)} board centre(s) listed twice")
+    return c
+
+
+def read_boards_file(path: str | os.PathLike) -> np.ndarray:
+    """Board centres from a JSON file: a list of [x, y, z] in m (or {"centres": [...]})."""
+    try:
+        data = json.loads(pathlib.Path(path).read_text())
+    except (OSError, ValueError) as e:
+        raise SweepError(f"--boards: cannot read {str(path)!r} as JSON ({e})") from None
+    if isinstance(data, dict):
+        data = data.get("centres")
+    try:
+        return validate_centres(np.asarray(data, dtype=float), "--boards")
+    except (TypeError, ValueError) as e:
+        if isinstance(e, SweepError):
+            raise
+        raise SweepError(f"--boards: expected a list of [x, y, z] numbers ({e})") from None
+
+
+def chain_order(centres: np.ndarray) -> list[int]:
+    """Board indices along a greedy nearest-neighbour path from board 0 (ties: lower index), so that
+    each board's predecessor is a near one to warm-start from."""
+    c = np.asarray(centres, float)
+    left = list(range(1, len(c)))
+    order = [0]
+    while left:
+        d = np.linalg.norm(c[left] - c[order[-1]], axis=1)
+        order.append(left.pop(int(np.argmin(d))))
+    return order
+
+
+def shard_indices(centres: np.ndarray, shard: int, shards: int) -> list[int]:
+    """Shard `shard` (0-based) of `shards`: its contiguous piece of chain_order (piece sizes differ by at
+    most one; together the pieces hold every board once)."""
+    if not (1 <= shards and 0 <= shard < shards):
+        raise SweepError(f"--shard: {shard + 1}/{shards}, allowed I/N with 1 <= I <= N")
+    order = chain_order(centres)
+    bounds = np.linspace(0, len(order), shards + 1).round().astype(int)
+    return order[bounds[shard] : bounds[shard + 1]]
+
+
+def journal_path(out: pathlib.Path, shard: int, shards: int) -> pathlib.Path:
+    return out / f"sweep-{shard + 1}-of-{shards}.jsonl"
+
+
+def records(out: str | os.PathLike) -> dict[int, dict]:
+    """Every finished board in OUT's journals, by board index (a board in two journals: the first one
+    in file-name order)."""
+    found: dict[int, dict] = {}
+    for path in sorted(pathlib.Path(out).glob("sweep-*-of-*.jsonl")):
+        for rec in journal.read(path):
+            found.setdefault(int(rec["index"]), rec)
+    return found
+
+
+def write_spec(out: str | os.PathLike, spec: dict) -> None:
+    """Stores the sweep's boards and settings in OUT/sweep.json, or checks that the stored ones are
+    these (a rerun must not mix the journal lines of two sweeps)."""
+    out = pathlib.Path(out)
+    spec = dict(spec, schema=SPEC_SCHEMA)
+    path = out / SPEC_FILE
+    if path.exists():
+        try:
+            old = json.loads(path.read_text())
+        except ValueError:
+            old = None
+        if old != json.loads(json.dumps(spec)):
+            raise SweepError(f"--out: {str(out)!r} holds another sweep ({SPEC_FILE}: other boards or settings); "
+                             "use another --out, or remove it to start over")  # fmt: skip
+        return
+    plan_io.atomic_write_text(path, json.dumps(spec, indent=1))
+
+
+def warm_source(index: int, centres: np.ndarray, solved: dict[int, dict]) -> int | None:
+    """The solved board nearest to board `index` that has release states, within WARM_RADIUS (None: cold)."""
+    best, best_d = None, WARM_RADIUS
+    for j, rec in solved.items():
+        if not rec.get("release_states"):
+            continue
+        d = float(np.linalg.norm(np.subtract(centres[j], centres[index])))
+        if d <= best_d and (best is None or d < best_d or j < best):
+            best, best_d = j, d
+    return best
+
+
+# solve_board(index, centre (3,), warm_states (m, 14) or None, board_dir) -> outcome dict (the
+# journal fields of `outcome`, and "release_states"); it writes board_dir/plan.json.
+SolveBoard = Callable[[int, np.ndarray, "np.ndarray | None", pathlib.Path], dict]
+
+
+def run_shard(centres: np.ndarray, out: str | os.PathLike, solve_board: SolveBoard, shard: int = 0, shards: int = 1,
+              progress: Callable[[str], None] = print) -> list[dict]:  # fmt: skip
+    """Solves this shard's boards that no journal of OUT holds yet, in chain order, appending one
+    journal line per finished board. Returns the records it appended."""
+    out = pathlib.Path(out)
+    mine = shard_indices(centres, shard, shards)
+    solved = records(out)
+    todo = [i for i in mine if i not in solved]
+    tag = f"shard {shard + 1}/{shards}"
+    progress(f"{tag}: {len(mine)} boards, {len(mine) - len(todo)} already in the journals, {len(todo)} to solve")
+    new = []
+    for n, i in enumerate(todo):
+        src = warm_source(i, centres, solved)
+        warm = None if src is None else np.asarray(solved[src]["release_states"], float)
+        t0 = time.perf_counter()
+        outcome = solve_board(i, np.asarray(centres[i]), warm, out / "boards" / f"{i:04d}")
+        rec = dict(index=i, centre=[float(v) for v in centres[i]], shard=f"{shard + 1}/{shards}", warm_from=src,
+                   **outcome)  # fmt: skip
+        rec.setdefault("wall_s", round(time.perf_counter() - t0, 1))
+        rec["release_states"] = [[float(v) for v in s] for s in np.asarray(rec.get("release_states", []), float)[:MAX_WARM_STATES]]
+        journal.append(journal_path(out, shard, shards), rec)
+        solved[i] = rec
+        new.append(rec)
+        err = rec.get("error_mm")
+        progress(f"{tag}: board {n + 1}/{len(todo)} #{i} ({', '.join(f'{v:g}' for v in centres[i])}) m: "
+                 f"{'miss' if err is None else f'{err:.1f} mm'}, {rec.get('score', '')}"
+                 f"{'' if rec.get('clean', True) else ' (flagged)'}; warm from "
+                 f"{'none' if src is None else f'#{src}'} ({rec.get('warm_start')}); {rec['wall_s']:.0f} s")  # fmt: skip
+    return new
+
+
+def summarise(centres: np.ndarray, out: str | os.PathLike) -> dict:
+    """The sweep so far from all of OUT's journals: counts, error percentiles over solved boards (mm),
+    and how many are within GOAL_MM and clean."""
+    recs = records(out)
+    errs = np.array([np.inf if r.get("error_mm") is None else r["error_mm"] for r in recs.values()], float)
+    finite = errs[np.isfinite(errs)]
+    clean = np.array([bool(r.get("clean")) for r in recs.values()], bool)
+    pct = lambda q: None if len(finite) == 0 else round(float(np.percentile(finite, q)), 3)  # noqa: E731
+    return {
+        "boards": int(len(centres)),
+        "done": int(len(recs)),
+        "hit_board": int(len(finite)),
+        "within_goal_clean": int(np.sum((errs <= GOAL_MM) & clean)),
+        "goal_mm": GOAL_MM,
+        "error_mm_median": pct(50),
+        "error_mm_p90": pct(90),
+        "error_mm_max": None if len(finite) == 0 else round(float(finite.max()), 3),
+        "wall_s_total": round(float(sum(r.get("wall_s", 0.0) for r in recs.values())), 1),
+        "rollouts_total": int(sum(r.get("rollouts", 0) for r in recs.values())),
+        "warm_started": int(sum(r.get("warm_start") is True for r in recs.values())),
+        "devices": sorted({str(r.get("device")) for r in recs.values()}),
+        "missing": [i for i in range(len(centres)) if i not in recs],
+    }
+
+
+def write_summary(centres: np.ndarray, out: str | os.PathLike) -> dict:
+    """sweep_summary.json and one error map per board height (sweep_z<z>.png) from all journals."""
+    out = pathlib.Path(out)
+    summary = summarise(centres, out)
+    recs = records(out)
+    figures = []
+    if recs:
+        from mjxdart import plots
+
+        idx = np.array(sorted(recs))
+        c = np.asarray(centres, float)[idx]
+        err = np.array([np.inf if recs[i].get("error_mm") is None else recs[i]["error_mm"] for i in idx], float)
+        for z in np.unique(c[:, 2]):
+            at = np.isclose(c[:, 2], z)
+            png = out / f"sweep_z{z:.2f}.png"
+            plots.plot_sweep_heatmap(png, c[at], {"simulated radial error (full MJX)": err[at]},
+                                     title=f"board sweep at height {z:.2f} m: {int(at.sum())} boards", vmin=0.1, vmax=1000.0)  # fmt: skip
+            figures.append(str(png))
+    summary["figures"] = figures
+    plan_io.atomic_write_text(out / SUMMARY_FILE, json.dumps(summary, indent=1))
+    return summary
+
+
+def outcome(plan, result, stats, board_dir: pathlib.Path) -> dict:
+    """The journal fields of one solved board (finite JSON: a miss has error_mm None)."""
+    err = float(result.error)
+    hit = [float(v) for v in np.asarray(result.hit_board)]
+    flags = [k for k in ("missed_board", "contact_after_release", "not_released", "diverged", "torque_saturated",
+                         "saturated_before_release") if bool(getattr(result, k))]  # fmt: skip
+    from mjxdart import board as board_mod
+
+    return {
+        "error_mm": round(err * 1e3, 4) if np.isfinite(err) else None,
+        "hit_board_m": hit if np.all(np.isfinite(hit)) else None,
+        "score": board_mod.describe(int(result.points), int(result.sector), int(result.ring)),
+        "flags": flags,
+        "limits_violated": list(plan.limit_report.violated),
+        "clean": not flags and not plan.limit_report.violated,
+        "release_nlp": plan.release.status,
+        "warm_start": stats.get("warm_start"),
+        "rollouts": int(stats["rollouts"]),
+        "nlp_solves": int(stats.get("nlp_solves", 0)),
+        "wall_s": round(float(stats["wall_s"]), 1),
+        "device": str(stats.get("device")),
+        "plan": str(board_dir / "plan.json"),
+        "release_states": np.asarray(stats.get("release_states", np.zeros((0, 14))), float).reshape(-1, 14),
+    }
+
+
+@dataclasses.dataclass(frozen=True)
+class SearchSolver:
+    """solve_board for run_shard: search.solve_throw with one limits preset and SearchOptions, the
+    board's key fold_in(PRNGKey(seed), index), writing the board's plan.json."""
+
+    preset: str
+    options: object  # search.SearchOptions
+    seed: int = 0
+    progress: Callable[[str], None] = lambda s: None
+
+    def __call__(self, index: int, centre: np.ndarray, warm_states, board_dir: pathlib.Path) -> dict:
+        import jax
+
+        from mjxdart import board as board_mod
+        from mjxdart import drag as drag_mod
+        from mjxdart import limits as limits_mod
+        from mjxdart import scene as scene_mod
+        from mjxdart import search
+
+        scene = scene_mod.load_scene()  # one object per file in a process: compiled programs are shared
+        drag = drag_mod.WeathervaneDrag()
+        key = jax.random.fold_in(jax.random.PRNGKey(self.seed), index)
+        log = lambda s: self.progress(f"  #{index}: {s}")  # noqa: E731
+        plan, result, stats = search.solve_throw(key, board_mod.board_at(centre), limits_mod.get_limits(self.preset),
+                                                 self.options, drag, scene, log, warm_states=warm_states)  # fmt: skip
+        board_dir.mkdir(parents=True, exist_ok=True)
+        plan_io.write_plan(board_dir / "plan.json", plan, result, scene, drag)
+        return outcome(plan, result, stats, board_dir)
+
+
+def spawn_workers(argv: Sequence[str], workers: int, progress: Callable[[str], None] = print) -> int:
+    """Runs `mjxdart sweep ARGV --shard I/N` for I = 1..workers as child processes, worker I pinned to
+    GPU I (CUDA_VISIBLE_DEVICES: the I-th id of the parent's list, else I - 1; on a CPU-only machine the
+    workers share the cores). Returns 0 if every worker did, else the first failing exit code."""
+    visible = os.environ.get("CUDA_VISIBLE_DEVICES")
+    ids = [s for s in visible.split(",") if s.strip()] if visible else [str(i) for i in range(workers)]
+    procs = []
+    for i in range(workers):
+        env = dict(os.environ, CUDA_VISIBLE_DEVICES=ids[i % len(ids)])
+        cmd = [sys.executable, "-m", "mjxdart.cli", "sweep", *argv, "--shard", f"{i + 1}/{workers}"]
+        procs.append(subprocess.Popen(cmd, env=env))
+    progress(f"{workers} workers started (pids {', '.join(str(p.pid) for p in procs)})")
+    codes = []
+    try:
+        codes = [p.wait() for p in procs]
+    except KeyboardInterrupt:
+        for p in procs:
+            p.terminate()
+        for p in procs:
+            p.wait()
+        raise
+    bad = [c for c in codes if c != 0]
+    return bad[0] if bad else 0
