@@ -119,10 +119,29 @@ def _cmd_throw(args: argparse.Namespace) -> int:
     _check_reference_step(args.reference_step, scene)
     drag = drag_mod.WeathervaneDrag()
     plan, result, stats = search.solve_throw(jax.random.PRNGKey(args.seed), board, limits, options, drag, scene, log)
+    robust_info = None
+    if args.robust_timing or args.robust_velocity:  # harden the found throw against execution noise
+        from mjxdart import robust, rollout
+
+        noise = rollout.ThrowNoise(release_timing=args.robust_timing, joint_velocity=args.robust_velocity)
+        ropts = robust.RobustOptions(samples=args.robust_samples, generations=args.robust_generations)
+        log(f"hardening the throw against noise (timing std {args.robust_timing:g} s, velocity {args.robust_velocity:g})")
+        nominal_mm = float(result.error) * 1e3
+        plan, result, robust_info = robust.harden_plan(plan, result, noise, jax.random.fold_in(jax.random.PRNGKey(args.seed), 1),
+                                                       ropts, scene, drag, log)  # fmt: skip
+        stats["wall_s"] += robust_info["wall_s"]
+        stats["rollouts"] += robust_info["rollouts"]
+        robust_info = {"choice": robust_info["choice"], "noise": robust_info["noise"], "objective": ropts.objective,
+                       "validation_draws": ropts.validation,
+                       "validation_fitness_mm": {k: v * 1e3 for k, v in robust_info["validation"].items()},
+                       "search_error_mm": nominal_mm, "rollouts": robust_info["rollouts"],
+                       "wall_s": round(robust_info["wall_s"], 1)}  # fmt: skip
     out.mkdir(parents=True, exist_ok=True)
     plan_io.write_plan(out / "plan.json", plan, result, scene, drag)
     summary = _summary(plan, result, stats, centre)
     summary["plan"] = str(out / "plan.json")
+    if robust_info is not None:
+        summary["robust"] = robust_info
     plan_io.atomic_write_text(out / "summary.json", json.dumps(summary, indent=1))
     if args.reference_step is not None:  # the saved plan against the finer step (C MuJoCo float64)
         log(f"checking the plan at a {args.reference_step:g} s step (C MuJoCo float64)")
@@ -146,6 +165,12 @@ def _cmd_throw(args: argparse.Namespace) -> int:
             print(f"at a {ref['reference_step_s']:g} s step (C MuJoCo float64): hit ({h[0] * 1e3:+.1f}, {h[1] * 1e3:+.1f}) mm"
                   f" | error {ref['reference_error_mm']:.1f} mm | {ref['reference_score']}"
                   f" | {ref['step_shift_mm']:.1f} mm from the same run at the scene's step")  # fmt: skip
+        rb = summary.get("robust")
+        if rb is not None:
+            v = rb["validation_fitness_mm"]
+            print(f"robust ({rb['objective']} error over {rb['validation_draws']} noise draws): plan {v['plan']:.1f} mm -> "
+                  f"kept the {rb['choice']} ({v[rb['choice']]:.1f} mm); noise-free {rb['search_error_mm']:.1f} -> "
+                  f"{summary['error_mm']:.1f} mm")  # fmt: skip
         print(f"plan: {out / 'plan.json'}")
     return 0
 
@@ -501,6 +526,15 @@ def build_parser() -> argparse.ArgumentParser:
     th.add_argument("--reference-step", type=_bounded_float("--reference-step", 1e-5, 1e-3), default=None,
                     help="after the search, check the plan in plain C MuJoCo float64 at this finer step, s (as "
                          "`simulate --reference-step`; summary.json's `reference`)")  # fmt: skip
+    th.add_argument("--robust-timing", type=_bounded_float("--robust-timing", 0.0, 0.01), default=0.0,
+                    help="after the search, harden the throw (mjxdart.robust: CMA-ES on its mean error over noise "
+                         "draws) against this gripper-timing noise std, s (default 0: off)")  # fmt: skip
+    th.add_argument("--robust-velocity", type=_bounded_float("--robust-velocity", 0.0, 0.1), default=0.0,
+                    help="... and this relative joint-velocity noise std (default 0)")  # fmt: skip
+    th.add_argument("--robust-generations", type=_positive_int("--robust-generations", 1, 200), default=10,
+                    help="robust CMA-ES generations (default 10)")  # fmt: skip
+    th.add_argument("--robust-samples", type=_positive_int("--robust-samples", 1, 256), default=8,
+                    help="noise draws per member and generation (default 8)")  # fmt: skip
     th.add_argument("--out", default="out", help="output directory (default ./out)")
     th.add_argument("--json", action="store_true", help="print one JSON summary line")
     th.set_defaults(func=_cmd_throw)

@@ -38,6 +38,11 @@ BAD_THROW_ARGS = [
     (["--seed", "-1"], "--seed"),
     (["--kind", "rrt"], "--kind"),
     (["--method", "newton"], "--method"),
+    (["--robust-timing", "0.5"], "--robust-timing"),
+    (["--robust-timing", "-1e-3"], "--robust-timing"),
+    (["--robust-velocity", "nan"], "--robust-velocity"),
+    (["--robust-generations", "0"], "--robust-generations"),
+    (["--robust-samples", "1000"], "--robust-samples"),
     (["--candidates", "0"], "--candidates"),
     (["--candidates", "1e9"], "--candidates"),
 ]

@@ -1,0 +1,258 @@
+"""Robust throws: a plan's error under execution noise, and CMA-ES that minimises it over full rollouts.
+
+A nominal plan lands where the search put it only if the robot executes it exactly. The robust
+objective of a throw is a risk measure of its radial error over noise draws (rollout.ThrowNoise:
+gripper-opening timing and delay, relative joint-velocity error), each draw one full MJX rollout:
+
+  risk = mean error over the draws ("mean": the expected error), or the mean of the worst
+         (1 - alpha) share of them ("cvar": the tail), + PENALTY x the share of draws that saturate
+         a servo or touch the dart again after release, + PENALTY (1 + excess) for a planned ramp
+         beyond a limit of the preset (as the search's CMA-ES fitness); inf if any draw misses the
+         board plane or diverges.
+
+`harden` searches x = (q_release (7), v_release (7), open_lead) around a plan with CMA-ES in scaled
+coordinates (RobustOptions' sigma_*). Every generation draws `samples` fresh noise keys from its own
+key (explicit PRNG keys: the same key reproduces the run) and evaluates every population member on
+the same draws (common random numbers: members are ranked on the same noise, so the ranking's
+variance is the members' difference, not the draws'). One generation is one batched rollout of
+(popsize + 1) x samples throws (the members and the CMA mean). The result is chosen on `validation` draws
+that no generation saw (same keys for the plan and each finalist), so what is reported about it
+is not the optimiser's own noise: an out-of-sample estimate of the robust objective.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mjxdart import chunking, cmaes, rollout
+
+PENALTY = 1.0  # m, as search.CMA_PENALTY: a penalised throw ranks behind every clean one on the board
+OBJECTIVES = ("mean", "cvar")
+
+
+@dataclasses.dataclass(frozen=True)
+class RobustOptions:
+    """Settings of `harden` (host, static).
+
+    Attributes:
+      samples: noise draws per member and generation (common to the population).
+      popsize: CMA-ES population.
+      generations: CMA-ES generations.
+      validation: draws (keys no generation used) on which the plan, the best member and the final
+        mean are compared to pick the result.
+      objective: "mean" (expected radial error) or "cvar" (mean of the worst (1 - alpha) share).
+      alpha: the cvar level, 0 <= alpha < 1.
+      sigma_q, sigma_v, sigma_lead: initial CMA-ES step per coordinate: release angles rad, release
+        speeds rad/s, gripper-open lead s.
+    """
+
+    samples: int = 8
+    popsize: int = 8
+    generations: int = 10
+    validation: int = 64
+    objective: str = "mean"
+    alpha: float = 0.75
+    sigma_q: float = 2e-3
+    sigma_v: float = 2e-2
+    sigma_lead: float = 1e-3
+
+    def __post_init__(self):
+        for name, lo in (("samples", 1), ("popsize", 2), ("generations", 0), ("validation", 1)):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= lo):
+                raise ValueError(f"RobustOptions.{name}: {v!r}, allowed an integer >= {lo}")
+        if self.objective not in OBJECTIVES:
+            raise ValueError(f"RobustOptions.objective: {self.objective!r}, allowed {', '.join(OBJECTIVES)}")
+        if not 0.0 <= self.alpha < 1.0:
+            raise ValueError(f"RobustOptions.alpha: {self.alpha}, allowed 0 <= alpha < 1")
+        for name in ("sigma_q", "sigma_v", "sigma_lead"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"RobustOptions.{name}: {v}, allowed > 0")
+
+    def scale(self) -> np.ndarray:
+        """(15,) the unit of each search coordinate: q (7) rad, v (7) rad/s, open_lead s."""
+        return np.concatenate([np.full(7, self.sigma_q), np.full(7, self.sigma_v), [self.sigma_lead]])
+
+
+def risk(errors, objective: str = "mean", alpha: float = 0.75) -> np.ndarray:
+    """(P, S) radial errors, m -> (P,) risk: the mean over the S draws, or the CVaR_alpha (the mean of
+    the ceil((1 - alpha) S) largest). A non-finite draw makes its row inf."""
+    e = np.asarray(errors, np.float64)
+    if e.ndim != 2:
+        raise ValueError(f"errors: shape {e.shape}, expected (P, S)")
+    if objective == "mean":
+        r = e.mean(axis=1)
+    elif objective == "cvar":
+        n = max(1, math.ceil((1.0 - alpha) * e.shape[1]))
+        r = -np.sort(-e, axis=1)[:, :n].mean(axis=1)
+    else:
+        raise ValueError(f"objective: {objective!r}, allowed {', '.join(OBJECTIVES)}")
+    return np.where(np.all(np.isfinite(e), axis=1), r, np.inf)
+
+
+def fitness(results, P: int, S: int, options: RobustOptions, limit_excess=None) -> np.ndarray:
+    """(P,) robust fitness, m, of P members x S draws of rollout results laid out member-major
+    (row p = draws p*S .. p*S + S - 1): risk of the errors (inf where a draw is not valid), + PENALTY x
+    the penalised share (saturation or recontact), + PENALTY (1 + excess) where limit_excess (P,) > 0."""
+    err = np.where(np.asarray(results.valid), np.asarray(results.error, np.float64), np.inf).reshape(P, S)
+    bad = (np.asarray(results.torque_saturated) | np.asarray(results.contact_after_release)).reshape(P, S)
+    f = risk(err, options.objective, options.alpha) + PENALTY * bad.mean(axis=1)
+    if limit_excess is not None:
+        ex = np.asarray(limit_excess, np.float64)
+        f = f + np.where(ex > 0, PENALTY * (1.0 + ex), 0.0)
+    return f
+
+
+def noisy_program(scene, chain, cfg: rollout.RolloutConfig, drag, n_steps: int | None = None):
+    """jit: (params (B, ...), boards (B, ...), keys (B, 2), noise: rollout.ThrowNoise) -> ThrowResult of
+    B noisy rollouts (one draw per key, rollout.simulate_throws). The noise levels are traced: one
+    compile serves every level, zero included. harden takes it with the noise bound, e.g.
+    `lambda p, b, k: program(p, b, k, noise)`."""
+    return jax.jit(lambda p, b, k, nz: rollout.simulate_throws(scene, chain, cfg, p, b, drag, k, nz, n_steps=n_steps))
+
+
+def _members(base: rollout.trajectory.ThrowParams, X: np.ndarray, S: int):
+    """(P*S,) batched params: member p's (q, v, open_lead) = X[p] repeated for its S draws."""
+    X = np.repeat(np.asarray(X), S, axis=0)
+    wide = rollout.widen(base, len(X))
+    dtype = wide.q_release.dtype
+    return wide.replace(q_release=jnp.asarray(X[:, :7], dtype), v_release=jnp.asarray(X[:, 7:14], dtype),
+                        open_lead=jnp.asarray(X[:, 14], dtype))  # fmt: skip
+
+
+def _x_of(params) -> np.ndarray:
+    return np.concatenate([np.asarray(params.q_release, np.float64), np.asarray(params.v_release, np.float64),
+                           [float(params.open_lead)]])  # fmt: skip
+
+
+def evaluate(program, base, X: np.ndarray, board, keys: jax.Array, options: RobustOptions, limit_excess=None,
+             width: int | None = None):  # fmt: skip
+    """Robust fitness (P,) and the raw results of members X (P, 15) on the draws `keys` (S, 2), the
+    same draws for every member, run `width` throws at a time (None: all P*S at once).
+    limit_excess: None or a batched params -> (k,) function."""
+    P, S = len(X), int(keys.shape[0])
+    params = _members(base, X, S)
+    res = chunking.map_in_chunks(program, width or P * S, params, rollout.widen(board, P * S), jnp.tile(keys, (P, 1)))
+    ex = None if limit_excess is None else np.asarray(limit_excess(_members(base, X, 1)))
+    return fitness(res, P, S, options, ex), res
+
+
+def harden(program, base, board, key: jax.Array, options: RobustOptions = RobustOptions(), limit_excess=None,
+           v_max=None, progress=print) -> dict:  # fmt: skip
+    """CMA-ES on the robust fitness around the throw `base` (rollout.trajectory.ThrowParams of one
+    throw; its ramp times are kept), with `program` (p, b, k) -> ThrowResult (noisy_program's, the noise bound), always called at the width
+    (popsize + 1) x samples (the members and the CMA mean; validation in chunks of it).
+
+    key: split into the validation keys and one key per generation (ask, then the draws).
+    v_max: None or (7,) |release speed| bound, rad/s (members are clipped to it).
+    Returns {"params": the chosen ThrowParams, "choice": "plan" | "best member" | "final mean",
+    "validation": {name: fitness on the validation draws, m}, "history": per-generation dicts
+    (mean-member fitness on that generation's draws, best member's, sigma), "rollouts" (throws
+    simulated, padding included), "wall_s"}."""
+    t0 = time.perf_counter()
+    scale = options.scale()
+    x0 = _x_of(base)
+    dim = len(x0)
+    cfg = cmaes.CMAConfig.default(dim, options.popsize)
+    state = cmaes.init(jnp.zeros(dim, jnp.float32), 1.0)
+    k_val, k_run = jax.random.split(key)
+    val_keys = jax.random.split(k_val, options.validation)
+    hi = None if v_max is None else np.asarray(v_max, np.float64)
+    width = (options.popsize + 1) * options.samples  # one compiled width for the generations and validation
+
+    def to_x(Y):  # scaled coordinates -> (q, v, lead), clipped to the speed bound and lead >= 0
+        X = x0 + np.asarray(Y, np.float64) * scale
+        if hi is not None:
+            X[:, 7:14] = np.clip(X[:, 7:14], -hi, hi)
+        X[:, 14] = np.maximum(X[:, 14], 0.0)
+        return X
+
+    best_x, best_f, history = x0[None], np.inf, []
+    for g in range(options.generations):
+        k_ask, k_draw = jax.random.split(jax.random.fold_in(k_run, g))
+        Y = np.asarray(cmaes.ask(cfg, state, k_ask))
+        X = to_x(np.concatenate([Y, np.asarray(state.mean)[None]]))  # the members and the current mean
+        f, _ = evaluate(program, base, X, board, jax.random.split(k_draw, options.samples), options, limit_excess, width)
+        state = cmaes.tell(cfg, state, jnp.asarray(Y, jnp.float32), jnp.asarray(f[:-1], jnp.float32))
+        i = int(np.argmin(f[:-1]))
+        if f[i] < best_f:
+            best_x, best_f = X[i : i + 1], float(f[i])
+        history.append({"generation": g + 1, "mean_fitness_m": float(f[-1]), "best_member_m": float(f[i]),
+                        "sigma": float(state.sigma)})  # fmt: skip
+        progress(f"robust cma-es {g + 1}/{options.generations}: mean {f[-1] * 1e3:.1f} mm, best member {f[i] * 1e3:.1f} mm "
+                 f"({options.objective} over {options.samples} draws), sigma {float(state.sigma):.3g}")  # fmt: skip
+    finalists = {"plan": x0[None], "best member": best_x, "final mean": to_x(np.asarray(state.mean)[None])}
+    val = {}
+    rollouts = options.generations * width + len(finalists) * -(-options.validation // width) * width
+    for name, X in finalists.items():
+        f, _ = evaluate(program, base, X, board, val_keys, options, limit_excess, width)
+        val[name] = float(f[0])
+    choice = min(val, key=lambda n: (val[n], n != "plan"))  # a tie keeps the plan
+    x = finalists[choice][0]
+    dtype = jnp.asarray(base.q_release).dtype
+    params = base.replace(q_release=jnp.asarray(x[:7], dtype), v_release=jnp.asarray(x[7:14], dtype), open_lead=float(x[14]))
+    progress(f"robust: validation ({options.validation} draws) " + ", ".join(f"{n} {v * 1e3:.1f} mm" for n, v in val.items())
+             + f"; keeping the {choice}")  # fmt: skip
+    return {"params": params, "choice": choice, "validation": val, "history": history, "rollouts": rollouts,
+            "wall_s": time.perf_counter() - t0}
+
+
+def harden_plan(plan, result, noise: rollout.ThrowNoise, key: jax.Array, options: RobustOptions = RobustOptions(),
+                scene=None, drag=None, progress=print):  # fmt: skip
+    """A search.ThrowPlan (and its ThrowResult) -> (ThrowPlan, ThrowResult, info): `harden` around the
+    plan under `noise`, against the limits the search planned with (the preset with the NLP's speed
+    bound). If the validation keeps the plan, it is returned unchanged; else the hardened throw with
+    its command series, limit report, predicted hit and its noise-free result from the search's own
+    program (rollout.shared_throw_program at the plan's batch width and horizon), so that `mjxdart
+    simulate` reproduces it. info: harden's dict less the params, plus "noise" and "options"."""
+    import dataclasses as dc
+
+    from mjxdart import board as board_mod
+    from mjxdart import drag as drag_mod
+    from mjxdart import flight, kinematics, search, trajectory
+    from mjxdart import scene as scene_mod
+    from mjxdart.limits import get_limits
+
+    scene = scene if scene is not None else scene_mod.load_scene()
+    drag = drag if drag is not None else drag_mod.WeathervaneDrag()
+    chain = kinematics.chain_from_scene(scene)
+    v_max = np.asarray(plan.problem.v_max, np.float64)
+    plan_limits = get_limits(plan.limits_name).replace(velocity=v_max)
+    traj = trajectory.TrajectoryConfig(kind=plan.kind, dt=plan.dt, steps=int(plan.grid_steps or plan.steps),
+                                       position_limit=plan.position_limit)  # fmt: skip
+    cfg = rollout.RolloutConfig(trajectory=traj)
+    limit_excess = rollout.batched_limit_excess(scene, plan_limits, plan.kind, plan.position_limit)
+    program = noisy_program(scene, chain, cfg, drag)
+    board = board_mod.as_device(plan.board)  # the avals of the search's boards
+    out = harden(lambda p, b, k: program(p, b, k, noise), plan.params, board, key, options, limit_excess, v_max, progress)
+    info = {k: v for k, v in out.items() if k != "params"}
+    info["noise"] = {"release_timing_s": float(noise.release_timing), "joint_velocity": float(noise.joint_velocity),
+                     "gripper_delay_s": float(noise.gripper_delay)}  # fmt: skip
+    info["options"] = dc.asdict(options)
+    if out["choice"] == "plan":
+        return plan, result, info
+    params = out["params"]
+    # the horizon the hardened throw needs (a later opening releases later), within the program's grid
+    clear = search.rollout_config(float(trajectory.release_clear_time(params, plan.kind)), plan.kind, plan.dt)
+    n_steps = min(max(int(plan.steps), clear.trajectory.steps), traj.steps)
+    sim = rollout.shared_throw_program(scene, chain, cfg, dynamic_horizon=True)
+    width = int(plan.sim_batch)
+    res = jax.tree.map(lambda x: x[0], sim(rollout.widen(params, width), rollout.widen(board, width), drag, n_steps))
+    tp = trajectory.make_plan(params, traj, chain=chain)
+    ctrl, _ = trajectory.actuator_commands(scene, tp)
+    body = flight.dart_body_from_scene(scene)
+    hit_pred = np.asarray(jax.jit(lambda q, v: search._predicted_hit(chain, body, drag, board, q, v))(params.q_release, params.v_release))
+    release = dc.replace(plan.release, q=np.asarray(params.q_release, float), v=np.asarray(params.v_release, float),
+                         hit_board=hit_pred, drag_hit_board=hit_pred,
+                         message=f"hardened against execution noise (mjxdart.robust, {options.objective} error)")  # fmt: skip
+    new = dc.replace(plan, params=params, steps=n_steps, release=release, ctrl=np.asarray(ctrl[:n_steps]),
+                     qpos0=np.asarray(rollout.initial_data(scene, chain, tp.q_start).qpos),
+                     limit_report=rollout.ramp_limit_report(scene, params, plan_limits, plan.kind, plan.position_limit))  # fmt: skip
+    return new, res, info

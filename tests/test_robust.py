@@ -1,0 +1,148 @@
+"""The robust objective (mjxdart.robust): risk measures against direct computation, the fitness
+layout and penalties, option checks, and CMA-ES with common random numbers on a toy throw whose
+robust optimum differs from its nominal one; one slow test runs it on a real throw in MJX."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjxdart import robust, trajectory
+
+
+def test_risk_is_the_mean_or_the_tail_mean_and_inf_for_a_lost_draw():
+    e = np.array([[1.0, 2.0, 3.0, 10.0], [4.0, 4.0, 4.0, 4.0], [1.0, np.inf, 1.0, 1.0]])
+    np.testing.assert_allclose(robust.risk(e, "mean"), [4.0, 4.0, np.inf])
+    np.testing.assert_allclose(robust.risk(e, "cvar", 0.75), [10.0, 4.0, np.inf])  # worst 1 of 4
+    np.testing.assert_allclose(robust.risk(e, "cvar", 0.5), [6.5, 4.0, np.inf])  # worst 2 of 4
+    np.testing.assert_allclose(robust.risk(e, "cvar", 0.0), robust.risk(e, "mean"))
+    with pytest.raises(ValueError, match="objective"):
+        robust.risk(e, "median")
+
+
+class FakeResults(NamedTuple):
+    error: jax.Array
+    valid: jax.Array
+    torque_saturated: jax.Array
+    contact_after_release: jax.Array
+
+
+def test_fitness_rows_are_members_and_penalties_add_their_share():
+    err = np.arange(6, dtype=float) * 1e-3  # 2 members x 3 draws, member-major
+    sat = np.array([False, False, True, False, False, False])
+    r = FakeResults(err, np.ones(6, bool), sat, np.zeros(6, bool))
+    opts = robust.RobustOptions(samples=3, popsize=2)
+    np.testing.assert_allclose(robust.fitness(r, 2, 3, opts), [1e-3 + robust.PENALTY / 3, 4e-3])
+    np.testing.assert_allclose(robust.fitness(r, 2, 3, opts, limit_excess=[0.0, 0.5]),
+                               [1e-3 + robust.PENALTY / 3, 4e-3 + robust.PENALTY * 1.5])  # fmt: skip
+    r = r._replace(valid=np.array([True, True, True, True, False, True]))
+    assert robust.fitness(r, 2, 3, opts)[1] == np.inf
+
+
+@pytest.mark.parametrize(
+    ("kw", "field"),
+    [({"samples": 0}, "samples"), ({"popsize": 1}, "popsize"), ({"objective": "max"}, "objective"),
+     ({"alpha": 1.0}, "alpha"), ({"sigma_v": 0.0}, "sigma_v"), ({"validation": 2.5}, "validation")],
+)  # fmt: skip
+def test_options_name_the_bad_field(kw, field):
+    with pytest.raises(ValueError, match=f"RobustOptions.{field}"):
+        robust.RobustOptions(**kw)
+
+
+def _toy_program(p, b, k):
+    """A stand-in rollout: the hit is (q0 - 0.3) + z (v0 - 0.5) with z ~ N(0, 1) from the draw's key,
+    so every v0 is nominally perfect at q0 = 0.3 but only v0 = 0.5 is robust to the noise."""
+    z = jax.vmap(lambda kk: jax.random.normal(kk))(k)
+    err = jnp.abs((p.q_release[:, 0] - 0.3) + z * (p.v_release[:, 0] - 0.5))
+    n = err.shape[0]
+    return FakeResults(err, jnp.ones(n, bool), jnp.zeros(n, bool), jnp.zeros(n, bool))
+
+
+def test_harden_finds_the_robust_throw_of_a_toy_problem():
+    q = np.zeros(7, np.float32)
+    q[0] = 0.3
+    v = np.zeros(7, np.float32)
+    v[0] = 0.5 + 0.2  # nominally perfect (q0 = 0.3), 0.2 from the robust speed
+    base = trajectory.ThrowParams(q_release=jnp.asarray(q), v_release=jnp.asarray(v), open_lead=0.07)
+    opts = robust.RobustOptions(samples=8, popsize=8, generations=25, validation=64, sigma_q=0.02, sigma_v=0.05)
+    calls = []
+
+    def program(p, b, k):
+        calls.append(int(k.shape[0]))
+        return _toy_program(p, b, k)
+
+    out = robust.harden(program, base, None, jax.random.PRNGKey(0), opts, progress=lambda s: None)
+    assert set(calls) == {(opts.popsize + 1) * opts.samples}  # one width for generations and validation
+    assert out["choice"] != "plan"
+    val = out["validation"]
+    assert val[out["choice"]] < 0.25 * val["plan"]
+    assert abs(float(out["params"].v_release[0]) - 0.5) < 0.05 and abs(float(out["params"].q_release[0]) - 0.3) < 0.02
+    # only q0, v0 matter here; the other coordinates wander but stay near their start
+    np.testing.assert_allclose(np.asarray(out["params"].q_release[1:]), 0.0, atol=0.2)
+    assert len(out["history"]) == opts.generations
+    again = robust.harden(program, base, None, jax.random.PRNGKey(0), opts, progress=lambda s: None)
+    assert again["validation"] == val  # explicit keys: the same key, the same run
+
+
+def test_harden_keeps_a_plan_that_is_already_robust():
+    q = np.zeros(7, np.float32)
+    q[0] = 0.3
+    v = np.zeros(7, np.float32)
+    v[0] = 0.5
+    base = trajectory.ThrowParams(q_release=jnp.asarray(q), v_release=jnp.asarray(v))
+    opts = robust.RobustOptions(samples=4, popsize=4, generations=3, validation=20)
+    out = robust.harden(_toy_program, base, None, jax.random.PRNGKey(1), opts, progress=lambda s: None)
+    assert out["choice"] == "plan" and out["validation"]["plan"] == 0.0
+
+
+@pytest.mark.slow
+def test_noisy_program_with_zero_noise_is_the_nominal_throw_and_harden_runs_in_mjx(scene):
+    """MJX: with zero noise every draw is the nominal throw (the search's program's hit); a two-member,
+    one-generation harden runs end to end and returns finite validation fitness."""
+    from mjxdart import drag as drag_mod
+    from mjxdart import kinematics, rollout, search
+
+    chain = kinematics.chain_from_scene(scene)
+    params, board = rollout.reference_throw(scene, chain)
+    cfg = search.rollout_config(trajectory.release_clear_time(params, "ballistic"), "ballistic", scene.timestep)
+    drag = drag_mod.WeathervaneDrag()
+    width = 6
+    nominal = rollout.throw_program(scene, chain, cfg)(rollout.widen(params, width), rollout.widen(board, width), drag)
+    program = robust.noisy_program(scene, chain, cfg, drag)
+    keys = jax.random.split(jax.random.PRNGKey(0), width)
+    r = program(rollout.widen(params, width), rollout.widen(board, width), keys, rollout.ThrowNoise())
+    np.testing.assert_allclose(np.asarray(r.hit_board), np.asarray(nominal.hit_board), atol=1e-6)
+    noise = rollout.ThrowNoise(release_timing=1e-3)
+    opts = robust.RobustOptions(samples=2, popsize=2, generations=1, validation=6)
+    out = robust.harden(lambda p, b, k: program(p, b, k, noise), params, board, jax.random.PRNGKey(0), opts,
+                        progress=lambda s: None)  # fmt: skip
+    assert all(np.isfinite(v) for v in out["validation"].values())
+
+
+@pytest.mark.slow
+def test_throw_with_robust_timing_writes_a_plan_that_resimulates(tmp_path, capsys):
+    """`mjxdart throw --robust-timing`: the hardened plan (or the kept one) is what plan.json holds, and
+    `simulate` reproduces its recorded noise-free hit."""
+    import json
+
+    from mjxdart import cli, plan_io
+
+    out = tmp_path / "out"
+    assert cli.main(["throw", "--out", str(out), "--starts", "64", "--refine", "1", "--robust-timing", "0.001",
+                     "--robust-generations", "2", "--robust-samples", "2", "--json"]) == 0  # fmt: skip
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    rb = summary["robust"]
+    assert rb["choice"] in ("plan", "best member", "final mean") and rb["noise"]["release_timing_s"] == 0.001
+    assert set(rb["validation_fitness_mm"]) == {"plan", "best member", "final mean"}
+    assert rb["validation_fitness_mm"][rb["choice"]] == min(rb["validation_fitness_mm"].values())
+    if rb["choice"] == "plan":
+        assert summary["error_mm"] == pytest.approx(rb["search_error_mm"])
+    plan = plan_io.read_plan(out / "plan.json")
+    assert len(plan["actuator_commands"]["ctrl"]) == plan["trajectory"]["steps"]
+    assert cli.main(["simulate", str(out / "plan.json"), "--json"]) == 0
+    sim = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert sim["reproduces_recorded_hit"] is True and sim["commands_match_plan"] is True
