@@ -11,7 +11,7 @@ for both) and without noise, and writes the distributions, the search history an
       [--objective mean|cvar] [--generations 10] [--samples 8] [--popsize 8] [--test 256]
 
 Results: one line per run appended to experiments/results/robust_throw_<cpu|gpu>.jsonl; figure
-experiments/figures/robust_throw_<tag>_<objective>_t<ms>_v<rel>_s<seed>.png.
+experiments/figures/robust_throw_<tag>_<objective>_t<ms>_v<rel>_s<seed>_g<generations>.png.
 """
 
 from __future__ import annotations
@@ -127,7 +127,7 @@ def main(argv=None) -> int:
     res_dir.mkdir(parents=True, exist_ok=True)
     path = res_dir / f"robust_throw_{tag}.jsonl"
     journal.append(path, row)  # one line per run
-    name = f"robust_throw_{tag}_{args.objective}_t{args.timing * 1e3:g}ms_v{args.velocity:g}_s{args.seed}.png"
+    name = f"robust_throw_{tag}_{args.objective}_t{args.timing * 1e3:g}ms_v{args.velocity:g}_s{args.seed}_g{args.generations}.png"
     figure(np.asarray(before.error) * 1e3, np.asarray(after.error) * 1e3, out["history"], args,
            ROOT / "experiments" / "figures" / name)  # fmt: skip
     log(f"wrote {path} ({row['wall_s']:.0f} s)")

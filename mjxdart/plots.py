@@ -131,11 +131,11 @@ def plot_joints(path, t: np.ndarray, q: np.ndarray, qd: np.ndarray, position_lim
 
 
 def plot_sweep_heatmap(path, centres: np.ndarray, panels: dict, title: str = "", unit: str = "mm",
-                       vmin: float = 0.1, vmax: float = 3000.0) -> None:  # fmt: skip
+                       vmin: float = 0.1, vmax: float = 3000.0, missing_labels: dict | None = None) -> None:  # fmt: skip
     """Board sweeps: one panel per entry of `panels` (name -> (n,) values, e.g. radial error in mm; NaN or
-    inf = no hit, drawn hatched grey), over the board centres (n, 2+) m laid out on their (x, y) grid
-    (x away from the robot, y to its left). Log colour scale from vmin to vmax; each cell is annotated
-    with its value."""
+    inf = no value, drawn grey and labelled missing_labels[name], default "miss"), over the board
+    centres (n, 2+) m laid out on their (x, y) grid (x away from the robot, y to its left). Log colour
+    scale from vmin to vmax; each cell is annotated with its value."""
     from matplotlib.colors import LogNorm
 
     plt = _pyplot()
@@ -155,7 +155,8 @@ def plot_sweep_heatmap(path, centres: np.ndarray, panels: dict, title: str = "",
             for j in range(len(ys)):
                 inside = any(np.isclose(c[:, 0], xs[i]) & np.isclose(c[:, 1], ys[j]))
                 v = grid[i, j]
-                text = ("miss" if inside else "") if not np.isfinite(v) else (f"{v:.2g}" if v < 10 else f"{v:.0f}")
+                missing = (missing_labels or {}).get(name, "miss")
+                text = (missing if inside else "") if not np.isfinite(v) else (f"{v:.2g}" if v < 10 else f"{v:.0f}")
                 ax.text(j, i, text, ha="center", va="center", fontsize=7,
                         color="white" if np.isfinite(v) and norm(v) < 0.6 else "black")  # fmt: skip
         ax.set_xticks(range(len(ys)), [f"{y:+.1f}" for y in ys])

@@ -92,6 +92,9 @@ class SearchOptions:
         iterations, ~1 s each) while the lanes that do converge are the ones the pick rejects.
       warm_accept: a warm-started solve (solve_throw's warm_states) whose best simulated error is above
         this, m, is thrown away and the target solved again from the multi-start NLP.
+      warm_needs_clean: ... and so is one whose throw is flagged or over a limit (is_clean). A sweep
+        (2-core CPU, 9 boards) warm-started two boards at 2.4 m from a torque-saturated neighbour and
+        kept their 5.0 / 4.8 mm throws, saturated, before this was on.
       kind: trajectory kind (mjxdart.trajectory.KINDS; 'ballistic' releases without finger recontact).
       method: refinement method (METHODS; see the module docstring).
       cma_generations: CMA-ES generations ('cmaes'; 'auto' after its Gauss-Newton iterations); None:
@@ -125,6 +128,7 @@ class SearchOptions:
     tol: float = 1e-3
     stall_iterations: int = 3
     warm_accept: float = 5e-3
+    warm_needs_clean: bool = True
     kind: str = "trapezoid"
     method: str = "auto"
     speed_limit: float | None = 6.5
@@ -732,22 +736,37 @@ def solve_throw(
 
     warm_states: an earlier target's stats["release_states"] (first_rollout: they replace the NLP when
     any stays feasible on this board); if the warm solve's best error is above options.warm_accept,
-    the target is solved again from the NLP (times and rollouts of both counted). stats: "release_states"
-    this solve's feasible release states, cheapest first; "warm_start" True (the NLP was skipped),
-    False, or "rejected" (warm tried, then the NLP)."""
+    or (options.warm_needs_clean) its throw is not is_clean, the target is solved again from the NLP
+    (times and rollouts of both counted) and the better of the two is kept (clean first, then the
+    error; stats["kept"] "warm" or "cold"). stats: "release_states" this solve's feasible release
+    states, cheapest first; "warm_start" True (the NLP was skipped), False, or "rejected" (warm
+    tried, then the NLP)."""
     if warm_states is not None and len(warm_states):
         plan, result, stats = _solve(key, board, limits, options, drag, scene, progress, warm_states)
-        if not stats["warm_start"] or float(result.error) <= options.warm_accept:
+        clean = is_clean(plan, result)
+        if not stats["warm_start"] or (float(result.error) <= options.warm_accept and (clean or not options.warm_needs_clean)):
             return plan, result, stats
-        progress(f"warm start: {float(result.error) * 1e3:.1f} mm is above {options.warm_accept * 1e3:.0f} mm; "
-                 "solving again from the multi-start NLP")  # fmt: skip
-        t_warm, rollouts = stats["wall_s"], stats["rollouts"]
+        why = "is flagged" if float(result.error) <= options.warm_accept else f"is above {options.warm_accept * 1e3:.0f} mm"
+        progress(f"warm start: {float(result.error) * 1e3:.1f} mm {why}; solving again from the multi-start NLP")
+        warm = (plan, result, stats)
         plan, result, stats = _solve(key, board, limits, options, drag, scene, progress, None)
-        stats["wall_s"] += t_warm
-        stats["rollouts"] += rollouts
+        stats["wall_s"] += warm[2]["wall_s"]
+        stats["rollouts"] += warm[2]["rollouts"]
         stats["warm_start"] = "rejected"
+        stats["kept"] = "cold"
+        if (not clean, float(warm[1].error)) < (not is_clean(plan, result), float(result.error)):
+            plan, result = warm[0], warm[1]  # the cold solve did worse: keep the warm throw
+            stats["kept"] = "warm"
+            stats["release_states"] = warm[2]["release_states"]
         return plan, result, stats
     return _solve(key, board, limits, options, drag, scene, progress, None)
+
+
+def is_clean(plan: ThrowPlan, result: rollout.ThrowResult) -> bool:
+    """The throw hit the board with no flag (saturation, recontact, no release, divergence) and its
+    planned ramp keeps every limit of the preset."""
+    flags = ("missed_board", "contact_after_release", "not_released", "diverged", "torque_saturated")
+    return bool(result.valid) and not any(bool(getattr(result, f)) for f in flags) and not plan.limit_report.violated
 
 
 def _solve(key, board, limits, options, drag, scene, progress, warm_states):

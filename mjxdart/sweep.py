@@ -253,11 +253,14 @@ def write_summary(centres: np.ndarray, out: str | os.PathLike) -> dict:
         idx = np.array(sorted(recs))
         c = np.asarray(centres, float)[idx]
         err = np.array([np.inf if recs[i].get("error_mm") is None else recs[i]["error_mm"] for i in idx], float)
+        clean = np.array([bool(recs[i].get("clean")) for i in idx])
         for z in np.unique(c[:, 2]):
             at = np.isclose(c[:, 2], z)
             png = out / f"sweep_z{z:.2f}.png"
-            plots.plot_sweep_heatmap(png, c[at], {"simulated radial error (full MJX)": err[at]},
-                                     title=f"board sweep at height {z:.2f} m: {int(at.sum())} boards", vmin=0.1, vmax=1000.0)  # fmt: skip
+            panels = {"simulated radial error (full MJX)": err[at],
+                      "clean throws only (no flag, every limit kept)": np.where(clean[at], err[at], np.nan)}  # fmt: skip
+            plots.plot_sweep_heatmap(png, c[at], panels, title=f"board sweep at height {z:.2f} m: {int(at.sum())} boards",
+                                     vmin=0.1, vmax=1000.0, missing_labels={list(panels)[1]: "flagged"})  # fmt: skip
             figures.append(str(png))
     summary["figures"] = figures
     plan_io.atomic_write_text(out / SUMMARY_FILE, json.dumps(summary, indent=1))

@@ -13,7 +13,9 @@ def _pixel_colour_at(path, xy_mm):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(4, 4))
+    # the figure's own dpi = the saved one (plots.STYLE, set by any earlier plots call in the process,
+    # has 110: transData would then map to another pixel grid than the 100 dpi file's)
+    fig, ax = plt.subplots(figsize=(4, 4), dpi=100)
     plots.draw_dartboard(ax)
     ax.set_axis_off()
     fig.savefig(path, dpi=100)

@@ -101,8 +101,9 @@ def test_harden_keeps_a_plan_that_is_already_robust():
 
 @pytest.mark.slow
 def test_noisy_program_with_zero_noise_is_the_nominal_throw_and_harden_runs_in_mjx(scene):
-    """MJX: with zero noise every draw is the nominal throw (the search's program's hit); a two-member,
-    one-generation harden runs end to end and returns finite validation fitness."""
+    """MJX: with zero noise every draw is the same throw, the nominal program's up to compile rounding;
+    with noise the draws differ; a two-member, one-generation harden runs end to end and returns
+    finite validation fitness."""
     from mjxdart import drag as drag_mod
     from mjxdart import kinematics, rollout, search
 
@@ -115,8 +116,14 @@ def test_noisy_program_with_zero_noise_is_the_nominal_throw_and_harden_runs_in_m
     program = robust.noisy_program(scene, chain, cfg, drag)
     keys = jax.random.split(jax.random.PRNGKey(0), width)
     r = program(rollout.widen(params, width), rollout.widen(board, width), keys, rollout.ThrowNoise())
-    np.testing.assert_allclose(np.asarray(r.hit_board), np.asarray(nominal.hit_board), atol=1e-6)
+    hits = np.asarray(r.hit_board)
+    assert np.all(hits == hits[0])  # zero noise: every key the same throw
+    # another compiled program of the same arithmetic: float32 rounding through the contact release
+    # (README: 0.03 mm for most throws, 2-24 mm for a few); this one measured 0.83 mm apart
+    assert np.linalg.norm(hits[0] - np.asarray(nominal.hit_board)[0]) < 2e-3
     noise = rollout.ThrowNoise(release_timing=1e-3)
+    r = program(rollout.widen(params, width), rollout.widen(board, width), keys, noise)
+    assert np.ptp(np.asarray(r.hit_board)[:, 1]) > 1e-4  # 1 ms timing noise moves the hit
     opts = robust.RobustOptions(samples=2, popsize=2, generations=1, validation=6)
     out = robust.harden(lambda p, b, k: program(p, b, k, noise), params, board, jax.random.PRNGKey(0), opts,
                         progress=lambda s: None)  # fmt: skip

@@ -104,14 +104,61 @@ def test_warm_start_skips_the_nlp_for_a_nearby_target():
     assert s0["warm_start"] is False and s0["nlp_solves"] == 256
     assert len(s0["release_states"]) >= 1, "no feasible state on the default board to warm-start from"
     near = board_mod.board_at((2.0, 0.0, 1.6))
-    accept = dataclasses.replace(opts, warm_accept=np.inf)
+    accept = dataclasses.replace(opts, warm_accept=np.inf, warm_needs_clean=False)
     _, r1, s1 = search.solve_throw(jax.random.PRNGKey(1), near, lim, accept, progress=quiet, warm_states=s0["release_states"])
     assert s1["warm_start"] is True and s1["nlp_solves"] == 0 and bool(r1.valid)
     assert len(s1["release_states"]) >= 1  # feasible on the new board: the next target can chain on
     reject = dataclasses.replace(opts, warm_accept=0.0)  # nothing is good enough: the NLP runs after all
     _, r2, s2 = search.solve_throw(jax.random.PRNGKey(1), near, lim, reject, progress=quiet, warm_states=s0["release_states"])
-    assert s2["warm_start"] == "rejected" and s2["nlp_solves"] == 256
+    assert s2["warm_start"] == "rejected" and s2["nlp_solves"] == 256 and s2["kept"] in ("warm", "cold")
     assert s2["rollouts"] >= 4 + 4  # the warm try's first rollout and the cold solve's are both counted
+
+
+def _fake_outcome(error, saturated=False, violated=(), warm=True):
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    result = SimpleNamespace(valid=np.bool_(True), error=np.float32(error), missed_board=False, contact_after_release=False,
+                             not_released=False, diverged=False, torque_saturated=saturated)  # fmt: skip
+    plan = SimpleNamespace(limit_report=SimpleNamespace(violated=tuple(violated)))
+    stats = {"warm_start": warm, "wall_s": 1.0, "rollouts": 4, "release_states": np.zeros((1, 14)) + error}
+    return plan, result, stats
+
+
+@pytest.mark.parametrize(
+    ("warm", "cold", "kept", "runs"),
+    [
+        ((0.002,), (0.001,), "warm-accepted", 1),  # within warm_accept and clean: no NLP
+        ((0.002, True), (0.004,), "cold", 2),  # flagged: solved again; the clean cold throw wins
+        ((0.002, False, ("torque",)), (0.030, True), "warm", 2),  # over a limit, but the cold one is flagged too and worse
+        ((0.009,), (0.020,), "warm", 2),  # above warm_accept; the cold solve does worse: keep the warm throw
+        ((0.009,), (0.003,), "cold", 2),
+    ],
+)
+def test_a_rejected_warm_start_keeps_the_better_of_the_two_throws(monkeypatch, warm, cold, kept, runs):
+    """solve_throw's warm-start policy on stand-in solves: a warm throw above warm_accept or flagged
+    is solved again from the NLP, and the better one (clean first, then the error) is returned."""
+    import numpy as np
+
+    from mjxdart import search
+
+    calls = []
+
+    def fake_solve(key, board, limits, options, drag, scene, progress, warm_states):
+        calls.append(warm_states is not None)
+        return _fake_outcome(*warm) if warm_states is not None else _fake_outcome(*cold, warm=False)
+
+    monkeypatch.setattr(search, "_solve", fake_solve)
+    plan, result, stats = search.solve_throw(None, None, None, search.SearchOptions(), warm_states=np.zeros((1, 14)),
+                                             progress=lambda s: None)  # fmt: skip
+    assert calls == [True, False][:runs]
+    if kept == "warm-accepted":
+        assert stats["warm_start"] is True and float(result.error) == np.float32(warm[0])
+        return
+    assert stats["warm_start"] == "rejected" and stats["kept"] == kept and stats["rollouts"] == 8
+    assert float(result.error) == np.float32((warm if kept == "warm" else cold)[0])
+    assert float(stats["release_states"][0, 0]) == pytest.approx((warm if kept == "warm" else cold)[0])
 
 
 def test_warm_states_of_the_wrong_shape_are_refused_before_any_work():
