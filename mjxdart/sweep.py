@@ -284,11 +284,12 @@ def outcome(plan, result, stats, board_dir: pathlib.Path) -> dict:
         "clean": not flags and not plan.limit_report.violated,
         "release_nlp": plan.release.status,
         "warm_start": stats.get("warm_start"),
+        "kept": stats.get("kept"),  # after a rejected warm start: "warm" or "cold" (search.solve_throw)
         "rollouts": int(stats["rollouts"]),
         "nlp_solves": int(stats.get("nlp_solves", 0)),
         "wall_s": round(float(stats["wall_s"]), 1),
         "device": str(stats.get("device")),
-        "plan": str(board_dir / "plan.json"),
+        "plan": f"boards/{board_dir.name}/plan.json",  # relative to the sweep's OUT
         "release_states": np.asarray(stats.get("release_states", np.zeros((0, 14))), float).reshape(-1, 14),
     }
 
