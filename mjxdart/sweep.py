@@ -274,6 +274,7 @@ def outcome(plan, result, stats, board_dir: pathlib.Path) -> dict:
     flags = [k for k in ("missed_board", "contact_after_release", "not_released", "diverged", "torque_saturated",
                          "saturated_before_release") if bool(getattr(result, k))]  # fmt: skip
     from mjxdart import board as board_mod
+    from mjxdart import search
 
     return {
         "error_mm": round(err * 1e3, 4) if np.isfinite(err) else None,
@@ -281,7 +282,7 @@ def outcome(plan, result, stats, board_dir: pathlib.Path) -> dict:
         "score": board_mod.describe(int(result.points), int(result.sector), int(result.ring)),
         "flags": flags,
         "limits_violated": list(plan.limit_report.violated),
-        "clean": not flags and not plan.limit_report.violated,
+        "clean": search.is_clean(plan, result),  # the warm-start policy's test
         "release_nlp": plan.release.status,
         "warm_start": stats.get("warm_start"),
         "kept": stats.get("kept"),  # after a rejected warm start: "warm" or "cold" (search.solve_throw)
