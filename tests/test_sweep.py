@@ -200,3 +200,14 @@ def test_two_workers_solve_a_sweep_and_a_rerun_resumes_warm(tmp_path):
     assert [r["index"] for r in redo] == [lost["index"]]
     assert redo[0]["warm_from"] == 1 - lost["index"] and redo[0]["warm_start"] in (True, "rejected")
     assert json.loads(run.stdout.strip().splitlines()[-1])["done"] == 2
+
+
+def test_sweep_defaults_are_the_search_defaults():
+    """sweep repeats throw's search options: their defaults must be SearchOptions' (as throw's are)."""
+    from mjxdart import search
+
+    args = cli.build_parser().parse_args(["sweep"])
+    o = search.SearchOptions()
+    assert (args.refine, args.stall, args.candidates, args.starts, args.method, args.kind, args.speed_limit) == (
+        o.refine_iterations, o.stall_iterations, o.candidates, o.n_starts, o.method, o.kind, o.speed_limit)  # fmt: skip
+    assert len(sweep.grid(args.x, args.y, args.z)) == 9
