@@ -7,7 +7,7 @@ gripper-opening timing and delay, relative joint-velocity error), each draw one 
   risk = mean error over the draws ("mean": the expected error), or the mean of the worst
          (1 - alpha) share of them ("cvar": the tail), + PENALTY x the share of draws that saturate
          a servo or touch the dart again after release, + PENALTY (1 + excess) for a planned ramp
-         beyond a limit of the preset (as the search's CMA-ES fitness); inf if any draw misses the
+         beyond a limit of the preset (the search's CMA-ES fitness's form, a 20x larger PENALTY); inf if any draw misses the
          board plane or diverges.
 
 `harden` searches x = (q_release (7), v_release (7), open_lead) around a plan with CMA-ES in scaled
@@ -32,7 +32,11 @@ import numpy as np
 
 from mjxdart import chunking, cmaes, rollout
 
-PENALTY = 1.0  # m, as search.CMA_PENALTY: a penalised throw ranks behind every clean one on the board
+# m per unit of penalised share (and per limit excess). 20x the search's CMA_PENALTY (0.05 m) on
+# purpose: the robust fitness is a mean over draws, so with 0.05 m a member with 1 saturated draw of
+# 8 would pay 6 mm and could buy spread with saturations; with 1 m it pays 125 mm, behind every clean
+# member at the 10-50 mm a plan's noisy error has (every run in README was measured with it).
+PENALTY = 1.0
 OBJECTIVES = ("mean", "cvar")
 
 
@@ -147,8 +151,9 @@ def evaluate(program, base, X: np.ndarray, board, keys: jax.Array, options: Robu
 def harden(program, base, board, key: jax.Array, options: RobustOptions = RobustOptions(), limit_excess=None,
            v_max=None, progress=print) -> dict:  # fmt: skip
     """CMA-ES on the robust fitness around the throw `base` (rollout.trajectory.ThrowParams of one
-    throw; its ramp times are kept), with `program` (p, b, k) -> ThrowResult (noisy_program's, the noise bound), always called at the width
-    (popsize + 1) x samples (the members and the CMA mean; validation in chunks of it).
+    throw; its ramp times are kept), with `program` (p, b, k) -> ThrowResult (noisy_program's with
+    the noise bound), always called at the width (popsize + 1) x samples (the members and the CMA
+    mean; the validation in chunks of it).
 
     key: split into the validation keys and one key per generation (ask, then the draws).
     v_max: None or (7,) |release speed| bound, rad/s (members are clipped to it).
