@@ -71,6 +71,7 @@ def _bounded_float(name: str, lo: float, hi: float):
 
 def _summary(plan, result, stats, board_centre) -> dict:
     from mjxdart import board as board_mod
+    from mjxdart import rollout
 
     hit = [float(v) for v in result.hit_board]
     return {
@@ -80,11 +81,7 @@ def _summary(plan, result, stats, board_centre) -> dict:
         "score": board_mod.describe(int(result.points), int(result.sector), int(result.ring)),
         "method": f"release NLP (drag aim-off) + {plan.kind} ramp + MJX rollout + {stats.get('method', 'aim-off')} refinement",
         "release_nlp": plan.release.status,
-        "flags": {
-            k: bool(getattr(result, k))
-            for k in ("missed_board", "contact_after_release", "not_released", "diverged", "torque_saturated",
-                      "saturated_before_release")
-        },
+        "flags": {k: bool(getattr(result, k)) for k in rollout.FLAGS},
         "limits_violated": list(plan.limit_report.violated),
         "rollouts": stats["rollouts"],
         "nlp_solves": stats["nlp_solves"],

@@ -93,6 +93,12 @@ class ThrowNoise:
     gripper_delay: jax.Array | float = 0.0
 
 
+# The ThrowResult fields that flag a throw as not clean (the summary's flags, the sweep's journal,
+# search.is_clean); saturated_before_release implies torque_saturated.
+FLAGS = ("missed_board", "contact_after_release", "not_released", "diverged", "torque_saturated",
+         "saturated_before_release")  # fmt: skip
+
+
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class ThrowResult:

@@ -765,8 +765,7 @@ def solve_throw(
 def is_clean(plan: ThrowPlan, result: rollout.ThrowResult) -> bool:
     """The throw hit the board with no flag (saturation, recontact, no release, divergence) and its
     planned ramp keeps every limit of the preset."""
-    flags = ("missed_board", "contact_after_release", "not_released", "diverged", "torque_saturated")
-    return bool(result.valid) and not any(bool(getattr(result, f)) for f in flags) and not plan.limit_report.violated
+    return bool(result.valid) and not any(bool(getattr(result, f)) for f in rollout.FLAGS) and not plan.limit_report.violated
 
 
 def _solve(key, board, limits, options, drag, scene, progress, warm_states):

@@ -170,14 +170,10 @@ def write_spec(out: str | os.PathLike, spec: dict) -> None:
 
 def warm_source(index: int, centres: np.ndarray, solved: dict[int, dict]) -> int | None:
     """The solved board nearest to board `index` that has release states, within WARM_RADIUS (None: cold)."""
-    best, best_d = None, WARM_RADIUS
-    for j, rec in solved.items():
-        if not rec.get("release_states"):
-            continue
-        d = float(np.linalg.norm(np.subtract(centres[j], centres[index])))
-        if d <= best_d and (best is None or d < best_d or j < best):
-            best, best_d = j, d
-    return best
+    near = [(float(np.linalg.norm(np.subtract(centres[j], centres[index]))), j)
+            for j, rec in solved.items() if rec.get("release_states")]  # fmt: skip
+    near = [(d, j) for d, j in near if d <= WARM_RADIUS]
+    return min(near)[1] if near else None  # ties: the lower index
 
 
 # solve_board(index, centre (3,), warm_states (m, 14) or None, board_dir) -> outcome dict (the
@@ -216,10 +212,10 @@ def run_shard(centres: np.ndarray, out: str | os.PathLike, solve_board: SolveBoa
     return new
 
 
-def summarise(centres: np.ndarray, out: str | os.PathLike) -> dict:
-    """The sweep so far from all of OUT's journals: counts, error percentiles over solved boards (mm),
-    and how many are within GOAL_MM and clean."""
-    recs = records(out)
+def summarise(centres: np.ndarray, out: str | os.PathLike, recs: dict[int, dict] | None = None) -> dict:
+    """The sweep so far from all of OUT's journals (or `recs`, records(out) already read): counts,
+    error percentiles over solved boards (mm), and how many are within GOAL_MM and clean."""
+    recs = records(out) if recs is None else recs
     errs = np.array([np.inf if r.get("error_mm") is None else r["error_mm"] for r in recs.values()], float)
     finite = errs[np.isfinite(errs)]
     clean = np.array([bool(r.get("clean")) for r in recs.values()], bool)
@@ -244,8 +240,8 @@ def summarise(centres: np.ndarray, out: str | os.PathLike) -> dict:
 def write_summary(centres: np.ndarray, out: str | os.PathLike) -> dict:
     """sweep_summary.json and one error map per board height (sweep_z<z>.png) from all journals."""
     out = pathlib.Path(out)
-    summary = summarise(centres, out)
     recs = records(out)
+    summary = summarise(centres, out, recs)
     figures = []
     if recs:
         from mjxdart import plots
@@ -271,10 +267,10 @@ def outcome(plan, result, stats, board_dir: pathlib.Path) -> dict:
     """The journal fields of one solved board (finite JSON: a miss has error_mm None)."""
     err = float(result.error)
     hit = [float(v) for v in np.asarray(result.hit_board)]
-    flags = [k for k in ("missed_board", "contact_after_release", "not_released", "diverged", "torque_saturated",
-                         "saturated_before_release") if bool(getattr(result, k))]  # fmt: skip
     from mjxdart import board as board_mod
-    from mjxdart import search
+    from mjxdart import rollout, search
+
+    flags = [k for k in rollout.FLAGS if bool(getattr(result, k))]
 
     return {
         "error_mm": round(err * 1e3, 4) if np.isfinite(err) else None,

@@ -120,7 +120,8 @@ def _fake_outcome(error, saturated=False, violated=(), warm=True):
     import numpy as np
 
     result = SimpleNamespace(valid=np.bool_(True), error=np.float32(error), missed_board=False, contact_after_release=False,
-                             not_released=False, diverged=False, torque_saturated=saturated)  # fmt: skip
+                             not_released=False, diverged=False, torque_saturated=saturated,
+                             saturated_before_release=saturated)  # fmt: skip
     plan = SimpleNamespace(limit_report=SimpleNamespace(violated=tuple(violated)))
     stats = {"warm_start": warm, "wall_s": 1.0, "rollouts": 4, "release_states": np.zeros((1, 14)) + error}
     return plan, result, stats
