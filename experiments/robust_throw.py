@@ -25,7 +25,7 @@ import time
 import jax
 import numpy as np
 
-from mjxdart import compile_cache, journal, kinematics, plan_io, robust, rollout
+from mjxdart import compile_cache, journal, kinematics, plan_io, robust, rollout, search
 from mjxdart import drag as drag_mod
 from mjxdart import scene as scene_mod
 from mjxdart.limits import get_limits
@@ -68,7 +68,7 @@ def main(argv=None) -> int:
     kind, pos_lim = cfg.trajectory.kind, cfg.trajectory.position_limit
     v_max = np.asarray(d["release_problem"]["v_max"], np.float64)
     # the limits the search planned against: the preset with the release NLP's speed bound (search.first_rollout)
-    plan_limits = get_limits(d["limits_preset"]).replace(velocity=v_max)
+    plan_limits = search.planning_limits(get_limits(d["limits_preset"]), v_max)
     limit_excess = rollout.batched_limit_excess(scene, plan_limits, kind, pos_lim)
     noise = rollout.ThrowNoise(release_timing=args.timing, joint_velocity=args.velocity)
     program = robust.noisy_program(scene, chain, cfg, drag)

@@ -229,7 +229,7 @@ def harden_plan(plan, result, noise: rollout.ThrowNoise, key: jax.Array, options
     drag = drag if drag is not None else drag_mod.WeathervaneDrag()
     chain = kinematics.chain_from_scene(scene)
     v_max = np.asarray(plan.problem.v_max, np.float64)
-    plan_limits = get_limits(plan.limits_name).replace(velocity=v_max)
+    plan_limits = search.planning_limits(get_limits(plan.limits_name), v_max)
     traj = trajectory.TrajectoryConfig(kind=plan.kind, dt=plan.dt, steps=int(plan.grid_steps or plan.steps),
                                        position_limit=plan.position_limit)  # fmt: skip
     cfg = rollout.RolloutConfig(trajectory=traj)

@@ -455,6 +455,12 @@ def _refine_cmaes(options, key, params_k, results, boards, sim, gn_step, board_j
     return best_p, best_r, best_err
 
 
+def planning_limits(limits: JointLimits, v_max) -> JointLimits:
+    """The limits a throw's ramp is planned and checked against: the preset with the release NLP's
+    joint-speed bound v_max (7,) rad/s (SearchOptions.speed_limit may raise the preset's)."""
+    return limits.replace(velocity=np.asarray(v_max))
+
+
 def release_problem(scene: scene_mod.Scene, limits: JointLimits, options: SearchOptions) -> release.ReleaseProblem:
     """The release NLP (Eq. 2 with the ramp-room rows) that solve_throw solves for these options."""
     overrides = dict(
@@ -548,7 +554,7 @@ def first_rollout(
     drag = drag if drag is not None else drag_mod.WeathervaneDrag()
     problem = release_problem(scene, limits, options)
     problem_j = jax.tree.map(jnp.asarray, problem)
-    plan_limits = limits.replace(velocity=np.asarray(problem.v_max))
+    plan_limits = planning_limits(limits, problem.v_max)
     board_j = board_mod.as_device(board)  # same avals for every board: no recompiles for a new target
     stats = dict(rollouts=0, nlp_solves=0, method=options.method)
 
