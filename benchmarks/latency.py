@@ -21,11 +21,11 @@ import time
 
 import jax
 import jax.numpy as jnp
-from results_file import append_rows, git_commit  # noqa: I001 (benchmarks/ is the script dir)
 
 from mjxdart import drag as drag_mod
 from mjxdart import kinematics, rollout, trajectory
 from mjxdart import scene as scene_mod
+from mjxdart.results_file import append_rows, git_commit
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "latency.csv"
 

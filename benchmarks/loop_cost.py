@@ -17,11 +17,11 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-from results_file import git_commit  # noqa: I001 (benchmarks/ is the script dir)
 
 from mjxdart import board as board_mod
 from mjxdart import search
 from mjxdart.limits import get_limits
+from mjxdart.results_file import git_commit
 
 out = os.environ.get("OUT", str(pathlib.Path(__file__).resolve().parent))
 W = np.load(sys.argv[1]) if len(sys.argv) > 1 else None

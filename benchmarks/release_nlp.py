@@ -25,12 +25,12 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-from results_file import append_rows, git_commit  # noqa: I001 (benchmarks/ is the script dir)
 
 from mjxdart import board as board_mod
 from mjxdart import flight, kinematics, release, search
 from mjxdart import scene as scene_mod
 from mjxdart.limits import get_limits
+from mjxdart.results_file import append_rows, git_commit
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "release_nlp.csv"
 

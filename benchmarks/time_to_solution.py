@@ -20,11 +20,11 @@ import time
 
 import jax
 import numpy as np
-from results_file import append_rows, git_commit  # noqa: I001 (benchmarks/ is the script dir)
 
 from mjxdart import board as board_mod
 from mjxdart import search
 from mjxdart.limits import get_limits
+from mjxdart.results_file import append_rows, git_commit
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "time_to_solution.csv"
 TARGETS = [(2.0, -0.3, 1.5), (2.0, 0.0, 1.6), (2.2, -0.5, 1.4)]

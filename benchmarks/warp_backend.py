@@ -32,12 +32,12 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 from mujoco import rollout as mj_rollout
-from results_file import append_rows, git_commit  # noqa: I001 (benchmarks/ is the script dir)
 from throughput import STEPS, c_mujoco_baseline
 
 from mjxdart import drag as drag_mod
 from mjxdart import flight, kinematics, rollout, trajectory
 from mjxdart import scene as scene_mod
+from mjxdart.results_file import append_rows, git_commit
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "warp_backend.csv"
 CONTACTS_PER_LANE = 8  # four sphere-capsule pad pairs give one contact each; room to spare

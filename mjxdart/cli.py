@@ -1,4 +1,4 @@
-"""The `mjxdart` command line: throw, sweep, simulate, render, scene.
+"""The `mjxdart` command line: throw, sweep, simulate, render, bench, scene.
 
 Every command validates its options on the host before any jit and exits with code 2 and a one-line
 message naming the field, the value and what is allowed (no traceback) on bad input.
@@ -457,6 +457,52 @@ def _cmd_render(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench(args: argparse.Namespace) -> int:
+    plan_d = None
+    if args.plan is not None:
+        from mjxdart import plan_io
+
+        try:
+            plan_d = plan_io.read_plan(args.plan)
+        except plan_io.PlanError as e:
+            raise UserError(str(e)) from None
+    out = pathlib.Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out: {str(out)!r} exists and is not a directory")
+    import jax
+
+    from mjxdart import bench
+    from mjxdart.results_file import append_rows, git_commit
+
+    log = (lambda s: None) if args.json else (lambda s: print(f"[{time.strftime('%H:%M:%S')}] {s}", flush=True))
+    device = jax.devices()[0]
+    batches = args.batches or bench.default_batches(device)
+    scene, chain = bench.load_scene_and_chain()
+    stop = not args.no_stop
+    work = bench.reference_work(scene, chain, stop) if plan_d is None else bench.plan_work(scene, chain, plan_d, args.plan, stop)
+    out.mkdir(parents=True, exist_ok=True)
+    csv_path = out / "bench.csv"
+    log(f"{work.name} throw, {len(work.ctrl)} steps at most, on {device.device_kind}; rows go to {csv_path}")
+    rows = bench.run(bench.Bench(scene, chain, work), batches, jax.random.PRNGKey(args.seed), args.repeats,
+                     args.baseline_batch, args.threads, git_commit(), on_row=lambda r: append_rows(csv_path, [r]), log=log)  # fmt: skip
+    if not rows:
+        raise UserError(f"--batches: the smallest batch, {min(batches)}, does not fit in device memory")
+    summary = {"device": device.device_kind, "throw": work.name, "rows": rows, "csv": str(csv_path)}
+    _plan_io.atomic_write_text(out / "bench.json", json.dumps(summary, indent=1))
+    if args.json:
+        print(json.dumps(summary))
+        return 0
+    print(f"{'batch':>7} {'compile s':>9} {'throws/s':>10} {'steps/s':>9} {'C MuJoCo/s':>10} {'ratio':>6} {'XLA MB/throw':>12}")
+    for r in rows:
+        mb = f"{r['xla_bytes_per_throw'] / 1e6:.2f}" if r["xla_bytes_per_throw"] != "" else "-"
+        print(f"{r['batch']:>7} {r['compile_s']:>9.1f} {r['throws_per_s']:>10,.0f} {r['full_scene_steps_per_s'] / 1e6:>8.2f}M"
+              f" {r['c_mujoco_throws_per_s']:>10,.0f} {r['ratio_vs_c_mujoco']:>5.2f}x {mb:>12}")  # fmt: skip
+    best = max(rows, key=lambda r: r["throws_per_s"])
+    print(f"best: {best['throws_per_s'] * 60:,.0f} full throws per minute at batch {best['batch']} on {device.device_kind}; "
+          f"C MuJoCo on {best['c_mujoco_threads']} threads: {best['c_mujoco_throws_per_s'] * 60:,.0f}")  # fmt: skip
+    return 0
+
+
 def _cmd_scene(args: argparse.Namespace) -> int:
     import mujoco
     import numpy as np
@@ -586,6 +632,24 @@ def build_parser() -> argparse.ArgumentParser:
     re.add_argument("--max-time", type=_bounded_float("--max-time", 0.1, 10.0), default=2.0, help="longest replay, s")
     re.add_argument("--json", action="store_true")
     re.set_defaults(func=_cmd_render)
+
+    bn = sub.add_parser("bench", help="full throws/s: MJX batches against C MuJoCo mujoco.rollout on all cores")
+    bn.add_argument("--batches", type=_positive_int("--batches", 1, 1 << 20), nargs="+", default=None,
+                    help="batch sizes, run in ascending order up to the largest that fits (default 256 1024 4096 "
+                         "8192 16384 on a GPU, 16 on a CPU)")  # fmt: skip
+    bn.add_argument("--plan", default=None, help="benchmark this plan.json's throw (default: rollout.reference_throw)")
+    bn.add_argument("--no-stop", action="store_true",
+                    help="run every throw's full scene for all its steps (default: stop after the handoff)")  # fmt: skip
+    bn.add_argument("--repeats", type=_positive_int("--repeats", 1, 100), default=3, help="timed runs per batch (median; default 3)")
+    bn.add_argument("--baseline-batch", type=_positive_int("--baseline-batch", 1, 1 << 20), default=4096,
+                    help="largest C MuJoCo batch timed; larger ones scale linearly (default 4096)")  # fmt: skip
+    bn.add_argument("--threads", type=_positive_int("--threads", 1, 1024), default=None,
+                    help="C MuJoCo threads (default: all cores)")  # fmt: skip
+    bn.add_argument("--seed", type=_positive_int("--seed", 0, 2**31 - 1), default=0,
+                    help="the lanes' release-velocity perturbations: fold_in(PRNGKey(seed), batch)")  # fmt: skip
+    bn.add_argument("--out", default="bench", help="output directory: bench.csv (rows appended) and bench.json (default ./bench)")
+    bn.add_argument("--json", action="store_true", help="no progress; print one JSON summary line")
+    bn.set_defaults(func=_cmd_bench)
 
     sc = sub.add_parser("scene", help="load the scene and print a summary")
     sc.add_argument("--scene", default=None, help="MJCF file (default: the bundled scene)")

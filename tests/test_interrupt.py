@@ -1,6 +1,6 @@
 """Interrupted writers never leave a corrupt file: a child process rewrites an output as fast as it can
 (plan.json and summary.json through plan_io.atomic_write_text, figures through mjxdart.plots, the
-benchmark CSVs through benchmarks/results_file.append_rows, videos through render.write_video) and is
+benchmark CSVs through mjxdart/results_file.append_rows, videos through render.write_video) and is
 SIGKILLed at random moments; every file left behind is complete. (Journals of the resumable experiments: tests/test_journal.py.)"""
 
 import csv
@@ -70,8 +70,7 @@ def test_killed_figure_writer_leaves_a_readable_png(tmp_path):
 def test_killed_benchmark_appender_leaves_whole_rows(tmp_path):
     code = (
         "import sys\n"
-        f"sys.path.insert(0, {str(ROOT / 'benchmarks')!r})\n"
-        "from results_file import append_rows\n"
+        "from mjxdart.results_file import append_rows\n"
         "print('ready', flush=True)\n"
         "i = 0\n"
         "while True:\n"

@@ -1,4 +1,4 @@
-"""Shared by the benchmark scripts: append result rows to a CSV, and the current git commit."""
+"""Benchmark result files (`mjxdart bench`, benchmarks/*.py): append rows to a CSV; the source's git commit."""
 
 from __future__ import annotations
 
@@ -11,10 +11,12 @@ from mjxdart.plan_io import atomic_write_text
 
 
 def git_commit() -> str:
-    """Short hash of HEAD, or 'unknown' outside a git checkout (e.g. on the device machine)."""
+    """Short hash of HEAD of the checkout this package is imported from (whatever the working
+    directory), or 'unknown' where it is not a git checkout (an installed wheel, the device machine)."""
     try:
         return subprocess.check_output(
-            ["git", "rev-parse", "--short", "HEAD"], text=True, stderr=subprocess.DEVNULL
+            ["git", "rev-parse", "--short", "HEAD"], text=True, stderr=subprocess.DEVNULL,
+            cwd=pathlib.Path(__file__).resolve().parent,
         ).strip()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"

@@ -1,0 +1,233 @@
+"""Full-throw throughput: MJX batched rollouts against C MuJoCo `mujoco.rollout` on all CPU cores.
+
+The work is one throw, simulated as a batch of slightly different copies (each lane's release
+velocity scaled by 1 + 0.01 N(0, 1), so no two lanes are the same throw): ramp, WSG release, the
+full scene until every lane's pads are clear of its dart (RolloutConfig.stop_after_handoff; all
+steps with stop=False), then the dart-only RK4 flight to the board and scoring. The throw is
+`rollout.reference_throw` (no NLP involved) or a saved plan.json.
+
+The baseline runs the SAME command series from the same initial state for the SAME number of
+full-scene steps (the most any lane of the MJX batch ran: the batch steps in lockstep) in
+`mujoco.rollout` with one thread per core, without drag (rollout has no per-step callback; the held
+dart's drag is negligible) and without the flight phase, so the ratio is if anything flattering to
+the baseline. Baseline batches above `baseline_batch` are timed at that size and scaled linearly.
+
+Compile time is reported separately (the persistent compile cache is not used here: `compile_s` is
+a real compile); runs are timed after `block_until_ready`, the median of `repeats`.
+
+Used by `mjxdart bench` and benchmarks/throughput.py; one result row per batch (`measure`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import os
+import statistics
+import time
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import rollout as mj_rollout
+
+from mjxdart import board as board_mod
+from mjxdart import drag as drag_mod
+from mjxdart import kinematics, rollout, trajectory
+from mjxdart import scene as scene_mod
+
+REFERENCE_STEPS = 460  # the reference throw's time grid: 0.3 s ramp up, coast, ramp down at 1 ms
+VELOCITY_SPREAD = 0.01  # relative std of the per-lane release-velocity perturbation
+MAX_BATCH = 1 << 20
+
+
+@dataclasses.dataclass(frozen=True)
+class Work:
+    """One throw to benchmark, with what both simulators need.
+
+    params: ThrowParams (unbatched); board: BoardPose; cfg: RolloutConfig of the MJX program;
+    ctrl: (steps, nu) float64 actuator commands of the throw (trajectory.actuator_commands);
+    qpos0: (nq,) float64 initial configuration (arm at the ramp start, dart in the grasp);
+    name: 'reference' or the plan file's path.
+    """
+
+    name: str
+    params: trajectory.ThrowParams
+    board: board_mod.BoardPose
+    cfg: rollout.RolloutConfig
+    ctrl: np.ndarray
+    qpos0: np.ndarray
+
+
+def _work(name, scene, chain, params, board, cfg) -> Work:
+    plan = trajectory.make_plan(params, cfg.trajectory, chain=chain)
+    ctrl, _ = trajectory.actuator_commands(scene, plan)
+    qpos0 = np.asarray(rollout.initial_data(scene, chain, plan.q_start).qpos, np.float64)
+    return Work(name, params, board, cfg, np.asarray(ctrl, np.float64), qpos0)
+
+
+def reference_work(scene, chain, stop: bool = True) -> Work:
+    """rollout.reference_throw on its 460-step smooth grid; stop: end the full scene after the handoff."""
+    params, board = rollout.reference_throw(scene, chain)
+    tc = trajectory.TrajectoryConfig(kind="smooth", steps=REFERENCE_STEPS)
+    return _work("reference", scene, chain, params, board, rollout.RolloutConfig(trajectory=tc, stop_after_handoff=stop))
+
+
+def plan_work(scene, chain, d: dict, name: str, stop: bool = True) -> Work:
+    """A validated plan dict (plan_io.read_plan) on the horizon it was simulated with (its trajectory.steps)."""
+    params, grid_cfg, board = rollout.throw_from_plan(d)
+    tc = dataclasses.replace(grid_cfg.trajectory, steps=int(d["trajectory"]["steps"]))
+    return _work(name, scene, chain, params, board, rollout.RolloutConfig(trajectory=tc, stop_after_handoff=stop))
+
+
+def c_mujoco_seconds(scene, ctrl: np.ndarray, qpos0: np.ndarray, batch: int, repeats: int,
+                     threads: int | None = None) -> float:  # fmt: skip
+    """Median seconds for `batch` open-loop rollouts of len(ctrl) steps in mujoco.rollout (threads: one
+    MjData per thread, default all cores), all from qpos0 at rest, every rollout the ctrl (steps, nu)."""
+    m = scene.mj_model
+    nthread = threads or os.cpu_count() or 1
+    datas = [mujoco.MjData(m) for _ in range(nthread)]
+    state = initial_state(m, qpos0)
+    init = np.tile(state, (batch, 1))
+    control = np.tile(ctrl[None], (batch, 1, 1))
+    mj_rollout.rollout(m, datas, init[:2], control[:2])  # warm the thread pool
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        mj_rollout.rollout(m, datas, init, control, persistent_pool=True)
+        times.append(time.perf_counter() - t)
+    return statistics.median(times)
+
+
+def initial_state(m: mujoco.MjModel, qpos0: np.ndarray) -> np.ndarray:
+    """(mj_stateSize(FULLPHYSICS),) float64: the model at qpos0, at rest, time 0."""
+    d = mujoco.MjData(m)
+    d.qpos[:] = qpos0
+    state = np.zeros(mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_FULLPHYSICS))
+    mujoco.mj_getState(m, d, state, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    return state
+
+
+def lanes(work: Work, batch: int, key: jax.Array):
+    """(params, boards) with a leading batch axis: the work's throw with each lane's release velocity
+    scaled by 1 + VELOCITY_SPREAD * N(0, 1) (per joint), all on the work's board."""
+    pert = 1.0 + VELOCITY_SPREAD * jax.random.normal(key, (batch, 7))
+    pb = jax.tree.map(lambda x: jnp.broadcast_to(x, (batch,) + jnp.shape(x)), work.params)
+    pb = pb.replace(v_release=pb.v_release * pert)
+    bb = jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x, jnp.float32), (batch,) + np.shape(x)), work.board)
+    return pb, bb
+
+
+def is_out_of_memory(e: BaseException) -> bool:
+    """Whether an XLA error is the device running out of memory (the batch does not fit)."""
+    return "RESOURCE_EXHAUSTED" in str(e) or "out of memory" in str(e).lower()
+
+
+class Bench:
+    """The MJX program for one Work, jitted once (each batch size compiles once, in `measure`)."""
+
+    def __init__(self, scene, chain, work: Work, drag: drag_mod.DragModel | None = None):
+        self.scene, self.work = scene, work
+        self.sim = rollout.batched_throws(scene, chain, work.cfg, drag or drag_mod.WeathervaneDrag())
+        self.device = jax.devices()[0]
+
+    def measure(self, batch: int, key: jax.Array, repeats: int = 3, baseline_batch: int = 4096,
+                threads: int | None = None, commit: str = "unknown") -> dict:  # fmt: skip
+        """Times one batch size: compile, MJX runs, the C MuJoCo baseline on the same steps. One row:
+        date, commit, device, batch, full_scene_steps (the lockstep batch's), compile_s, run_s (median),
+        throws_per_s, full_scene_steps_per_s, c_mujoco_threads, c_mujoco_throws_per_s,
+        ratio_vs_c_mujoco (baseline time / MJX time), peak_device_bytes_per_throw (the device's peak
+        since the process started, over batch: a per-throw figure only for batches run in ascending
+        order; empty where the backend reports none), xla_bytes_per_throw (the compiled program's
+        arguments + outputs + temporaries, over batch), valid_fraction, program ('stop'|'no-stop'),
+        throw (the work's name), mean_scene_steps. Raises the XLA error if the batch does not fit."""
+        if not 1 <= batch <= MAX_BATCH:
+            raise ValueError(f"batch: {batch} is outside 1..{MAX_BATCH}")
+        pb, bb = lanes(self.work, batch, key)
+        t = time.perf_counter()
+        compiled = self.sim.lower(pb, bb).compile()
+        compile_s = time.perf_counter() - t
+        out = jax.block_until_ready(compiled(pb, bb))
+        times = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            out = jax.block_until_ready(compiled(pb, bb))
+            times.append(time.perf_counter() - t)
+        run_s = statistics.median(times)
+        steps = int(np.max(np.asarray(out.scene_steps)))
+        nb = min(batch, baseline_batch)
+        nthread = threads or os.cpu_count() or 1
+        base_s = c_mujoco_seconds(self.scene, self.work.ctrl[:steps], self.work.qpos0, nb, repeats, nthread) * (batch / nb)
+        return dict(
+            date=datetime.date.today().isoformat(),
+            commit=commit,
+            device=self.device.device_kind,
+            batch=batch,
+            full_scene_steps=steps,
+            compile_s=round(compile_s, 2),
+            run_s=round(run_s, 4),
+            throws_per_s=round(batch / run_s, 1),
+            full_scene_steps_per_s=round(batch * steps / run_s),
+            c_mujoco_threads=nthread,
+            c_mujoco_throws_per_s=round(batch / base_s, 1),
+            ratio_vs_c_mujoco=round(base_s / run_s, 2),
+            peak_device_bytes_per_throw=_peak_bytes_per_throw(self.device, batch),
+            xla_bytes_per_throw=_xla_bytes_per_throw(compiled, batch),
+            valid_fraction=float(np.mean(np.asarray(out.valid))),
+            program="stop" if self.work.cfg.stop_after_handoff else "no-stop",
+            throw=self.work.name,
+            mean_scene_steps=round(float(np.mean(np.asarray(out.scene_steps))), 1),
+        )
+
+
+def _peak_bytes_per_throw(device, batch: int):
+    try:
+        peak = (device.memory_stats() or {}).get("peak_bytes_in_use")
+    except Exception:  # noqa: BLE001 - CPU devices have no memory stats
+        peak = None
+    return round(peak / batch) if peak else ""
+
+
+def _xla_bytes_per_throw(compiled, batch: int):
+    try:
+        m = compiled.memory_analysis()
+        total = m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes
+    except Exception:  # noqa: BLE001 - not every backend implements memory_analysis
+        return ""
+    return round(total / batch)
+
+
+def run(bench: Bench, batches: list[int], key: jax.Array, repeats: int = 3, baseline_batch: int = 4096,
+        threads: int | None = None, commit: str = "unknown",
+        on_row: Callable[[dict], None] = lambda row: None, log: Callable[[str], None] = print) -> list[dict]:  # fmt: skip
+    """measure() for each batch size in ascending order (so the device's peak memory is the current
+    batch's), lane perturbations from fold_in(key, batch); on_row(row) after each (to save it at once).
+    Stops at the first batch that does not fit in device memory (logged): the largest that fits is
+    the last row. Returns the rows."""
+    rows = []
+    for b in sorted(set(batches)):
+        log(f"batch {b}: compiling and timing MJX ({repeats} runs), then C MuJoCo on the same steps")
+        try:
+            row = bench.measure(b, jax.random.fold_in(key, b), repeats, baseline_batch, threads, commit)
+        except Exception as e:  # noqa: BLE001 - XlaRuntimeError is not importable by one stable name
+            if not is_out_of_memory(e):
+                raise
+            log(f"batch {b} does not fit in device memory; stopping here ({str(e).splitlines()[0][:160]})")
+            break
+        log(f"batch {b}: {row['throws_per_s']:,.0f} throws/s ({row['full_scene_steps']} full-scene steps), "
+            f"C MuJoCo {row['c_mujoco_throws_per_s']:,.0f} on {row['c_mujoco_threads']} threads: {row['ratio_vs_c_mujoco']:.2f}x")  # fmt: skip
+        rows.append(row)
+        on_row(row)
+    return rows
+
+
+def default_batches(device) -> list[int]:
+    """256..16384 on a GPU (the benchmark issue's range; larger with --batches), 16 elsewhere."""
+    return [256, 1024, 4096, 8192, 16384] if device.platform == "gpu" else [16]
+
+
+def load_scene_and_chain():
+    scene = scene_mod.load_scene()
+    return scene, kinematics.chain_from_scene(scene)

@@ -1,0 +1,130 @@
+"""mjxdart.bench and `mjxdart bench`: the baseline does the throw's work, batches stop where memory ends,
+bad options name the field. The full MJX measurement compiles a throw program (~35 s on the CPU): slow."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import jax
+import mujoco
+import numpy as np
+import pytest
+from mujoco import rollout as mj_rollout
+
+from mjxdart import bench, cli, kinematics, trajectory
+
+
+@pytest.fixture(scope="module")
+def reference_work(scene):
+    return bench.reference_work(scene, kinematics.chain_from_scene(scene))
+
+
+def test_baseline_rollout_is_the_throw(scene, reference_work):
+    """mujoco.rollout from bench.initial_state with the work's commands equals a plain mj_step loop (the
+    independent reference), and that loop is the throw: the arm reaches the planned release state."""
+    w, m = reference_work, scene.mj_model
+    n = len(w.ctrl)
+    state = bench.initial_state(m, w.qpos0)
+    states, _ = mj_rollout.rollout(m, mujoco.MjData(m), state[None], w.ctrl[None])
+    d = mujoco.MjData(m)
+    d.qpos[:] = w.qpos0
+    mujoco.mj_forward(m, d)
+    qpos = np.empty((n, m.nq))
+    for t in range(n):
+        d.ctrl[:] = w.ctrl[t]
+        mujoco.mj_step(m, d)
+        qpos[t] = d.qpos
+    # rollout's state rows are [time, qpos, qvel, ...] after each step
+    np.testing.assert_allclose(states[0, :, 1 : 1 + m.nq], qpos, atol=1e-9)
+    plan = trajectory.make_plan(w.params, w.cfg.trajectory, chain=kinematics.chain_from_scene(scene))
+    k = int(round(float(plan.release_time) / m.opt.timestep))
+    arm = np.asarray(scene.index.arm_qpos)
+    err = np.abs(qpos[k - 1, arm] - np.asarray(w.params.q_release))
+    print(f"arm at the planned release, C MuJoCo: max |q - q_release| = {err.max() * 1e3:.2f} mrad")
+    assert err.max() < 0.02
+    assert n == bench.REFERENCE_STEPS and w.ctrl.shape == (n, m.nu)
+
+
+def test_lanes_perturb_each_release_velocity(reference_work):
+    pb, bb = bench.lanes(reference_work, 64, jax.random.PRNGKey(3))
+    ratio = np.asarray(pb.v_release) / np.asarray(reference_work.params.v_release)
+    assert ratio.shape == (64, 7) and len({tuple(r) for r in np.round(ratio, 6)}) == 64
+    assert 0.005 < ratio.std() < 0.015 and abs(ratio.mean() - 1.0) < 0.005
+    np.testing.assert_array_equal(np.asarray(pb.q_release), np.broadcast_to(reference_work.params.q_release, (64, 7)))
+    assert np.asarray(bb.centre).shape[0] == 64
+
+
+class _FakeBench:
+    """measure() that runs out of device memory above `fits` lanes (the XLA message's wording)."""
+
+    def __init__(self, fits: int, error: str = "RESOURCE_EXHAUSTED: Out of memory while trying to allocate"):
+        self.fits, self.error, self.calls = fits, error, []
+
+    def measure(self, batch, key, repeats, baseline_batch, threads, commit):
+        self.calls.append(batch)
+        if batch > self.fits:
+            raise RuntimeError(self.error)
+        return dict(batch=batch, throws_per_s=float(batch), full_scene_steps=10, c_mujoco_throws_per_s=1.0,
+                    c_mujoco_threads=2, ratio_vs_c_mujoco=float(batch))  # fmt: skip
+
+
+def test_run_ascends_and_stops_at_the_first_batch_that_does_not_fit():
+    fake, saved, lines = _FakeBench(fits=1024), [], []
+    rows = bench.run(fake, [4096, 256, 1024, 256, 16384], jax.random.PRNGKey(0), on_row=saved.append, log=lines.append)
+    assert fake.calls == [256, 1024, 4096]  # 16384 never tried
+    assert [r["batch"] for r in rows] == [256, 1024] and saved == rows
+    assert any("4096 does not fit" in s for s in lines)
+    with pytest.raises(RuntimeError, match="something else"):  # other errors are not swallowed
+        bench.run(_FakeBench(fits=0, error="something else"), [8], jax.random.PRNGKey(0), log=lines.append)
+
+
+def test_measure_rejects_a_batch_out_of_range(scene, reference_work):
+    with pytest.raises(ValueError, match="batch: 0 is outside"):
+        bench.Bench(scene, kinematics.chain_from_scene(scene), reference_work).measure(0, jax.random.PRNGKey(0))
+
+
+@pytest.mark.parametrize(
+    "argv, field",
+    [
+        (["--batches", "0"], "--batches"),
+        (["--batches", "8", "--repeats", "0"], "--repeats"),
+        (["--threads", "0"], "--threads"),
+        (["--baseline-batch", "-3"], "--baseline-batch"),
+        (["--seed", "-1"], "--seed"),
+    ],
+)
+def test_bench_options_out_of_range_name_the_field(argv, field, capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.main(["bench", *argv])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert field in err and "Traceback" not in err
+
+
+def test_bench_bad_plan_and_out_are_user_errors(tmp_path, capsys):
+    bad = tmp_path / "plan.json"
+    bad.write_text("{not json")
+    assert cli.main(["bench", "--plan", str(bad), "--out", str(tmp_path / "o")]) == 2
+    f = tmp_path / "file"
+    f.write_text("x")
+    assert cli.main(["bench", "--out", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert "--out" in err and "Traceback" not in err
+
+
+@pytest.mark.slow
+def test_bench_cli_measures_a_small_batch(tmp_path):
+    """The whole command on the CPU: a row per batch in bench.csv (appended across runs) and bench.json."""
+    out = tmp_path / "b"
+    assert cli.main(["bench", "--batches", "2", "--repeats", "1", "--threads", "1", "--out", str(out), "--json"]) == 0
+    assert cli.main(["bench", "--batches", "3", "--repeats", "1", "--threads", "1", "--out", str(out), "--json"]) == 0
+    rows = list(csv.DictReader((out / "bench.csv").open()))
+    assert [int(r["batch"]) for r in rows] == [2, 3]
+    r = rows[-1]
+    assert r["throw"] == "reference" and r["program"] == "stop" and int(r["c_mujoco_threads"]) == 1
+    assert 0 < int(r["full_scene_steps"]) <= bench.REFERENCE_STEPS and float(r["valid_fraction"]) == 1.0
+    assert float(r["throws_per_s"]) == pytest.approx(3 / float(r["run_s"]), rel=1e-2)
+    assert float(r["xla_bytes_per_throw"]) > 0
+    summary = json.loads((out / "bench.json").read_text())
+    assert [row["batch"] for row in summary["rows"]] == [3]
