@@ -755,11 +755,16 @@ def _ramp_params(Z: np.ndarray, t_up: np.ndarray, t_coast: float, kind: str) -> 
 
 
 def plan_ramp_times_batched(scene, Z, limits, kind: str = "smooth", t_coast: float = 0.08, a_max=None,
-                            position_limit=None, start: float = 1.1, growth: float = 1.25, tries: int = 7):  # fmt: skip
+                            position_limit=None, start: float = 1.1, growth: float = 1.25, tries: int = 7,
+                            at_once: bool | None = None):  # fmt: skip
     """plan_ramp_times for k release states Z (k, 14) [q rad; v rad/s] at once: each round checks one
     ramp length of every lane still over a limit in one device call (batched_limit_reports), so k
     lanes take at most `tries` calls instead of up to k x tries (the search's 32 lanes: 3.0 s on an
     H100 one lane at a time). a_max: None (torque_limited_acceleration), (7,) or (k, 7) rad/s^2.
+    at_once: check all `tries` lengths of every lane in ONE call of k x tries lanes instead (the same
+    choice: the lengths are the same float64 sequence); None: where the default backend is a GPU,
+    whose calls of this size cost a launch-bound ~0.3 s whatever their width (a warm target's ramps
+    took 2-3 s there, a few calls in a row), not on a CPU, where width is compute.
     Returns (params batched over k, k LimitReports); lane j is exactly plan_ramp_times' choice for
     Z[j], up to the float rounding of the batched evaluation."""
     Z = np.asarray(Z, np.float32)
@@ -768,18 +773,31 @@ def plan_ramp_times_batched(scene, Z, limits, kind: str = "smooth", t_coast: flo
     a_max = np.broadcast_to(a_max, (k, 7))
     # python max, as one lane at a time: a NaN release speed gives the 0.1 s floor, not a NaN ramp
     t_up = np.array([max(0.1, start * trajectory.min_ramp_time(Z[j, 7:], a_max[j], kind)) for j in range(k)])
+    lengths = [t_up]  # the lengths each lane tries, in order (one growth step each, as the rounds take them)
+    for _ in range(tries - 1):
+        lengths.append(lengths[-1] * growth)
+    if at_once is None:
+        at_once = jax.default_backend() == "gpu"
+    if at_once:
+        T = np.stack(lengths, axis=1)  # (k, tries)
+        flat = batched_limit_reports(scene, _ramp_params(np.repeat(Z, tries, axis=0), T.reshape(-1), t_coast, kind),
+                                     limits, kind, position_limit)  # fmt: skip
+        table = lambda i: [flat[j * tries + i] for j in range(k)]  # noqa: E731 - round i's reports
+    else:
+        table = None
     best_t, best_worst, reports = t_up.copy(), np.full(k, np.inf), [None] * k
     done = np.zeros(k, bool)
-    for _ in range(tries):
-        reps = batched_limit_reports(scene, _ramp_params(Z, t_up, t_coast, kind), limits, kind, position_limit)
+    for i in range(tries):
+        t_i = lengths[i]
+        reps = table(i) if at_once else batched_limit_reports(scene, _ramp_params(Z, np.where(done, best_t, t_i), t_coast, kind),
+                                                              limits, kind, position_limit)  # fmt: skip
         for j in np.nonzero(~done)[0]:
             worst = reps[j].worst
             if reports[j] is None or worst < best_worst[j] or not reps[j].violated:
-                best_t[j], best_worst[j], reports[j] = t_up[j], worst, reps[j]
+                best_t[j], best_worst[j], reports[j] = t_i[j], worst, reps[j]
             done[j] = not reps[j].violated
         if done.all():
             break
-        t_up = np.where(done, t_up, t_up * growth)
     return _ramp_params(Z, best_t, t_coast, kind), reports
 
 

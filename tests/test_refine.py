@@ -318,8 +318,10 @@ def test_batched_limit_excess_matches_the_host_limit_report(scene):
                                    [getattr(w, f) for f in trajectory.LIMIT_FIELDS], rtol=1e-5)  # fmt: skip
 
 
-def test_batched_ramp_planner_picks_what_the_one_lane_search_picks(scene):
-    """rollout.plan_ramp_times_batched (one device call per ramp length for all lanes) against the
+@pytest.mark.parametrize("at_once", [False, True], ids=["call-per-length", "one-call"])
+def test_batched_ramp_planner_picks_what_the_one_lane_search_picks(scene, at_once):
+    """rollout.plan_ramp_times_batched (one device call per ramp length for all lanes, or with at_once
+    every length of every lane in one call, the GPU default) against the
     planner's definition run one lane and one length at a time with ramp_limit_report: start at
     max(0.1, 1.1 min_ramp_time), lengthen by 1.25 until a ramp keeps every limit, else keep the least
     violating. Three lanes: within the limits at once, torque-limited (a_max 3x too high: two
@@ -350,7 +352,7 @@ def test_batched_ramp_planner_picks_what_the_one_lane_search_picks(scene):
         return best[0], best[1]
 
     want = [one_lane(z, a) for z, a in zip(Z, a_max, strict=True)]
-    got, reports = rollout.plan_ramp_times_batched(scene, Z, limits, "smooth", a_max=a_max)
+    got, reports = rollout.plan_ramp_times_batched(scene, Z, limits, "smooth", a_max=a_max, at_once=at_once)
     np.testing.assert_allclose(np.asarray(got.t_up), [t for t, _ in want], rtol=1e-6)
     np.testing.assert_array_equal(np.asarray(got.t_down), np.asarray(got.t_up))
     assert [r.violated for r in reports] == [r.violated for _, r in want]
