@@ -279,6 +279,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         d = plan_io.read_plan(args.plan)
     except plan_io.PlanError as e:
         raise UserError(str(e)) from None
+    if args.out is not None and pathlib.Path(args.out).exists() and not pathlib.Path(args.out).is_dir():
+        raise UserError(f"--out: {args.out!r} exists and is not a directory")
     import jax
     import numpy as np
 
@@ -334,8 +336,34 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         out["reproduces_recorded_hit"] = bool(np.allclose(out["hit_board_m"], rec, atol=1e-4))
     if args.reference_step is not None:
         out.update(_reference_hits(args.plan, scene, args.reference_step, quiet=args.json))
+    if args.out is not None:
+        hits = [out["hit_board_m"]] + ([rec] if rec is not None else [])
+        labels = ["re-simulated"] + (["recorded"] if rec is not None else [])
+        if "reference_hit_board_m" in out:
+            hits, labels = hits + [out["reference_hit_board_m"]], labels + [f"C float64 at {out['reference_step_s']:g} s"]
+        out["files"] = _write_simulate_files(args.out, out, np.asarray(hits, float), labels, f"{pathlib.Path(args.plan).name}")
     print(json.dumps(out) if args.json else "\n".join(f"{k}: {v}" for k, v in out.items()))
     return 0
+
+
+def _write_simulate_files(out_dir, report: dict, hits, labels, title: str, arrays: dict | None = None) -> list[str]:
+    """`simulate --out DIR`: simulate.json (the printed report), hits.png (the hits on the board) and,
+    for noise draws, samples.npz (`arrays`: one row per draw). Returns the files written."""
+    from mjxdart import plan_io, plots
+
+    out = pathlib.Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    files = [str(out / "simulate.json"), str(out / "hits.png")]
+    if arrays is not None:
+        import numpy as np
+
+        tmp = out / "samples.tmp.npz"
+        np.savez(tmp, **arrays)
+        tmp.replace(out / "samples.npz")  # atomic: a killed run leaves the old file or the new one
+        files.append(str(out / "samples.npz"))
+    plots.plot_hits(out / "hits.png", hits, labels=labels, title=title)
+    plan_io.atomic_write_text(out / "simulate.json", json.dumps(dict(report, files=files), indent=1))
+    return files
 
 
 def _check_reference_step(step: float | None, scene) -> None:
@@ -405,6 +433,12 @@ def _simulate_samples(args, d, scene, chain, cfg, params, board, drag, noise, ho
         "scores": dict(scores.most_common(6)),
         "recorded_hit_board_m": d.get("simulated", {}).get("hit_board"),
     }
+    if args.out is not None:
+        arrays = {"hit_board_m": np.asarray(r.hit_board, np.float64), "error_m": np.asarray(r.error, np.float64),
+                  "points": np.asarray(r.points), "seed": np.asarray(args.seed)}  # fmt: skip
+        arrays.update({f: np.asarray(getattr(r, f)) for f in rollout.FLAGS})
+        noise_txt = ", ".join(f"{k} {v:g}" for k, v in (("timing std s", args.noise_timing), ("velocity std", args.noise_velocity)) if v)
+        out["files"] = _write_simulate_files(args.out, out, arrays["hit_board_m"], None, f"{n} noise draws ({noise_txt})", arrays)
     print(json.dumps(out) if args.json else "\n".join(f"{k}: {v}" for k, v in out.items()))
     return 0
 
@@ -619,6 +653,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="also run the plan in plain C MuJoCo float64 at the scene's step and at this finer step, "
                          "s, and report both hits (README: the release is not converged at 1 ms; 3.125e-5 "
                          "resolves the default plan to ~3 mm, ~45 s on a 2-core CPU)")  # fmt: skip
+    si.add_argument("--out", default=None,
+                    help="also write simulate.json, hits.png (the hits on the board) and, with --samples, "
+                         "samples.npz (every draw's hit, error, score and flags) to this directory")  # fmt: skip
     si.add_argument("--json", action="store_true")
     si.set_defaults(func=_cmd_simulate)
 

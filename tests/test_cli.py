@@ -2,6 +2,7 @@
 
 import json
 import os
+import pathlib
 
 import jax
 import jax.numpy as jnp
@@ -268,9 +269,15 @@ def test_saved_plan_resimulates_to_its_recorded_hit(scene, tmp_path, capsys):
     plan_io.write_plan(path, tp, result, scene, drag)
     d = plan_io.read_plan(path)
     assert len(d["actuator_commands"]["ctrl"]) == steps
-    assert cli.main(["simulate", str(path), "--json"]) == 0
+    assert cli.main(["simulate", str(path), "--json", "--out", str(tmp_path / "sim")]) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert out["reproduces_recorded_hit"] is True and out["commands_match_plan"] is True
+    saved = json.loads((tmp_path / "sim" / "simulate.json").read_text())  # --out keeps the report and a figure
+    assert saved == out and sorted(pathlib.Path(f).name for f in saved["files"]) == ["hits.png", "simulate.json"]
+    assert (tmp_path / "sim" / "hits.png").stat().st_size > 10_000
+    (tmp_path / "file").write_text("x")
+    assert cli.main(["simulate", str(path), "--out", str(tmp_path / "file")]) == 2
+    assert "--out" in capsys.readouterr().err
     # a plan whose stored commands are not what this version derives from its parameters (another
     # version wrote it) is measured as such; simulate then notes it and reports commands_match_plan false
     params_d, cfg_d, _ = rollout.throw_from_plan(d)

@@ -153,3 +153,15 @@ def test_throw_with_robust_timing_writes_a_plan_that_resimulates(tmp_path, capsy
     assert cli.main(["simulate", str(out / "plan.json"), "--json"]) == 0
     sim = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert sim["reproduces_recorded_hit"] is True and sim["commands_match_plan"] is True
+    # noise draws of the hardened plan, kept with --out: the report's statistics are the draws'
+    draws = tmp_path / "draws"
+    assert cli.main(["simulate", str(out / "plan.json"), "--noise-timing", "0.001", "--samples", "6", "--seed", "4",
+                     "--json", "--out", str(draws)]) == 0  # fmt: skip
+    rep = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    z = np.load(draws / "samples.npz")
+    assert z["hit_board_m"].shape == (6, 2) and int(z["seed"]) == 4 and rep["samples"] == 6
+    err_mm = z["error_m"] * 1e3
+    assert rep["error_mm"]["max"] == pytest.approx(err_mm.max()) and rep["error_mm"]["min"] == pytest.approx(err_mm.min())
+    assert rep["on_board_fraction"] == pytest.approx(float(np.mean(~z["missed_board"])))
+    assert len(set(np.round(err_mm, 6))) > 1  # the draws differ
+    assert json.loads((draws / "simulate.json").read_text())["error_mm"] == rep["error_mm"]
