@@ -117,22 +117,17 @@ def _cmd_throw(args: argparse.Namespace) -> int:
     drag = drag_mod.WeathervaneDrag()
     plan, result, stats = search.solve_throw(jax.random.PRNGKey(args.seed), board, limits, options, drag, scene, log)
     robust_info = None
-    if args.robust_timing or args.robust_velocity:  # harden the found throw against execution noise
-        from mjxdart import robust, rollout
+    noise, ropts = _robust_settings(args)
+    if noise is not None:  # harden the found throw against execution noise
+        from mjxdart import robust
 
-        noise = rollout.ThrowNoise(release_timing=args.robust_timing, joint_velocity=args.robust_velocity)
-        ropts = robust.RobustOptions(samples=args.robust_samples, generations=args.robust_generations)
         log(f"hardening the throw against noise (timing std {args.robust_timing:g} s, velocity {args.robust_velocity:g})")
-        nominal_mm = float(result.error) * 1e3
-        plan, result, robust_info = robust.harden_plan(plan, result, noise, jax.random.fold_in(jax.random.PRNGKey(args.seed), 1),
-                                                       ropts, scene, drag, log)  # fmt: skip
-        stats["wall_s"] += robust_info["wall_s"]
-        stats["rollouts"] += robust_info["rollouts"]
-        robust_info = {"choice": robust_info["choice"], "noise": robust_info["noise"], "objective": ropts.objective,
-                       "validation_draws": ropts.validation,
-                       "validation_fitness_mm": {k: v * 1e3 for k, v in robust_info["validation"].items()},
-                       "search_error_mm": nominal_mm, "rollouts": robust_info["rollouts"],
-                       "wall_s": round(robust_info["wall_s"], 1)}  # fmt: skip
+        nominal = float(result.error)
+        plan, result, info = robust.harden_plan(plan, result, noise, jax.random.fold_in(jax.random.PRNGKey(args.seed), 1),
+                                                ropts, scene, drag, log)  # fmt: skip
+        stats["wall_s"] += info["wall_s"]
+        stats["rollouts"] += info["rollouts"]
+        robust_info = robust.report(info, ropts, nominal)
     out.mkdir(parents=True, exist_ok=True)
     plan_io.write_plan(out / "plan.json", plan, result, scene, drag)
     summary = _summary(plan, result, stats, centre)
@@ -164,10 +159,10 @@ def _cmd_throw(args: argparse.Namespace) -> int:
                   f" | {ref['step_shift_mm']:.1f} mm from the same run at the scene's step")  # fmt: skip
         rb = summary.get("robust")
         if rb is not None:
-            v = rb["validation_fitness_mm"]
-            print(f"robust ({rb['objective']} error over {rb['validation_draws']} noise draws): plan {v['plan']:.1f} mm -> "
-                  f"kept the {rb['choice']} ({v[rb['choice']]:.1f} mm); noise-free {rb['search_error_mm']:.1f} -> "
-                  f"{summary['error_mm']:.1f} mm")  # fmt: skip
+            v = {k: "a miss" if x is None else f"{x:.1f} mm" for k, x in rb["validation_fitness_mm"].items()}
+            nf = "a miss" if rb["search_error_mm"] is None else f"{rb['search_error_mm']:.1f} mm"
+            print(f"robust ({rb['objective']} error over {rb['validation_draws']} noise draws): plan {v['plan']} -> "
+                  f"kept the {rb['choice']} ({v[rb['choice']]}); noise-free {nf} -> {summary['error_mm']:.1f} mm")  # fmt: skip
         print(f"plan: {out / 'plan.json'}")
     return 0
 
@@ -215,6 +210,9 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     options = search.SearchOptions(n_starts=args.starts, candidates=args.candidates, refine_iterations=args.refine,
                                    stall_iterations=args.stall, kind=args.kind, method=args.method, speed_limit=args.speed_limit)  # fmt: skip
     spec = {"centres": centres.tolist(), "preset": args.preset, "seed": args.seed, "options": dataclasses.asdict(options)}
+    noise, ropts = _robust_settings(args)
+    if noise is not None:  # only then: a sweep without hardening keeps the spec it always had
+        spec["robust"] = {"noise": dataclasses.asdict(noise), "options": dataclasses.asdict(ropts)}
     out.mkdir(parents=True, exist_ok=True)
     try:
         sweep.write_spec(out, spec)
@@ -227,7 +225,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         if rc != 0:
             print(f"mjxdart sweep: a worker failed (exit {rc}); finished boards are kept, rerun to resume", file=sys.stderr)
     else:
-        solver = sweep.SearchSolver(args.preset, options, args.seed, progress=quiet)
+        solver = sweep.SearchSolver(args.preset, options, args.seed, progress=quiet, noise=noise, robust_options=ropts)
         sweep.run_shard(centres, out, solver, shard, shards, progress=quiet)
         rc = 0
     summary = sweep.write_summary(centres, out)
@@ -240,6 +238,10 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
               + ("" if med is None else f"; error median {med:.1f} mm, p90 {summary['error_mm_p90']:.1f}, "
                  f"max {summary['error_mm_max']:.1f}")
               + f"; {summary['rollouts_total']} rollouts, {summary['wall_s_total']:.0f} s of solves on {', '.join(summary['devices'])}")  # fmt: skip
+        if summary.get("robust_boards"):
+            nm = summary["noisy_error_mm_median"]
+            print(f"hardened: {summary['robust_boards']} boards, {summary['robust_objective']} error under the noise: median "
+                  f"{'-' if nm is None else f'{nm:.1f} mm'}; {summary['robust_kept_plan']} kept the search's plan")  # fmt: skip
         print(f"results: {out / sweep.SUMMARY_FILE}" + "".join(f", {f}" for f in summary["figures"]))
     return rc
 
@@ -571,6 +573,29 @@ class _Parser(argparse.ArgumentParser):
 THROW_METHODS = ("gauss-newton", "aim-off", "cmaes", "auto")  # = mjxdart.search.METHODS (kept jax-free here; tests check it)
 
 
+def _add_robust_options(p: argparse.ArgumentParser, what: str) -> None:
+    """--robust-timing/-velocity/-generations/-samples (throw: the throw; sweep: every board's throw)."""
+    p.add_argument("--robust-timing", type=_bounded_float("--robust-timing", 0.0, 0.01), default=0.0,
+                   help=f"after the search, harden {what} (mjxdart.robust: CMA-ES on its mean error over noise "
+                        "draws) against this gripper-timing noise std, s (default 0: off)")  # fmt: skip
+    p.add_argument("--robust-velocity", type=_bounded_float("--robust-velocity", 0.0, 0.1), default=0.0,
+                   help="... and this relative joint-velocity noise std (default 0)")  # fmt: skip
+    p.add_argument("--robust-generations", type=_positive_int("--robust-generations", 1, 200), default=10,
+                   help="robust CMA-ES generations (default 10)")  # fmt: skip
+    p.add_argument("--robust-samples", type=_positive_int("--robust-samples", 1, 256), default=8,
+                   help="noise draws per member and generation (default 8)")  # fmt: skip
+
+
+def _robust_settings(args: argparse.Namespace):
+    """(rollout.ThrowNoise, robust.RobustOptions) of the --robust-* options, or (None, None) when off."""
+    if not (args.robust_timing or args.robust_velocity):
+        return None, None
+    from mjxdart import robust, rollout
+
+    noise = rollout.ThrowNoise(release_timing=args.robust_timing, joint_velocity=args.robust_velocity)
+    return noise, robust.RobustOptions(samples=args.robust_samples, generations=args.robust_generations)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="mjxdart", description="GPU-batched dart throwing with an iiwa 14 in MJX.",
                 epilog="Compiled programs are kept in $MJXDART_CACHE_DIR (default ~/.cache/mjxdart/xla; "
@@ -603,15 +628,7 @@ def build_parser() -> argparse.ArgumentParser:
     th.add_argument("--reference-step", type=_bounded_float("--reference-step", 1e-5, 1e-3), default=None,
                     help="after the search, check the plan in plain C MuJoCo float64 at this finer step, s (as "
                          "`simulate --reference-step`; summary.json's `reference`)")  # fmt: skip
-    th.add_argument("--robust-timing", type=_bounded_float("--robust-timing", 0.0, 0.01), default=0.0,
-                    help="after the search, harden the throw (mjxdart.robust: CMA-ES on its mean error over noise "
-                         "draws) against this gripper-timing noise std, s (default 0: off)")  # fmt: skip
-    th.add_argument("--robust-velocity", type=_bounded_float("--robust-velocity", 0.0, 0.1), default=0.0,
-                    help="... and this relative joint-velocity noise std (default 0)")  # fmt: skip
-    th.add_argument("--robust-generations", type=_positive_int("--robust-generations", 1, 200), default=10,
-                    help="robust CMA-ES generations (default 10)")  # fmt: skip
-    th.add_argument("--robust-samples", type=_positive_int("--robust-samples", 1, 256), default=8,
-                    help="noise draws per member and generation (default 8)")  # fmt: skip
+    _add_robust_options(th, "the throw")
     th.add_argument("--out", default="out", help="output directory (default ./out)")
     th.add_argument("--json", action="store_true", help="print one JSON summary line")
     th.set_defaults(func=_cmd_throw)
@@ -632,6 +649,7 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--stall", type=_positive_int("--stall", 0, 100), default=3, help="as throw")
     sw.add_argument("--seed", type=_positive_int("--seed", 0, 2**31 - 1), default=0,
                     help="board i's key is fold_in(PRNGKey(seed), i), whatever shard solves it")  # fmt: skip
+    _add_robust_options(sw, "every board's throw")
     sw.add_argument("--workers", type=_positive_int("--workers", 1, 64), default=1,
                     help="worker processes, worker I on GPU I (CUDA_VISIBLE_DEVICES); default 1")  # fmt: skip
     sw.add_argument("--shard", default=None, metavar="I/N",

@@ -261,3 +261,16 @@ def harden_plan(plan, result, noise: rollout.ThrowNoise, key: jax.Array, options
                      qpos0=np.asarray(rollout.initial_data(scene, chain, tp.q_start).qpos),
                      limit_report=rollout.ramp_limit_report(scene, params, plan_limits, plan.kind, plan.position_limit))  # fmt: skip
     return new, res, info
+
+
+def report(info: dict, options: RobustOptions, search_error_m: float) -> dict:
+    """The JSON record of one harden_plan run (summary.json's and a sweep journal's "robust"): which
+    throw was kept, the noise, the objective, the validation fitness of plan / best member / final mean
+    in mm (None where a draw missed: finite JSON), the noise-free error the search had found, mm, and
+    the hardening's rollouts and wall time."""
+    mm = lambda v: float(v) * 1e3 if math.isfinite(float(v)) else None  # noqa: E731
+    return {"choice": info["choice"], "noise": info["noise"], "objective": options.objective,
+            "validation_draws": options.validation,
+            "validation_fitness_mm": {k: mm(v) for k, v in info["validation"].items()},
+            "search_error_mm": mm(search_error_m), "rollouts": int(info["rollouts"]),
+            "wall_s": round(float(info["wall_s"]), 1)}  # fmt: skip

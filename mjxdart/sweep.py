@@ -234,6 +234,34 @@ def summarise(centres: np.ndarray, out: str | os.PathLike, recs: dict[int, dict]
         "warm_started": int(sum(r.get("warm_start") is True for r in recs.values())),
         "devices": sorted({str(r.get("device")) for r in recs.values()}),
         "missing": [i for i in range(len(centres)) if i not in recs],
+        **_robust_summary(recs),
+    }
+
+
+def noisy_error_mm(rec: dict) -> float:
+    """A hardened board's kept throw's validation fitness under the noise, mm (its "robust" record);
+    NaN where the board was not hardened, inf where a validation draw missed."""
+    rb = rec.get("robust")
+    if rb is None:
+        return float("nan")
+    v = rb["validation_fitness_mm"][rb["choice"]]
+    return float("inf") if v is None else float(v)
+
+
+def _robust_summary(recs: dict[int, dict]) -> dict:
+    """Summary fields of a sweep with hardened throws (none without): boards hardened, the median and
+    largest validation fitness of the kept throws, mm, and how many kept the search's plan."""
+    noisy = np.array([noisy_error_mm(r) for r in recs.values()], float)
+    hardened = ~np.isnan(noisy)
+    if not hardened.any():
+        return {}
+    fin = noisy[hardened & np.isfinite(noisy)]
+    return {
+        "robust_boards": int(hardened.sum()),
+        "robust_objective": next(r["robust"]["objective"] for r in recs.values() if r.get("robust")),
+        "noisy_error_mm_median": None if len(fin) == 0 else round(float(np.median(fin)), 3),
+        "noisy_error_mm_max": None if len(fin) < hardened.sum() else round(float(fin.max()), 3),
+        "robust_kept_plan": int(sum(r["robust"]["choice"] == "plan" for r in recs.values() if r.get("robust"))),
     }
 
 
@@ -255,6 +283,9 @@ def write_summary(centres: np.ndarray, out: str | os.PathLike) -> dict:
             png = out / f"sweep_z{z:.2f}.png"
             panels = {"simulated radial error (full MJX)": err[at],
                       "clean throws only (no flag, every limit kept)": np.where(clean[at], err[at], np.nan)}  # fmt: skip
+            noisy = np.array([noisy_error_mm(recs[i]) for i in idx], float)
+            if not np.all(np.isnan(noisy)):  # hardened throws: their error under the noise as well
+                panels[f"{summary['robust_objective']} error under noise (hardened)"] = noisy[at]
             plots.plot_sweep_heatmap(png, c[at], panels, title=f"board sweep at height {z:.2f} m: {int(at.sum())} boards",
                                      vmin=0.1, vmax=1000.0, missing_labels={list(panels)[1]: "flagged"})  # fmt: skip
             figures.append(str(png))
@@ -294,12 +325,17 @@ def outcome(plan, result, stats, board_dir: pathlib.Path) -> dict:
 @dataclasses.dataclass(frozen=True)
 class SearchSolver:
     """solve_board for run_shard: search.solve_throw with one limits preset and SearchOptions, the
-    board's key fold_in(PRNGKey(seed), index), writing the board's plan.json."""
+    board's key fold_in(PRNGKey(seed), index), writing the board's plan.json. With `noise` (a
+    rollout.ThrowNoise), every board's throw is then hardened against it (robust.harden_plan with
+    `robust_options`, key fold_in(board key, 1), as `throw --robust-timing` does with its key): the
+    plan and the journal's error are the hardened throw's, the journal's "robust" its robust.report."""
 
     preset: str
     options: object  # search.SearchOptions
     seed: int = 0
     progress: Callable[[str], None] = lambda s: None
+    noise: object | None = None  # rollout.ThrowNoise
+    robust_options: object | None = None  # robust.RobustOptions (None: its defaults)
 
     def __call__(self, index: int, centre: np.ndarray, warm_states, board_dir: pathlib.Path) -> dict:
         import jax
@@ -316,9 +352,21 @@ class SearchSolver:
         log = lambda s: self.progress(f"  #{index}: {s}")  # noqa: E731
         plan, result, stats = search.solve_throw(key, board_mod.board_at(centre), limits_mod.get_limits(self.preset),
                                                  self.options, drag, scene, log, warm_states=warm_states)  # fmt: skip
+        robust_report = None
+        if self.noise is not None:
+            from mjxdart import robust
+
+            ropts = self.robust_options or robust.RobustOptions()
+            nominal = float(result.error)
+            plan, result, info = robust.harden_plan(plan, result, self.noise, jax.random.fold_in(key, 1), ropts, scene, drag, log)
+            stats = dict(stats, wall_s=stats["wall_s"] + info["wall_s"], rollouts=stats["rollouts"] + info["rollouts"])
+            robust_report = robust.report(info, ropts, nominal)
         board_dir.mkdir(parents=True, exist_ok=True)
         plan_io.write_plan(board_dir / "plan.json", plan, result, scene, drag)
-        return outcome(plan, result, stats, board_dir)
+        rec = outcome(plan, result, stats, board_dir)
+        if robust_report is not None:
+            rec["robust"] = robust_report
+        return rec
 
 
 def spawn_workers(argv: Sequence[str], workers: int, progress: Callable[[str], None] = print) -> int:

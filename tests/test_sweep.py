@@ -211,3 +211,79 @@ def test_sweep_defaults_are_the_search_defaults():
     assert (args.refine, args.stall, args.candidates, args.starts, args.method, args.kind, args.speed_limit) == (
         o.refine_iterations, o.stall_iterations, o.candidates, o.n_starts, o.method, o.kind, o.speed_limit)  # fmt: skip
     assert len(sweep.grid(args.x, args.y, args.z)) == 9
+
+
+def test_searchsolver_hardens_each_board_with_its_own_key(tmp_path, monkeypatch):
+    """With noise, SearchSolver runs robust.harden_plan on the search's throw with fold_in(board key, 1),
+    writes the HARDENED plan, and journals its error with the hardening's rollouts and wall time added
+    and robust.report's record (stand-ins for the search, the hardening and the plan writer)."""
+    import types
+
+    import jax
+
+    from mjxdart import board as board_mod
+    from mjxdart import plan_io, robust, rollout, search
+
+    def result(err):
+        flags = {f: False for f in rollout.FLAGS}
+        return types.SimpleNamespace(error=err, hit_board=np.array([err, 0.0]), points=50, sector=25,
+                                     ring=board_mod.INNER_BULL, valid=True, **flags)  # fmt: skip
+
+    plan = types.SimpleNamespace(limit_report=types.SimpleNamespace(violated=()), release=types.SimpleNamespace(status="feasible"))
+    calls, written = [], []
+
+    def fake_solve(key, board, limits, options, drag, scene, log, warm_states=None):
+        calls.append(("solve", np.asarray(key)))
+        return plan, result(0.004), {"wall_s": 10.0, "rollouts": 100, "device": "fake", "release_states": np.zeros((1, 14))}
+
+    def fake_harden(p, r, noise, key, options, scene, drag, log):
+        calls.append(("harden", np.asarray(key)))
+        assert p is plan and float(r.error) == 0.004 and noise.release_timing == 1e-3
+        info = {"choice": "final mean", "validation": {"plan": 0.02, "best member": 0.012, "final mean": 0.009},
+                "rollouts": 700, "wall_s": 50.0, "noise": {"release_timing_s": 1e-3}}  # fmt: skip
+        return plan, result(0.006), info
+
+    monkeypatch.setattr(search, "solve_throw", fake_solve)
+    monkeypatch.setattr(robust, "harden_plan", fake_harden)
+    monkeypatch.setattr(plan_io, "write_plan", lambda path, p, r, scene, drag: written.append((path, float(r.error))))
+    solver = sweep.SearchSolver("paper", search.SearchOptions(), seed=3, noise=rollout.ThrowNoise(release_timing=1e-3),
+                                robust_options=robust.RobustOptions(generations=2))  # fmt: skip
+    rec = solver(5, np.array([2.0, -0.3, 1.5]), None, tmp_path / "boards" / "0005")
+    board_key = jax.random.fold_in(jax.random.PRNGKey(3), 5)
+    np.testing.assert_array_equal(calls[0][1], np.asarray(board_key))
+    np.testing.assert_array_equal(calls[1][1], np.asarray(jax.random.fold_in(board_key, 1)))
+    assert written == [(tmp_path / "boards" / "0005" / "plan.json", 0.006)]  # the hardened throw is saved
+    assert rec["error_mm"] == pytest.approx(6.0) and rec["rollouts"] == 800 and rec["wall_s"] == pytest.approx(60.0)
+    rb = rec["robust"]
+    assert rb["choice"] == "final mean" and rb["search_error_mm"] == pytest.approx(4.0)
+    assert rb["validation_fitness_mm"] == pytest.approx({"plan": 20.0, "best member": 12.0, "final mean": 9.0})
+    assert sweep.noisy_error_mm(rec) == pytest.approx(9.0)
+    json.dumps(rec | {"release_states": []}, allow_nan=False)  # the journal line is finite JSON
+
+
+def test_sweep_summary_and_map_show_the_hardened_error(tmp_path):
+    centres = sweep.grid([2.0, 2.2, 2], [-0.3], [1.5])
+
+    def solver(index, centre, warm, board_dir):
+        fit = {"plan": 30.0, "best member": None, "final mean": 8.0 + index}  # one validation missed: None
+        return {"error_mm": 1.0, "score": "x", "clean": True, "rollouts": 1, "wall_s": 1.0, "device": "fake",
+                "robust": {"choice": "plan" if index == 0 else "final mean", "objective": "mean",
+                           "validation_fitness_mm": fit}}  # fmt: skip
+
+    sweep.run_shard(centres, tmp_path, solver, progress=lambda s: None)
+    s = sweep.write_summary(centres, tmp_path)
+    assert s["robust_boards"] == 2 and s["robust_objective"] == "mean" and s["robust_kept_plan"] == 1
+    assert s["noisy_error_mm_median"] == pytest.approx((30.0 + 9.0) / 2) and s["noisy_error_mm_max"] == pytest.approx(30.0)
+    assert len(s["figures"]) == 1 and pathlib_exists(s["figures"][0])
+    plain = sweep.summarise(centres, tmp_path, {0: {"error_mm": 1.0, "clean": True}})
+    assert "robust_boards" not in plain  # a sweep without hardening has the summary it always had
+
+
+def test_sweep_robust_options_are_checked_and_part_of_the_spec(tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.main(["sweep", "--out", str(tmp_path / "a"), "--robust-timing", "0.5"])
+    assert e.value.code == 2 and "--robust-timing" in capsys.readouterr().err and not (tmp_path / "a").exists()
+    spec = {"centres": [[2.0, -0.3, 1.5]], "preset": "paper", "seed": 0, "options": {"n_starts": 512}}
+    sweep.write_spec(tmp_path, spec)
+    with pytest.raises(sweep.SweepError, match="another sweep"):  # hardening settings are part of the sweep
+        sweep.write_spec(tmp_path, dict(spec, robust={"noise": {"release_timing": 0.001}}))
