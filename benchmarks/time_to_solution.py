@@ -54,7 +54,10 @@ def main() -> None:
     gpu = jax.devices()[0].platform == "gpu"
     margins = [float(m) for m in args.margins.split(",")]
     base = search.SearchOptions(
-        n_starts=args.starts or (4096 if gpu else 256), candidates=args.candidates or (32 if gpu else 16), kind=args.kind,
+        # the CPU default is the main job's (SearchOptions: 512 starts, 16 candidates; 256 starts until
+        # 2026-12-17, whose seed-0 default board ended torque-saturated where the main job's does not)
+        n_starts=args.starts or (4096 if gpu else search.SearchOptions().n_starts),
+        candidates=args.candidates or (32 if gpu else search.SearchOptions().candidates), kind=args.kind,
         refine_iterations=args.refine, ramp_torque=args.ramp_torque,
     )
     runs = [(0, TARGETS[0], m) for m in margins] + [(i, c, margins[-1]) for i, c in enumerate(TARGETS) if i > 0]
