@@ -15,6 +15,12 @@ the baseline. Baseline batches above `baseline_batch` are timed at that size and
 Compile time is reported separately (the persistent compile cache is not used here: `compile_s` is
 a real compile); runs are timed after `block_until_ready`, the median of `repeats`.
 
+The flight phase alone (`FlightBench`, `mjxdart bench --phase flight`): the dart-only RK4 flight
+with weathervane drag (flight.simulate_flight at the throw program's flight_dt and flight_horizon:
+a fixed-length scan) from each lane's rigid release state, against the free dart alone (the scene's
+dart-only model) for the same number of steps in `mujoco.rollout` (semi-implicit Euler, one
+derivative evaluation per step where RK4 makes four, no drag: flattering to the baseline again).
+
 Used by `mjxdart bench` and benchmarks/throughput.py; one result row per batch (`measure`).
 """
 
@@ -35,7 +41,7 @@ from mujoco import rollout as mj_rollout
 
 from mjxdart import board as board_mod
 from mjxdart import drag as drag_mod
-from mjxdart import kinematics, rollout, trajectory
+from mjxdart import flight, kinematics, rollout, trajectory
 from mjxdart import scene as scene_mod
 
 REFERENCE_STEPS = 460  # the reference throw's time grid: 0.3 s ramp up, coast, ramp down at 1 ms
@@ -182,6 +188,89 @@ class Bench:
         )
 
 
+class FlightBench:
+    """The dart-only flight of one Work, jitted once: the flight phase's throws/s (module docstring)."""
+
+    def __init__(self, scene, chain, work: Work, drag: drag_mod.DragModel | None = None):
+        self.scene, self.chain, self.work = scene, chain, work
+        self.dt, self.horizon = float(work.cfg.flight_dt), float(work.cfg.flight_horizon)
+        self.steps = int(np.ceil(self.horizon / self.dt))
+        body = flight.dart_body_from_scene(scene)
+        drag = drag or drag_mod.WeathervaneDrag()
+        self.sim = jax.jit(jax.vmap(lambda st, b: flight.simulate_flight(body, drag, b, st, self.dt, self.horizon)))
+        self.release = jax.jit(jax.vmap(lambda q, v: kinematics.dart_release_state(chain, q, v)))
+        self.dart_model = scene_mod.load_dart_only_model(str(scene.path))
+        self.device = jax.devices()[0]
+
+    def c_initial_states(self, states, batch: int) -> np.ndarray:
+        """(batch, nstate) FULLPHYSICS states of the dart-only model at the first `batch` DartStates (free
+        joint: COM position, quaternion, world linear velocity, body-frame angular velocity, as DartState)."""
+        m = self.dart_model
+        d = mujoco.MjData(m)
+        init = np.zeros((batch, mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_FULLPHYSICS)))
+        host = jax.tree.map(lambda x: np.asarray(x, np.float64)[:batch], states)
+        for i in range(batch):
+            d.qpos[:] = np.concatenate([host.pos[i], host.quat[i]])
+            d.qvel[:] = np.concatenate([host.vel[i], host.omega[i]])
+            mujoco.mj_getState(m, d, init[i], mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        return init
+
+    def c_mujoco_seconds(self, states, batch: int, repeats: int, threads: int) -> float:
+        """Median seconds for `batch` free-dart rollouts of self.steps steps in mujoco.rollout from the
+        first `batch` release states (c_initial_states)."""
+        m = self.dart_model
+        datas = [mujoco.MjData(m) for _ in range(threads)]
+        init = self.c_initial_states(states, batch)
+        mj_rollout.rollout(m, datas, init[:2], nstep=self.steps)  # warm the thread pool
+        times = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            mj_rollout.rollout(m, datas, init, nstep=self.steps, persistent_pool=True)
+            times.append(time.perf_counter() - t)
+        return statistics.median(times)
+
+    def measure(self, batch: int, key: jax.Array, repeats: int = 3, baseline_batch: int = 4096,
+                threads: int | None = None, commit: str = "unknown") -> dict:  # fmt: skip
+        """One batch size: date, commit, device, phase ('flight'), batch, flight_steps (RK4 steps per
+        throw), compile_s, run_s, throws_per_s, rk4_steps_per_s, c_mujoco_threads, c_mujoco_throws_per_s
+        (the free dart, same steps), ratio_vs_c_mujoco, xla_bytes_per_throw, crossed_fraction, throw."""
+        if not 1 <= batch <= MAX_BATCH:
+            raise ValueError(f"batch: {batch} is outside 1..{MAX_BATCH}")
+        pb, bb = lanes(self.work, batch, key)
+        states = jax.block_until_ready(self.release(pb.q_release, pb.v_release))
+        t = time.perf_counter()
+        compiled = self.sim.lower(states, bb).compile()
+        compile_s = time.perf_counter() - t
+        out = jax.block_until_ready(compiled(states, bb))
+        times = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            out = jax.block_until_ready(compiled(states, bb))
+            times.append(time.perf_counter() - t)
+        run_s = statistics.median(times)
+        nb = min(batch, baseline_batch)
+        nthread = threads or os.cpu_count() or 1
+        base_s = self.c_mujoco_seconds(states, nb, repeats, nthread) * (batch / nb)
+        return dict(
+            date=datetime.date.today().isoformat(),
+            commit=commit,
+            device=self.device.device_kind,
+            phase="flight",
+            batch=batch,
+            flight_steps=self.steps,
+            compile_s=round(compile_s, 2),
+            run_s=round(run_s, 5),
+            throws_per_s=round(batch / run_s, 1),
+            rk4_steps_per_s=round(batch * self.steps / run_s),
+            c_mujoco_threads=nthread,
+            c_mujoco_throws_per_s=round(batch / base_s, 1),
+            ratio_vs_c_mujoco=round(base_s / run_s, 2),
+            xla_bytes_per_throw=_xla_bytes_per_throw(compiled, batch),
+            crossed_fraction=float(np.mean(np.asarray(out.crossed))),
+            throw=self.work.name,
+        )
+
+
 def _peak_bytes_per_throw(device, batch: int):
     try:
         peak = (device.memory_stats() or {}).get("peak_bytes_in_use")
@@ -199,7 +288,7 @@ def _xla_bytes_per_throw(compiled, batch: int):
     return round(total / batch)
 
 
-def run(bench: Bench, batches: list[int], key: jax.Array, repeats: int = 3, baseline_batch: int = 4096,
+def run(bench: Bench | FlightBench, batches: list[int], key: jax.Array, repeats: int = 3, baseline_batch: int = 4096,
         threads: int | None = None, commit: str = "unknown",
         on_row: Callable[[dict], None] = lambda row: None, log: Callable[[str], None] = print) -> list[dict]:  # fmt: skip
     """measure() for each batch size in ascending order (so the device's peak memory is the current
@@ -208,7 +297,7 @@ def run(bench: Bench, batches: list[int], key: jax.Array, repeats: int = 3, base
     the last row. Returns the rows."""
     rows = []
     for b in sorted(set(batches)):
-        log(f"batch {b}: compiling and timing MJX ({repeats} runs), then C MuJoCo on the same steps")
+        log(f"batch {b}: compiling and timing the jax program ({repeats} runs), then C MuJoCo on the same steps")
         try:
             row = bench.measure(b, jax.random.fold_in(key, b), repeats, baseline_batch, threads, commit)
         except Exception as e:  # noqa: BLE001 - XlaRuntimeError is not importable by one stable name
@@ -216,15 +305,19 @@ def run(bench: Bench, batches: list[int], key: jax.Array, repeats: int = 3, base
                 raise
             log(f"batch {b} does not fit in device memory; stopping here ({str(e).splitlines()[0][:160]})")
             break
-        log(f"batch {b}: {row['throws_per_s']:,.0f} throws/s ({row['full_scene_steps']} full-scene steps), "
+        steps = f"{row['full_scene_steps']} full-scene steps" if "full_scene_steps" in row else f"{row['flight_steps']} RK4 steps"
+        log(f"batch {b}: {row['throws_per_s']:,.0f} throws/s ({steps}), "
             f"C MuJoCo {row['c_mujoco_throws_per_s']:,.0f} on {row['c_mujoco_threads']} threads: {row['ratio_vs_c_mujoco']:.2f}x")  # fmt: skip
         rows.append(row)
         on_row(row)
     return rows
 
 
-def default_batches(device) -> list[int]:
-    """256..16384 on a GPU (the benchmark issue's range; larger with --batches), 16 elsewhere."""
+def default_batches(device, phase: str = "throw") -> list[int]:
+    """Throws: 256..16384 on a GPU (the benchmark issue's range; larger with --batches), 16 elsewhere.
+    The flight alone is ~35x cheaper per step: 4096..262144 on a GPU, 256 elsewhere."""
+    if phase == "flight":
+        return [4096, 16384, 65536, 262144] if device.platform == "gpu" else [256]
     return [256, 1024, 4096, 8192, 16384] if device.platform == "gpu" else [16]
 
 

@@ -512,30 +512,35 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
     log = (lambda s: None) if args.json else (lambda s: print(f"[{time.strftime('%H:%M:%S')}] {s}", flush=True))
     device = jax.devices()[0]
-    batches = args.batches or bench.default_batches(device)
+    batches = args.batches or bench.default_batches(device, args.phase)
     scene, chain = bench.load_scene_and_chain()
     stop = not args.no_stop
     work = bench.reference_work(scene, chain, stop) if plan_d is None else bench.plan_work(scene, chain, plan_d, args.plan, stop)
     out.mkdir(parents=True, exist_ok=True)
-    csv_path = out / "bench.csv"
-    log(f"{work.name} throw, {len(work.ctrl)} steps at most, on {device.device_kind}; rows go to {csv_path}")
-    rows = bench.run(bench.Bench(scene, chain, work), batches, jax.random.PRNGKey(args.seed), args.repeats,
-                     args.baseline_batch, args.threads, git_commit(), on_row=lambda r: append_rows(csv_path, [r]), log=log)  # fmt: skip
+    flight_only = args.phase == "flight"
+    csv_path = out / ("bench_flight.csv" if flight_only else "bench.csv")
+    runner = bench.FlightBench(scene, chain, work) if flight_only else bench.Bench(scene, chain, work)
+    what = "its dart-only flight" if flight_only else f"{len(work.ctrl)} full-scene steps at most"
+    log(f"{work.name} throw, {what}, on {device.device_kind}; rows go to {csv_path}")
+    rows = bench.run(runner, batches, jax.random.PRNGKey(args.seed), args.repeats, args.baseline_batch, args.threads,
+                     git_commit(), on_row=lambda r: append_rows(csv_path, [r]), log=log)  # fmt: skip
     if not rows:
         raise UserError(f"--batches: the smallest batch, {min(batches)}, does not fit in device memory")
-    summary = {"device": device.device_kind, "throw": work.name, "rows": rows, "csv": str(csv_path)}
-    _plan_io.atomic_write_text(out / "bench.json", json.dumps(summary, indent=1))
+    summary = {"device": device.device_kind, "throw": work.name, "phase": args.phase, "rows": rows, "csv": str(csv_path)}
+    _plan_io.atomic_write_text(out / ("bench_flight.json" if flight_only else "bench.json"), json.dumps(summary, indent=1))
     if args.json:
         print(json.dumps(summary))
         return 0
-    print(f"{'batch':>7} {'compile s':>9} {'throws/s':>10} {'steps/s':>9} {'C MuJoCo/s':>10} {'ratio':>6} {'XLA MB/throw':>12}")
+    rate = "rk4_steps_per_s" if flight_only else "full_scene_steps_per_s"
+    print(f"{'batch':>7} {'compile s':>9} {'throws/s':>12} {'steps/s':>9} {'C MuJoCo/s':>11} {'ratio':>6} {'XLA MB/throw':>12}")
     for r in rows:
-        mb = f"{r['xla_bytes_per_throw'] / 1e6:.2f}" if r["xla_bytes_per_throw"] != "" else "-"
-        print(f"{r['batch']:>7} {r['compile_s']:>9.1f} {r['throws_per_s']:>10,.0f} {r['full_scene_steps_per_s'] / 1e6:>8.2f}M"
-              f" {r['c_mujoco_throws_per_s']:>10,.0f} {r['ratio_vs_c_mujoco']:>5.2f}x {mb:>12}")  # fmt: skip
+        mb = f"{r['xla_bytes_per_throw'] / 1e6:.3f}" if r["xla_bytes_per_throw"] != "" else "-"
+        print(f"{r['batch']:>7} {r['compile_s']:>9.1f} {r['throws_per_s']:>12,.0f} {r[rate] / 1e6:>8.2f}M"
+              f" {r['c_mujoco_throws_per_s']:>11,.0f} {r['ratio_vs_c_mujoco']:>5.2f}x {mb:>12}")  # fmt: skip
     best = max(rows, key=lambda r: r["throws_per_s"])
-    print(f"best: {best['throws_per_s'] * 60:,.0f} full throws per minute at batch {best['batch']} on {device.device_kind}; "
-          f"C MuJoCo on {best['c_mujoco_threads']} threads: {best['c_mujoco_throws_per_s'] * 60:,.0f}")  # fmt: skip
+    print(f"best: {best['throws_per_s'] * 60:,.0f} {'flights' if flight_only else 'full throws'} per minute at batch "
+          f"{best['batch']} on {device.device_kind}; C MuJoCo on {best['c_mujoco_threads']} threads: "
+          f"{best['c_mujoco_throws_per_s'] * 60:,.0f}")  # fmt: skip
     return 0
 
 
@@ -691,8 +696,11 @@ def build_parser() -> argparse.ArgumentParser:
     bn = sub.add_parser("bench", help="full throws/s: MJX batches against C MuJoCo mujoco.rollout on all cores")
     bn.add_argument("--batches", type=_positive_int("--batches", 1, 1 << 20), nargs="+", default=None,
                     help="batch sizes, run in ascending order up to the largest that fits (default 256 1024 4096 "
-                         "8192 16384 on a GPU, 16 on a CPU)")  # fmt: skip
+                         "8192 16384 on a GPU, 16 on a CPU; --phase flight: 4096 .. 262144, 256)")  # fmt: skip
     bn.add_argument("--plan", default=None, help="benchmark this plan.json's throw (default: rollout.reference_throw)")
+    bn.add_argument("--phase", choices=("throw", "flight"), default="throw",
+                    help="throw: whole throws (default); flight: the dart-only flight phase alone, from each "
+                         "throw's rigid release state (rows in bench_flight.csv)")  # fmt: skip
     bn.add_argument("--no-stop", action="store_true",
                     help="run every throw's full scene for all its steps (default: stop after the handoff)")  # fmt: skip
     bn.add_argument("--repeats", type=_positive_int("--repeats", 1, 100), default=3, help="timed runs per batch (median; default 3)")

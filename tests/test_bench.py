@@ -128,3 +128,35 @@ def test_bench_cli_measures_a_small_batch(tmp_path):
     assert float(r["xla_bytes_per_throw"]) > 0
     summary = json.loads((out / "bench.json").read_text())
     assert [row["batch"] for row in summary["rows"]] == [3]
+
+
+@pytest.fixture(scope="module")
+def flight_bench(scene, reference_work):
+    return bench.FlightBench(scene, kinematics.chain_from_scene(scene), reference_work)
+
+
+def test_flight_baseline_is_the_free_dart_from_the_release_state(flight_bench, reference_work):
+    """The C baseline's free dart starts at each lane's release state and flies ballistically: after
+    0.2 s its COM is where p0 + v0 t + g t^2 / 2 puts it (semi-implicit Euler: off by g dt t / 2 = 1 mm)."""
+    fb = flight_bench
+    pb, _ = bench.lanes(reference_work, 3, jax.random.PRNGKey(0))
+    states = fb.release(pb.q_release, pb.v_release)
+    init = fb.c_initial_states(states, 3)
+    n = 200
+    out, _ = mj_rollout.rollout(fb.dart_model, mujoco.MjData(fb.dart_model), init, nstep=n)
+    t = n * fb.dart_model.opt.timestep
+    g = np.asarray(fb.dart_model.opt.gravity)
+    want = np.asarray(states.pos) + np.asarray(states.vel) * t + 0.5 * g * t**2
+    got = out[:, -1, 1:4]
+    assert np.abs(got - want).max() < 2e-3
+    assert np.abs(got - want).max() > 0  # not the closed form itself
+    assert fb.steps == int(np.ceil(reference_work.cfg.flight_horizon / reference_work.cfg.flight_dt))
+
+
+def test_flight_bench_measures_a_batch(flight_bench):
+    row = flight_bench.measure(16, jax.random.PRNGKey(1), repeats=1, threads=1)
+    assert row["phase"] == "flight" and row["batch"] == 16 and row["flight_steps"] == flight_bench.steps
+    assert row["crossed_fraction"] == 1.0  # every perturbed reference dart reaches the board plane
+    assert row["throws_per_s"] == pytest.approx(16 / row["run_s"], rel=2e-2)
+    assert row["rk4_steps_per_s"] == pytest.approx(row["throws_per_s"] * flight_bench.steps, rel=2e-2)
+    assert row["c_mujoco_throws_per_s"] > 0 and row["ratio_vs_c_mujoco"] > 0
