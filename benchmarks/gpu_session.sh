@@ -1,0 +1,19 @@
+#!/usr/bin/env bash
+# The GPU benchmarks in one command (the device tool runs it from the repository root, after its
+# wheel install line): the repo's results files are copied to $OUT and the runs append there, so
+# what comes back is the old rows plus the new ones, ready to copy over benchmarks/.
+#   time to solution with warm new targets (#7), whole throws at large batches (#8), the flight
+#   phase alone (#8), the release NLP (#8); each with its own time limit so one slow part cannot
+#   cost the others (about 560 s in all).
+set -u
+: "${OUT:?OUT must name the output directory}"
+cd "$(dirname "$0")"
+nvidia-smi --query-gpu=name,memory.total --format=csv,noheader || true
+cp time_to_solution.csv "$OUT/tts.csv"; cp time_to_solution.log "$OUT/tts.log"
+cp results.csv "$OUT/throughput.csv"; cp release_nlp.csv "$OUT/nlp.csv"
+timeout "${TTS_S:-280}" python time_to_solution.py --warm --out "$OUT/tts.csv" 2>&1 | grep -v "^ " | tail -40
+timeout "${THROUGHPUT_S:-150}" python throughput.py --batches 8192 32768 65536 --variants stop --throw default-plan \
+  --out "$OUT/throughput.csv" 2>&1 | tail -8
+timeout "${FLIGHT_S:-45}" python -m mjxdart.cli bench --phase flight --out "$OUT/bench" 2>&1 | tail -8
+timeout "${NLP_S:-75}" python release_nlp.py --problem search --starts 4096 --slsqp-starts 0 --repeats 1 \
+  --out "$OUT/nlp.csv" 2>&1 | tail -6
