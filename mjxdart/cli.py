@@ -456,7 +456,13 @@ def _cmd_render(args: argparse.Namespace) -> int:
     out = pathlib.Path(args.output)
     if out.suffix.lower() not in (".mp4", ".gif", ".html"):
         raise UserError(f"-o/--output: {args.output!r}, allowed a file name ending in .mp4, .gif or .html")
-    if not out.parent.exists():
+    if args.out is not None:  # the contract's --out DIR: the -o file name inside it
+        if out.name != args.output:
+            raise UserError(f"--out: with --out DIR, -o/--output is a file name inside it, not {args.output!r}")
+        if pathlib.Path(args.out).exists() and not pathlib.Path(args.out).is_dir():
+            raise UserError(f"--out: {args.out!r} exists and is not a directory")
+        out = pathlib.Path(args.out) / out.name
+    elif not out.parent.exists():
         raise UserError(f"-o/--output: directory {str(out.parent)!r} does not exist")
     try:
         d = plan_io.read_plan(args.plan)
@@ -467,6 +473,7 @@ def _cmd_render(args: argparse.Namespace) -> int:
 
     scene = scene_mod.load_scene()
     log = lambda msg: print(f"[render] {msg}", file=sys.stderr)  # noqa: E731
+    out.parent.mkdir(parents=True, exist_ok=True)
     try:
         rep = render.replay(scene, d, fps=args.fps, max_time=args.max_time, progress=log)
     except ValueError as e:
@@ -690,6 +697,7 @@ def build_parser() -> argparse.ArgumentParser:
     re.add_argument("--width", type=_positive_int("--width", 32, 1920), default=640, help="width of each of the two views, px")
     re.add_argument("--height", type=_positive_int("--height", 32, 1080), default=480, help="height, px")
     re.add_argument("--max-time", type=_bounded_float("--max-time", 0.1, 10.0), default=2.0, help="longest replay, s")
+    re.add_argument("--out", default=None, help="write the -o file into this directory (made if missing)")
     re.add_argument("--json", action="store_true")
     re.set_defaults(func=_cmd_render)
 

@@ -87,6 +87,7 @@ BAD_REPLAY_ARGS = [
     (["render", "PLAN", "--width", "5"], "--width"),
     (["render", "PLAN", "--height", "99999"], "--height"),
     (["render", "PLAN", "--max-time", "inf"], "--max-time"),
+    (["render", "PLAN", "--out", "DIR"], "--out"),  # -o is a path (the helper's) where --out wants a file name
 ]
 
 
@@ -94,7 +95,7 @@ BAD_REPLAY_ARGS = [
 def test_simulate_and_render_reject_bad_options(tmp_path, capsys, args, field):
     """Bad replay options: exit 2, one line naming the option, nothing written (checked before the plan
     is even read: the plan path does not exist)."""
-    args = [str(tmp_path / "plan.json") if a == "PLAN" else a for a in args]
+    args = [str(tmp_path / "plan.json") if a == "PLAN" else str(tmp_path / "d") if a == "DIR" else a for a in args]
     with pytest.raises(SystemExit) as e:
         raise SystemExit(cli.main([*args, "-o", str(tmp_path / "v.mp4")] if args[0] == "render" else args))
     assert e.value.code == 2

@@ -74,9 +74,11 @@ def test_html_replay_holds_every_frame_and_the_dart_flies(plan_file, capsys):
     """`mjxdart render plan.json -o replay.html`: one self-contained page (no GL, no network) whose
     embedded frames follow the C MuJoCo replay: the arm chain from the base to link 7, the dart flying
     toward the board (its tip ends at the board plane) and the board's face diameter."""
-    out = plan_file.parent / "replay.html"
-    assert cli.main(["render", str(plan_file), "-o", str(out), "--fps", str(FPS), "--max-time", "1.5", "--json"]) == 0
+    out = plan_file.parent / "r" / "replay.html"  # via --out DIR (made), -o the file name in it
+    assert cli.main(["render", str(plan_file), "-o", "replay.html", "--out", str(out.parent), "--fps", str(FPS),
+                     "--max-time", "1.5", "--json"]) == 0  # fmt: skip
     info = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert info["output"] == str(out)
     page = out.read_text()
     assert "<script>" in page and "http" not in page.split("<script>", 1)[1]  # nothing fetched
     start = page.index("const D = ") + len("const D = ")
