@@ -6,7 +6,7 @@ full-scene steps from the held-dart start (grasp, WSG opening, the dart leaving 
 contact). Both backends run the same `lax.scan` of `vmap(mjx.step)` with the same commands; no drag
 (the Warp step is an FFI call, mjxdart's JAX drag would sit between calls), so this compares the
 physics step only. C MuJoCo `mujoco.rollout` on all cores runs the same command series in the same
-command (throughput.c_mujoco_baseline), for the ratio.
+command (mjxdart.bench.c_mujoco_seconds), for the ratio.
 
 Agreement: the dart's state at the horizon (it is in free flight by then) goes through mjxdart's
 dart-only flight (RK4, weathervane drag) to the reference board; the hit of each lane under Warp is
@@ -23,8 +23,6 @@ import argparse
 import datetime
 import os
 import pathlib
-import statistics
-import time
 
 import jax
 import jax.numpy as jnp
@@ -32,16 +30,17 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 from mujoco import rollout as mj_rollout
-from throughput import STEPS, c_mujoco_baseline
 
+from mjxdart import bench, flight, kinematics, rollout, trajectory
 from mjxdart import drag as drag_mod
-from mjxdart import flight, kinematics, rollout, trajectory
 from mjxdart import scene as scene_mod
 from mjxdart.results_file import append_rows, git_commit
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "warp_backend.csv"
 CONTACTS_PER_LANE = 8  # four sphere-capsule pad pairs give one contact each; room to spare
 ROWS_PER_LANE = 48  # 4 pyramidal condim-3 contacts (16 rows) + 9 joint limits, with room
+
+STEPS = bench.REFERENCE_STEPS  # the reference throw's grid, as benchmarks/throughput.py's
 
 
 def lane_inputs(scene, chain, cfg, params, B: int, key):
@@ -103,16 +102,9 @@ def c_mujoco_states(scene, qpos0: np.ndarray, ctrl: np.ndarray):
 
 
 def timed(fn, args, repeats: int):
-    t = time.perf_counter()
-    compiled = fn.lower(*args).compile()
-    compile_s = time.perf_counter() - t
-    out = jax.block_until_ready(compiled(*args))
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        out = jax.block_until_ready(compiled(*args))
-        times.append(time.perf_counter() - t)
-    return out, compile_s, statistics.median(times)
+    """(outputs, compile_s, median run_s): mjxdart.bench.compile_and_time."""
+    _, compile_s, out, run_s = bench.compile_and_time(fn, tuple(args), repeats)
+    return out, compile_s, run_s
 
 
 def main() -> None:
@@ -149,7 +141,7 @@ def main() -> None:
         cq, cv = c_mujoco_states(scene, np.asarray(qpos0[:n], np.float64), np.asarray(ctrl[:n], np.float64))
         h_c = hits(scene, board, cq, cv)
         nb = min(B, args.baseline_batch)
-        base_s = c_mujoco_baseline(scene, np.asarray(ctrl[0], np.float64), np.asarray(qpos0[0], np.float64), nb,
+        base_s = bench.c_mujoco_seconds(scene, np.asarray(ctrl[0], np.float64), np.asarray(qpos0[0], np.float64), nb,
                                    args.repeats) * (B / nb)  # fmt: skip
         h = {k: hits(scene, board, r["q"], r["v"]) for k, r in res.items() if r is not None}
         for impl, r in res.items():

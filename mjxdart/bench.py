@@ -131,6 +131,21 @@ def is_out_of_memory(e: BaseException) -> bool:
     return "RESOURCE_EXHAUSTED" in str(e) or "out of memory" in str(e).lower()
 
 
+def compile_and_time(jitted, args: tuple, repeats: int):
+    """(compiled, compile_s, outputs, run_s): jitted lowered and compiled for args (timed apart), run
+    once to warm, then `repeats` timed runs after block_until_ready; run_s is their median."""
+    t = time.perf_counter()
+    compiled = jitted.lower(*args).compile()
+    compile_s = time.perf_counter() - t
+    out = jax.block_until_ready(compiled(*args))
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        out = jax.block_until_ready(compiled(*args))
+        times.append(time.perf_counter() - t)
+    return compiled, compile_s, out, statistics.median(times)
+
+
 class Bench:
     """The MJX program for one Work, jitted once (each batch size compiles once, in `measure`)."""
 
@@ -152,16 +167,7 @@ class Bench:
         if not 1 <= batch <= MAX_BATCH:
             raise ValueError(f"batch: {batch} is outside 1..{MAX_BATCH}")
         pb, bb = lanes(self.work, batch, key)
-        t = time.perf_counter()
-        compiled = self.sim.lower(pb, bb).compile()
-        compile_s = time.perf_counter() - t
-        out = jax.block_until_ready(compiled(pb, bb))
-        times = []
-        for _ in range(repeats):
-            t = time.perf_counter()
-            out = jax.block_until_ready(compiled(pb, bb))
-            times.append(time.perf_counter() - t)
-        run_s = statistics.median(times)
+        compiled, compile_s, out, run_s = compile_and_time(self.sim, (pb, bb), repeats)
         steps = int(np.max(np.asarray(out.scene_steps)))
         nb = min(batch, baseline_batch)
         nthread = threads or os.cpu_count() or 1
@@ -238,16 +244,7 @@ class FlightBench:
             raise ValueError(f"batch: {batch} is outside 1..{MAX_BATCH}")
         pb, bb = lanes(self.work, batch, key)
         states = jax.block_until_ready(self.release(pb.q_release, pb.v_release))
-        t = time.perf_counter()
-        compiled = self.sim.lower(states, bb).compile()
-        compile_s = time.perf_counter() - t
-        out = jax.block_until_ready(compiled(states, bb))
-        times = []
-        for _ in range(repeats):
-            t = time.perf_counter()
-            out = jax.block_until_ready(compiled(states, bb))
-            times.append(time.perf_counter() - t)
-        run_s = statistics.median(times)
+        compiled, compile_s, out, run_s = compile_and_time(self.sim, (states, bb), repeats)
         nb = min(batch, baseline_batch)
         nthread = threads or os.cpu_count() or 1
         base_s = self.c_mujoco_seconds(states, nb, repeats, nthread) * (batch / nb)
