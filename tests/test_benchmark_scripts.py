@@ -31,7 +31,7 @@ def test_script_imports_resolve(script, monkeypatch):
     monkeypatch.syspath_prepend(str(script.parent))  # a script's siblings import as top-level modules
     missing = []
     for module, names in _top_level_imports(script):
-        if module.split(".")[0] in ("warp", "mujoco_warp", "cma", "imageio"):  # optional extras
+        if module.split(".")[0] in ("warp", "mujoco_warp"):  # MJX-Warp, installed by hand (warp_backend.py)
             continue
         mod = importlib.import_module(module)
         missing += [f"{module}.{n}" for n in names if not hasattr(mod, n) and not _is_submodule(module, n)]
