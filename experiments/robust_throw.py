@@ -11,7 +11,8 @@ for both) and without noise, and writes the distributions, the search history an
       [--objective mean|cvar] [--generations 10] [--samples 8] [--popsize 8] [--test 256]
 
 Results: one line per run appended to experiments/results/robust_throw_<cpu|gpu>.jsonl; figure
-experiments/figures/robust_throw_<tag>_<objective>_t<ms>_v<rel>_s<seed>_g<generations>.png.
+experiments/figures/robust_throw_<tag>_<objective>_t<ms>_v<rel>_s<seed>_g<generations>[_rand].png (_rand:
+--random-timing; the figures of before 2026-12-17's quadrature were renamed so).
 """
 
 from __future__ import annotations
@@ -56,6 +57,9 @@ def main(argv=None) -> int:
     ap.add_argument("--validation", type=int, default=72)
     ap.add_argument("--test", type=int, default=256, help="fresh draws on which plan and result are compared")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--random-timing", action="store_true",
+                    help="the generations draw the timing error at random (before 2026-12-17) instead of on "
+                         "Gauss-Hermite nodes (RobustOptions.timing_quadrature)")  # fmt: skip
     ap.add_argument("--out", default=str(ROOT / "experiments" / "results"))
     args = ap.parse_args(argv)
     compile_cache.enable(compile_cache.cache_dir())
@@ -73,7 +77,8 @@ def main(argv=None) -> int:
     noise = rollout.ThrowNoise(release_timing=args.timing, joint_velocity=args.velocity)
     program = robust.noisy_program(scene, chain, cfg, drag)
     opts = robust.RobustOptions(samples=args.samples, popsize=args.popsize, generations=args.generations,
-                                validation=args.validation, objective=args.objective)  # fmt: skip
+                                validation=args.validation, objective=args.objective,
+                                timing_quadrature=not args.random_timing)  # fmt: skip
     width = (opts.popsize + 1) * opts.samples
     k_search, k_test = jax.random.split(jax.random.PRNGKey(args.seed))
     test_keys = jax.random.split(k_test, args.test)
@@ -95,7 +100,12 @@ def main(argv=None) -> int:
     before = draws(params, noise, test_keys)
     s_before = stats(before.error)
     log(f"plan under noise, {args.test} test draws: {s_before} ({time.perf_counter() - t:.0f} s)")
-    out = robust.harden(lambda a, b, k: program(a, b, k, noise), params, board, k_search, opts, limit_excess, v_max, log)
+    quad = None  # as robust.harden_plan: the generations' timing error on quadrature nodes
+    if opts.timing_quadrature and args.timing > 0:
+        untimed = rollout.ThrowNoise(release_timing=0.0, joint_velocity=args.velocity)
+        quad = (lambda a, b, k: program(a, b, k, untimed), args.timing)
+    out = robust.harden(lambda a, b, k: program(a, b, k, noise), params, board, k_search, opts, limit_excess, v_max, log,
+                        quad)  # fmt: skip
     hard = out["params"]
     nominal1 = draws(hard, rollout.ThrowNoise(), test_keys[:1])
     after = draws(hard, noise, test_keys)
@@ -109,7 +119,7 @@ def main(argv=None) -> int:
         "plan": str(pathlib.Path(args.plan).relative_to(ROOT) if pathlib.Path(args.plan).is_relative_to(ROOT) else args.plan),
         "noise": {"release_timing_s": args.timing, "joint_velocity": args.velocity},
         "options": {k: getattr(opts, k) for k in ("samples", "popsize", "generations", "validation", "objective", "alpha",
-                                                  "sigma_q", "sigma_v", "sigma_lead")},
+                                                  "sigma_q", "sigma_v", "sigma_lead", "timing_quadrature")},
         "seed": args.seed, "choice": out["choice"], "validation_fitness_mm": {k: v * 1e3 for k, v in out["validation"].items()},
         "history": out["history"], "search_wall_s": round(out["wall_s"], 1),
         "plan_nominal_error_mm": float(nominal0.error[0]) * 1e3, "hardened_nominal_error_mm": float(nominal1.error[0]) * 1e3,
@@ -127,7 +137,8 @@ def main(argv=None) -> int:
     res_dir.mkdir(parents=True, exist_ok=True)
     path = res_dir / f"robust_throw_{tag}.jsonl"
     journal.append(path, row)  # one line per run
-    name = f"robust_throw_{tag}_{args.objective}_t{args.timing * 1e3:g}ms_v{args.velocity:g}_s{args.seed}_g{args.generations}.png"
+    name = (f"robust_throw_{tag}_{args.objective}_t{args.timing * 1e3:g}ms_v{args.velocity:g}_s{args.seed}_g{args.generations}"
+            f"{'_rand' if args.random_timing else ''}.png")  # fmt: skip
     figure(np.asarray(before.error) * 1e3, np.asarray(after.error) * 1e3, out["history"], args,
            ROOT / "experiments" / "figures" / name)  # fmt: skip
     log(f"wrote {path} ({row['wall_s']:.0f} s)")
@@ -154,8 +165,9 @@ def figure(before_mm, after_mm, history, args, png: pathlib.Path) -> None:
     b.plot(g, [h["mean_fitness_m"] * 1e3 for h in history], "o-", label="CMA mean")
     b.plot(g, [h["best_member_m"] * 1e3 for h in history], "s--", label="best member")
     b.set_xlabel("generation")
-    b.set_ylabel(f"{args.objective} error over {args.samples} draws, mm")
-    b.set_title("robust CMA-ES (each generation its own draws)")
+    quad = not args.random_timing and args.timing > 0
+    b.set_ylabel(f"{args.objective} error over {args.samples} {'timing nodes' if quad else 'draws'}, mm")
+    b.set_title("robust CMA-ES (timing on Gauss-Hermite nodes)" if quad else "robust CMA-ES (each generation its own draws)")
     b.legend()
     fig.tight_layout()
     fig.savefig(png, dpi=120)

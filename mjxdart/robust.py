@@ -54,6 +54,10 @@ class RobustOptions:
       alpha: the cvar level, 0 <= alpha < 1.
       sigma_q, sigma_v, sigma_lead: initial CMA-ES step per coordinate: release angles rad, release
         speeds rad/s, gripper-open lead s.
+      timing_quadrature: harden_plan evaluates the generations' gripper-timing error on `samples`
+        Gauss-Hermite nodes (harden's quadrature) instead of random draws (experiments/
+        robust_throw.py, 5 seeds, 1 ms noise, 256 test draws: test mean 8.2-11.0 mm against 8.5-18.4
+        with random draws; README). The validation stays random.
     """
 
     samples: int = 8
@@ -65,6 +69,7 @@ class RobustOptions:
     sigma_q: float = 2e-3
     sigma_v: float = 2e-2
     sigma_lead: float = 1e-3
+    timing_quadrature: bool = True
 
     def __post_init__(self):
         for name, lo in (("samples", 1), ("popsize", 2), ("generations", 0), ("validation", 1)):
@@ -85,29 +90,46 @@ class RobustOptions:
         return np.concatenate([np.full(7, self.sigma_q), np.full(7, self.sigma_v), [self.sigma_lead]])
 
 
-def risk(errors, objective: str = "mean", alpha: float = 0.75) -> np.ndarray:
+def risk(errors, objective: str = "mean", alpha: float = 0.75, weights=None) -> np.ndarray:
     """(P, S) radial errors, m -> (P,) risk: the mean over the S draws, or the CVaR_alpha (the mean of
-    the ceil((1 - alpha) S) largest). A non-finite draw makes its row inf."""
+    the ceil((1 - alpha) S) largest). A non-finite draw makes its row inf. weights: None (the draws
+    are samples) or (S,) probabilities of quadrature nodes (summing to 1): the weighted mean, or the
+    weighted mean of the largest errors that carry the top (1 - alpha) of the probability."""
     e = np.asarray(errors, np.float64)
     if e.ndim != 2:
         raise ValueError(f"errors: shape {e.shape}, expected (P, S)")
-    if objective == "mean":
-        r = e.mean(axis=1)
-    elif objective == "cvar":
-        n = max(1, math.ceil((1.0 - alpha) * e.shape[1]))
-        r = -np.sort(-e, axis=1)[:, :n].mean(axis=1)
-    else:
+    if objective not in OBJECTIVES:
         raise ValueError(f"objective: {objective!r}, allowed {', '.join(OBJECTIVES)}")
-    return np.where(np.all(np.isfinite(e), axis=1), r, np.inf)
+    finite = np.all(np.isfinite(e), axis=1)
+    e0 = np.where(np.isfinite(e), e, 0.0)
+    if weights is None:
+        if objective == "mean":
+            r = e0.mean(axis=1)
+        else:
+            n = max(1, math.ceil((1.0 - alpha) * e.shape[1]))
+            r = -np.sort(-e0, axis=1)[:, :n].mean(axis=1)
+        return np.where(finite, r, np.inf)
+    w = np.broadcast_to(np.asarray(weights, np.float64), e.shape)
+    if objective == "mean":
+        r = (w * e0).sum(axis=1)
+    else:  # the top (1 - alpha) of the mass, the boundary node counted by the part of it inside
+        order = np.argsort(-e0, axis=1)
+        es, ws = np.take_along_axis(e0, order, 1), np.take_along_axis(w, order, 1)
+        tail = 1.0 - alpha
+        taken = np.clip(tail - (np.cumsum(ws, axis=1) - ws), 0.0, ws)
+        r = (taken * es).sum(axis=1) / tail
+    return np.where(finite, r, np.inf)
 
 
-def fitness(results, P: int, S: int, options: RobustOptions, limit_excess=None) -> np.ndarray:
+def fitness(results, P: int, S: int, options: RobustOptions, limit_excess=None, weights=None) -> np.ndarray:
     """(P,) robust fitness, m, of P members x S draws of rollout results laid out member-major
     (row p = draws p*S .. p*S + S - 1): risk of the errors (inf where a draw is not valid), + PENALTY x
-    the penalised share (saturation or recontact), + PENALTY (1 + excess) where limit_excess (P,) > 0."""
+    the penalised share (saturation or recontact), + PENALTY (1 + excess) where limit_excess (P,) > 0.
+    weights: None (samples) or (S,) quadrature probabilities, for the risk and the share alike."""
     err = np.where(np.asarray(results.valid), np.asarray(results.error, np.float64), np.inf).reshape(P, S)
     bad = (np.asarray(results.torque_saturated) | np.asarray(results.contact_after_release)).reshape(P, S)
-    f = risk(err, options.objective, options.alpha) + PENALTY * bad.mean(axis=1)
+    share = bad.mean(axis=1) if weights is None else (bad * np.asarray(weights, np.float64)).sum(axis=1)
+    f = risk(err, options.objective, options.alpha, weights) + PENALTY * share
     if limit_excess is not None:
         ex = np.asarray(limit_excess, np.float64)
         f = f + np.where(ex > 0, PENALTY * (1.0 + ex), 0.0)
@@ -136,20 +158,37 @@ def _x_of(params) -> np.ndarray:
                            [float(params.open_lead)]])  # fmt: skip
 
 
+def timing_nodes(std: float, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(offsets (n,) s, probabilities (n,)): Gauss-Hermite quadrature of a N(0, std^2) gripper-timing
+    error (the n-point rule, exact for polynomials of degree 2n - 1)."""
+    x, w = np.polynomial.hermite_e.hermegauss(n)
+    return std * x, w / w.sum()
+
+
 def evaluate(program, base, X: np.ndarray, board, keys: jax.Array, options: RobustOptions, limit_excess=None,
-             width: int | None = None):  # fmt: skip
+             width: int | None = None, timing=None):  # fmt: skip
     """Robust fitness (P,) and the raw results of members X (P, 15) on the draws `keys` (S, 2), the
     same draws for every member, run `width` throws at a time (None: all P*S at once).
-    limit_excess: None or a batched params -> (k,) function."""
+    limit_excess: None or a batched params -> (k,) function.
+    timing: None, or (offsets (S,) s, probabilities (S,)) of timing quadrature nodes (timing_nodes):
+    draw i then opens the gripper offsets[i] later (open_lead - offsets[i], as rollout.ThrowNoise's
+    timing error enters) and weighs probabilities[i]; `program` must then add no timing noise of its
+    own (its keys still draw the other noise)."""
     P, S = len(X), int(keys.shape[0])
     params = _members(base, X, S)
+    weights = None
+    if timing is not None:
+        offsets, weights = (np.asarray(a, np.float64) for a in timing)
+        if offsets.shape != (S,) or weights.shape != (S,):
+            raise ValueError(f"timing: {offsets.shape} offsets and {weights.shape} probabilities for {S} draws")
+        params = params.replace(open_lead=params.open_lead - jnp.asarray(np.tile(offsets, P), params.open_lead.dtype))
     res = chunking.map_in_chunks(program, width or P * S, params, rollout.widen(board, P * S), jnp.tile(keys, (P, 1)))
     ex = None if limit_excess is None else np.asarray(limit_excess(_members(base, X, 1)))
-    return fitness(res, P, S, options, ex), res
+    return fitness(res, P, S, options, ex, weights), res
 
 
 def harden(program, base, board, key: jax.Array, options: RobustOptions = RobustOptions(), limit_excess=None,
-           v_max=None, progress=print) -> dict:  # fmt: skip
+           v_max=None, progress=print, quadrature=None) -> dict:  # fmt: skip
     """CMA-ES on the robust fitness around the throw `base` (rollout.trajectory.ThrowParams of one
     throw; its ramp times are kept), with `program` (p, b, k) -> ThrowResult (noisy_program's with
     the noise bound), always called at the width (popsize + 1) x samples (the members and the CMA
@@ -157,6 +196,11 @@ def harden(program, base, board, key: jax.Array, options: RobustOptions = Robust
 
     key: split into the validation keys and one key per generation (ask, then the draws).
     v_max: None or (7,) |release speed| bound, rad/s (members are clipped to it).
+    quadrature: None, or (program without the timing noise, timing std s): the generations then
+    evaluate every member on options.samples Gauss-Hermite timing nodes (timing_nodes) instead of
+    random timing draws, the same nodes every generation, so CMA-ES ranks on a deterministic
+    expectation of the timing error (the other noise still drawn per generation); the validation
+    keeps `program`'s random draws of all the noise.
     Returns {"params": the chosen ThrowParams, "choice": "plan" | "best member" | "final mean",
     "validation": {name: fitness on the validation draws, m}, "history": per-generation dicts
     (mean-member fitness on that generation's draws, best member's, sigma), "rollouts" (throws
@@ -179,20 +223,25 @@ def harden(program, base, board, key: jax.Array, options: RobustOptions = Robust
         X[:, 14] = np.maximum(X[:, 14], 0.0)
         return X
 
+    gen_program, nodes = program, None
+    if quadrature is not None and float(quadrature[1]) > 0:
+        gen_program, nodes = quadrature[0], timing_nodes(float(quadrature[1]), options.samples)
     best_x, best_f, history = x0[None], np.inf, []
     for g in range(options.generations):
         k_ask, k_draw = jax.random.split(jax.random.fold_in(k_run, g))
         Y = np.asarray(cmaes.ask(cfg, state, k_ask))
         X = to_x(np.concatenate([Y, np.asarray(state.mean)[None]]))  # the members and the current mean
-        f, _ = evaluate(program, base, X, board, jax.random.split(k_draw, options.samples), options, limit_excess, width)
+        f, _ = evaluate(gen_program, base, X, board, jax.random.split(k_draw, options.samples), options, limit_excess,
+                        width, nodes)  # fmt: skip
         state = cmaes.tell(cfg, state, jnp.asarray(Y, jnp.float32), jnp.asarray(f[:-1], jnp.float32))
         i = int(np.argmin(f[:-1]))
         if f[i] < best_f:
             best_x, best_f = X[i : i + 1], float(f[i])
         history.append({"generation": g + 1, "mean_fitness_m": float(f[-1]), "best_member_m": float(f[i]),
                         "sigma": float(state.sigma)})  # fmt: skip
+        over = f"{options.samples} {'timing nodes' if nodes is not None else 'draws'}"
         progress(f"robust cma-es {g + 1}/{options.generations}: mean {f[-1] * 1e3:.1f} mm, best member {f[i] * 1e3:.1f} mm "
-                 f"({options.objective} over {options.samples} draws), sigma {float(state.sigma):.3g}")  # fmt: skip
+                 f"({options.objective} over {over}), sigma {float(state.sigma):.3g}")  # fmt: skip
     finalists = {"plan": x0[None], "best member": best_x, "final mean": to_x(np.asarray(state.mean)[None])}
     val = {}
     rollouts = options.generations * width + len(finalists) * -(-options.validation // width) * width
@@ -236,7 +285,12 @@ def harden_plan(plan, result, noise: rollout.ThrowNoise, key: jax.Array, options
     limit_excess = rollout.batched_limit_excess(scene, plan_limits, plan.kind, plan.position_limit)
     program = noisy_program(scene, chain, cfg, drag)
     board = board_mod.as_device(plan.board)  # the avals of the search's boards
-    out = harden(lambda p, b, k: program(p, b, k, noise), plan.params, board, key, options, limit_excess, v_max, progress)
+    quad = None
+    if options.timing_quadrature and float(noise.release_timing) > 0:  # the timing axis by quadrature
+        untimed = dc.replace(noise, release_timing=0.0)
+        quad = (lambda p, b, k: program(p, b, k, untimed), float(noise.release_timing))
+    out = harden(lambda p, b, k: program(p, b, k, noise), plan.params, board, key, options, limit_excess, v_max, progress,
+                 quad)  # fmt: skip
     info = {k: v for k, v in out.items() if k != "params"}
     info["noise"] = {"release_timing_s": float(noise.release_timing), "joint_velocity": float(noise.joint_velocity),
                      "gripper_delay_s": float(noise.gripper_delay)}  # fmt: skip

@@ -165,3 +165,39 @@ def test_throw_with_robust_timing_writes_a_plan_that_resimulates(tmp_path, capsy
     assert rep["on_board_fraction"] == pytest.approx(float(np.mean(~z["missed_board"])))
     assert len(set(np.round(err_mm, 6))) > 1  # the draws differ
     assert json.loads((draws / "simulate.json").read_text())["error_mm"] == rep["error_mm"]
+
+
+def test_weighted_risk_is_the_quadrature_of_the_error():
+    e = np.array([[1.0, 2.0, 3.0, 10.0], [4.0, 4.0, 4.0, 4.0]])
+    uniform = np.full(4, 0.25)
+    for objective, alpha in (("mean", 0.75), ("cvar", 0.75), ("cvar", 0.5), ("cvar", 0.0)):
+        np.testing.assert_allclose(robust.risk(e, objective, alpha, uniform), robust.risk(e, objective, alpha))
+    w = np.array([0.1, 0.2, 0.3, 0.4])
+    np.testing.assert_allclose(robust.risk(e, "mean", weights=w), [0.1 + 0.4 + 0.9 + 4.0, 4.0])
+    # the top 0.5 of the mass: all of 10 (0.4), then 0.1 of the 0.3 on 3
+    np.testing.assert_allclose(robust.risk(e, "cvar", 0.5, w), [(0.4 * 10 + 0.1 * 3) / 0.5, 4.0])
+    assert robust.risk(np.array([[1.0, np.inf]]), "mean", weights=[0.5, 0.5])[0] == np.inf
+
+
+def test_timing_nodes_integrate_the_gaussian_and_evaluate_uses_them():
+    """The 8-node rule integrates E[x^2] and E[x^4] of N(0, std^2) exactly; evaluate with the nodes
+    gives a stand-in rollout whose error is a function of the opening lead exactly its quadrature."""
+    std = 1e-3
+    x, w = robust.timing_nodes(std, 8)
+    assert w.sum() == pytest.approx(1.0) and np.sum(w * x) == pytest.approx(0.0, abs=1e-12)
+    assert np.sum(w * x**2) == pytest.approx(std**2) and np.sum(w * x**4) == pytest.approx(3 * std**4)
+
+    def program(p, b, k):  # error = |lead - 0.02| (m per s), no noise of its own
+        err = jnp.abs(p.open_lead - 0.02)
+        n = err.shape[0]
+        return FakeResults(err, jnp.ones(n, bool), jnp.zeros(n, bool), jnp.zeros(n, bool))
+
+    base = trajectory.ThrowParams(q_release=jnp.zeros(7), v_release=jnp.zeros(7), open_lead=0.02)
+    X = np.stack([robust._x_of(base), robust._x_of(base.replace(open_lead=0.0215))])
+    opts = robust.RobustOptions(samples=8, popsize=2)
+    f, _ = robust.evaluate(program, base, X, None, jax.random.split(jax.random.PRNGKey(0), 8), opts, timing=(x, w))
+    want = [np.sum(w * np.abs(lead - x - 0.02)) for lead in (0.02, 0.0215)]
+    np.testing.assert_allclose(f, want, rtol=1e-4)
+    assert f[0] == pytest.approx(std * np.sqrt(2 / np.pi), rel=0.1)  # E|x| of the Gaussian, to the rule's accuracy
+    with pytest.raises(ValueError, match="timing"):
+        robust.evaluate(program, base, X, None, jax.random.split(jax.random.PRNGKey(0), 4), opts, timing=(x, w))
