@@ -100,12 +100,8 @@ def main(argv=None) -> int:
     before = draws(params, noise, test_keys)
     s_before = stats(before.error)
     log(f"plan under noise, {args.test} test draws: {s_before} ({time.perf_counter() - t:.0f} s)")
-    quad = None  # as robust.harden_plan: the generations' timing error on quadrature nodes
-    if opts.timing_quadrature and args.timing > 0:
-        untimed = rollout.ThrowNoise(release_timing=0.0, joint_velocity=args.velocity)
-        quad = (lambda a, b, k: program(a, b, k, untimed), args.timing)
     out = robust.harden(lambda a, b, k: program(a, b, k, noise), params, board, k_search, opts, limit_excess, v_max, log,
-                        quad)  # fmt: skip
+                        robust.timing_quadrature(program, noise, opts))  # fmt: skip
     hard = out["params"]
     nominal1 = draws(hard, rollout.ThrowNoise(), test_keys[:1])
     after = draws(hard, noise, test_keys)

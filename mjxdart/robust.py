@@ -258,6 +258,15 @@ def harden(program, base, board, key: jax.Array, options: RobustOptions = Robust
             "wall_s": time.perf_counter() - t0}
 
 
+def timing_quadrature(program, noise: rollout.ThrowNoise, options: RobustOptions):
+    """harden's `quadrature` for a noisy_program and its noise: (the program without the timing noise,
+    the timing std s) when options.timing_quadrature and the noise has a timing part, else None."""
+    if not (options.timing_quadrature and float(noise.release_timing) > 0):
+        return None
+    untimed = dataclasses.replace(noise, release_timing=0.0)
+    return (lambda p, b, k: program(p, b, k, untimed)), float(noise.release_timing)
+
+
 def harden_plan(plan, result, noise: rollout.ThrowNoise, key: jax.Array, options: RobustOptions = RobustOptions(),
                 scene=None, drag=None, progress=print):  # fmt: skip
     """A search.ThrowPlan (and its ThrowResult) -> (ThrowPlan, ThrowResult, info): `harden` around the
@@ -285,12 +294,8 @@ def harden_plan(plan, result, noise: rollout.ThrowNoise, key: jax.Array, options
     limit_excess = rollout.batched_limit_excess(scene, plan_limits, plan.kind, plan.position_limit)
     program = noisy_program(scene, chain, cfg, drag)
     board = board_mod.as_device(plan.board)  # the avals of the search's boards
-    quad = None
-    if options.timing_quadrature and float(noise.release_timing) > 0:  # the timing axis by quadrature
-        untimed = dc.replace(noise, release_timing=0.0)
-        quad = (lambda p, b, k: program(p, b, k, untimed), float(noise.release_timing))
     out = harden(lambda p, b, k: program(p, b, k, noise), plan.params, board, key, options, limit_excess, v_max, progress,
-                 quad)  # fmt: skip
+                 timing_quadrature(program, noise, options))  # fmt: skip
     info = {k: v for k, v in out.items() if k != "params"}
     info["noise"] = {"release_timing_s": float(noise.release_timing), "joint_velocity": float(noise.joint_velocity),
                      "gripper_delay_s": float(noise.gripper_delay)}  # fmt: skip

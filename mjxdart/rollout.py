@@ -778,19 +778,24 @@ def plan_ramp_times_batched(scene, Z, limits, kind: str = "smooth", t_coast: flo
         lengths.append(lengths[-1] * growth)
     if at_once is None:
         at_once = jax.default_backend() == "gpu"
+    best_t, best_worst, reports = t_up.copy(), np.full(k, np.inf), [None] * k
+    done = np.zeros(k, bool)
     if at_once:
         T = np.stack(lengths, axis=1)  # (k, tries)
         flat = batched_limit_reports(scene, _ramp_params(np.repeat(Z, tries, axis=0), T.reshape(-1), t_coast, kind),
                                      limits, kind, position_limit)  # fmt: skip
-        table = lambda i: [flat[j * tries + i] for j in range(k)]  # noqa: E731 - round i's reports
+
+        def round_reports(i):  # round i's k reports, from the one call
+            return [flat[j * tries + i] for j in range(k)]
     else:
-        table = None
-    best_t, best_worst, reports = t_up.copy(), np.full(k, np.inf), [None] * k
-    done = np.zeros(k, bool)
+
+        def round_reports(i):  # one call per round; lanes already done re-run at their kept length
+            params = _ramp_params(Z, np.where(done, best_t, lengths[i]), t_coast, kind)
+            return batched_limit_reports(scene, params, limits, kind, position_limit)
+
     for i in range(tries):
         t_i = lengths[i]
-        reps = table(i) if at_once else batched_limit_reports(scene, _ramp_params(Z, np.where(done, best_t, t_i), t_coast, kind),
-                                                              limits, kind, position_limit)  # fmt: skip
+        reps = round_reports(i)
         for j in np.nonzero(~done)[0]:
             worst = reps[j].worst
             if reports[j] is None or worst < best_worst[j] or not reps[j].violated:
