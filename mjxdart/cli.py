@@ -110,21 +110,22 @@ def _cmd_throw(args: argparse.Namespace) -> int:
 
     log = (lambda s: None) if args.json else (lambda s: print(f"[{time.strftime('%H:%M:%S')}] {s}", flush=True))
     board = board_mod.board_at(centre)
+    noise, ropts = _robust_settings(args)
     options = search.SearchOptions(n_starts=args.starts, candidates=args.candidates, refine_iterations=args.refine,
-                                   stall_iterations=args.stall, kind=args.kind, method=args.method, speed_limit=args.speed_limit)  # fmt: skip
+                                   stall_iterations=args.stall, kind=args.kind, method=args.method, speed_limit=args.speed_limit,
+                                   lanes_within_tol=_lanes_within_tol(args, ropts))  # fmt: skip
     scene = scene_mod.load_scene()
     _check_reference_step(args.reference_step, scene)
     drag = drag_mod.WeathervaneDrag()
     plan, result, stats = search.solve_throw(jax.random.PRNGKey(args.seed), board, limits, options, drag, scene, log)
     robust_info = None
-    noise, ropts = _robust_settings(args)
     if noise is not None:  # harden the found throw against execution noise
         from mjxdart import robust
 
         log(f"hardening the throw against noise (timing std {args.robust_timing:g} s, velocity {args.robust_velocity:g})")
         nominal = float(result.error)
         plan, result, info = robust.harden_plan(plan, result, noise, jax.random.fold_in(jax.random.PRNGKey(args.seed), 1),
-                                                ropts, scene, drag, log)  # fmt: skip
+                                                ropts, scene, drag, log, stats.get("lanes"))  # fmt: skip
         stats["wall_s"] += info["wall_s"]
         stats["rollouts"] += info["rollouts"]
         robust_info = robust.report(info, ropts, nominal)
@@ -207,10 +208,11 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         raise UserError(f"--out: {str(out)!r} exists and is not a directory")
     from mjxdart import search
 
-    options = search.SearchOptions(n_starts=args.starts, candidates=args.candidates, refine_iterations=args.refine,
-                                   stall_iterations=args.stall, kind=args.kind, method=args.method, speed_limit=args.speed_limit)  # fmt: skip
-    spec = {"centres": centres.tolist(), "preset": args.preset, "seed": args.seed, "options": dataclasses.asdict(options)}
     noise, ropts = _robust_settings(args)
+    options = search.SearchOptions(n_starts=args.starts, candidates=args.candidates, refine_iterations=args.refine,
+                                   stall_iterations=args.stall, kind=args.kind, method=args.method, speed_limit=args.speed_limit,
+                                   lanes_within_tol=_lanes_within_tol(args, ropts))  # fmt: skip
+    spec = {"centres": centres.tolist(), "preset": args.preset, "seed": args.seed, "options": dataclasses.asdict(options)}
     if noise is not None:  # only then: a sweep without hardening keeps the spec it always had
         spec["robust"] = {"noise": dataclasses.asdict(noise), "options": dataclasses.asdict(ropts)}
     out.mkdir(parents=True, exist_ok=True)
@@ -596,6 +598,8 @@ def _add_robust_options(p: argparse.ArgumentParser, what: str) -> None:
                    help="robust CMA-ES generations (default 10)")  # fmt: skip
     p.add_argument("--robust-samples", type=_positive_int("--robust-samples", 1, 256), default=8,
                    help="noise draws per member and generation (default 8)")  # fmt: skip
+    p.add_argument("--robust-no-screen", action="store_true",
+                   help="harden the search's kept throw as is, without first ranking its accurate clean lanes under the noise")  # fmt: skip
 
 
 def _robust_settings(args: argparse.Namespace):
@@ -605,7 +609,16 @@ def _robust_settings(args: argparse.Namespace):
     from mjxdart import robust, rollout
 
     noise = rollout.ThrowNoise(release_timing=args.robust_timing, joint_velocity=args.robust_velocity)
-    return noise, robust.RobustOptions(samples=args.robust_samples, generations=args.robust_generations)
+    return noise, robust.RobustOptions(samples=args.robust_samples, generations=args.robust_generations,
+                                       screen_lanes=not args.robust_no_screen)  # fmt: skip
+
+
+def _lanes_within_tol(args: argparse.Namespace, ropts) -> int:
+    """SearchOptions.lanes_within_tol: search.ROBUST_LANES when the throw is hardened with the lane
+    screen (robust.screen needs accurate lanes to compare), else 1 (the search as it always ran)."""
+    from mjxdart import search
+
+    return search.ROBUST_LANES if ropts is not None and ropts.screen_lanes else 1
 
 
 def build_parser() -> argparse.ArgumentParser:

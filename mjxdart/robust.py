@@ -18,6 +18,16 @@ variance is the members' difference, not the draws'). One generation is one batc
 (popsize + 1) x samples throws (the members and the CMA mean). The result is chosen on `validation` draws
 that no generation saw (same keys for the plan and each finalist), so what is reported about it
 is not the optimiser's own noise: an out-of-sample estimate of the robust objective.
+
+`screen` comes first when the search's lanes are at hand (harden_plan's `lanes`): the search keeps
+the lane with the smallest noise-free error, but its lanes turn a timing error into a miss very
+differently (default board, 1 ms timing noise, seed 0: 13-30 mm of mean error over 256 test draws
+between lanes all within 5 mm noise-free, the kept one among the worst; experiments/robust_lanes.py),
+so every accurate clean lane is ranked on one generation's draws, and where the best is not the
+kept lane it is hardened too, with the same key, and the better of the two runs on their common
+validation draws is kept (better_of). On 8 timing nodes the screen does not see the rare
+saturating or recontacting draws that random draws find (default board, seed 1: no flagged node,
+4-5 % of 256 test draws flagged), so it ranks on the error alone where those are rare.
 """
 
 from __future__ import annotations
@@ -25,6 +35,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -58,6 +69,9 @@ class RobustOptions:
         Gauss-Hermite nodes (harden's quadrature) instead of random draws (experiments/
         robust_throw.py, 5 seeds, 1 ms noise, 256 test draws: test mean 8.2-11.0 mm against 8.5-18.4
         with random draws; README). The validation stays random.
+      screen_lanes: harden_plan, given the search's lanes, first ranks its accurate clean lanes on one
+        generation's draws (the quadrature nodes where on); where the least noise-sensitive one is not
+        the search's, it is hardened too (same key) and the better run on the validation kept.
     """
 
     samples: int = 8
@@ -70,6 +84,7 @@ class RobustOptions:
     sigma_v: float = 2e-2
     sigma_lead: float = 1e-3
     timing_quadrature: bool = True
+    screen_lanes: bool = True
 
     def __post_init__(self):
         for name, lo in (("samples", 1), ("popsize", 2), ("generations", 0), ("validation", 1)):
@@ -174,8 +189,18 @@ def evaluate(program, base, X: np.ndarray, board, keys: jax.Array, options: Robu
     draw i then opens the gripper offsets[i] later (open_lead - offsets[i], as rollout.ThrowNoise's
     timing error enters) and weighs probabilities[i]; `program` must then add no timing noise of its
     own (its keys still draw the other noise)."""
-    P, S = len(X), int(keys.shape[0])
-    params = _members(base, X, S)
+    return evaluate_throws(program, _members(base, X, 1), board, keys, options, limit_excess, width, timing)
+
+
+def evaluate_throws(program, params, board, keys: jax.Array, options: RobustOptions, limit_excess=None,
+                    width: int | None = None, timing=None):  # fmt: skip
+    """evaluate for P whole throws: params batched (P, ...) ThrowParams (each its own ramp times),
+    every throw on the same S draws `keys` (S, 2). Returns (fitness (P,), results of P*S rollouts,
+    throw-major)."""
+    P, S = int(np.shape(params.q_release)[0]), int(keys.shape[0])
+    params = jax.tree.map(lambda a: jnp.broadcast_to(a, (P,)) if jnp.ndim(a) == 0 else a, params)  # scalar fields
+    ex = None if limit_excess is None else np.asarray(limit_excess(params))
+    params = jax.tree.map(lambda a: jnp.repeat(a, S, axis=0), params)
     weights = None
     if timing is not None:
         offsets, weights = (np.asarray(a, np.float64) for a in timing)
@@ -183,12 +208,11 @@ def evaluate(program, base, X: np.ndarray, board, keys: jax.Array, options: Robu
             raise ValueError(f"timing: {offsets.shape} offsets and {weights.shape} probabilities for {S} draws")
         params = params.replace(open_lead=params.open_lead - jnp.asarray(np.tile(offsets, P), params.open_lead.dtype))
     res = chunking.map_in_chunks(program, width or P * S, params, rollout.widen(board, P * S), jnp.tile(keys, (P, 1)))
-    ex = None if limit_excess is None else np.asarray(limit_excess(_members(base, X, 1)))
     return fitness(res, P, S, options, ex, weights), res
 
 
 def harden(program, base, board, key: jax.Array, options: RobustOptions = RobustOptions(), limit_excess=None,
-           v_max=None, progress=print, quadrature=None) -> dict:  # fmt: skip
+           v_max=None, progress=print, quadrature=None, base_name: str = "plan") -> dict:  # fmt: skip
     """CMA-ES on the robust fitness around the throw `base` (rollout.trajectory.ThrowParams of one
     throw; its ramp times are kept), with `program` (p, b, k) -> ThrowResult (noisy_program's with
     the noise bound), always called at the width (popsize + 1) x samples (the members and the CMA
@@ -201,7 +225,8 @@ def harden(program, base, board, key: jax.Array, options: RobustOptions = Robust
     random timing draws, the same nodes every generation, so CMA-ES ranks on a deterministic
     expectation of the timing error (the other noise still drawn per generation); the validation
     keeps `program`'s random draws of all the noise.
-    Returns {"params": the chosen ThrowParams, "choice": "plan" | "best member" | "final mean",
+    base_name: the name of `base` among the finalists (a tie keeps it).
+    Returns {"params": the chosen ThrowParams, "choice": base_name | "best member" | "final mean",
     "validation": {name: fitness on the validation draws, m}, "history": per-generation dicts
     (mean-member fitness on that generation's draws, best member's, sigma), "rollouts" (throws
     simulated, padding included), "wall_s"}."""
@@ -242,13 +267,13 @@ def harden(program, base, board, key: jax.Array, options: RobustOptions = Robust
         over = f"{options.samples} {'timing nodes' if nodes is not None else 'draws'}"
         progress(f"robust cma-es {g + 1}/{options.generations}: mean {f[-1] * 1e3:.1f} mm, best member {f[i] * 1e3:.1f} mm "
                  f"({options.objective} over {over}), sigma {float(state.sigma):.3g}")  # fmt: skip
-    finalists = {"plan": x0[None], "best member": best_x, "final mean": to_x(np.asarray(state.mean)[None])}
+    finalists = {base_name: x0[None], "best member": best_x, "final mean": to_x(np.asarray(state.mean)[None])}
     val = {}
     rollouts = options.generations * width + len(finalists) * -(-options.validation // width) * width
     for name, X in finalists.items():
         f, _ = evaluate(program, base, X, board, val_keys, options, limit_excess, width)
         val[name] = float(f[0])
-    choice = min(val, key=lambda n: (val[n], n != "plan"))  # a tie keeps the plan
+    choice = min(val, key=lambda n: (val[n], n != base_name))  # a tie keeps the base
     x = finalists[choice][0]
     dtype = jnp.asarray(base.q_release).dtype
     params = base.replace(q_release=jnp.asarray(x[:7], dtype), v_release=jnp.asarray(x[7:14], dtype), open_lead=float(x[14]))
@@ -256,6 +281,51 @@ def harden(program, base, board, key: jax.Array, options: RobustOptions = Robust
              + f"; keeping the {choice}")  # fmt: skip
     return {"params": params, "choice": choice, "validation": val, "history": history, "rollouts": rollouts,
             "wall_s": time.perf_counter() - t0}
+
+
+def better_of(a: dict, b: dict, name: str) -> dict:
+    """Two `harden` runs with the same key (so the same validation draws), b's base named `name` ->
+    one harden-like dict: the run whose kept throw has the lower validation fitness (a tie keeps
+    a's); the validation holds both runs' finalists, b's others prefixed with `name` ("lane 6 best
+    member"); rollouts and wall time add up; "history" is a's, "history_b" b's."""
+    rename = lambda n: n if n == name else f"{name} {n}"  # noqa: E731
+    val = dict(a["validation"])
+    clash = set(val) & {rename(n) for n in b["validation"]}
+    if clash:
+        raise ValueError(f"better_of: finalists {sorted(clash)} in both runs")
+    val.update({rename(n): v for n, v in b["validation"].items()})
+    take_b = b["validation"][b["choice"]] < a["validation"][a["choice"]]
+    return {"params": b["params"] if take_b else a["params"], "choice": rename(b["choice"]) if take_b else a["choice"],
+            "validation": val, "history": a["history"], "history_b": b["history"],
+            "rollouts": a["rollouts"] + b["rollouts"], "wall_s": a["wall_s"] + b["wall_s"]}  # fmt: skip
+
+
+def _one(params, i: int):
+    """Throw i of batched ThrowParams (unbatched scalar fields kept)."""
+    return jax.tree.map(lambda a: a[i] if jnp.ndim(a) > 0 else a, params)
+
+
+def screen(program, lanes: dict, board, key: jax.Array, options: RobustOptions, limit_excess=None, quadrature=None,
+           width: int | None = None) -> dict | None:  # fmt: skip
+    """Rank the search's lanes (search.solve_throw's stats["lanes"]) by their robust fitness: the
+    eligible ones and the kept one, each on the same options.samples draws (split from `key`), or with
+    `quadrature` (harden's) on the timing nodes. None when fewer than two lanes are to be compared.
+    Returns {"lanes": (n,) indices, "fitness": (n,) m, "picked": the lane of the lowest fitness,
+    "chosen": the search's kept lane, "rollouts"}."""
+    chosen = int(lanes["chosen"])
+    idx = np.union1d(np.flatnonzero(np.asarray(lanes["eligible"], bool)), [chosen]).astype(int)
+    if len(idx) < 2:
+        return None
+    params = jax.tree.map(lambda a: a[idx] if jnp.ndim(a) > 0 else a, lanes["params"])
+    prog, nodes = program, None
+    if quadrature is not None and float(quadrature[1]) > 0:
+        prog, nodes = quadrature[0], timing_nodes(float(quadrature[1]), options.samples)
+    f, _ = evaluate_throws(prog, params, board, jax.random.split(key, options.samples), options, limit_excess, width,
+                           nodes)  # fmt: skip
+    n = len(idx) * options.samples
+    picked = min(range(len(idx)), key=lambda i: (f[i], idx[i] != chosen))  # a tie keeps the search's lane
+    return {"lanes": idx, "fitness": f, "picked": int(idx[picked]), "chosen": chosen,
+            "rollouts": n if width is None else -(-n // width) * width}  # fmt: skip
 
 
 def timing_quadrature(program, noise: rollout.ThrowNoise, options: RobustOptions):
@@ -267,19 +337,28 @@ def timing_quadrature(program, noise: rollout.ThrowNoise, options: RobustOptions
     return (lambda p, b, k: program(p, b, k, untimed)), float(noise.release_timing)
 
 
-def harden_plan(plan, result, noise: rollout.ThrowNoise, key: jax.Array, options: RobustOptions = RobustOptions(),
-                scene=None, drag=None, progress=print):  # fmt: skip
-    """A search.ThrowPlan (and its ThrowResult) -> (ThrowPlan, ThrowResult, info): `harden` around the
-    plan under `noise`, against the limits the search planned with (the preset with the NLP's speed
-    bound). If the validation keeps the plan, it is returned unchanged; else the hardened throw with
-    its command series, limit report, predicted hit and its noise-free result from the search's own
-    program (rollout.shared_throw_program at the plan's batch width and horizon), so that `mjxdart
-    simulate` reproduces it. info: harden's dict less the params, plus "noise" and "options"."""
-    import dataclasses as dc
+class PlanSetting(NamedTuple):
+    """What a saved search's throw is hardened with (plan_setting)."""
 
+    scene: object
+    drag: object
+    chain: object
+    v_max: np.ndarray  # (7,) the release NLP's speed bound, rad/s
+    plan_limits: object  # limits.JointLimits: the preset with v_max
+    traj: object  # trajectory.TrajectoryConfig of the search's program grid
+    cfg: rollout.RolloutConfig
+    limit_excess: object  # batched params -> (k,) sum of the planned ramps' limit-ratio excesses
+    program: object  # noisy_program (params, boards, keys, noise) -> ThrowResult
+    board: object  # the plan's board, on the device with the search's avals
+
+
+def plan_setting(plan, scene=None, drag=None) -> PlanSetting:
+    """The noisy program, limits and board of a search.ThrowPlan, as the search planned it (the preset
+    with the NLP's speed bound, the program's static grid); scene and drag default to the scene file
+    and WeathervaneDrag."""
     from mjxdart import board as board_mod
     from mjxdart import drag as drag_mod
-    from mjxdart import flight, kinematics, search, trajectory
+    from mjxdart import kinematics, search, trajectory
     from mjxdart import scene as scene_mod
     from mjxdart.limits import get_limits
 
@@ -293,10 +372,54 @@ def harden_plan(plan, result, noise: rollout.ThrowNoise, key: jax.Array, options
     cfg = rollout.RolloutConfig(trajectory=traj)
     limit_excess = rollout.batched_limit_excess(scene, plan_limits, plan.kind, plan.position_limit)
     program = noisy_program(scene, chain, cfg, drag)
-    board = board_mod.as_device(plan.board)  # the avals of the search's boards
-    out = harden(lambda p, b, k: program(p, b, k, noise), plan.params, board, key, options, limit_excess, v_max, progress,
-                 timing_quadrature(program, noise, options))  # fmt: skip
+    board = board_mod.as_device(plan.board)
+    return PlanSetting(scene, drag, chain, v_max, plan_limits, traj, cfg, limit_excess, program, board)
+
+
+def harden_plan(plan, result, noise: rollout.ThrowNoise, key: jax.Array, options: RobustOptions = RobustOptions(),
+                scene=None, drag=None, progress=print, lanes=None, setting: PlanSetting | None = None):  # fmt: skip
+    """A search.ThrowPlan (and its ThrowResult) -> (ThrowPlan, ThrowResult, info): `harden` around the
+    plan under `noise`, against the limits the search planned with (the preset with the NLP's speed
+    bound). If the validation keeps the plan, it is returned unchanged; else the hardened throw with
+    its command series, limit report, predicted hit and its noise-free result from the search's own
+    program (rollout.shared_throw_program at the plan's batch width and horizon), so that `mjxdart
+    simulate` reproduces it. info: harden's dict less the params, plus "noise" and "options".
+    lanes: None or the search's stats["lanes"]: with options.screen_lanes they are screened first
+    (`screen`, draws from fold_in(key, 2)); if the least noise-sensitive lane is not the plan's, it
+    is hardened too, with the same key, and the better of the two runs on their common validation
+    draws is kept (better_of; info["screen"] records the ranking). setting: plan_setting's of this plan (its compiled program reused), or None."""
+    import dataclasses as dc
+
+    from mjxdart import flight, search, trajectory
+
+    setting = setting or plan_setting(plan, scene, drag)
+    scene, drag, chain, program, board = setting.scene, setting.drag, setting.chain, setting.program, setting.board
+    v_max, plan_limits, limit_excess, traj, cfg = setting.v_max, setting.plan_limits, setting.limit_excess, setting.traj, setting.cfg
+    noisy = lambda p, b, k: program(p, b, k, noise)  # noqa: E731
+    quadrature = timing_quadrature(program, noise, options)
+    width = (options.popsize + 1) * options.samples
+    screened = None
+    t_screen = time.perf_counter()
+    if lanes is not None and options.screen_lanes:
+        screened = screen(noisy, lanes, board, jax.random.fold_in(key, 2), options, limit_excess, quadrature, width)
+    if screened is not None:
+        ranked = ", ".join(f"#{i} {f * 1e3:.1f}" for i, f in zip(screened["lanes"], screened["fitness"], strict=True))
+        also = "" if screened["picked"] == screened["chosen"] else f" and lane #{screened['picked']}"
+        progress(f"robust: lanes screened ({options.objective}, mm): {ranked}; hardening the search's #{screened['chosen']}{also}")
+    t_screen = time.perf_counter() - t_screen
+    out = harden(noisy, plan.params, board, key, options, limit_excess, v_max, progress, quadrature)
+    if screened is not None and screened["picked"] != screened["chosen"]:
+        name = f"lane {screened['picked']}"
+        lane = harden(noisy, _one(lanes["params"], screened["picked"]), board, key, options, limit_excess, v_max, progress,
+                      quadrature, base_name=name)  # fmt: skip
+        out = better_of(out, lane, name)
+        progress(f"robust: keeping the {out['choice']}")
     info = {k: v for k, v in out.items() if k != "params"}
+    if screened is not None:
+        info["rollouts"] += screened["rollouts"]
+        info["wall_s"] += t_screen
+        info["screen"] = {"lanes": [int(i) for i in screened["lanes"]], "picked": screened["picked"],
+                          "chosen": screened["chosen"], "fitness_m": [float(f) for f in screened["fitness"]]}  # fmt: skip
     info["noise"] = {"release_timing_s": float(noise.release_timing), "joint_velocity": float(noise.joint_velocity),
                      "gripper_delay_s": float(noise.gripper_delay)}  # fmt: skip
     info["options"] = dc.asdict(options)
@@ -326,10 +449,16 @@ def report(info: dict, options: RobustOptions, search_error_m: float) -> dict:
     """The JSON record of one harden_plan run (summary.json's and a sweep journal's "robust"): which
     throw was kept, the noise, the objective, the validation fitness of plan / best member / final mean
     in mm (None where a draw missed: finite JSON), the noise-free error the search had found, mm, and
-    the hardening's rollouts and wall time."""
+    the hardening's rollouts and wall time; with a lane screen, "screen": the lanes compared, their
+    fitness mm, the lane picked and the search's own."""
     mm = lambda v: float(v) * 1e3 if math.isfinite(float(v)) else None  # noqa: E731
-    return {"choice": info["choice"], "noise": info["noise"], "objective": options.objective,
+    out = {"choice": info["choice"], "noise": info["noise"], "objective": options.objective,
             "validation_draws": options.validation,
             "validation_fitness_mm": {k: mm(v) for k, v in info["validation"].items()},
             "search_error_mm": mm(search_error_m), "rollouts": int(info["rollouts"]),
             "wall_s": round(float(info["wall_s"]), 1)}  # fmt: skip
+    sc = info.get("screen")
+    if sc is not None:
+        out["screen"] = {"lanes": sc["lanes"], "fitness_mm": [mm(f) for f in sc["fitness_m"]], "picked": sc["picked"],
+                         "chosen": sc["chosen"]}  # fmt: skip
+    return out

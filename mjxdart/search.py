@@ -63,6 +63,7 @@ GRID_BUCKET = 1.0  # s: the rollout program's static time grid is a multiple of 
 #   ~29 s compiling a new bucket: benchmarks/README.md.)
 CMA_POPSIZE = 8  # population of each CMA-ES lane (rollouts per lane and generation)
 CMA_OPEN_LEAD_UNIT = 0.01  # s of gripper-open time per CMA-ES search unit (velocities: 1 rad/s per unit)
+ROBUST_LANES = 4  # SearchOptions.lanes_within_tol of a search whose throw is hardened afterwards
 STALL_GAIN = 0.1  # the share of its error the best accepted lane must lose within stall_iterations
 CMA_PENALTY = 0.05  # m added to the fitness of a throw with servo saturation, recontact or a ramp beyond a limit
 
@@ -86,6 +87,11 @@ class SearchOptions:
         for ~10 s more per solve. The GPU benchmarks use 32.
       refine_iterations: closed-loop corrections against the full simulation.
       tol: stop when the simulated radial error is below this, m.
+      lanes_within_tol: ... of this many clean lanes (1: the best lane; the Gauss-Newton loop's stall
+        test then watches the n-th best accepted lane, and 'auto' goes on to CMA-ES while fewer are
+        within tol). Robust hardening asks for ROBUST_LANES (throw/sweep --robust-*): its screen
+        (robust.screen) ranks the accurate clean lanes under the noise, and a search that stops at
+        its first clean lane within tol leaves it one or two to compare.
       stall_iterations: the Gauss-Newton loop also stops once its best accepted lane (clean, within
         ACCEPT_ERROR: what solve_throw would keep) has not gained STALL_GAIN in this many iterations
         (0: off). Such a lane creeps (H100, a warm target: 4.0 -> 3.7 mm over the last 9 of its 12
@@ -126,6 +132,7 @@ class SearchOptions:
     candidates: int = 16
     refine_iterations: int = 12
     tol: float = 1e-3
+    lanes_within_tol: int = 1
     stall_iterations: int = 3
     warm_accept: float = 5e-3
     warm_needs_clean: bool = True
@@ -297,9 +304,14 @@ def _loop_clean(results, use) -> np.ndarray:
     return ~np.asarray(results.torque_saturated) & ~np.asarray(results.contact_after_release) & (_limit_excess(use) == 0)
 
 
-def _accepted_error(clean: np.ndarray, err: np.ndarray) -> float:
-    """The smallest error (m) of a clean lane within ACCEPT_ERROR; inf if there is none."""
-    return float(np.where(clean & (err <= ACCEPT_ERROR), err, np.inf).min())
+def _accepted_error(clean: np.ndarray, err: np.ndarray, n: int = 1) -> float:
+    """The n-th smallest error (m) of the clean lanes within ACCEPT_ERROR; inf if there are fewer."""
+    return float(np.sort(np.where(clean & (err <= ACCEPT_ERROR), err, np.inf))[n - 1])
+
+
+def _nth(n: int) -> str:
+    """'best ' (n = 1) or 'n-th best ' for progress lines."""
+    return "best " if n == 1 else f"{n}-th best "
 
 
 def _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board_j, drag, v_max, stats, progress,
@@ -308,7 +320,7 @@ def _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board
     on its simulated miss (make_gauss_newton_step), all lanes are re-simulated in one batch, a lane that
     got worse goes back to its best and halves its step, a lane whose trial does not reach the board
     (diverged, no crossing) is retired (keeps its best, re-simulated as a copy of a live lane). Stops
-    when a lane without servo saturation or recontact is within options.tol (or after
+    when options.lanes_within_tol lanes without servo saturation or recontact are within options.tol (or after
     refine_iterations, when every lane is retired, or when the best accepted lane stalls:
     SearchOptions.stall_iterations).
 
@@ -330,14 +342,15 @@ def _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board
     # solver at its iteration caps for the whole batch (H200, 32 lanes: 0.47 s -> 1.47 s a call).
     alive = np.asarray(results.valid).copy()
     clean = _loop_clean(best_r, best_use)
-    accepted = [_accepted_error(clean, best_err)]  # the best accepted lane's error (inf: none) before each iteration
+    n = options.lanes_within_tol
+    accepted = [_accepted_error(clean, best_err, n)]  # the n-th best accepted lane's error (inf: none) before each iteration
     for it in range(options.refine_iterations):
-        # Done once a lane the search would pick (no servo saturation, no recontact, within limits) is within tol.
-        if not alive.any() or np.where(clean, best_err, np.inf).min() < options.tol:
+        # Done once n lanes the search would pick (no servo saturation, no recontact, within limits) are within tol.
+        if not alive.any() or np.sum(clean & (best_err < options.tol)) >= n:
             break  # (a lane alive has a finite best error: it started from a valid throw)
         s = options.stall_iterations
         if s and len(accepted) > s and np.isfinite(accepted[-1 - s]) and accepted[-1] > (1 - STALL_GAIN) * accepted[-1 - s]:
-            progress(f"refine: stalled: the best accepted lane went {accepted[-1 - s] * 1e3:.2f} -> "
+            progress(f"refine: stalled: the {_nth(n)}accepted lane went {accepted[-1 - s] * 1e3:.2f} -> "
                      f"{accepted[-1] * 1e3:.2f} mm in {s} iterations; stopping")  # fmt: skip
             break
         miss = jnp.where(jnp.asarray(alive)[:, None], best_r.hit_board, 0.0).astype(params_k.v_release.dtype)
@@ -368,8 +381,8 @@ def _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board
         over = "" if joint_use is None else f"; over limits by {np.round(_limit_excess(best_use) * 100, 1)} %"
         over += f"; {int(np.sum(~alive))} lanes retired" if not alive.all() else ""
         clean = _loop_clean(best_r, best_use)
-        accepted.append(_accepted_error(clean, best_err))
-        over += f"; best accepted {accepted[-1] * 1e3:.2f} mm"
+        accepted.append(_accepted_error(clean, best_err, n))
+        over += f"; {_nth(n)}accepted {accepted[-1] * 1e3:.2f} mm"
         progress(f"refine {it + 1}: lane errors {np.round(best_err * 1e3, 1)} mm{over} (step {t_sim - t_it:.2f} s, "
                  f"rollout {t_end - t_sim:.2f} s, bookkeeping {time.perf_counter() - t_end:.2f} s)")  # fmt: skip
     return best_p, best_r, best_err
@@ -429,7 +442,7 @@ def _refine_cmaes(options, key, params_k, results, boards, sim, gn_step, board_j
     vmax = jnp.asarray(v_max, dtype)
     done = 0
     for g in range(options.generations()):
-        if np.min(best_f) < options.tol:  # a clean throw (no penalty) within tol
+        if np.sum(best_f < options.tol) >= options.lanes_within_tol:  # clean throws (no penalty) within tol
             break
         key, sub = jax.random.split(key)
         X = ask(states, jax.random.split(sub, m))  # (m, P, 8)
@@ -691,8 +704,8 @@ def refine(c: Candidates, progress=print, method: str | None = None):
     if method in ("gauss-newton", "auto"):
         use = _cached(("use",) + plan_key, lambda: rollout.batched_joint_use(*plan_args))
         params_k, results, err = _refine_gauss_newton(o, params_k, results, *args, joint_use=use)
-    # 'auto' goes on with CMA-ES unless a lane is clean (no saturation, recontact or plan limit) within tol
-    if method == "cmaes" or (method == "auto" and np.min(_fitness(results, excess(params_k))) >= o.tol):
+    # 'auto' goes on with CMA-ES unless o.lanes_within_tol lanes are clean (no saturation, recontact or plan limit) within tol
+    if method == "cmaes" or (method == "auto" and np.sum(_fitness(results, excess(params_k)) < o.tol) < o.lanes_within_tol):
         params_k, results, err = _refine_cmaes(o, jax.random.fold_in(c.key, 1), params_k, results, *args,
                                                limit_excess=excess)  # fmt: skip
     reps = rollout.batched_limit_reports(c.scene, params_k, c.plan_limits, o.kind, c.position_limit)
@@ -746,7 +759,9 @@ def solve_throw(
     (times and rollouts of both counted) and the better of the two is kept (clean first, then the
     error; stats["kept"] "warm" or "cold"). stats: "release_states" this solve's feasible release
     states, cheapest first; "warm_start" True (the NLP was skipped), False, or "rejected" (warm
-    tried, then the NLP)."""
+    tried, then the NLP); with a closed-loop method "lanes": {"params": the k refined lanes'
+    ThrowParams (batched), "error": (k,) simulated errors m, "chosen": the kept lane's index,
+    "eligible": (k,) bool, the clean lanes within ACCEPT_ERROR (robust.harden_plan screens them)}."""
     if warm_states is not None and len(warm_states):
         plan, result, stats = _solve(key, board, limits, options, drag, scene, progress, warm_states)
         clean = is_clean(plan, result)
@@ -764,6 +779,10 @@ def solve_throw(
             plan, result = warm[0], warm[1]  # the cold solve did worse: keep the warm throw
             stats["kept"] = "warm"
             stats["release_states"] = warm[2]["release_states"]
+            if "lanes" in warm[2]:
+                stats["lanes"] = warm[2]["lanes"]
+            else:
+                stats.pop("lanes", None)
         return plan, result, stats
     return _solve(key, board, limits, options, drag, scene, progress, None)
 
@@ -799,6 +818,9 @@ def _solve(key, board, limits, options, drag, scene, progress, warm_states):
         best = (float(result.error), params, result, z, reps[j], aims[j])
         progress(f"closed loop: lane errors {np.round(err * 1e3, 1)} mm; clean (limits, no saturation, no "
                  f"recontact) {clean.astype(int)}; best #{j}")  # fmt: skip
+        # every refined lane, for a later pick that ranks the accurate clean ones by more than their error
+        stats["lanes"] = {"params": params_k, "error": np.asarray(err, np.float64), "chosen": j,
+                          "eligible": clean & (np.asarray(err) <= ACCEPT_ERROR)}  # fmt: skip
     for it in range(options.refine_iterations if options.method == "aim-off" else 0):
         if not bool(result.valid) or float(result.error) < options.tol:
             break

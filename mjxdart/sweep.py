@@ -358,7 +358,8 @@ class SearchSolver:
 
             ropts = self.robust_options or robust.RobustOptions()
             nominal = float(result.error)
-            plan, result, info = robust.harden_plan(plan, result, self.noise, jax.random.fold_in(key, 1), ropts, scene, drag, log)
+            plan, result, info = robust.harden_plan(plan, result, self.noise, jax.random.fold_in(key, 1), ropts, scene, drag, log,
+                                                    stats.get("lanes"))  # fmt: skip
             stats = dict(stats, wall_s=stats["wall_s"] + info["wall_s"], rollouts=stats["rollouts"] + info["rollouts"])
             robust_report = robust.report(info, ropts, nominal)
         board_dir.mkdir(parents=True, exist_ok=True)

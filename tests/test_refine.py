@@ -175,6 +175,26 @@ def test_loop_stops_once_its_best_accepted_lane_stalls(setup):
         assert any("stalled" in s for s in lines) == (stall > 0)
 
 
+def test_loop_goes_on_until_lanes_within_tol_lanes_are_within_tol(setup):
+    """SearchOptions.lanes_within_tol: four lanes converge on the biased stand-in at different speeds
+    (their start scales). With 1 the loop ends at the first lane below tol, the others short of it;
+    with 3 it goes on until three are."""
+    params, board, drag, predict, step, z0 = setup
+    sim = _stand_in(predict, jnp.array([0.04, -0.03]))
+    params_k = _lanes(params, 4, [1.0, 0.9, 0.8, 0.7])
+    results = {}
+    for n in (1, 3):
+        options = search.SearchOptions(refine_iterations=12, tol=1e-3, lanes_within_tol=n)
+        lines = []
+        stats = dict(rollouts=0)
+        _, _, err = search._refine_gauss_newton(options, params_k, sim(params_k, None), None, sim, step, board, drag,
+                                                jnp.full(7, 10.0), stats, lines.append)  # fmt: skip
+        results[n] = (stats["rollouts"], np.sort(err))
+        assert np.sum(err < 1e-3) >= n, (n, err, lines)
+    assert results[3][0] > results[1][0]  # more iterations for more lanes
+    assert results[1][1][2] >= 1e-3  # the first run stopped with the third lane short of tol
+
+
 def test_limit_aware_loop_ends_within_the_limits_where_the_plain_loop_does_not(setup):
     """Stand-in simulation (predictor + 40 mm bias) and a stand-in limit use: each joint's speed over
     a cap, J6's cap 3 % below its starting speed. The plain loop hits the target over the limit; the

@@ -99,6 +99,65 @@ def test_harden_keeps_a_plan_that_is_already_robust():
     assert out["choice"] == "plan" and out["validation"]["plan"] == 0.0
 
 
+def _lanes(v0, t_up, eligible, chosen):
+    """A search's stats["lanes"] of toy throws: lane i has v0[i] and t_up[i], q0 = 0.3."""
+    n = len(v0)
+    q = np.zeros((n, 7), np.float32)
+    q[:, 0] = 0.3
+    v = np.zeros((n, 7), np.float32)
+    v[:, 0] = v0
+    params = trajectory.ThrowParams(q_release=jnp.asarray(q), v_release=jnp.asarray(v), t_up=jnp.asarray(t_up, jnp.float32),
+                                    open_lead=0.07)  # fmt: skip
+    return {"params": params, "error": np.zeros(n), "eligible": np.asarray(eligible), "chosen": chosen}
+
+
+def _ramp_program(p, b, k):
+    """_toy_program plus |t_up - 0.35| (each throw's own ramp time: a lane is a whole throw)."""
+    r = _toy_program(p, b, k)
+    return r._replace(error=r.error + jnp.abs(p.t_up - 0.35))
+
+
+def test_screen_ranks_the_eligible_lanes_and_the_kept_one_on_the_same_draws():
+    lanes = _lanes([0.9, 0.7, 0.5, 0.5, 0.55], [0.35, 0.35, 0.35, 0.45, 0.35], [True, False, False, True, True], chosen=1)
+    opts = robust.RobustOptions(samples=8, popsize=2)
+    key = jax.random.PRNGKey(3)
+    out = robust.screen(_ramp_program, lanes, None, key, opts, width=6)
+    assert list(out["lanes"]) == [0, 1, 3, 4]  # the eligible lanes and the search's kept lane 1; lane 2 not compared
+    assert out["chosen"] == 1 and out["picked"] == 4  # lane 3 is as robust but 0.1 m off through its own ramp time
+    assert out["rollouts"] == 36  # 4 x 8 throws in chunks of 6
+    keys = jax.random.split(key, 8)
+    for i, f in zip(out["lanes"], out["fitness"], strict=True):  # each lane alone on the same draws
+        one = robust._one(lanes["params"], int(i))
+        want, _ = robust.evaluate(_ramp_program, one, robust._x_of(one)[None], None, keys, opts)
+        assert f == pytest.approx(float(want[0]), rel=1e-5)
+    assert out["fitness"][2] == pytest.approx(0.10, rel=1e-5)
+    # a tie keeps the search's lane; fewer than two lanes to compare: no screen
+    tie = robust.screen(_ramp_program, _lanes([0.5, 0.5], [0.35, 0.35], [True, True], chosen=1), None, key, opts)
+    assert tie["picked"] == 1
+    assert robust.screen(_ramp_program, _lanes([0.5, 0.7], [0.35, 0.35], [False, True], chosen=1), None, key, opts) is None
+
+
+def test_two_hardenings_on_one_key_keep_the_better_on_their_common_validation():
+    """harden_plan with a screen hardens the plan and the screen's lane with the same key: the same
+    validation draws, so better_of compares their kept throws directly."""
+    lanes = _lanes([0.9, 0.5], [0.35, 0.35], [True, True], chosen=0)
+    plan, lane = robust._one(lanes["params"], 0), robust._one(lanes["params"], 1)
+    opts = robust.RobustOptions(samples=4, popsize=2, generations=1, validation=16)
+    run = lambda base, name: robust.harden(_ramp_program, base, None, jax.random.PRNGKey(0), opts,  # noqa: E731
+                                           progress=lambda s: None, base_name=name)  # fmt: skip
+    a, b = run(plan, "plan"), run(lane, "lane 1")
+    assert b["validation"]["lane 1"] == 0.0 < a["validation"]["plan"]  # lane 1 is the robust throw (v0 = 0.5)
+    out = robust.better_of(a, b, "lane 1")
+    assert set(out["validation"]) == {"plan", "best member", "final mean", "lane 1", "lane 1 best member",
+                                      "lane 1 final mean"}  # fmt: skip
+    assert out["choice"] == "lane 1" and out["params"] is b["params"]
+    assert out["rollouts"] == a["rollouts"] + b["rollouts"] and out["history_b"] == b["history"]
+    tie = b | {"validation": {"lane 1": a["validation"][a["choice"]]}, "choice": "lane 1"}
+    assert robust.better_of(a, tie, "lane 1")["choice"] == a["choice"]  # a tie keeps the first run's throw
+    with pytest.raises(ValueError, match="in both runs"):
+        robust.better_of(a, a, "plan")  # both bases named "plan"
+
+
 @pytest.mark.slow
 def test_noisy_program_with_zero_noise_is_the_nominal_throw_and_harden_runs_in_mjx(scene):
     """MJX: with zero noise every draw is the same throw, the nominal program's up to compile rounding;
@@ -143,8 +202,15 @@ def test_throw_with_robust_timing_writes_a_plan_that_resimulates(tmp_path, capsy
                      "--robust-generations", "2", "--robust-samples", "2", "--json"]) == 0  # fmt: skip
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     rb = summary["robust"]
-    assert rb["choice"] in ("plan", "best member", "final mean") and rb["noise"]["release_timing_s"] == 0.001
-    assert set(rb["validation_fitness_mm"]) == {"plan", "best member", "final mean"}
+    assert rb["noise"]["release_timing_s"] == 0.001
+    finalists = {"plan", "best member", "final mean"}
+    sc = rb.get("screen")  # the search's accurate clean lanes ranked under the noise first
+    if sc is not None and sc["picked"] != sc["chosen"]:  # the screen's lane hardened too
+        lane = f"lane {sc['picked']}"
+        finalists |= {lane, f"{lane} best member", f"{lane} final mean"}
+    if sc is not None:
+        assert sc["chosen"] in sc["lanes"] and len(sc["fitness_mm"]) == len(sc["lanes"])
+    assert set(rb["validation_fitness_mm"]) == finalists and rb["choice"] in finalists
     assert rb["validation_fitness_mm"][rb["choice"]] == min(rb["validation_fitness_mm"].values())
     if rb["choice"] == "plan":
         assert summary["error_mm"] == pytest.approx(rb["search_error_mm"])
@@ -201,3 +267,17 @@ def test_timing_nodes_integrate_the_gaussian_and_evaluate_uses_them():
     assert f[0] == pytest.approx(std * np.sqrt(2 / np.pi), rel=0.1)  # E|x| of the Gaussian, to the rule's accuracy
     with pytest.raises(ValueError, match="timing"):
         robust.evaluate(program, base, X, None, jax.random.split(jax.random.PRNGKey(0), 4), opts, timing=(x, w))
+
+
+def test_robust_throws_search_for_lanes_to_screen_unless_told_not_to():
+    """`throw --robust-*` searches until search.ROBUST_LANES lanes are within tol (the screen's lanes);
+    --robust-no-screen, and a throw without hardening, search as before (1)."""
+    from mjxdart import cli, search
+
+    parse = lambda *a: cli.build_parser().parse_args(["throw", *a])  # noqa: E731
+    for argv, screen, lanes in ((["--robust-timing", "0.001"], True, search.ROBUST_LANES),
+                                (["--robust-timing", "0.001", "--robust-no-screen"], False, 1), ([], None, 1)):  # fmt: skip
+        args = parse(*argv)
+        _, ropts = cli._robust_settings(args)
+        assert (None if ropts is None else ropts.screen_lanes) == screen
+        assert cli._lanes_within_tol(args, ropts) == lanes

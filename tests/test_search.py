@@ -123,7 +123,8 @@ def _fake_outcome(error, saturated=False, violated=(), warm=True):
                              not_released=False, diverged=False, torque_saturated=saturated,
                              saturated_before_release=saturated)  # fmt: skip
     plan = SimpleNamespace(limit_report=SimpleNamespace(violated=tuple(violated)))
-    stats = {"warm_start": warm, "wall_s": 1.0, "rollouts": 4, "release_states": np.zeros((1, 14)) + error}
+    stats = {"warm_start": warm, "wall_s": 1.0, "rollouts": 4, "release_states": np.zeros((1, 14)) + error,
+             "lanes": {"error": np.array([error])}}  # fmt: skip
     return plan, result, stats
 
 
@@ -160,6 +161,7 @@ def test_a_rejected_warm_start_keeps_the_better_of_the_two_throws(monkeypatch, w
     assert stats["warm_start"] == "rejected" and stats["kept"] == kept and stats["rollouts"] == 8
     assert float(result.error) == np.float32((warm if kept == "warm" else cold)[0])
     assert float(stats["release_states"][0, 0]) == pytest.approx((warm if kept == "warm" else cold)[0])
+    assert float(stats["lanes"]["error"][0]) == pytest.approx((warm if kept == "warm" else cold)[0])  # the kept solve's lanes
 
 
 def test_warm_states_of_the_wrong_shape_are_refused_before_any_work():

@@ -234,11 +234,14 @@ def test_searchsolver_hardens_each_board_with_its_own_key(tmp_path, monkeypatch)
 
     def fake_solve(key, board, limits, options, drag, scene, log, warm_states=None):
         calls.append(("solve", np.asarray(key)))
-        return plan, result(0.004), {"wall_s": 10.0, "rollouts": 100, "device": "fake", "release_states": np.zeros((1, 14))}
+        return plan, result(0.004), {"wall_s": 10.0, "rollouts": 100, "device": "fake", "release_states": np.zeros((1, 14)),
+                                     "lanes": lanes}  # fmt: skip
 
-    def fake_harden(p, r, noise, key, options, scene, drag, log):
+    lanes = {"chosen": 0}  # the search's lanes go to the hardening's screen
+
+    def fake_harden(p, r, noise, key, options, scene, drag, log, lanes_in):
         calls.append(("harden", np.asarray(key)))
-        assert p is plan and float(r.error) == 0.004 and noise.release_timing == 1e-3
+        assert p is plan and float(r.error) == 0.004 and noise.release_timing == 1e-3 and lanes_in is lanes
         info = {"choice": "final mean", "validation": {"plan": 0.02, "best member": 0.012, "final mean": 0.009},
                 "rollouts": 700, "wall_s": 50.0, "noise": {"release_timing_s": 1e-3}}  # fmt: skip
         return plan, result(0.006), info
@@ -259,6 +262,7 @@ def test_searchsolver_hardens_each_board_with_its_own_key(tmp_path, monkeypatch)
     assert rb["validation_fitness_mm"] == pytest.approx({"plan": 20.0, "best member": 12.0, "final mean": 9.0})
     assert sweep.noisy_error_mm(rec) == pytest.approx(9.0)
     json.dumps(rec | {"release_states": []}, allow_nan=False)  # the journal line is finite JSON
+    assert "lanes" not in rec  # the search's lanes (device arrays) stay out of the journal
 
 
 def test_sweep_summary_and_map_show_the_hardened_error(tmp_path):

@@ -1,0 +1,186 @@
+"""Which of the search's lanes to harden: every accurate clean lane of one board's search under
+execution noise, the screen's ranking (robust.screen: the timing error on Gauss-Hermite nodes) against
+fresh test draws, and what robust.harden_plan keeps with the screen (RobustOptions.screen_lanes: the
+screen's lane hardened too where it is not the kept one, the better run kept) against without it.
+
+The search keeps the lane with the smallest noise-free error among its clean ones (search._best_lane),
+but a lane's error under noise depends on how its release state turns a timing or speed error into
+a miss, which the noise-free error does not see. This script measures how much that choice matters.
+
+  PYTHONPATH=. python experiments/robust_lanes.py [--board 2.0 -0.3 1.5] [--timing 0.001] [--velocity 0]
+      [--test 256] [--seed 0] [--starts 512] [--candidates 16] [--lanes-within-tol 4]
+
+--lanes-within-tol is the search's SearchOptions.lanes_within_tol: 4 (search.ROBUST_LANES) is what
+`throw --robust-*` searches with, 1 the search without hardening (it stops at its first clean lane
+within 1 mm, often with one or two accurate lanes: then there is nothing to screen and only the
+hardening from the kept lane runs).
+
+Results: one line per run appended to experiments/results/robust_lanes_<cpu|gpu>.jsonl; figure
+experiments/figures/robust_lanes_<tag>_t<ms>_v<rel>_s<seed>_n<lanes-within-tol>.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import pathlib
+import subprocess
+import sys
+import time
+
+import jax
+import numpy as np
+
+from mjxdart import board as board_mod
+from mjxdart import compile_cache, journal, robust, rollout, search
+from mjxdart import drag as drag_mod
+from mjxdart import scene as scene_mod
+from mjxdart.limits import get_limits
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+
+
+def stats(err_m, flagged, fitness_m) -> dict:
+    """One throw's test draws: radial errors (n,) m (non-finite: lost), flagged (n,) bool (servo
+    saturation or recontact), and its robust fitness m (robust.fitness: mean error + PENALTY x the
+    flagged share) -> summary in mm."""
+    e = np.asarray(err_m, np.float64) * 1e3
+    fin = np.isfinite(e)
+    return {"fitness_mm": round(float(fitness_m) * 1e3, 2) if np.isfinite(fitness_m) else None,
+            "mean_mm": round(float(e.mean()), 2) if fin.all() else None, "median_mm": round(float(np.median(e)), 2),
+            "p90_mm": round(float(np.percentile(e, 90)), 2), "within_5mm": int(np.sum(e <= 5.0)), "lost": int(np.sum(~fin)),
+            "flagged": int(np.sum(flagged)), "n": int(len(e))}  # fmt: skip
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--board", nargs=3, type=float, default=list(board_mod.DEFAULT_CENTRE), metavar=("X", "Y", "Z"))
+    ap.add_argument("--preset", default="paper")
+    ap.add_argument("--timing", type=float, default=1e-3, help="gripper-opening timing noise std, s")
+    ap.add_argument("--velocity", type=float, default=0.0, help="relative joint-velocity noise std")
+    ap.add_argument("--test", type=int, default=256, help="fresh draws on which every lane and both hardenings are compared")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--starts", type=int, default=512)
+    ap.add_argument("--candidates", type=int, default=16)
+    ap.add_argument("--lanes-within-tol", type=int, default=search.ROBUST_LANES)
+    ap.add_argument("--out", default=str(ROOT / "experiments" / "results"))
+    args = ap.parse_args(argv)
+    compile_cache.enable(compile_cache.cache_dir())
+    t_all = time.perf_counter()
+    log = lambda s: print(f"[{time.strftime('%H:%M:%S')}] {s}", flush=True)  # noqa: E731
+    scene, drag = scene_mod.load_scene(), drag_mod.WeathervaneDrag()
+    board = board_mod.board_at(tuple(args.board))
+    options = search.SearchOptions(n_starts=args.starts, candidates=args.candidates, lanes_within_tol=args.lanes_within_tol)
+    key = jax.random.PRNGKey(args.seed)
+    plan, result, st = search.solve_throw(key, board, get_limits(args.preset), options, drag, scene, log)
+    lanes = st.get("lanes")
+    if lanes is None:
+        raise SystemExit("the search kept no lanes (not a closed-loop method)")
+    noise = rollout.ThrowNoise(release_timing=args.timing, joint_velocity=args.velocity)
+    setting = robust.plan_setting(plan, scene, drag)
+    opts = robust.RobustOptions()
+    width = (opts.popsize + 1) * opts.samples
+    noisy = lambda p, b, k: setting.program(p, b, k, noise)  # noqa: E731
+    quadrature = robust.timing_quadrature(setting.program, noise, opts)
+    k_harden = jax.random.fold_in(key, 1)  # the key `mjxdart throw --robust-*` hardens with
+    test_keys = jax.random.split(jax.random.fold_in(key, 99), args.test)
+
+    t = time.perf_counter()
+    screened = robust.screen(noisy, lanes, setting.board, jax.random.fold_in(k_harden, 2), opts, setting.limit_excess,
+                             quadrature, width)  # fmt: skip
+    if screened is None:  # one accurate clean lane: only the kept one to test and harden
+        log(f"fewer than two lanes to compare (eligible {np.asarray(lanes['eligible']).astype(int)})")
+        chosen = int(lanes["chosen"])
+        screened = {"lanes": np.array([chosen]), "fitness": np.array([np.nan]), "picked": chosen, "chosen": chosen}
+    idx = screened["lanes"]
+    log(f"screened {len(idx)} lanes in {time.perf_counter() - t:.0f} s: "
+        + ", ".join(f"#{i} {f * 1e3:.1f} mm" for i, f in zip(idx, screened["fitness"], strict=True))
+        + f"; picked #{screened['picked']}, the search kept #{screened['chosen']}")  # fmt: skip
+
+    def test(params_batched):  # (P,) throws -> errors (P, test) m, flagged (P, test), fitness (P,) m on the test draws
+        f, res = robust.evaluate_throws(noisy, params_batched, setting.board, test_keys, opts, setting.limit_excess, width)
+        n = int(np.shape(params_batched.q_release)[0])
+        err = np.where(np.asarray(res.valid), np.asarray(res.error, np.float64), np.inf).reshape(n, args.test)
+        bad = (np.asarray(res.torque_saturated) | np.asarray(res.contact_after_release)).reshape(n, args.test)
+        return err, bad, f
+
+    t = time.perf_counter()
+    lane_params = jax.tree.map(lambda a: a[idx] if np.ndim(a) > 0 else a, lanes["params"])
+    lane_err, lane_bad, lane_fit = test(lane_params)
+    log(f"{len(idx)} lanes x {args.test} test draws in {time.perf_counter() - t:.0f} s")
+    # A: `throw --robust-no-screen`: the search's kept lane hardened; C: `throw --robust-*`: the lanes
+    # screened and, where the screen picks another lane, that one hardened too with the same key, the
+    # better of the two kept on their common validation draws (robust.better_of).
+    hardened = {}
+    for name, screen_on in (("A: the kept lane hardened", False), ("C: the screen's lane hardened too, the better kept", True)):
+        ro = dataclasses.replace(opts, screen_lanes=screen_on)
+        p_h, r_h, info = robust.harden_plan(plan, result, noise, k_harden, ro, scene, drag, log, lanes, setting)
+        err, bad, fit = test(rollout.widen(p_h.params, 1))
+        hardened[name] = {"choice": info["choice"], "nominal_error_mm": float(r_h.error) * 1e3,
+                          "test": stats(err[0], bad[0], fit[0]),
+                          "validation_fitness_mm": {k: v * 1e3 for k, v in info["validation"].items()},
+                          "rollouts": int(info["rollouts"]), "wall_s": round(info["wall_s"], 1), "errors": err[0]}  # fmt: skip
+        log(f"{name}: kept the {info['choice']}, noise-free {float(r_h.error) * 1e3:.2f} mm, "
+            f"test {hardened[name]['test']} ({info['wall_s']:.0f} s)")  # fmt: skip
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT).stdout.strip()
+    tag = "gpu" if jax.default_backend() == "gpu" else "cpu"
+    row = {
+        "date": time.strftime("%Y-%m-%d"), "commit": commit, "device": jax.devices()[0].device_kind,
+        "board": args.board, "preset": args.preset, "seed": args.seed, "starts": args.starts, "candidates": args.candidates,
+        "lanes_within_tol": args.lanes_within_tol,
+        "noise": {"release_timing_s": args.timing, "joint_velocity": args.velocity}, "test_draws": args.test,
+        "search_error_mm": float(result.error) * 1e3, "search_wall_s": round(st["wall_s"], 1),
+        "lanes": [int(i) for i in idx], "chosen": screened["chosen"], "picked": screened["picked"],
+        "lane_nominal_error_mm": [round(float(lanes["error"][i]) * 1e3, 3) for i in idx],
+        "lane_screen_fitness_mm": [round(float(f) * 1e3, 3) if np.isfinite(f) else None for f in screened["fitness"]],
+        "lane_test": [stats(e, f, ft) for e, f, ft in zip(lane_err, lane_bad, lane_fit, strict=True)],
+        "hardened": {k: {kk: vv for kk, vv in v.items() if kk != "errors"} for k, v in hardened.items()},
+        "wall_s": round(time.perf_counter() - t_all, 1),
+    }  # fmt: skip
+    res_dir = pathlib.Path(args.out)
+    res_dir.mkdir(parents=True, exist_ok=True)
+    path = res_dir / f"robust_lanes_{tag}.jsonl"
+    journal.append(path, row)
+    png = ROOT / "experiments" / "figures" / f"robust_lanes_{tag}_t{args.timing * 1e3:g}ms_v{args.velocity:g}_s{args.seed}_n{args.lanes_within_tol}.png"
+    figure(row, lane_err, hardened, png)
+    log(f"wrote {path} and {png} ({row['wall_s']:.0f} s)")
+    return 0
+
+
+def figure(row: dict, lane_err: np.ndarray, hardened: dict, png: pathlib.Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    png.parent.mkdir(parents=True, exist_ok=True)
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10.5, 4))
+    mean = np.array([t["fitness_mm"] if t["fitness_mm"] is not None else np.nan for t in row["lane_test"]], float)
+    screen = np.array([np.nan if f is None else f for f in row["lane_screen_fitness_mm"]], float)
+    for i, lane in enumerate(row["lanes"]):
+        mark = "*" if lane == row["picked"] else ("D" if lane == row["chosen"] else "o")
+        a.scatter(screen[i], mean[i], marker=mark, s=90 if mark != "o" else 30, color="C3" if mark == "*" else "C0")
+        a.annotate(f"#{lane}", (screen[i], mean[i]), fontsize=7, xytext=(3, 3), textcoords="offset points")
+    lim = [0, np.nanmax(np.concatenate([screen, mean])) * 1.05]
+    a.plot(lim, lim, "k:", lw=0.8)
+    a.set_xlabel("screen: fitness on 8 timing nodes, mm")
+    a.set_ylabel(f"fitness (mean error + 1 m x flagged share) over {row['test_draws']} test draws, mm", fontsize=8)
+    a.set_title("lanes of the search (D kept by the search, * picked by the screen)", fontsize=9)
+    curves = {"search's lane": lane_err[row["lanes"].index(row["chosen"])], "screened lane": lane_err[row["lanes"].index(row["picked"])]}
+    curves.update({f"hardened {k[:1]}": v["errors"] for k, v in hardened.items()})
+    for name, e in curves.items():
+        e = np.sort(np.where(np.isfinite(e), e, 10.0)) * 1e3
+        b.step(e, np.arange(1, len(e) + 1) / len(e), where="post", label=f"{name} (mean {e.mean():.1f} mm)")
+    b.set_xscale("log")
+    b.set_xlabel("radial error under noise, mm")
+    b.set_ylabel("share of test draws")
+    nz = row["noise"]
+    b.set_title(f"timing std {nz['release_timing_s'] * 1e3:g} ms, velocity {nz['joint_velocity']:g}", fontsize=9)
+    b.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(png, dpi=120)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
