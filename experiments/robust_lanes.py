@@ -152,6 +152,7 @@ def figure(row: dict, lane_err: np.ndarray, hardened: dict, png: pathlib.Path) -
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     png.parent.mkdir(parents=True, exist_ok=True)
     fig, (a, b) = plt.subplots(1, 2, figsize=(10.5, 4))
@@ -161,8 +162,13 @@ def figure(row: dict, lane_err: np.ndarray, hardened: dict, png: pathlib.Path) -
         mark = "*" if lane == row["picked"] else ("D" if lane == row["chosen"] else "o")
         a.scatter(screen[i], mean[i], marker=mark, s=90 if mark != "o" else 30, color="C3" if mark == "*" else "C0")
         a.annotate(f"#{lane}", (screen[i], mean[i]), fontsize=7, xytext=(3, 3), textcoords="offset points")
-    lim = [0, np.nanmax(np.concatenate([screen, mean])) * 1.05]
+    both = np.concatenate([screen, mean])
+    lim = [np.nanmin(both) * 0.8, np.nanmax(both) * 1.25]
     a.plot(lim, lim, "k:", lw=0.8)
+    a.set_xscale("log")
+    a.set_yscale("log")  # flagged lanes sit near 0.5 m, accurate ones near 10 mm
+    for axis in (a.xaxis, a.yaxis):
+        axis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     a.set_xlabel("screen: fitness on 8 timing nodes, mm")
     a.set_ylabel(f"fitness (mean error + 1 m x flagged share) over {row['test_draws']} test draws, mm", fontsize=8)
     a.set_title("lanes of the search (D kept by the search, * picked by the screen)", fontsize=9)
@@ -170,7 +176,7 @@ def figure(row: dict, lane_err: np.ndarray, hardened: dict, png: pathlib.Path) -
     curves.update({f"hardened {k[:1]}": v["errors"] for k, v in hardened.items()})
     for name, e in curves.items():
         e = np.sort(np.where(np.isfinite(e), e, 10.0)) * 1e3
-        b.step(e, np.arange(1, len(e) + 1) / len(e), where="post", label=f"{name} (mean {e.mean():.1f} mm)")
+        b.step(e, np.arange(1, len(e) + 1) / len(e), where="post", label=f"{name} (mean error {e.mean():.1f} mm)")
     b.set_xscale("log")
     b.set_xlabel("radial error under noise, mm")
     b.set_ylabel("share of test draws")
