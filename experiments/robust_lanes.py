@@ -105,7 +105,7 @@ def main(argv=None) -> int:
         return err, bad, f
 
     t = time.perf_counter()
-    lane_params = jax.tree.map(lambda a: a[idx] if np.ndim(a) > 0 else a, lanes["params"])
+    lane_params = robust._one(lanes["params"], idx)
     lane_err, lane_bad, lane_fit = test(lane_params)
     log(f"{len(idx)} lanes x {args.test} test draws in {time.perf_counter() - t:.0f} s")
     # A: `throw --robust-no-screen`: the search's kept lane hardened; C: `throw --robust-*`: the lanes

@@ -300,8 +300,8 @@ def better_of(a: dict, b: dict, name: str) -> dict:
             "rollouts": a["rollouts"] + b["rollouts"], "wall_s": a["wall_s"] + b["wall_s"]}  # fmt: skip
 
 
-def _one(params, i: int):
-    """Throw i of batched ThrowParams (unbatched scalar fields kept)."""
+def _one(params, i):
+    """Throw i (an int), or throws i (an index array), of batched ThrowParams (unbatched scalar fields kept)."""
     return jax.tree.map(lambda a: a[i] if jnp.ndim(a) > 0 else a, params)
 
 
@@ -316,7 +316,7 @@ def screen(program, lanes: dict, board, key: jax.Array, options: RobustOptions, 
     idx = np.union1d(np.flatnonzero(np.asarray(lanes["eligible"], bool)), [chosen]).astype(int)
     if len(idx) < 2:
         return None
-    params = jax.tree.map(lambda a: a[idx] if jnp.ndim(a) > 0 else a, lanes["params"])
+    params = _one(lanes["params"], idx)
     prog, nodes = program, None
     if quadrature is not None and float(quadrature[1]) > 0:
         prog, nodes = quadrature[0], timing_nodes(float(quadrature[1]), options.samples)

@@ -87,7 +87,7 @@ class SearchOptions:
         for ~10 s more per solve. The GPU benchmarks use 32.
       refine_iterations: closed-loop corrections against the full simulation.
       tol: stop when the simulated radial error is below this, m.
-      lanes_within_tol: ... of this many clean lanes (1: the best lane; the Gauss-Newton loop's stall
+      lanes_within_tol: ... of this many clean lanes (at most `candidates`; 1: the best lane; the Gauss-Newton loop's stall
         test then watches the n-th best accepted lane, and 'auto' goes on to CMA-ES while fewer are
         within tol). Robust hardening asks for ROBUST_LANES (throw/sweep --robust-*): its screen
         (robust.screen) ranks the accurate clean lanes under the noise, and a search that stops at
@@ -342,7 +342,7 @@ def _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board
     # solver at its iteration caps for the whole batch (H200, 32 lanes: 0.47 s -> 1.47 s a call).
     alive = np.asarray(results.valid).copy()
     clean = _loop_clean(best_r, best_use)
-    n = options.lanes_within_tol
+    n = min(options.lanes_within_tol, k)  # no more lanes than there are
     accepted = [_accepted_error(clean, best_err, n)]  # the n-th best accepted lane's error (inf: none) before each iteration
     for it in range(options.refine_iterations):
         # Done once n lanes the search would pick (no servo saturation, no recontact, within limits) are within tol.
@@ -442,7 +442,7 @@ def _refine_cmaes(options, key, params_k, results, boards, sim, gn_step, board_j
     vmax = jnp.asarray(v_max, dtype)
     done = 0
     for g in range(options.generations()):
-        if np.sum(best_f < options.tol) >= options.lanes_within_tol:  # clean throws (no penalty) within tol
+        if np.sum(best_f < options.tol) >= min(options.lanes_within_tol, k):  # clean throws (no penalty) within tol
             break
         key, sub = jax.random.split(key)
         X = ask(states, jax.random.split(sub, m))  # (m, P, 8)
@@ -705,7 +705,8 @@ def refine(c: Candidates, progress=print, method: str | None = None):
         use = _cached(("use",) + plan_key, lambda: rollout.batched_joint_use(*plan_args))
         params_k, results, err = _refine_gauss_newton(o, params_k, results, *args, joint_use=use)
     # 'auto' goes on with CMA-ES unless o.lanes_within_tol lanes are clean (no saturation, recontact or plan limit) within tol
-    if method == "cmaes" or (method == "auto" and np.sum(_fitness(results, excess(params_k)) < o.tol) < o.lanes_within_tol):
+    fit = _fitness(results, excess(params_k))
+    if method == "cmaes" or (method == "auto" and np.sum(fit < o.tol) < min(o.lanes_within_tol, len(fit))):
         params_k, results, err = _refine_cmaes(o, jax.random.fold_in(c.key, 1), params_k, results, *args,
                                                limit_excess=excess)  # fmt: skip
     reps = rollout.batched_limit_reports(c.scene, params_k, c.plan_limits, o.kind, c.position_limit)

@@ -193,6 +193,12 @@ def test_loop_goes_on_until_lanes_within_tol_lanes_are_within_tol(setup):
         assert np.sum(err < 1e-3) >= n, (n, err, lines)
     assert results[3][0] > results[1][0]  # more iterations for more lanes
     assert results[1][1][2] >= 1e-3  # the first run stopped with the third lane short of tol
+    # more lanes asked for than there are (throw --candidates 2 --robust-*): all of them, no error
+    options = search.SearchOptions(refine_iterations=12, tol=1e-3, lanes_within_tol=10)
+    stats = dict(rollouts=0)
+    _, _, err = search._refine_gauss_newton(options, params_k, sim(params_k, None), None, sim, step, board, drag,
+                                            jnp.full(7, 10.0), stats, lambda s: None)  # fmt: skip
+    assert np.all(err < 1e-3) and stats["rollouts"] < 12 * 4  # stopped once all four were within tol
 
 
 def test_limit_aware_loop_ends_within_the_limits_where_the_plain_loop_does_not(setup):
