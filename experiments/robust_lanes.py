@@ -79,23 +79,10 @@ def main(argv=None) -> int:
     noise = rollout.ThrowNoise(release_timing=args.timing, joint_velocity=args.velocity)
     setting = robust.plan_setting(plan, scene, drag)
     opts = robust.RobustOptions()
-    width = (opts.popsize + 1) * opts.samples
+    width = opts.width
     noisy = lambda p, b, k: setting.program(p, b, k, noise)  # noqa: E731
-    quadrature = robust.timing_quadrature(setting.program, noise, opts)
     k_harden = jax.random.fold_in(key, 1)  # the key `mjxdart throw --robust-*` hardens with
     test_keys = jax.random.split(jax.random.fold_in(key, 99), args.test)
-
-    t = time.perf_counter()
-    screened = robust.screen(noisy, lanes, setting.board, jax.random.fold_in(k_harden, 2), opts, setting.limit_excess,
-                             quadrature, width)  # fmt: skip
-    if screened is None:  # one accurate clean lane: only the kept one to test and harden
-        log(f"fewer than two lanes to compare (eligible {np.asarray(lanes['eligible']).astype(int)})")
-        chosen = int(lanes["chosen"])
-        screened = {"lanes": np.array([chosen]), "fitness": np.array([np.nan]), "picked": chosen, "chosen": chosen}
-    idx = screened["lanes"]
-    log(f"screened {len(idx)} lanes in {time.perf_counter() - t:.0f} s: "
-        + ", ".join(f"#{i} {f * 1e3:.1f} mm" for i, f in zip(idx, screened["fitness"], strict=True))
-        + f"; picked #{screened['picked']}, the search kept #{screened['chosen']}")  # fmt: skip
 
     def test(params_batched):  # (P,) throws -> errors (P, test) m, flagged (P, test), fitness (P,) m on the test draws
         f, res = robust.evaluate_throws(noisy, params_batched, setting.board, test_keys, opts, setting.limit_excess, width)
@@ -104,17 +91,14 @@ def main(argv=None) -> int:
         bad = (np.asarray(res.torque_saturated) | np.asarray(res.contact_after_release)).reshape(n, args.test)
         return err, bad, f
 
-    t = time.perf_counter()
-    lane_params = robust._one(lanes["params"], idx)
-    lane_err, lane_bad, lane_fit = test(lane_params)
-    log(f"{len(idx)} lanes x {args.test} test draws in {time.perf_counter() - t:.0f} s")
-    # A: `throw --robust-no-screen`: the search's kept lane hardened; C: `throw --robust-*`: the lanes
-    # screened and, where the screen picks another lane, that one hardened too with the same key, the
-    # better of the two kept on their common validation draws (robust.better_of).
-    hardened = {}
-    for name, screen_on in (("A: the kept lane hardened", False), ("C: the screen's lane hardened too, the better kept", True)):
+    # C: `throw --robust-*`: the lanes screened and, where the screen picks another lane, that one
+    # hardened too with the same key, the better of the two kept on their common validation draws
+    # (robust.better_of); A: `throw --robust-no-screen`: the search's kept lane hardened alone.
+    hardened, screened = {}, None
+    for name, screen_on in (("C: the screen's lane hardened too, the better kept", True), ("A: the kept lane hardened", False)):
         ro = dataclasses.replace(opts, screen_lanes=screen_on)
         p_h, r_h, info = robust.harden_plan(plan, result, noise, k_harden, ro, scene, drag, log, lanes, setting)
+        screened = screened or info.get("screen")  # the ranking harden_plan made (C's run)
         err, bad, fit = test(rollout.widen(p_h.params, 1))
         hardened[name] = {"choice": info["choice"], "nominal_error_mm": float(r_h.error) * 1e3,
                           "test": stats(err[0], bad[0], fit[0]),
@@ -122,6 +106,15 @@ def main(argv=None) -> int:
                           "rollouts": int(info["rollouts"]), "wall_s": round(info["wall_s"], 1), "errors": err[0]}  # fmt: skip
         log(f"{name}: kept the {info['choice']}, noise-free {float(r_h.error) * 1e3:.2f} mm, "
             f"test {hardened[name]['test']} ({info['wall_s']:.0f} s)")  # fmt: skip
+    hardened = dict(sorted(hardened.items()))  # A, then C
+    if screened is None:  # one accurate clean lane: only the kept one to test
+        log(f"fewer than two lanes to compare (eligible {np.asarray(lanes['eligible']).astype(int)})")
+        chosen = int(lanes["chosen"])
+        screened = {"lanes": [chosen], "fitness_m": [np.nan], "picked": chosen, "chosen": chosen}
+    idx = np.asarray(screened["lanes"], int)
+    t = time.perf_counter()
+    lane_err, lane_bad, lane_fit = test(robust._one(lanes["params"], idx))
+    log(f"{len(idx)} lanes x {args.test} test draws in {time.perf_counter() - t:.0f} s")
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT).stdout.strip()
     tag = "gpu" if jax.default_backend() == "gpu" else "cpu"
     row = {
@@ -130,9 +123,9 @@ def main(argv=None) -> int:
         "lanes_within_tol": args.lanes_within_tol,
         "noise": {"release_timing_s": args.timing, "joint_velocity": args.velocity}, "test_draws": args.test,
         "search_error_mm": float(result.error) * 1e3, "search_wall_s": round(st["wall_s"], 1),
-        "lanes": [int(i) for i in idx], "chosen": screened["chosen"], "picked": screened["picked"],
+        "lanes": [int(i) for i in idx], "chosen": int(screened["chosen"]), "picked": int(screened["picked"]),
         "lane_nominal_error_mm": [round(float(lanes["error"][i]) * 1e3, 3) for i in idx],
-        "lane_screen_fitness_mm": [round(float(f) * 1e3, 3) if np.isfinite(f) else None for f in screened["fitness"]],
+        "lane_screen_fitness_mm": [round(float(f) * 1e3, 3) if np.isfinite(f) else None for f in screened["fitness_m"]],
         "lane_test": [stats(e, f, ft) for e, f, ft in zip(lane_err, lane_bad, lane_fit, strict=True)],
         "hardened": {k: {kk: vv for kk, vv in v.items() if kk != "errors"} for k, v in hardened.items()},
         "wall_s": round(time.perf_counter() - t_all, 1),

@@ -79,7 +79,7 @@ def main(argv=None) -> int:
     opts = robust.RobustOptions(samples=args.samples, popsize=args.popsize, generations=args.generations,
                                 validation=args.validation, objective=args.objective,
                                 timing_quadrature=not args.random_timing)  # fmt: skip
-    width = (opts.popsize + 1) * opts.samples
+    width = opts.width
     k_search, k_test = jax.random.split(jax.random.PRNGKey(args.seed))
     test_keys = jax.random.split(k_test, args.test)
     log = lambda s: print(f"[{time.strftime('%H:%M:%S')}] {s}", flush=True)  # noqa: E731

@@ -100,6 +100,12 @@ class RobustOptions:
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"RobustOptions.{name}: {v}, allowed > 0")
 
+    @property
+    def width(self) -> int:
+        """Throws per `harden` call: the members and the CMA mean on `samples` draws ((popsize + 1) x
+        samples), the one compiled width of the generations, the validation and the lane screen."""
+        return (self.popsize + 1) * self.samples
+
     def scale(self) -> np.ndarray:
         """(15,) the unit of each search coordinate: q (7) rad, v (7) rad/s, open_lead s."""
         return np.concatenate([np.full(7, self.sigma_q), np.full(7, self.sigma_v), [self.sigma_lead]])
@@ -239,7 +245,7 @@ def harden(program, base, board, key: jax.Array, options: RobustOptions = Robust
     k_val, k_run = jax.random.split(key)
     val_keys = jax.random.split(k_val, options.validation)
     hi = None if v_max is None else np.asarray(v_max, np.float64)
-    width = (options.popsize + 1) * options.samples  # one compiled width for the generations and validation
+    width = options.width  # one compiled width for the generations and validation
 
     def to_x(Y):  # scaled coordinates -> (q, v, lead), clipped to the speed bound and lead >= 0
         X = x0 + np.asarray(Y, np.float64) * scale
@@ -397,7 +403,7 @@ def harden_plan(plan, result, noise: rollout.ThrowNoise, key: jax.Array, options
     v_max, plan_limits, limit_excess, traj, cfg = setting.v_max, setting.plan_limits, setting.limit_excess, setting.traj, setting.cfg
     noisy = lambda p, b, k: program(p, b, k, noise)  # noqa: E731
     quadrature = timing_quadrature(program, noise, options)
-    width = (options.popsize + 1) * options.samples
+    width = options.width
     screened = None
     t_screen = time.perf_counter()
     if lanes is not None and options.screen_lanes:
