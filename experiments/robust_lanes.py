@@ -17,6 +17,12 @@ hardening from the kept lane runs).
 
 Results: one line per run appended to experiments/results/robust_lanes_<cpu|gpu>.jsonl; figure
 experiments/figures/robust_lanes_<tag>_t<ms>_v<rel>_s<seed>_n<lanes-within-tol>.png.
+
+--screens N [N ...] compares screens instead (no hardening): the same lanes ranked on N equal-mass
+timing nodes (RobustOptions.screen_nodes = N; 0: the generations' 8 Gauss-Hermite nodes), each
+against the lanes' test fitness: the lane each picks, its test fitness, the test-best lane, Spearman's
+rank correlation. One line per run in experiments/results/robust_screens_<tag>.jsonl, and every
+lane's test-draw errors in experiments/results/robust_screens_<tag>_s<seed>.npz.
 """
 
 from __future__ import annotations
@@ -63,6 +69,8 @@ def main(argv=None) -> int:
     ap.add_argument("--starts", type=int, default=512)
     ap.add_argument("--candidates", type=int, default=16)
     ap.add_argument("--lanes-within-tol", type=int, default=search.ROBUST_LANES)
+    ap.add_argument("--screens", nargs="+", type=int, default=None, metavar="N",
+                    help="compare lane screens on N equal-mass timing nodes (0: 8 Gauss-Hermite) instead of hardening")
     ap.add_argument("--out", default=str(ROOT / "experiments" / "results"))
     args = ap.parse_args(argv)
     compile_cache.enable(compile_cache.cache_dir())
@@ -91,6 +99,8 @@ def main(argv=None) -> int:
         bad = (np.asarray(res.torque_saturated) | np.asarray(res.contact_after_release)).reshape(n, args.test)
         return err, bad, f
 
+    if args.screens is not None:
+        return compare_screens(args, plan, result, st, lanes, noise, setting, opts, noisy, k_harden, test, log, t_all)
     # C: `throw --robust-*`: the lanes screened and, where the screen picks another lane, that one
     # hardened too with the same key, the better of the two kept on their common validation draws
     # (robust.better_of); A: `throw --robust-no-screen`: the search's kept lane hardened alone.
@@ -137,6 +147,60 @@ def main(argv=None) -> int:
     png = ROOT / "experiments" / "figures" / f"robust_lanes_{tag}_t{args.timing * 1e3:g}ms_v{args.velocity:g}_s{args.seed}_n{args.lanes_within_tol}.png"
     figure(row, lane_err, hardened, png)
     log(f"wrote {path} and {png} ({row['wall_s']:.0f} s)")
+    return 0
+
+
+def spearman(a, b) -> float:
+    """Spearman's rank correlation of two (n,) arrays (ties broken by order; inf ranks last)."""
+    ra, rb = (np.argsort(np.argsort(np.asarray(x, np.float64), kind="stable")) for x in (a, b))
+    return float(np.corrcoef(ra, rb)[0, 1])
+
+
+def compare_screens(args, plan, result, st, lanes, noise, setting, opts, noisy, k_harden, test, log, t_all) -> int:
+    """--screens: the lanes ranked by each screen (harden_plan's key), against their test fitness."""
+    chosen = int(lanes["chosen"])
+    idx = np.union1d(np.flatnonzero(np.asarray(lanes["eligible"], bool)), [chosen]).astype(int)
+    if len(idx) < 2:
+        raise SystemExit(f"fewer than two lanes to compare (eligible {np.asarray(lanes['eligible']).astype(int)})")
+    t = time.perf_counter()
+    lane_err, lane_bad, lane_fit = test(robust._one(lanes["params"], idx))
+    log(f"{len(idx)} lanes x {args.test} test draws in {time.perf_counter() - t:.0f} s")
+    best = int(idx[np.argmin(lane_fit)])
+    screens = {}
+    for n in args.screens:
+        ro = dataclasses.replace(opts, screen_nodes=n)
+        t = time.perf_counter()
+        sc = robust.screen(noisy, lanes, setting.board, jax.random.fold_in(k_harden, 2), ro, setting.limit_excess,
+                           robust.timing_quadrature(setting.program, noise, ro), opts.width)  # fmt: skip
+        assert list(sc["lanes"]) == list(idx)
+        pick = list(idx).index(sc["picked"])
+        name = f"{n} equal-mass nodes" if n else f"{opts.samples} Gauss-Hermite nodes"
+        screens[name] = {"nodes": n, "picked": sc["picked"], "picked_test_fitness_mm": round(float(lane_fit[pick]) * 1e3, 2),
+                         "spearman": round(spearman(sc["fitness"], lane_fit), 3), "rollouts": int(sc["rollouts"]),
+                         "wall_s": round(time.perf_counter() - t, 1),
+                         "fitness_mm": [round(float(f) * 1e3, 2) for f in sc["fitness"]]}  # fmt: skip
+        log(f"screen on {name}: picked #{sc['picked']} (test {lane_fit[pick] * 1e3:.1f} mm), "
+            f"Spearman {screens[name]['spearman']:.2f}, {screens[name]['wall_s']:.0f} s")
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT).stdout.strip()
+    tag = "gpu" if jax.default_backend() == "gpu" else "cpu"
+    row = {
+        "date": time.strftime("%Y-%m-%d"), "commit": commit, "device": jax.devices()[0].device_kind,
+        "board": args.board, "preset": args.preset, "seed": args.seed, "starts": args.starts, "candidates": args.candidates,
+        "lanes_within_tol": args.lanes_within_tol,
+        "noise": {"release_timing_s": args.timing, "joint_velocity": args.velocity}, "test_draws": args.test,
+        "search_error_mm": float(result.error) * 1e3, "lanes": [int(i) for i in idx], "chosen": chosen,
+        "test_best": best, "chosen_test_fitness_mm": round(float(lane_fit[list(idx).index(chosen)]) * 1e3, 2),
+        "best_test_fitness_mm": round(float(lane_fit.min()) * 1e3, 2),
+        "lane_test": [stats(e, f, ft) for e, f, ft in zip(lane_err, lane_bad, lane_fit, strict=True)],
+        "screens": screens, "wall_s": round(time.perf_counter() - t_all, 1),
+    }  # fmt: skip
+    res_dir = pathlib.Path(args.out)
+    res_dir.mkdir(parents=True, exist_ok=True)
+    path = res_dir / f"robust_screens_{tag}.jsonl"
+    journal.append(path, row)
+    np.savez_compressed(res_dir / f"robust_screens_{tag}_s{args.seed}.npz", lanes=idx, errors_m=lane_err, flagged=lane_bad,
+                        fitness_m=lane_fit)  # fmt: skip
+    log(f"wrote {path} ({row['wall_s']:.0f} s)")
     return 0
 
 

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import statistics
 import time
 from typing import NamedTuple
 
@@ -48,6 +49,9 @@ from mjxdart import chunking, cmaes, rollout
 # 8 would pay 6 mm and could buy spread with saturations; with 1 m it pays 125 mm, behind every clean
 # member at the 10-50 mm a plan's noisy error has (every run in README was measured with it).
 PENALTY = 1.0
+# harden_plan keeps a finalist only if its noise-free replay in the recording program lands within this
+# quantile of its validation draws' errors (verify_by_replay)
+REPLAY_QUANTILE = 0.9
 OBJECTIVES = ("mean", "cvar")
 
 
@@ -72,6 +76,9 @@ class RobustOptions:
       screen_lanes: harden_plan, given the search's lanes, first ranks its accurate clean lanes on one
         generation's draws (the quadrature nodes where on); where the least noise-sensitive one is not
         the search's, it is hardened too (same key) and the better run on the validation kept.
+      screen_nodes: with the timing quadrature, the screen ranks on this many equal-mass timing nodes
+        (equal_mass_nodes: they see narrow windows of flagged openings); 0: on the generations'
+        `samples` Gauss-Hermite nodes.
     """
 
     samples: int = 8
@@ -85,9 +92,10 @@ class RobustOptions:
     sigma_lead: float = 1e-3
     timing_quadrature: bool = True
     screen_lanes: bool = True
+    screen_nodes: int = 0
 
     def __post_init__(self):
-        for name, lo in (("samples", 1), ("popsize", 2), ("generations", 0), ("validation", 1)):
+        for name, lo in (("samples", 1), ("popsize", 2), ("generations", 0), ("validation", 1), ("screen_nodes", 0)):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= lo):
                 raise ValueError(f"RobustOptions.{name}: {v!r}, allowed an integer >= {lo}")
@@ -235,7 +243,8 @@ def harden(program, base, board, key: jax.Array, options: RobustOptions = Robust
     Returns {"params": the chosen ThrowParams, "choice": base_name | "best member" | "final mean",
     "validation": {name: fitness on the validation draws, m}, "history": per-generation dicts
     (mean-member fitness on that generation's draws, best member's, sigma), "rollouts" (throws
-    simulated, padding included), "wall_s"}."""
+    simulated, padding included), "wall_s", "finalists": {name: ThrowParams}, "validation_errors":
+    {name: (validation,) radial error of each draw, m, inf where the draw was not valid}}."""
     t0 = time.perf_counter()
     scale = options.scale()
     x0 = _x_of(base)
@@ -274,19 +283,21 @@ def harden(program, base, board, key: jax.Array, options: RobustOptions = Robust
         progress(f"robust cma-es {g + 1}/{options.generations}: mean {f[-1] * 1e3:.1f} mm, best member {f[i] * 1e3:.1f} mm "
                  f"({options.objective} over {over}), sigma {float(state.sigma):.3g}")  # fmt: skip
     finalists = {base_name: x0[None], "best member": best_x, "final mean": to_x(np.asarray(state.mean)[None])}
-    val = {}
+    val, val_errors = {}, {}
     rollouts = options.generations * width + len(finalists) * -(-options.validation // width) * width
     for name, X in finalists.items():
-        f, _ = evaluate(program, base, X, board, val_keys, options, limit_excess, width)
+        f, res = evaluate(program, base, X, board, val_keys, options, limit_excess, width)
         val[name] = float(f[0])
+        val_errors[name] = np.where(np.asarray(res.valid), np.asarray(res.error, np.float64), np.inf)
     choice = min(val, key=lambda n: (val[n], n != base_name))  # a tie keeps the base
-    x = finalists[choice][0]
     dtype = jnp.asarray(base.q_release).dtype
-    params = base.replace(q_release=jnp.asarray(x[:7], dtype), v_release=jnp.asarray(x[7:14], dtype), open_lead=float(x[14]))
+    as_params = lambda x: base.replace(q_release=jnp.asarray(x[:7], dtype), v_release=jnp.asarray(x[7:14], dtype),  # noqa: E731
+                                       open_lead=float(x[14]))  # fmt: skip
+    params = {name: as_params(X[0]) for name, X in finalists.items()}
     progress(f"robust: validation ({options.validation} draws) " + ", ".join(f"{n} {v * 1e3:.1f} mm" for n, v in val.items())
              + f"; keeping the {choice}")  # fmt: skip
-    return {"params": params, "choice": choice, "validation": val, "history": history, "rollouts": rollouts,
-            "wall_s": time.perf_counter() - t0}
+    return {"params": params[choice], "choice": choice, "validation": val, "history": history, "rollouts": rollouts,
+            "wall_s": time.perf_counter() - t0, "finalists": params, "validation_errors": val_errors}
 
 
 def better_of(a: dict, b: dict, name: str) -> dict:
@@ -301,9 +312,42 @@ def better_of(a: dict, b: dict, name: str) -> dict:
         raise ValueError(f"better_of: finalists {sorted(clash)} in both runs")
     val.update({rename(n): v for n, v in b["validation"].items()})
     take_b = b["validation"][b["choice"]] < a["validation"][a["choice"]]
-    return {"params": b["params"] if take_b else a["params"], "choice": rename(b["choice"]) if take_b else a["choice"],
-            "validation": val, "history": a["history"], "history_b": b["history"],
-            "rollouts": a["rollouts"] + b["rollouts"], "wall_s": a["wall_s"] + b["wall_s"]}  # fmt: skip
+    merged = {"params": b["params"] if take_b else a["params"], "choice": rename(b["choice"]) if take_b else a["choice"],
+              "validation": val, "history": a["history"], "history_b": b["history"],
+              "rollouts": a["rollouts"] + b["rollouts"], "wall_s": a["wall_s"] + b["wall_s"]}  # fmt: skip
+    for field in ("finalists", "validation_errors"):
+        if field in a and field in b:
+            merged[field] = {**a[field], **{rename(n): v for n, v in b[field].items()}}
+    return merged
+
+
+def verify_by_replay(out: dict, replay, base_name: str = "plan", quantile: float = REPLAY_QUANTILE, progress=print):
+    """Guard a harden (or better_of) result against a rounding-fragile throw: walk its finalists from
+    the lowest validation fitness up to the base, replay each noise-free in the program that records
+    the plan (`replay`: ThrowParams -> unbatched ThrowResult), and keep the first whose replay is valid
+    and within the `quantile` of its own validation draws' errors. A finalist whose recorded outcome
+    is worse than that (its compiled replay flips a contact event the noisy program did not) is
+    rejected; the base is never replayed (its outcome is the plan's record).
+    Returns (name kept, its replay result or None for the base, checks: [{"name", "replay_error_m",
+    "bound_m", "kept"}] of every finalist replayed, in order: the rejected ones, then the kept one)."""
+    val = out["validation"]
+    checks = []
+    for name in sorted(val, key=lambda n: (val[n], n != base_name)):
+        if name == base_name:
+            break
+        errs = np.asarray(out["validation_errors"][name], np.float64)
+        finite = errs[np.isfinite(errs)]
+        bound = float(np.quantile(finite, quantile)) if finite.size else -math.inf
+        res = replay(out["finalists"][name])
+        err = float(res.error) if bool(res.valid) else math.inf
+        checks.append({"name": name, "replay_error_m": err, "bound_m": bound, "kept": err <= bound})
+        if err <= bound:
+            progress(f"robust: the {name}'s noise-free replay misses by {err * 1e3:.1f} mm, within {bound * 1e3:.1f} mm "
+                     f"(the {quantile:.0%} quantile of its validation draws)")  # fmt: skip
+            return name, res, checks
+        progress(f"robust: the {name} rejected: its noise-free replay misses by {err * 1e3:.1f} mm, beyond "
+                 f"{bound * 1e3:.1f} mm (the {quantile:.0%} quantile of its validation draws)")  # fmt: skip
+    return base_name, None, checks
 
 
 def _one(params, i):
@@ -311,11 +355,22 @@ def _one(params, i):
     return jax.tree.map(lambda a: a[i] if jnp.ndim(a) > 0 else a, params)
 
 
+def equal_mass_nodes(std: float, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(offsets (n,) s, probabilities (n,) = 1/n): the midpoints in probability of n equal-mass slices
+    of a N(0, std^2) gripper-timing error (offset i at the (i + 1/2)/n quantile). Unlike Gauss-Hermite
+    nodes, which leave gaps of up to ~1 std near the mean, these put a node in every slice of mass 1/n,
+    so a narrow window of offsets that flags the throw (recontact) with probability >= 2/n is seen."""
+    inv = statistics.NormalDist().inv_cdf
+    return std * np.array([inv((i + 0.5) / n) for i in range(n)]), np.full(n, 1.0 / n)
+
+
 def screen(program, lanes: dict, board, key: jax.Array, options: RobustOptions, limit_excess=None, quadrature=None,
            width: int | None = None) -> dict | None:  # fmt: skip
     """Rank the search's lanes (search.solve_throw's stats["lanes"]) by their robust fitness: the
-    eligible ones and the kept one, each on the same options.samples draws (split from `key`), or with
-    `quadrature` (harden's) on the timing nodes. None when fewer than two lanes are to be compared.
+    eligible ones and the kept one, each on the same draws (split from `key`): options.samples random
+    draws, or with `quadrature` (harden's) on timing nodes: options.screen_nodes equal-mass nodes
+    (equal_mass_nodes), or where that is 0 the generations' options.samples Gauss-Hermite nodes. None
+    when fewer than two lanes are to be compared.
     Returns {"lanes": (n,) indices, "fitness": (n,) m, "picked": the lane of the lowest fitness,
     "chosen": the search's kept lane, "rollouts"}."""
     chosen = int(lanes["chosen"])
@@ -323,12 +378,14 @@ def screen(program, lanes: dict, board, key: jax.Array, options: RobustOptions, 
     if len(idx) < 2:
         return None
     params = _one(lanes["params"], idx)
-    prog, nodes = program, None
+    prog, nodes, draws = program, None, options.samples
     if quadrature is not None and float(quadrature[1]) > 0:
-        prog, nodes = quadrature[0], timing_nodes(float(quadrature[1]), options.samples)
-    f, _ = evaluate_throws(prog, params, board, jax.random.split(key, options.samples), options, limit_excess, width,
-                           nodes)  # fmt: skip
-    n = len(idx) * options.samples
+        std = float(quadrature[1])
+        draws = options.screen_nodes or options.samples
+        prog = quadrature[0]
+        nodes = equal_mass_nodes(std, draws) if options.screen_nodes else timing_nodes(std, draws)
+    f, _ = evaluate_throws(prog, params, board, jax.random.split(key, draws), options, limit_excess, width, nodes)
+    n = len(idx) * draws
     picked = min(range(len(idx)), key=lambda i: (f[i], idx[i] != chosen))  # a tie keeps the search's lane
     return {"lanes": idx, "fitness": f, "picked": int(idx[picked]), "chosen": chosen,
             "rollouts": n if width is None else -(-n // width) * width}  # fmt: skip
@@ -393,7 +450,10 @@ def harden_plan(plan, result, noise: rollout.ThrowNoise, key: jax.Array, options
     lanes: None or the search's stats["lanes"]: with options.screen_lanes they are screened first
     (`screen`, draws from fold_in(key, 2)); if the least noise-sensitive lane is not the plan's, it
     is hardened too, with the same key, and the better of the two runs on their common validation
-    draws is kept (better_of; info["screen"] records the ranking). setting: plan_setting's of this plan (its compiled program reused), or None."""
+    draws is kept (better_of; info["screen"] records the ranking). setting: plan_setting's of this plan (its compiled program reused), or None.
+    The kept finalist must pass verify_by_replay (its noise-free replay in the recording program within
+    its validation draws' REPLAY_QUANTILE); a rejected one gives way to the next, down to the plan
+    itself (info["replay_checks"]: verify_by_replay's checks)."""
     import dataclasses as dc
 
     from mjxdart import flight, search, trajectory
@@ -420,7 +480,22 @@ def harden_plan(plan, result, noise: rollout.ThrowNoise, key: jax.Array, options
                       quadrature, base_name=name)  # fmt: skip
         out = better_of(out, lane, name)
         progress(f"robust: keeping the {out['choice']}")
-    info = {k: v for k, v in out.items() if k != "params"}
+    # the recording program and horizon of a kept throw (plan.json's noise-free result, what `simulate` replays)
+    sim = rollout.shared_throw_program(scene, chain, cfg, dynamic_horizon=True)
+
+    def horizon(params):  # a later opening releases later: the horizon it needs, within the program's grid
+        clear = search.rollout_config(float(trajectory.release_clear_time(params, plan.kind)), plan.kind, plan.dt)
+        return min(max(int(plan.steps), clear.trajectory.steps), traj.steps)
+
+    def replay(params):
+        res = sim(rollout.widen(params, int(plan.sim_batch)), rollout.widen(board, int(plan.sim_batch)), drag, horizon(params))
+        return jax.tree.map(lambda x: x[0], res)
+
+    choice, res, checks = verify_by_replay(out, replay, progress=progress)
+    if choice != out["choice"]:
+        progress(f"robust: keeping the {choice}")
+    info = {k: v for k, v in out.items() if k not in ("params", "finalists", "validation_errors")}
+    info["choice"], info["replay_checks"] = choice, checks
     if screened is not None:
         info["rollouts"] += screened["rollouts"]
         info["wall_s"] += t_screen
@@ -429,15 +504,10 @@ def harden_plan(plan, result, noise: rollout.ThrowNoise, key: jax.Array, options
     info["noise"] = {"release_timing_s": float(noise.release_timing), "joint_velocity": float(noise.joint_velocity),
                      "gripper_delay_s": float(noise.gripper_delay)}  # fmt: skip
     info["options"] = dc.asdict(options)
-    if out["choice"] == "plan":
+    if choice == "plan":
         return plan, result, info
-    params = out["params"]
-    # the horizon the hardened throw needs (a later opening releases later), within the program's grid
-    clear = search.rollout_config(float(trajectory.release_clear_time(params, plan.kind)), plan.kind, plan.dt)
-    n_steps = min(max(int(plan.steps), clear.trajectory.steps), traj.steps)
-    sim = rollout.shared_throw_program(scene, chain, cfg, dynamic_horizon=True)
-    width = int(plan.sim_batch)
-    res = jax.tree.map(lambda x: x[0], sim(rollout.widen(params, width), rollout.widen(board, width), drag, n_steps))
+    params = out["finalists"][choice]
+    n_steps = horizon(params)
     tp = trajectory.make_plan(params, traj, chain=chain)
     ctrl, _ = trajectory.actuator_commands(scene, tp)
     body = flight.dart_body_from_scene(scene)
@@ -455,7 +525,8 @@ def report(info: dict, options: RobustOptions, search_error_m: float) -> dict:
     """The JSON record of one harden_plan run (summary.json's and a sweep journal's "robust"): which
     throw was kept, the noise, the objective, the validation fitness of plan / best member / final mean
     in mm (None where a draw missed: finite JSON), the noise-free error the search had found, mm, and
-    the hardening's rollouts and wall time; with a lane screen, "screen": the lanes compared, their
+    the hardening's rollouts and wall time; where finalists were replayed (verify_by_replay),
+    "replay_checks" (name, noise-free replay error and bound mm, kept); with a lane screen, "screen": the lanes compared, their
     fitness mm, the lane picked and the search's own."""
     mm = lambda v: float(v) * 1e3 if math.isfinite(float(v)) else None  # noqa: E731
     out = {"choice": info["choice"], "noise": info["noise"], "objective": options.objective,
@@ -463,6 +534,9 @@ def report(info: dict, options: RobustOptions, search_error_m: float) -> dict:
             "validation_fitness_mm": {k: mm(v) for k, v in info["validation"].items()},
             "search_error_mm": mm(search_error_m), "rollouts": int(info["rollouts"]),
             "wall_s": round(float(info["wall_s"]), 1)}  # fmt: skip
+    if info.get("replay_checks"):
+        out["replay_checks"] = [{"name": r["name"], "replay_error_mm": mm(r["replay_error_m"]), "bound_mm": mm(r["bound_m"]),
+                                 "kept": bool(r["kept"])} for r in info["replay_checks"]]  # fmt: skip
     sc = info.get("screen")
     if sc is not None:
         out["screen"] = {"lanes": sc["lanes"], "fitness_mm": [mm(f) for f in sc["fitness_m"]], "picked": sc["picked"],

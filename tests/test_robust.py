@@ -86,6 +86,11 @@ def test_harden_finds_the_robust_throw_of_a_toy_problem():
     assert len(out["history"]) == opts.generations
     again = robust.harden(program, base, None, jax.random.PRNGKey(0), opts, progress=lambda s: None)
     assert again["validation"] == val  # explicit keys: the same key, the same run
+    # every finalist's throw and per-draw validation errors come out (what harden_plan's replay check reads)
+    assert set(out["finalists"]) == set(val) == set(out["validation_errors"])
+    assert out["finalists"][out["choice"]] is out["params"]
+    for name, errs in out["validation_errors"].items():  # the toy's draws are clean: the fitness is their mean
+        assert errs.shape == (opts.validation,) and float(np.mean(errs)) == pytest.approx(val[name], rel=1e-6)
 
 
 def test_harden_keeps_a_plan_that_is_already_robust():
@@ -152,10 +157,62 @@ def test_two_hardenings_on_one_key_keep_the_better_on_their_common_validation():
                                       "lane 1 final mean"}  # fmt: skip
     assert out["choice"] == "lane 1" and out["params"] is b["params"]
     assert out["rollouts"] == a["rollouts"] + b["rollouts"] and out["history_b"] == b["history"]
+    assert set(out["finalists"]) == set(out["validation_errors"]) == set(out["validation"])
+    assert out["finalists"]["lane 1 best member"] is b["finalists"]["best member"]
+    assert out["finalists"][out["choice"]] is out["params"]
     tie = b | {"validation": {"lane 1": a["validation"][a["choice"]]}, "choice": "lane 1"}
     assert robust.better_of(a, tie, "lane 1")["choice"] == a["choice"]  # a tie keeps the first run's throw
     with pytest.raises(ValueError, match="in both runs"):
         robust.better_of(a, a, "plan")  # both bases named "plan"
+
+
+class _Replayed(NamedTuple):
+    error: float
+    valid: bool
+
+
+def test_a_finalist_whose_replay_leaves_its_validation_range_gives_way_to_the_next():
+    """verify_by_replay: finalists in validation order, each replayed noise-free; one whose replay is
+    beyond the 90 % quantile of its own validation draws (a rounding-fragile throw) or is not valid is
+    rejected; the base is never replayed."""
+    draws = np.linspace(0.0, 0.010, 11)  # 0..10 mm: the 90 % quantile is 9 mm
+    out = {"validation": {"plan": 0.020, "best member": 0.005, "final mean": 0.006, "lane 1": 0.007},
+           "validation_errors": {"plan": draws + 0.015, "best member": draws, "final mean": draws,
+                                 "lane 1": np.append(draws, np.inf)},
+           "finalists": {"plan": "p", "best member": "b", "final mean": "f", "lane 1": "l"}}  # fmt: skip
+    replayed = []
+
+    def replay(replays):
+        def run(params):
+            replayed.append(params)
+            return replays[params]
+
+        return run
+
+    kept = lambda replays: robust.verify_by_replay(out, replay(replays), progress=lambda s: None)  # noqa: E731
+    name, res, checks = kept({"b": _Replayed(0.0089, True)})
+    assert (name, res, replayed) == ("best member", _Replayed(0.0089, True), ["b"])
+    assert checks == [{"name": "best member", "replay_error_m": 0.0089, "bound_m": pytest.approx(0.009), "kept": True}]
+    replayed.clear()
+    name, res, checks = kept({"b": _Replayed(0.0713, True), "f": _Replayed(0.004, True)})  # the 2.2 m board's case
+    assert (name, replayed) == ("final mean", ["b", "f"]) and res.error == 0.004
+    assert checks[0] == {"name": "best member", "replay_error_m": 0.0713, "bound_m": pytest.approx(0.009), "kept": False}
+    assert [c["kept"] for c in checks] == [False, True]
+    replayed.clear()
+    # all rejected (an invalid replay too; lane 1's lost draw does not widen its bound): the plan, not replayed
+    name, res, checks = kept({"b": _Replayed(0.02, True), "f": _Replayed(0.001, False), "l": _Replayed(0.0095, True)})
+    assert (name, res, replayed) == ("plan", None, ["b", "f", "l"])
+    assert [r["name"] for r in checks] == ["best member", "final mean", "lane 1"] and not any(c["kept"] for c in checks)
+    assert checks[1]["replay_error_m"] == np.inf and checks[2]["bound_m"] == pytest.approx(0.009)
+    replayed.clear()
+    # the plan first in validation order: kept without any replay
+    assert robust.verify_by_replay(out | {"validation": {**out["validation"], "plan": 0.001}}, replay({}),
+                                   progress=lambda s: None) == ("plan", None, [])  # fmt: skip
+    assert replayed == []
+    rep = robust.report({"choice": "plan", "noise": {}, "validation": out["validation"], "rollouts": 0, "wall_s": 0.0,
+                         "replay_checks": checks}, robust.RobustOptions(), 0.001)  # fmt: skip
+    assert rep["replay_checks"][1] == {"name": "final mean", "replay_error_mm": None, "bound_mm": pytest.approx(9.0),
+                                       "kept": False}  # fmt: skip
 
 
 @pytest.mark.slow
@@ -211,7 +268,9 @@ def test_throw_with_robust_timing_writes_a_plan_that_resimulates(tmp_path, capsy
     if sc is not None:
         assert sc["chosen"] in sc["lanes"] and len(sc["fitness_mm"]) == len(sc["lanes"])
     assert set(rb["validation_fitness_mm"]) == finalists and rb["choice"] in finalists
-    assert rb["validation_fitness_mm"][rb["choice"]] == min(rb["validation_fitness_mm"].values())
+    rejected = {r["name"] for r in rb.get("replay_checks", []) if not r["kept"]}  # noise-free replay failed its check
+    assert rb["choice"] not in rejected
+    assert rb["validation_fitness_mm"][rb["choice"]] == min(v for n, v in rb["validation_fitness_mm"].items() if n not in rejected)
     if rb["choice"] == "plan":
         assert summary["error_mm"] == pytest.approx(rb["search_error_mm"])
     plan = plan_io.read_plan(out / "plan.json")
@@ -281,3 +340,35 @@ def test_robust_throws_search_for_lanes_to_screen_unless_told_not_to():
         _, ropts = cli._robust_settings(args)
         assert (None if ropts is None else ropts.screen_lanes) == screen
         assert cli._lanes_within_tol(args, ropts) == lanes
+
+
+def test_equal_mass_nodes_slice_the_gaussian_and_let_the_screen_see_a_narrow_flagged_window():
+    """A lane whose throw recontacts only for openings 0.05-0.3 std late lies between the
+    Gauss-Hermite nodes (+-0.54 std nearest the mean): that screen ranks it first; 16 equal-mass
+    nodes put two nodes in the window (mass 0.10) and rank the clean lane first."""
+    import statistics
+
+    offsets, probs = robust.equal_mass_nodes(2e-3, 16)
+    np.testing.assert_allclose(probs, 1 / 16)
+    cdf = [statistics.NormalDist(0, 2e-3).cdf(o) for o in offsets]
+    np.testing.assert_allclose(cdf, (np.arange(16) + 0.5) / 16, atol=1e-12)
+    np.testing.assert_allclose(offsets, -offsets[::-1], atol=1e-15)
+    std, lead = 1e-3, 0.07
+
+    def untimed(p, b, k):  # lane 0 (v0 = 0.5): 1 mm error, recontacts in the window; lane 1: 3 mm, clean
+        late = lead - p.open_lead  # the node's offset (evaluate_throws opens offset s later)
+        window = (late > 0.05 * std) & (late < 0.3 * std) & (p.v_release[:, 0] < 0.6)
+        err = jnp.where(p.v_release[:, 0] < 0.6, 1e-3, 3e-3) + 0 * late
+        n = err.shape[0]
+        return FakeResults(err, jnp.ones(n, bool), jnp.zeros(n, bool), window)
+
+    lanes = _lanes([0.5, 0.7], [0.35, 0.35], [True, True], chosen=0)
+    quadrature = (untimed, std)
+    key = jax.random.PRNGKey(0)
+    gh = robust.screen(None, lanes, None, key, robust.RobustOptions(samples=8), quadrature=quadrature)
+    assert gh["picked"] == 0 and gh["fitness"][0] == pytest.approx(1e-3, rel=1e-5)  # the window unseen
+    em = robust.screen(None, lanes, None, key, robust.RobustOptions(samples=8, screen_nodes=16), quadrature=quadrature)
+    assert em["picked"] == 1 and em["rollouts"] == 32
+    assert em["fitness"][0] == pytest.approx(1e-3 + robust.PENALTY * 2 / 16, rel=1e-5)  # 2 of 16 nodes flagged
+    with pytest.raises(ValueError, match="RobustOptions.screen_nodes"):
+        robust.RobustOptions(screen_nodes=-1)
