@@ -598,6 +598,9 @@ def _add_robust_options(p: argparse.ArgumentParser, what: str) -> None:
                    help="robust CMA-ES generations (default 10)")  # fmt: skip
     p.add_argument("--robust-samples", type=_positive_int("--robust-samples", 1, 256), default=8,
                    help="noise draws per member and generation (default 8)")  # fmt: skip
+    p.add_argument("--robust-screen-nodes", type=_positive_int("--robust-screen-nodes", 0, 256), default=32,
+                   help="the lane screen ranks on this many equal-mass gripper-timing nodes (0: on the generations' "
+                        "Gauss-Hermite nodes; default 32)")  # fmt: skip
     p.add_argument("--robust-no-screen", action="store_true",
                    help="harden the search's kept throw as is, without first ranking its accurate clean lanes under the noise")  # fmt: skip
 
@@ -610,7 +613,7 @@ def _robust_settings(args: argparse.Namespace):
 
     noise = rollout.ThrowNoise(release_timing=args.robust_timing, joint_velocity=args.robust_velocity)
     return noise, robust.RobustOptions(samples=args.robust_samples, generations=args.robust_generations,
-                                       screen_lanes=not args.robust_no_screen)  # fmt: skip
+                                       screen_lanes=not args.robust_no_screen, screen_nodes=args.robust_screen_nodes)  # fmt: skip
 
 
 def _lanes_within_tol(args: argparse.Namespace, ropts) -> int:

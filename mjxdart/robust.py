@@ -78,7 +78,10 @@ class RobustOptions:
         the search's, it is hardened too (same key) and the better run on the validation kept.
       screen_nodes: with the timing quadrature, the screen ranks on this many equal-mass timing nodes
         (equal_mass_nodes: they see narrow windows of flagged openings); 0: on the generations'
-        `samples` Gauss-Hermite nodes.
+        `samples` Gauss-Hermite nodes. experiments/robust_lanes.py --screens, 3 seeds, 8-16 lanes
+        against 256 test draws each: 32 equal-mass nodes estimate a lane's test fitness within a
+        median 0.3-7.6 mm (rank correlation 0.99 / 0.71 / 0.97), 8 Gauss-Hermite nodes within
+        1.6-38 mm (0.97 / 0.12 / 0.69); README.
     """
 
     samples: int = 8
@@ -92,7 +95,7 @@ class RobustOptions:
     sigma_lead: float = 1e-3
     timing_quadrature: bool = True
     screen_lanes: bool = True
-    screen_nodes: int = 0
+    screen_nodes: int = 32
 
     def __post_init__(self):
         for name, lo in (("samples", 1), ("popsize", 2), ("generations", 0), ("validation", 1), ("screen_nodes", 0)):
@@ -359,7 +362,7 @@ def equal_mass_nodes(std: float, n: int) -> tuple[np.ndarray, np.ndarray]:
     """(offsets (n,) s, probabilities (n,) = 1/n): the midpoints in probability of n equal-mass slices
     of a N(0, std^2) gripper-timing error (offset i at the (i + 1/2)/n quantile). Unlike Gauss-Hermite
     nodes, which leave gaps of up to ~1 std near the mean, these put a node in every slice of mass 1/n,
-    so a narrow window of offsets that flags the throw (recontact) with probability >= 2/n is seen."""
+    so a window of offsets that flags the throw (recontact) with probability above 1/n holds a node."""
     inv = statistics.NormalDist().inv_cdf
     return std * np.array([inv((i + 0.5) / n) for i in range(n)]), np.full(n, 1.0 / n)
 

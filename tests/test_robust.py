@@ -340,6 +340,12 @@ def test_robust_throws_search_for_lanes_to_screen_unless_told_not_to():
         _, ropts = cli._robust_settings(args)
         assert (None if ropts is None else ropts.screen_lanes) == screen
         assert cli._lanes_within_tol(args, ropts) == lanes
+    _, ropts = cli._robust_settings(parse("--robust-timing", "0.001"))
+    assert ropts.screen_nodes == robust.RobustOptions().screen_nodes == 32
+    _, ropts = cli._robust_settings(parse("--robust-timing", "0.001", "--robust-screen-nodes", "0"))
+    assert ropts.screen_nodes == 0
+    with pytest.raises(SystemExit):
+        parse("--robust-screen-nodes", "-1")
 
 
 def test_equal_mass_nodes_slice_the_gaussian_and_let_the_screen_see_a_narrow_flagged_window():
@@ -365,7 +371,7 @@ def test_equal_mass_nodes_slice_the_gaussian_and_let_the_screen_see_a_narrow_fla
     lanes = _lanes([0.5, 0.7], [0.35, 0.35], [True, True], chosen=0)
     quadrature = (untimed, std)
     key = jax.random.PRNGKey(0)
-    gh = robust.screen(None, lanes, None, key, robust.RobustOptions(samples=8), quadrature=quadrature)
+    gh = robust.screen(None, lanes, None, key, robust.RobustOptions(samples=8, screen_nodes=0), quadrature=quadrature)
     assert gh["picked"] == 0 and gh["fitness"][0] == pytest.approx(1e-3, rel=1e-5)  # the window unseen
     em = robust.screen(None, lanes, None, key, robust.RobustOptions(samples=8, screen_nodes=16), quadrature=quadrature)
     assert em["picked"] == 1 and em["rollouts"] == 32
