@@ -125,14 +125,9 @@ def main(argv=None) -> int:
     t = time.perf_counter()
     lane_err, lane_bad, lane_fit = test(robust._one(lanes["params"], idx))
     log(f"{len(idx)} lanes x {args.test} test draws in {time.perf_counter() - t:.0f} s")
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT).stdout.strip()
     tag = "gpu" if jax.default_backend() == "gpu" else "cpu"
-    row = {
-        "date": time.strftime("%Y-%m-%d"), "commit": commit, "device": jax.devices()[0].device_kind,
-        "board": args.board, "preset": args.preset, "seed": args.seed, "starts": args.starts, "candidates": args.candidates,
-        "lanes_within_tol": args.lanes_within_tol,
-        "noise": {"release_timing_s": args.timing, "joint_velocity": args.velocity}, "test_draws": args.test,
-        "search_error_mm": float(result.error) * 1e3, "search_wall_s": round(st["wall_s"], 1),
+    row = run_fields(args, result) | {
+        "search_wall_s": round(st["wall_s"], 1),
         "lanes": [int(i) for i in idx], "chosen": int(screened["chosen"]), "picked": int(screened["picked"]),
         "lane_nominal_error_mm": [round(float(lanes["error"][i]) * 1e3, 3) for i in idx],
         "lane_screen_fitness_mm": [round(float(f) * 1e3, 3) if np.isfinite(f) else None for f in screened["fitness_m"]],
@@ -148,6 +143,16 @@ def main(argv=None) -> int:
     figure(row, lane_err, hardened, png)
     log(f"wrote {path} and {png} ({row['wall_s']:.0f} s)")
     return 0
+
+
+def run_fields(args, result) -> dict:
+    """The fields every row starts with: when, which commit and device, the board, search and noise."""
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT).stdout.strip()
+    return {"date": time.strftime("%Y-%m-%d"), "commit": commit, "device": jax.devices()[0].device_kind,
+            "board": args.board, "preset": args.preset, "seed": args.seed, "starts": args.starts,
+            "candidates": args.candidates, "lanes_within_tol": args.lanes_within_tol,
+            "noise": {"release_timing_s": args.timing, "joint_velocity": args.velocity}, "test_draws": args.test,
+            "search_error_mm": float(result.error) * 1e3}  # fmt: skip
 
 
 def spearman(a, b) -> float:
@@ -181,14 +186,9 @@ def compare_screens(args, plan, result, st, lanes, noise, setting, opts, noisy, 
                          "fitness_mm": [round(float(f) * 1e3, 2) for f in sc["fitness"]]}  # fmt: skip
         log(f"screen on {name}: picked #{sc['picked']} (test {lane_fit[pick] * 1e3:.1f} mm), "
             f"Spearman {screens[name]['spearman']:.2f}, {screens[name]['wall_s']:.0f} s")
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT).stdout.strip()
     tag = "gpu" if jax.default_backend() == "gpu" else "cpu"
-    row = {
-        "date": time.strftime("%Y-%m-%d"), "commit": commit, "device": jax.devices()[0].device_kind,
-        "board": args.board, "preset": args.preset, "seed": args.seed, "starts": args.starts, "candidates": args.candidates,
-        "lanes_within_tol": args.lanes_within_tol,
-        "noise": {"release_timing_s": args.timing, "joint_velocity": args.velocity}, "test_draws": args.test,
-        "search_error_mm": float(result.error) * 1e3, "lanes": [int(i) for i in idx], "chosen": chosen,
+    row = run_fields(args, result) | {
+        "lanes": [int(i) for i in idx], "chosen": chosen,
         "test_best": best, "chosen_test_fitness_mm": round(float(lane_fit[list(idx).index(chosen)]) * 1e3, 2),
         "best_test_fitness_mm": round(float(lane_fit.min()) * 1e3, 2),
         "lane_test": [stats(e, f, ft) for e, f, ft in zip(lane_err, lane_bad, lane_fit, strict=True)],
