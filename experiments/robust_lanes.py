@@ -100,7 +100,7 @@ def main(argv=None) -> int:
         return err, bad, f
 
     if args.screens is not None:
-        return compare_screens(args, plan, result, st, lanes, noise, setting, opts, noisy, k_harden, test, log, t_all)
+        return compare_screens(args, result, lanes, noise, setting, opts, noisy, k_harden, test, log, t_all)
     # C: `throw --robust-*`: the lanes screened and, where the screen picks another lane, that one
     # hardened too with the same key, the better of the two kept on their common validation draws
     # (robust.better_of); A: `throw --robust-no-screen`: the search's kept lane hardened alone.
@@ -161,10 +161,10 @@ def spearman(a, b) -> float:
     return float(np.corrcoef(ra, rb)[0, 1])
 
 
-def compare_screens(args, plan, result, st, lanes, noise, setting, opts, noisy, k_harden, test, log, t_all) -> int:
+def compare_screens(args, result, lanes, noise, setting, opts, noisy, k_harden, test, log, t_all) -> int:
     """--screens: the lanes ranked by each screen (harden_plan's key), against their test fitness."""
     chosen = int(lanes["chosen"])
-    idx = np.union1d(np.flatnonzero(np.asarray(lanes["eligible"], bool)), [chosen]).astype(int)
+    idx = robust.screened_lanes(lanes)
     if len(idx) < 2:
         raise SystemExit(f"fewer than two lanes to compare (eligible {np.asarray(lanes['eligible']).astype(int)})")
     t = time.perf_counter()

@@ -367,6 +367,11 @@ def equal_mass_nodes(std: float, n: int) -> tuple[np.ndarray, np.ndarray]:
     return std * np.array([inv((i + 0.5) / n) for i in range(n)]), np.full(n, 1.0 / n)
 
 
+def screened_lanes(lanes: dict) -> np.ndarray:
+    """The lanes `screen` compares: (n,) sorted indices of the eligible lanes and the search's kept one."""
+    return np.union1d(np.flatnonzero(np.asarray(lanes["eligible"], bool)), [int(lanes["chosen"])]).astype(int)
+
+
 def screen(program, lanes: dict, board, key: jax.Array, options: RobustOptions, limit_excess=None, quadrature=None,
            width: int | None = None) -> dict | None:  # fmt: skip
     """Rank the search's lanes (search.solve_throw's stats["lanes"]) by their robust fitness: the
@@ -377,7 +382,7 @@ def screen(program, lanes: dict, board, key: jax.Array, options: RobustOptions, 
     Returns {"lanes": (n,) indices, "fitness": (n,) m, "picked": the lane of the lowest fitness,
     "chosen": the search's kept lane, "rollouts"}."""
     chosen = int(lanes["chosen"])
-    idx = np.union1d(np.flatnonzero(np.asarray(lanes["eligible"], bool)), [chosen]).astype(int)
+    idx = screened_lanes(lanes)
     if len(idx) < 2:
         return None
     params = _one(lanes["params"], idx)
