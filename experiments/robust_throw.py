@@ -9,10 +9,11 @@ for both) and without noise, and writes the distributions, the search history an
 
   PYTHONPATH=. python experiments/robust_throw.py [--plan P] [--timing 0.001] [--velocity 0]
       [--objective mean|cvar] [--generations 10] [--samples 8] [--popsize 8] [--test 256]
+      [--node-rule gauss-hermite|equal-mass]
 
 Results: one line per run appended to experiments/results/robust_throw_<cpu|gpu>.jsonl; figure
-experiments/figures/robust_throw_<tag>_<objective>_t<ms>_v<rel>_s<seed>_g<generations>[_rand].png (_rand:
---random-timing; the figures of before 2026-12-17's quadrature were renamed so).
+experiments/figures/robust_throw_<tag>_<objective>_t<ms>_v<rel>_s<seed>_g<generations>[_rand|_em].png (_rand:
+--random-timing, the figures of before 2026-12-17's quadrature were renamed so; _em: --node-rule equal-mass).
 """
 
 from __future__ import annotations
@@ -60,6 +61,8 @@ def main(argv=None) -> int:
     ap.add_argument("--random-timing", action="store_true",
                     help="the generations draw the timing error at random (before 2026-12-17) instead of on "
                          "Gauss-Hermite nodes (RobustOptions.timing_quadrature)")  # fmt: skip
+    ap.add_argument("--node-rule", choices=robust.NODE_RULES, default=robust.RobustOptions.node_rule,
+                    help="the generations' timing nodes (RobustOptions.node_rule)")
     ap.add_argument("--out", default=str(ROOT / "experiments" / "results"))
     args = ap.parse_args(argv)
     compile_cache.enable(compile_cache.cache_dir())
@@ -78,7 +81,7 @@ def main(argv=None) -> int:
     program = robust.noisy_program(scene, chain, cfg, drag)
     opts = robust.RobustOptions(samples=args.samples, popsize=args.popsize, generations=args.generations,
                                 validation=args.validation, objective=args.objective,
-                                timing_quadrature=not args.random_timing)  # fmt: skip
+                                timing_quadrature=not args.random_timing, node_rule=args.node_rule)  # fmt: skip
     width = opts.width
     k_search, k_test = jax.random.split(jax.random.PRNGKey(args.seed))
     test_keys = jax.random.split(k_test, args.test)
@@ -115,7 +118,8 @@ def main(argv=None) -> int:
         "plan": str(pathlib.Path(args.plan).relative_to(ROOT) if pathlib.Path(args.plan).is_relative_to(ROOT) else args.plan),
         "noise": {"release_timing_s": args.timing, "joint_velocity": args.velocity},
         "options": {k: getattr(opts, k) for k in ("samples", "popsize", "generations", "validation", "objective", "alpha",
-                                                  "sigma_q", "sigma_v", "sigma_lead", "timing_quadrature")},
+                                                  "sigma_q", "sigma_v", "sigma_lead", "timing_quadrature",
+                                                  "node_rule")},
         "seed": args.seed, "choice": out["choice"], "validation_fitness_mm": {k: v * 1e3 for k, v in out["validation"].items()},
         "history": out["history"], "search_wall_s": round(out["wall_s"], 1),
         "plan_nominal_error_mm": float(nominal0.error[0]) * 1e3, "hardened_nominal_error_mm": float(nominal1.error[0]) * 1e3,
@@ -134,7 +138,7 @@ def main(argv=None) -> int:
     path = res_dir / f"robust_throw_{tag}.jsonl"
     journal.append(path, row)  # one line per run
     name = (f"robust_throw_{tag}_{args.objective}_t{args.timing * 1e3:g}ms_v{args.velocity:g}_s{args.seed}_g{args.generations}"
-            f"{'_rand' if args.random_timing else ''}.png")  # fmt: skip
+            f"{'_rand' if args.random_timing else ''}{'_em' if args.node_rule == 'equal-mass' and not args.random_timing else ''}.png")  # fmt: skip
     figure(np.asarray(before.error) * 1e3, np.asarray(after.error) * 1e3, out["history"], args,
            ROOT / "experiments" / "figures" / name)  # fmt: skip
     log(f"wrote {path} ({row['wall_s']:.0f} s)")

@@ -214,7 +214,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
                                    lanes_within_tol=_lanes_within_tol(args, ropts))  # fmt: skip
     spec = {"centres": centres.tolist(), "preset": args.preset, "seed": args.seed, "options": dataclasses.asdict(options)}
     if noise is not None:  # only then: a sweep without hardening keeps the spec it always had
-        spec["robust"] = {"noise": dataclasses.asdict(noise), "options": dataclasses.asdict(ropts)}
+        spec["robust"] = {"noise": dataclasses.asdict(noise), "options": ropts.spec()}
     out.mkdir(parents=True, exist_ok=True)
     try:
         sweep.write_spec(out, spec)
@@ -600,7 +600,10 @@ def _add_robust_options(p: argparse.ArgumentParser, what: str) -> None:
                    help="noise draws per member and generation (default 8)")  # fmt: skip
     p.add_argument("--robust-screen-nodes", type=_positive_int("--robust-screen-nodes", 0, 256), default=32,
                    help="the lane screen ranks on this many equal-mass gripper-timing nodes (0: on the generations' "
-                        "Gauss-Hermite nodes; default 32)")  # fmt: skip
+                        "timing nodes; default 32)")  # fmt: skip
+    p.add_argument("--robust-node-rule", choices=("gauss-hermite", "equal-mass"), default="gauss-hermite",
+                   help="the generations' gripper-timing nodes: Gauss-Hermite quadrature or equal-mass slices "
+                        "(default gauss-hermite)")  # fmt: skip
     p.add_argument("--robust-no-screen", action="store_true",
                    help="harden the search's kept throw as is, without first ranking its accurate clean lanes under the noise")  # fmt: skip
 
@@ -613,7 +616,8 @@ def _robust_settings(args: argparse.Namespace):
 
     noise = rollout.ThrowNoise(release_timing=args.robust_timing, joint_velocity=args.robust_velocity)
     return noise, robust.RobustOptions(samples=args.robust_samples, generations=args.robust_generations,
-                                       screen_lanes=not args.robust_no_screen, screen_nodes=args.robust_screen_nodes)  # fmt: skip
+                                       screen_lanes=not args.robust_no_screen, screen_nodes=args.robust_screen_nodes,
+                                       node_rule=args.robust_node_rule)  # fmt: skip
 
 
 def _lanes_within_tol(args: argparse.Namespace, ropts) -> int:

@@ -53,6 +53,9 @@ PENALTY = 1.0
 # quantile of its validation draws' errors (verify_by_replay)
 REPLAY_QUANTILE = 0.9
 OBJECTIVES = ("mean", "cvar")
+NODE_RULES = ("gauss-hermite", "equal-mass")  # the generations' timing nodes (RobustOptions.node_rule)
+# RobustOptions fields added after sweep specs recorded the options, with the value such a spec implies
+IMPLIED_BEFORE = {"node_rule": "gauss-hermite"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,10 +81,14 @@ class RobustOptions:
         the search's, it is hardened too (same key) and the better run on the validation kept.
       screen_nodes: with the timing quadrature, the screen ranks on this many equal-mass timing nodes
         (equal_mass_nodes: they see narrow windows of flagged openings); 0: on the generations'
-        `samples` Gauss-Hermite nodes. experiments/robust_lanes.py --screens, 3 seeds, 8-16 lanes
+        nodes (node_rule). experiments/robust_lanes.py --screens, 3 seeds, 8-16 lanes
         against 256 test draws each: 32 equal-mass nodes estimate a lane's test fitness within a
         median 0.3-7.6 mm (rank correlation 0.99 / 0.71 / 0.97), 8 Gauss-Hermite nodes within
         1.6-38 mm (0.97 / 0.12 / 0.69); README.
+      node_rule: the generations' `samples` timing nodes with the timing quadrature: "gauss-hermite"
+        (timing_nodes) or "equal-mass" (equal_mass_nodes). experiments/robust_throw.py, 5 seeds, 1 ms
+        noise, 256 test draws: test mean 8.4-10.3 mm (Gauss-Hermite) against 8.9-13.5 (equal-mass,
+        worse on 4 seeds of 5); README.
     """
 
     samples: int = 8
@@ -96,12 +103,15 @@ class RobustOptions:
     timing_quadrature: bool = True
     screen_lanes: bool = True
     screen_nodes: int = 32
+    node_rule: str = "gauss-hermite"
 
     def __post_init__(self):
         for name, lo in (("samples", 1), ("popsize", 2), ("generations", 0), ("validation", 1), ("screen_nodes", 0)):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= lo):
                 raise ValueError(f"RobustOptions.{name}: {v!r}, allowed an integer >= {lo}")
+        if self.node_rule not in NODE_RULES:
+            raise ValueError(f"RobustOptions.node_rule: {self.node_rule!r}, allowed {', '.join(NODE_RULES)}")
         if self.objective not in OBJECTIVES:
             raise ValueError(f"RobustOptions.objective: {self.objective!r}, allowed {', '.join(OBJECTIVES)}")
         if not 0.0 <= self.alpha < 1.0:
@@ -116,6 +126,11 @@ class RobustOptions:
         """Throws per `harden` call: the members and the CMA mean on `samples` draws ((popsize + 1) x
         samples), the one compiled width of the generations, the validation and the lane screen."""
         return (self.popsize + 1) * self.samples
+
+    def spec(self) -> dict:
+        """The options as a sweep spec records them: every field, less those added later (IMPLIED_BEFORE)
+        where they hold the value a spec written before them implies, so that such a sweep still resumes."""
+        return {k: v for k, v in dataclasses.asdict(self).items() if IMPLIED_BEFORE.get(k, object()) != v}
 
     def scale(self) -> np.ndarray:
         """(15,) the unit of each search coordinate: q (7) rad, v (7) rad/s, open_lead s."""
@@ -238,8 +253,8 @@ def harden(program, base, board, key: jax.Array, options: RobustOptions = Robust
     key: split into the validation keys and one key per generation (ask, then the draws).
     v_max: None or (7,) |release speed| bound, rad/s (members are clipped to it).
     quadrature: None, or (program without the timing noise, timing std s): the generations then
-    evaluate every member on options.samples Gauss-Hermite timing nodes (timing_nodes) instead of
-    random timing draws, the same nodes every generation, so CMA-ES ranks on a deterministic
+    evaluate every member on options.samples timing nodes of options.node_rule (generation_nodes)
+    instead of random timing draws, the same nodes every generation, so CMA-ES ranks on a deterministic
     expectation of the timing error (the other noise still drawn per generation); the validation
     keeps `program`'s random draws of all the noise.
     base_name: the name of `base` among the finalists (a tie keeps it).
@@ -268,7 +283,7 @@ def harden(program, base, board, key: jax.Array, options: RobustOptions = Robust
 
     gen_program, nodes = program, None
     if quadrature is not None and float(quadrature[1]) > 0:
-        gen_program, nodes = quadrature[0], timing_nodes(float(quadrature[1]), options.samples)
+        gen_program, nodes = quadrature[0], generation_nodes(float(quadrature[1]), options)
     best_x, best_f, history = x0[None], np.inf, []
     for g in range(options.generations):
         k_ask, k_draw = jax.random.split(jax.random.fold_in(k_run, g))
@@ -367,6 +382,13 @@ def equal_mass_nodes(std: float, n: int) -> tuple[np.ndarray, np.ndarray]:
     return std * np.array([inv((i + 0.5) / n) for i in range(n)]), np.full(n, 1.0 / n)
 
 
+def generation_nodes(std: float, options: RobustOptions) -> tuple[np.ndarray, np.ndarray]:
+    """The generations' timing nodes (offsets (samples,) s, probabilities (samples,)) of a N(0, std^2)
+    timing error: options.samples nodes of options.node_rule (timing_nodes or equal_mass_nodes)."""
+    rule = equal_mass_nodes if options.node_rule == "equal-mass" else timing_nodes
+    return rule(std, options.samples)
+
+
 def screened_lanes(lanes: dict) -> np.ndarray:
     """The lanes `screen` compares: (n,) sorted indices of the eligible lanes and the search's kept one."""
     return np.union1d(np.flatnonzero(np.asarray(lanes["eligible"], bool)), [int(lanes["chosen"])]).astype(int)
@@ -377,7 +399,7 @@ def screen(program, lanes: dict, board, key: jax.Array, options: RobustOptions, 
     """Rank the search's lanes (search.solve_throw's stats["lanes"]) by their robust fitness: the
     eligible ones and the kept one, each on the same draws (split from `key`): options.samples random
     draws, or with `quadrature` (harden's) on timing nodes: options.screen_nodes equal-mass nodes
-    (equal_mass_nodes), or where that is 0 the generations' options.samples Gauss-Hermite nodes. None
+    (equal_mass_nodes), or where that is 0 the generations' nodes (generation_nodes). None
     when fewer than two lanes are to be compared.
     Returns {"lanes": (n,) indices, "fitness": (n,) m, "picked": the lane of the lowest fitness,
     "chosen": the search's kept lane, "rollouts"}."""
@@ -391,7 +413,7 @@ def screen(program, lanes: dict, board, key: jax.Array, options: RobustOptions, 
         std = float(quadrature[1])
         draws = options.screen_nodes or options.samples
         prog = quadrature[0]
-        nodes = equal_mass_nodes(std, draws) if options.screen_nodes else timing_nodes(std, draws)
+        nodes = equal_mass_nodes(std, draws) if options.screen_nodes else generation_nodes(std, options)
     f, _ = evaluate_throws(prog, params, board, jax.random.split(key, draws), options, limit_excess, width, nodes)
     n = len(idx) * draws
     picked = min(range(len(idx)), key=lambda i: (f[i], idx[i] != chosen))  # a tie keeps the search's lane
@@ -461,7 +483,8 @@ def harden_plan(plan, result, noise: rollout.ThrowNoise, key: jax.Array, options
     draws is kept (better_of; info["screen"] records the ranking). setting: plan_setting's of this plan (its compiled program reused), or None.
     The kept finalist must pass verify_by_replay (its noise-free replay in the recording program within
     its validation draws' REPLAY_QUANTILE); a rejected one gives way to the next, down to the plan
-    itself (info["replay_checks"]: verify_by_replay's checks)."""
+    itself (info["replay_checks"]: verify_by_replay's checks; info["rollouts"] counts the replays, plan.sim_batch
+    throws each, and the screen's)."""
     import dataclasses as dc
 
     from mjxdart import flight, search, trajectory
@@ -504,6 +527,7 @@ def harden_plan(plan, result, noise: rollout.ThrowNoise, key: jax.Array, options
         progress(f"robust: keeping the {choice}")
     info = {k: v for k, v in out.items() if k not in ("params", "finalists", "validation_errors")}
     info["choice"], info["replay_checks"] = choice, checks
+    info["rollouts"] += len(checks) * int(plan.sim_batch)  # each replay runs the recording program's width
     if screened is not None:
         info["rollouts"] += screened["rollouts"]
         info["wall_s"] += t_screen

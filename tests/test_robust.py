@@ -46,7 +46,8 @@ def test_fitness_rows_are_members_and_penalties_add_their_share():
 @pytest.mark.parametrize(
     ("kw", "field"),
     [({"samples": 0}, "samples"), ({"popsize": 1}, "popsize"), ({"objective": "max"}, "objective"),
-     ({"alpha": 1.0}, "alpha"), ({"sigma_v": 0.0}, "sigma_v"), ({"validation": 2.5}, "validation")],
+     ({"alpha": 1.0}, "alpha"), ({"sigma_v": 0.0}, "sigma_v"), ({"validation": 2.5}, "validation"),
+     ({"node_rule": "simpson"}, "node_rule")],
 )  # fmt: skip
 def test_options_name_the_bad_field(kw, field):
     with pytest.raises(ValueError, match=f"RobustOptions.{field}"):
@@ -275,6 +276,13 @@ def test_throw_with_robust_timing_writes_a_plan_that_resimulates(tmp_path, capsy
         assert summary["error_mm"] == pytest.approx(rb["search_error_mm"])
     plan = plan_io.read_plan(out / "plan.json")
     assert len(plan["actuator_commands"]["ctrl"]) == plan["trajectory"]["steps"]
+    # the rollouts: each hardening's 2 generations and 3 finalists x 64 validation draws at width (8 + 1) x 2,
+    # the screen's lanes x 32 nodes padded to that width, and each replay at the plan's batch width
+    width = 18
+    hardenings = 2 if sc is not None and sc["picked"] != sc["chosen"] else 1
+    screened = 0 if sc is None else -(-len(sc["lanes"]) * 32 // width) * width
+    replays = len(rb.get("replay_checks", [])) * plan["trajectory"]["sim_batch"]
+    assert rb["rollouts"] == hardenings * (2 * width + 3 * -(-64 // width) * width) + screened + replays
     assert cli.main(["simulate", str(out / "plan.json"), "--json"]) == 0
     sim = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert sim["reproduces_recorded_hit"] is True and sim["commands_match_plan"] is True
@@ -378,3 +386,30 @@ def test_equal_mass_nodes_slice_the_gaussian_and_let_the_screen_see_a_narrow_fla
     assert em["fitness"][0] == pytest.approx(1e-3 + robust.PENALTY * 2 / 16, rel=1e-5)  # 2 of 16 nodes flagged
     with pytest.raises(ValueError, match="RobustOptions.screen_nodes"):
         robust.RobustOptions(screen_nodes=-1)
+
+
+def test_the_node_rule_sets_the_generations_timing_nodes_and_the_sweep_spec_keeps_old_specs():
+    """node_rule "equal-mass": every generation of harden opens the gripper at the equal-mass offsets
+    (the stand-in program sees them), "gauss-hermite" at the Gauss-Hermite ones; the screen with
+    screen_nodes 0 follows the rule. A sweep spec omits node_rule at the value specs written before
+    it implied (so such a sweep resumes), and records it otherwise."""
+    std, lead, samples = 1e-3, 0.07, 8
+    base = trajectory.ThrowParams(q_release=jnp.zeros(7), v_release=jnp.zeros(7), open_lead=lead)
+    for rule, nodes in (("equal-mass", robust.equal_mass_nodes), ("gauss-hermite", robust.timing_nodes)):
+        opts = robust.RobustOptions(samples=samples, popsize=2, generations=2, validation=3, node_rule=rule, sigma_lead=1e-9)
+        np.testing.assert_array_equal(robust.generation_nodes(std, opts)[0], nodes(std, samples)[0])
+        seen = []
+
+        def untimed(p, b, k, seen=seen):
+            seen.append(np.asarray(lead - p.open_lead))
+            return _toy_program(p, b, k)
+
+        robust.harden(_toy_program, base, None, jax.random.PRNGKey(0), opts, progress=lambda s: None,
+                      quadrature=(untimed, std))  # fmt: skip
+        assert len(seen) == opts.generations
+        for offsets in seen:  # (popsize + 1) members x the same nodes; sigma_lead ~ 0 keeps the lead
+            np.testing.assert_allclose(offsets.reshape(opts.popsize + 1, samples), np.tile(nodes(std, samples)[0], (3, 1)),
+                                       atol=1e-6)  # fmt: skip
+    gh = robust.RobustOptions(node_rule="gauss-hermite").spec()
+    assert "node_rule" not in gh and gh["screen_nodes"] == 32
+    assert robust.RobustOptions(node_rule="equal-mass").spec()["node_rule"] == "equal-mass"
