@@ -578,10 +578,11 @@ BYTES_PER_THROW = 1.6e6  # device memory per throw at batch >= 8192 (H100, bench
 def chunked_throws(scene, chain, cfg: RolloutConfig, drag: drag_mod.DragModel, chunk: int | None = None, progress=None):
     """Like batched_throws, for batches of any size: (params, boards) -> ThrowResult, run in chunks that
     fit the device (mjxdart.chunking; `chunk` overrides the automatic size). Same results as one batch up
-    to float rounding of the program width (see mjxdart.chunking)."""
+    to float rounding of the program width (see mjxdart.chunking); its program is
+    shared_throw_program's, so a chunk as wide as an earlier batch of that program is not compiled again."""
     from mjxdart import chunking
 
-    program = throw_program(scene, chain, cfg)
+    program = shared_throw_program(scene, chain, cfg)
 
     def run(params, boards):
         n = int(jax.tree.leaves(params)[0].shape[0])

@@ -17,9 +17,15 @@ from mjxdart import compile_cache  # noqa: E402
 # _drop_compiled_programs (below) drops jax's in-memory programs after every module, so without it a
 # program that several modules run (the search's shared throw program, the release NLP's solver) is
 # compiled again in each; with it the later modules load it from disk. Subprocesses that need a cold
-# run pass MJXDART_CACHE_DIR=off themselves.
-_SESSION_CACHE = pathlib.Path(tempfile.mkdtemp(prefix="mjxdart-test-xla-"))
-atexit.register(shutil.rmtree, _SESSION_CACHE, True)
+# run pass MJXDART_CACHE_DIR=off themselves. Under pytest-xdist (pyproject's addopts) the controller
+# makes the directory before it starts the workers, which inherit it through the environment and share
+# it (a module's programs may then come from the other worker); the controller deletes it at its exit.
+_inherited = os.environ.get(compile_cache.ENV, "") if os.environ.get("PYTEST_XDIST_WORKER") else ""
+if _inherited and pathlib.Path(_inherited).name.startswith("mjxdart-test-xla-") and pathlib.Path(_inherited).is_dir():
+    _SESSION_CACHE = pathlib.Path(_inherited)
+else:
+    _SESSION_CACHE = pathlib.Path(tempfile.mkdtemp(prefix="mjxdart-test-xla-"))
+    atexit.register(shutil.rmtree, _SESSION_CACHE, True)
 os.environ[compile_cache.ENV] = str(_SESSION_CACHE)
 compile_cache.enable(_SESSION_CACHE)
 

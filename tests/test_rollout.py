@@ -191,15 +191,16 @@ def test_c_mujoco_replay_lands_within_5mm(scene, throw_setup, throw_result):
 @pytest.fixture(scope="session")
 def batched_static(scene, throw_setup):
     """Three lanes (the reference throw, one with a NaN velocity, one opening later) through the
-    batched program without recording (rollout.simulate_throws: the full-scene phase ends after the
-    handoffs): (run, batch, boards, cfg, out)."""
+    batched program without recording (rollout.shared_throw_program's simulate_throws: the full-scene
+    phase ends after the handoffs): (run, batch, boards, cfg, out)."""
     s = throw_setup
     p = s["params"]
     v_bad = p.v_release.at[3].set(jnp.nan)
     batch = jax.tree.map(lambda *xs: jnp.stack(xs), p, p.replace(v_release=v_bad), p.replace(open_lead=0.03))
     boards = jax.tree.map(lambda x: jnp.stack([jnp.asarray(x, jnp.float32)] * 3), s["board"])
     cfg = rollout.RolloutConfig(trajectory=s["cfg"].trajectory, record=False)
-    run = jax.jit(lambda pp, bb: rollout.simulate_throws(scene, s["chain"], cfg, pp, bb, s["drag"]))
+    program = rollout.shared_throw_program(scene, s["chain"], cfg)
+    run = lambda pp, bb: program(pp, bb, s["drag"])  # noqa: E731
     return run, batch, boards, cfg, run(batch, boards)
 
 
@@ -229,13 +230,17 @@ def test_batched_equals_per_throw_and_nan_is_isolated(scene, throw_setup, throw_
     clean = jax.tree.map(lambda x: x.at[1].set(x[0]), batch)
     out2 = run(clean, boards)
     assert np.array_equal(np.asarray(out.hit_board)[[0, 2]], np.asarray(out2.hit_board)[[0, 2]])
-    # a batch too large for one call runs in chunks (here forced to 2: the last chunk is padded). A
-    # program of another vmap width rounds differently in float32 and the contact release amplifies it
-    # (measured 0.001-0.16 mm between widths 2 and 3 on an idle CPU, 0.62 mm once on a loaded one:
-    # XLA:CPU's thread split changes the rounding), so equal to within 1 mm; the NaN lane stays NaN.
-    chunked = rollout.chunked_throws(scene, s["chain"], cfg, s["drag"], chunk=2)(batch, boards)
-    np.testing.assert_allclose(np.asarray(chunked.hit_board), np.asarray(out.hit_board), atol=1e-3)
-    np.testing.assert_array_equal(np.asarray(chunked.diverged), np.asarray(out.diverged))
+    # a batch too large for one call runs in chunks: 4 lanes (the 3 and a copy of the reference throw)
+    # in chunks of 3, the last one padded. The chunks run the batch's own program at its width (shared:
+    # not compiled again), so the first chunk is the batch bit for bit; the copy, alone in its padded
+    # chunk, lands within 1 mm of the reference lane (a lane's place in the vmap can change XLA:CPU's
+    # rounding, which the contact release amplifies: 0.001-0.62 mm measured between widths); the NaN
+    # lane stays NaN.
+    four = jax.tree.map(lambda x: jnp.concatenate([x, x[:1]]), (batch, boards))
+    chunked = rollout.chunked_throws(scene, s["chain"], cfg, s["drag"], chunk=3)(*four)
+    assert np.array_equal(np.asarray(chunked.hit_board)[[0, 2]], np.asarray(out.hit_board)[[0, 2]])
+    np.testing.assert_allclose(np.asarray(chunked.hit_board)[3], np.asarray(out.hit_board)[0], atol=1e-3)
+    np.testing.assert_array_equal(np.asarray(chunked.diverged), np.append(np.asarray(out.diverged), False))
 
 
 def test_diverged_throw_is_restarted_from_a_held_state_and_stays_flagged(throw_setup, throw_result):
