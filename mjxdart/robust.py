@@ -297,7 +297,7 @@ def harden(program, base, board, key: jax.Array, options: RobustOptions = Robust
             best_x, best_f = X[i : i + 1], float(f[i])
         history.append({"generation": g + 1, "mean_fitness_m": float(f[-1]), "best_member_m": float(f[i]),
                         "sigma": float(state.sigma)})  # fmt: skip
-        over = f"{options.samples} {'timing nodes' if nodes is not None else 'draws'}"
+        over = f"{options.samples} {options.node_rule + ' timing nodes' if nodes is not None else 'draws'}"
         progress(f"robust cma-es {g + 1}/{options.generations}: mean {f[-1] * 1e3:.1f} mm, best member {f[i] * 1e3:.1f} mm "
                  f"({options.objective} over {over}), sigma {float(state.sigma):.3g}")  # fmt: skip
     finalists = {base_name: x0[None], "best member": best_x, "final mean": to_x(np.asarray(state.mean)[None])}
