@@ -4,6 +4,7 @@ robust optimum differs from its nominal one; one slow test runs it on a real thr
 
 from __future__ import annotations
 
+import dataclasses
 from typing import NamedTuple
 
 import jax
@@ -410,6 +411,16 @@ def test_the_node_rule_sets_the_generations_timing_nodes_and_the_sweep_spec_keep
         for offsets in seen:  # (popsize + 1) members x the same nodes; sigma_lead ~ 0 keeps the lead
             np.testing.assert_allclose(offsets.reshape(opts.popsize + 1, samples), np.tile(nodes(std, samples)[0], (3, 1)),
                                        atol=1e-6)  # fmt: skip
+        seen.clear()  # the screen on screen_nodes 0: the same rule's nodes for each of the 2 lanes
+        sc = robust.screen(None, _lanes([0.5, 0.7], [0.35, 0.35], [True, True], chosen=0), None, jax.random.PRNGKey(1),
+                           dataclasses.replace(opts, screen_nodes=0), quadrature=(untimed, std))  # fmt: skip
+        assert sc["rollouts"] == 2 * samples and len(seen) == 1
+        np.testing.assert_allclose(seen[0].reshape(2, samples), np.tile(nodes(std, samples)[0], (2, 1)), atol=1e-6)
+    from mjxdart import cli  # the CLI's choices (it names them without importing jax) are the library's rules
+
+    action = next(a for a in cli.build_parser()._subparsers._group_actions[0].choices["throw"]._actions
+                  if a.dest == "robust_node_rule")  # fmt: skip
+    assert tuple(action.choices) == robust.NODE_RULES and action.default == robust.RobustOptions.node_rule
     gh = robust.RobustOptions(node_rule="gauss-hermite").spec()
     assert "node_rule" not in gh and gh["screen_nodes"] == 32
     assert robust.RobustOptions(node_rule="equal-mass").spec()["node_rule"] == "equal-mass"
