@@ -68,9 +68,8 @@ class Work:
 
 
 def _work(name, scene, chain, params, board, cfg) -> Work:
-    plan = trajectory.make_plan(params, cfg.trajectory, chain=chain)
-    ctrl, _ = trajectory.actuator_commands(scene, plan)
-    qpos0 = np.asarray(rollout.initial_data(scene, chain, plan.q_start).qpos, np.float64)
+    _, ctrl, qpos0 = rollout.shared_commands(scene, chain, cfg.trajectory)(params)
+    qpos0 = np.asarray(qpos0, np.float64)
     return Work(name, params, board, cfg, np.asarray(ctrl, np.float64), qpos0)
 
 

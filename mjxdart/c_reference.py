@@ -67,9 +67,8 @@ def command_series(scene: scene_mod.Scene, params: trajectory.ThrowParams, kind:
     dt = scene.timestep
     chain = kinematics.chain_from_scene(scene)
     cfg = trajectory.TrajectoryConfig(kind=kind, dt=dt, steps=int(np.ceil(duration / dt)), position_limit=position_limit)
-    plan = trajectory.make_plan(params, cfg, chain=chain)
-    ctrl = np.array(trajectory.actuator_commands(scene, plan)[0], np.float64)
-    qpos0 = np.asarray(rollout.initial_data(scene, chain, plan.q_start).qpos, np.float64)
+    _, ctrl, qpos0 = rollout.shared_commands(scene, chain, cfg)(params)
+    ctrl, qpos0 = np.array(ctrl, np.float64), np.array(qpos0, np.float64)
     return ctrl, qpos0
 
 
@@ -94,6 +93,7 @@ def c_mujoco_hit(scene, ctrl: np.ndarray, qpos0: np.ndarray, board: board_mod.Bo
     side_prev, last_contact = float(rot[:, 2] @ (d.site_xpos[ix.tip_site] - centre)), np.nan
     every = max(1, int(round(trace_every / dt)))
     with jax.enable_x64(True):
+        # called with numpy rows: jnp.asarray of three rows a step was 18 of the 25 s of a 1/32 ms run
         drag_row = jax.jit(lambda R, v, w: drag_mod.xfrc_applied_world(drag, R, v, w))
         for k in range(int(np.ceil(t_max / dt))):
             if trace is not None and k % every == 0:
@@ -102,9 +102,7 @@ def c_mujoco_hit(scene, ctrl: np.ndarray, qpos0: np.ndarray, board: board_mod.Bo
                 trace.append((k * dt, d.qpos[:7].copy(), d.qvel[:7].copy(), d.qvel[va : va + 6].copy(), int(d.ncon)))
             d.ctrl[:] = ctrl[min(k, len(ctrl) - 1)]
             R = d.xmat[ix.dart_body].reshape(3, 3)
-            d.xfrc_applied[ix.dart_body] = np.asarray(
-                drag_row(jnp.asarray(R), jnp.asarray(d.qvel[va : va + 3]), jnp.asarray(d.qvel[va + 3 : va + 6]))
-            )
+            d.xfrc_applied[ix.dart_body] = np.asarray(drag_row(R, d.qvel[va : va + 3], d.qvel[va + 3 : va + 6]))
             tip_prev = d.site_xpos[ix.tip_site].copy()
             mujoco.mj_step(m, d)  # its collision stage saw the state at k dt
             if d.ncon:

@@ -540,15 +540,14 @@ def harden_plan(plan, result, noise: rollout.ThrowNoise, key: jax.Array, options
         return plan, result, info
     params = out["finalists"][choice]
     n_steps = horizon(params)
-    tp = trajectory.make_plan(params, traj, chain=chain)
-    ctrl, _ = trajectory.actuator_commands(scene, tp)
+    _, ctrl, qpos0 = rollout.shared_commands(scene, chain, traj)(params)
     body = flight.dart_body_from_scene(scene)
     hit_pred = np.asarray(jax.jit(lambda q, v: search._predicted_hit(chain, body, drag, board, q, v))(params.q_release, params.v_release))
     release = dc.replace(plan.release, q=np.asarray(params.q_release, float), v=np.asarray(params.v_release, float),
                          hit_board=hit_pred, drag_hit_board=hit_pred,
                          message=f"hardened against execution noise (mjxdart.robust, {options.objective} error)")  # fmt: skip
     new = dc.replace(plan, params=params, steps=n_steps, release=release, ctrl=np.asarray(ctrl[:n_steps]),
-                     qpos0=np.asarray(rollout.initial_data(scene, chain, tp.q_start).qpos),
+                     qpos0=np.asarray(qpos0),
                      limit_report=rollout.ramp_limit_report(scene, params, plan_limits, plan.kind, plan.position_limit))  # fmt: skip
     return new, res, info
 

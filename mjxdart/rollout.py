@@ -524,16 +524,27 @@ COMMANDS_TOL = 5e-4  # rad: a stored and a re-derived command series of the same
 #   default plan); the servo feed-forward change moved the default plan's commands by 3e-3
 
 
+def shared_commands(scene, chain, traj: trajectory.TrajectoryConfig):
+    """jit(params -> (trajectory.Plan on traj's grid, ctrl (N, nu) servo and finger commands, qpos0
+    (nq,) the settled grasp at rest it starts from)), built once per (scene, chain, traj) in a process:
+    the throw program's own first stage (make_plan, actuator_commands, initial_data). Run eagerly, as
+    it was, its few hundred small ops each compiled and dispatched on their own and, being small, never
+    reached the persistent compile cache; one program does."""
+
+    def derive(params: trajectory.ThrowParams):
+        plan = trajectory.make_plan(params, traj, chain=chain)
+        return plan, trajectory.actuator_commands(scene, plan)[0], initial_data(scene, chain, plan.q_start).qpos
+
+    return _shared(scene, chain, ("commands", traj), lambda: jax.jit(derive))
+
+
 def stored_commands_error(d: dict, scene, chain, cfg: RolloutConfig, params: trajectory.ThrowParams) -> float:
     """Largest |u_stored - u_derived| (rad of servo command) between a validated plan dict's command
     series and the one this mjxdart derives from its parameters on cfg's grid (throw_from_plan's).
     Above COMMANDS_TOL the plan was written by another version (e.g. before the servo feed-forward
     carried the integrator's implicit damping): a re-simulation then runs this version's commands."""
     stored = np.asarray(d["actuator_commands"]["ctrl"], np.float64)
-    # jitted (eagerly, the inverse dynamics over the grid took 26 s on the 2-core CPU), once per grid
-    commands = _shared(scene, chain, ("commands", cfg.trajectory), lambda: jax.jit(
-        lambda p: trajectory.actuator_commands(scene, trajectory.make_plan(p, cfg.trajectory, chain=chain))[0]))  # fmt: skip
-    derived = np.asarray(commands(params), np.float64)
+    derived = np.asarray(shared_commands(scene, chain, cfg.trajectory)(params)[1], np.float64)
     n = min(len(stored), len(derived))
     if n == 0 or stored.shape[1] != derived.shape[1]:
         return float("inf")

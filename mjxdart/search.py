@@ -863,10 +863,8 @@ def _solve(key, board, limits, options, drag, scene, progress, warm_states):
     stats["nlp_status"] = sol.status
     best = (best[0], params, result, sol, rep, aim)
     _, params, result, sol, rep, aim = best
-    plan = trajectory.make_plan(params, cfg.trajectory, chain=chain)
-    ctrl, _ = trajectory.actuator_commands(scene, plan)
+    plan, ctrl, qpos0 = rollout.shared_commands(scene, chain, cfg.trajectory)(params)
     ctrl = ctrl[: c.n_steps]  # the simulated horizon's commands (the grid runs on, unsimulated)
-    qpos0 = rollout.initial_data(scene, chain, plan.q_start).qpos
     stats["wall_s"] = time.perf_counter() - c.t0
     stats["device"] = jax.devices()[0].device_kind
     throw_plan = ThrowPlan(
