@@ -255,8 +255,7 @@ def test_saved_plan_resimulates_to_its_recorded_hit(scene, tmp_path, capsys):
     program = rollout.shared_throw_program(scene, chain, cfg, dynamic_horizon=True)
     wide = lambda tree: jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x), (width,) + jnp.shape(x)), tree)  # noqa: E731
     result = jax.tree.map(lambda x: x[0], program(wide(params), wide(board), drag, steps))
-    plan = trajectory.make_plan(params, cfg.trajectory, chain=chain)
-    ctrl, _ = trajectory.actuator_commands(scene, plan)
+    _, ctrl, qpos0 = rollout.shared_commands(scene, chain, cfg.trajectory)(params)  # as the search derives them
     ctrl = ctrl[:steps]
     lim = get_limits("paper")
     sol = release.ReleaseSolution("feasible", np.asarray(params.q_release), np.asarray(params.v_release), 0.0, {}, (),
@@ -264,7 +263,7 @@ def test_saved_plan_resimulates_to_its_recorded_hit(scene, tmp_path, capsys):
     tp = search.ThrowPlan(params=params, kind="ballistic", steps=steps, dt=scene.timestep, board=board, limits_name="paper",
                           problem=release.ReleaseProblem.from_limits(lim), release=sol,
                           limit_report=rollout.ramp_limit_report(scene, params, lim), ctrl=np.asarray(ctrl),
-                          qpos0=np.asarray(rollout.initial_data(scene, chain, plan.q_start).qpos), aim=np.zeros(2),
+                          qpos0=np.asarray(qpos0), aim=np.zeros(2),
                           grid_steps=cfg.trajectory.steps, sim_batch=width)  # fmt: skip
     path = tmp_path / "plan.json"
     plan_io.write_plan(path, tp, result, scene, drag)
