@@ -8,9 +8,10 @@ the same problem with the same constraint functions (jitted, float64), timed per
 `--problem search` solves the main job's problem instead (search.release_problem: ramp-room rows, the
 search's speed bound and release box), `--linesearch` picks the L-BFGS line search, `--keys` repeats
 the solve for other start keys (one row each, with the feasible count and the best |v|^2: the solver's
-quality, not only its speed).
+quality, not only its speed), `--parts` splits the starts into concurrent calls of one narrower
+program (release.solve_in_parts, as the main job does on a CPU).
 
-Run: python benchmarks/release_nlp.py [--starts N] [--slsqp-starts M] [--problem search] [--keys 0 1 2];
+Run: python benchmarks/release_nlp.py [--starts N] [--slsqp-starts M] [--problem search] [--keys 0 1 2] [--parts auto];
 appends to benchmarks/release_nlp.csv.
 """
 
@@ -49,6 +50,8 @@ def main() -> None:
     ap.add_argument("--problem", choices=("paper", "search"), default="paper")
     ap.add_argument("--linesearch", choices=("backtracking", "zoom"), default=release.SolverOptions().linesearch)
     ap.add_argument("--keys", type=int, nargs="+", default=[0], help="PRNG keys of the starts, one row each")
+    ap.add_argument("--parts", default="1", help="concurrent calls the starts are split into (release.solve_in_parts): "
+                    "an integer dividing --starts, or 'auto' (release.cpu_parts: one per CPU core, 1 on a GPU)")
     ap.add_argument("--out", default=str(RESULTS))
     args = ap.parse_args()
     from scipy.optimize import minimize
@@ -61,9 +64,13 @@ def main() -> None:
     prob = jax.tree.map(jnp.asarray, _problem(args.problem, sc, lim))
     target = release.ReleaseTarget(board_mod.as_device(board_mod.default_board()), jnp.zeros(2))
     solver = release.make_solver(chain, body, release.SolverOptions(linesearch=args.linesearch))
+    parts = release.cpu_parts(n) if args.parts == "auto" else int(args.parts)
+    if parts < 1 or n % parts:
+        ap.error(f"--parts: {args.parts}, allowed 'auto' or an integer >= 1 dividing --starts ({n})")
     z0 = release.starts(jax.random.PRNGKey(args.keys[0]), prob, chain, target, n)
     t = time.perf_counter()
-    compiled = solver.lower(prob, target, z0).compile()
+    one = solver.lower(prob, target, z0[: n // parts]).compile()  # one program of the chunk's width
+    compiled = lambda p, tg, z: release.solve_in_parts(one, p, tg, z, parts)  # noqa: E731
     compile_s = time.perf_counter() - t
 
     slsqp_per_solve = float("nan")
@@ -119,6 +126,7 @@ def main() -> None:
             key=key,
             feasible=round(frac * n),
             best_cost=round(best, 3),
+            parts=parts,
         )
         print(row, flush=True)
         rows_out.append(row)

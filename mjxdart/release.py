@@ -33,7 +33,9 @@ drag-integrated predictor, so the DRAGGED dart lands on the target (the paper's 
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
+import os
 from typing import NamedTuple
 
 import jax
@@ -551,6 +553,34 @@ def make_solver(chain: kinematics.ArmChain, body: flight.DartBody, options: Solv
         return jax.vmap(lambda zz: evaluate(problem, chain, body, target, zz))(z)
 
     return jax.jit(solve_all)
+
+
+def cpu_parts(n: int, cores: int | None = None) -> int:
+    """How many concurrent calls `solve_in_parts` should split n starts into: on the CPU backend one
+    per core (at most 4) that divides n, since one call of the vmapped solver keeps only ~1.2 of 2
+    cores busy (benchmarks/README.md); 1 on an accelerator, where one call fills the device."""
+    if jax.default_backend() != "cpu":
+        return 1
+    p = max(1, min(4, cores if cores is not None else len(os.sched_getaffinity(0))))
+    while n % p:
+        p -= 1
+    return p
+
+
+def solve_in_parts(solver, problem: ReleaseProblem, target: ReleaseTarget, starts: jax.Array, parts: int) -> StartResults:
+    """solver(problem, target, starts) with the starts (n, 14) split into `parts` equal chunks run
+    concurrently from threads (jax releases the GIL while a program runs; concurrent first calls
+    compile it once), concatenated in order. Each start's solve is independent of the others, but the
+    chunk width is another compilation of the same arithmetic, so a result may differ from the
+    one-call solve by float32 rounding."""
+    if parts == 1:
+        return solver(problem, target, starts)
+    if starts.shape[0] % parts:
+        raise ValueError(f"parts: {parts} does not divide the {starts.shape[0]} starts")
+    chunks = jnp.split(starts, parts)
+    with concurrent.futures.ThreadPoolExecutor(parts) as pool:
+        outs = list(pool.map(lambda z: jax.block_until_ready(solver(problem, target, z)), chunks))
+    return jax.tree.map(lambda *xs: jnp.concatenate(xs), *outs)
 
 
 def make_retargeter(chain: kinematics.ArmChain, body: flight.DartBody, iterations: int = 12, batched: bool = False):

@@ -597,7 +597,8 @@ def first_rollout(
         progress(f"release NLP: solving {options.n_starts} starts (the first target also compiles the solver)")
         solver = _cached(("solver", str(scene.path)), lambda: release.make_solver(chain, body))
         target0 = release.ReleaseTarget(board_j, jnp.zeros(2))
-        res = solver(problem_j, target0, release.starts(key, problem_j, chain, target0, options.n_starts))
+        Z0 = release.starts(key, problem_j, chain, target0, options.n_starts)
+        res = release.solve_in_parts(solver, problem_j, target0, Z0, release.cpu_parts(options.n_starts))
         stats["nlp_solves"] += options.n_starts
         mv = np.nan_to_num(np.asarray(res.max_violation), nan=np.inf)
         n_tried = options.n_starts
