@@ -561,7 +561,9 @@ def cpu_parts(n: int, cores: int | None = None) -> int:
     cores busy (benchmarks/README.md); 1 on an accelerator, where one call fills the device."""
     if jax.default_backend() != "cpu":
         return 1
-    p = max(1, min(4, cores if cores is not None else len(os.sched_getaffinity(0))))
+    if cores is None:  # the cores this process may run on (sched_getaffinity is Linux-only)
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    p = max(1, min(4, cores))
     while n % p:
         p -= 1
     return p
