@@ -64,7 +64,7 @@ def main() -> None:
     prob = jax.tree.map(jnp.asarray, _problem(args.problem, sc, lim))
     target = release.ReleaseTarget(board_mod.as_device(board_mod.default_board()), jnp.zeros(2))
     solver = release.make_solver(chain, body, release.SolverOptions(linesearch=args.linesearch))
-    parts = release.cpu_parts(n) if args.parts == "auto" else int(args.parts)
+    parts = release.cpu_parts(n) if args.parts == "auto" else int(args.parts) if args.parts.isdigit() else 0
     if parts < 1 or n % parts:
         ap.error(f"--parts: {args.parts}, allowed 'auto' or an integer >= 1 dividing --starts ({n})")
     z0 = release.starts(jax.random.PRNGKey(args.keys[0]), prob, chain, target, n)

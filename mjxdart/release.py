@@ -575,10 +575,10 @@ def solve_in_parts(solver, problem: ReleaseProblem, target: ReleaseTarget, start
     compile it once), concatenated in order. Each start's solve is independent of the others, but the
     chunk width is another compilation of the same arithmetic, so a result may differ from the
     one-call solve by float32 rounding."""
+    if not (isinstance(parts, int) and parts >= 1 and starts.shape[0] % parts == 0):
+        raise ValueError(f"parts: {parts!r}, allowed an integer >= 1 dividing the {starts.shape[0]} starts")
     if parts == 1:
         return solver(problem, target, starts)
-    if starts.shape[0] % parts:
-        raise ValueError(f"parts: {parts} does not divide the {starts.shape[0]} starts")
     chunks = jnp.split(starts, parts)
     with concurrent.futures.ThreadPoolExecutor(parts) as pool:
         outs = list(pool.map(lambda z: jax.block_until_ready(solver(problem, target, z)), chunks))

@@ -121,8 +121,9 @@ def test_solve_in_parts_keeps_each_start_in_its_place():
     np.testing.assert_allclose(four["z"], one["z"], rtol=0, atol=0)
     np.testing.assert_allclose(four["cost"], one["cost"], rtol=1e-6)
     assert np.all(np.asarray(four["width"]) == 3)
-    with pytest.raises(ValueError, match="parts"):
-        release.solve_in_parts(counted, 2.0, 1.0, Z, 5)
+    for bad in (5, 0, -2):  # not dividing the 12 starts, or no chunk at all: the field and its range
+        with pytest.raises(ValueError, match="parts: .*dividing the 12 starts"):
+            release.solve_in_parts(counted, 2.0, 1.0, Z, bad)
 
 
 def test_cpu_parts_is_one_per_core_dividing_the_starts():
