@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from mjxdart import flight, kinematics
 
@@ -102,49 +103,87 @@ def release_acceleration(chain: kinematics.ArmChain, q_r: jax.Array, v_r: jax.Ar
     return jax.jvp(f, (q_r, tau0), (v_r, jnp.ones_like(tau0)))[1]
 
 
-def integrate(f, q_r: jax.Array, tau_end: jax.Array, nodes: int, tau_start=0.0):
-    """RK4 from (q_r, tau_start) to tau_end (traced, either direction) in `nodes` steps.
+RK4_NODES = np.array([0.0, 0.5, 0.5, 1.0])  # classic RK4: stage offsets (fractions of the step)
+RK4_WEIGHTS = np.array([1.0, 2.0, 2.0, 1.0])  # and weights (over 6)
 
-    Returns (tau (nodes+1,), q, qd, qdd (nodes+1, 7)) with tau[0] = tau_start.
-    """
-    tau_start = jnp.asarray(tau_start, q_r.dtype)
-    h = (tau_end - tau_start) / nodes
 
-    def step(q, i):
-        tau = tau_start + i * h
-        k1 = f(q, tau)
-        k2 = f(q + 0.5 * h * k1, tau + 0.5 * h)
-        k3 = f(q + 0.5 * h * k2, tau + 0.5 * h)
-        k4 = f(q + h * k3, tau + h)
-        q1 = q + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-        return q1, q1
+def _rk4_step(f, q, tau, h):
+    """One classic RK4 step of qd = f(q, tau) from (q, tau) by h. The four stages are one loop over
+    their coefficients, so f is traced and compiled once instead of four times (f is a whole forward
+    kinematics, Jacobian and 5x5 solve: the ballistic plan's compile was mostly its copies). Same
+    arithmetic and summation order as q + h / 6 (k1 + 2 k2 + 2 k3 + k4)."""
 
-    _, qs = jax.lax.scan(step, q_r, jnp.arange(nodes, dtype=q_r.dtype))
-    q = jnp.concatenate([q_r[None], qs])
-    tau = tau_start + jnp.arange(nodes + 1, dtype=q_r.dtype) * h
+    def stage(carry, c):
+        k_prev, acc = carry
+        a, w = c[0], c[1]
+        k = f(q + (a * h) * k_prev, tau + a * h)
+        return (k, acc + w * k), None
+
+    zero = jnp.zeros_like(q)
+    coeffs = jnp.asarray(np.stack([RK4_NODES, RK4_WEIGHTS], axis=1), q.dtype)
+    (_, acc), _ = jax.lax.scan(stage, (zero, zero), coeffs)
+    return q + h / 6.0 * acc
+
+
+def integrate_pieces(f, q_r: jax.Array, pieces, nodes: int):
+    """RK4 of qd = f(q, tau) over consecutive pieces, `nodes` steps each, all in one scan.
+
+    pieces: ((tau_start, tau_end, restart), ...) with traced or float ends; a piece with restart True
+    starts again from (q_r, tau_start), else from where the previous piece ended. Returns, per piece,
+    (tau (nodes+1,), q (nodes+1, 7)) with tau[0] = tau_start and q[0] its start state."""
+    dt = q_r.dtype
+    steps = jnp.arange(nodes, dtype=dt)
+    taus, hs, restarts = [], [], []
+    for t0, t1, restart in pieces:
+        t0, t1 = jnp.asarray(t0, dt), jnp.asarray(t1, dt)
+        h = (t1 - t0) / nodes
+        taus.append(t0 + steps * h)
+        hs.append(jnp.broadcast_to(h, (nodes,)))
+        restarts.append(jnp.zeros(nodes, bool).at[0].set(restart))
+
+    def step(q, x):
+        tau, h, restart = x
+        q = jnp.where(restart, q_r, q)
+        q1 = _rk4_step(f, q, tau, h)
+        return q1, (q, q1)
+
+    _, (starts, ends) = jax.lax.scan(step, q_r, (jnp.concatenate(taus), jnp.concatenate(hs), jnp.concatenate(restarts)))
+    out = []
+    for j, (t0, t1, _) in enumerate(pieces):
+        t0, t1 = jnp.asarray(t0, dt), jnp.asarray(t1, dt)
+        h = (t1 - t0) / nodes
+        sl = slice(j * nodes, (j + 1) * nodes)
+        out.append((t0 + jnp.arange(nodes + 1, dtype=dt) * h, jnp.concatenate([starts[sl][:1], ends[sl]])))
+    return out
+
+
+def node_derivatives(f, q: jax.Array, tau: jax.Array):
+    """(qd, qdd) each (M, 7) at nodes (q (M, 7), tau (M,)): qd = f and its total derivative along the
+    flow (one jvp of f per node, all nodes in one vmap)."""
 
     def derivs(qi, ti):
-        qd, qdd = jax.jvp(f, (qi, ti), (f(qi, ti), jnp.ones_like(ti)))
-        return qd, qdd
+        return jax.jvp(f, (qi, ti), (f(qi, ti), jnp.ones_like(ti)))
 
-    qd, qdd = jax.vmap(derivs)(q, tau)
-    return tau, q, qd, qdd
+    return jax.vmap(derivs)(q, tau)
 
 
 def two_sided(f, q_r, tau_before, tau_after, nodes: int, tau_breaks=()):
-    """Nodes from -tau_before to +tau_after (increasing tau), `nodes` RK4 steps per piece.
+    """Nodes from -tau_before to +tau_after (increasing tau), `nodes` RK4 steps per piece:
+    (tau (M,), q, qd, qdd (M, 7)).
 
     `tau_breaks` (increasing, in (0, tau_after)) split the forward side into pieces, so that a kink of
     the arc profile (an acceleration step) falls on a node, where the Hermite interpolation keeps it.
+    Both sides and every piece are one scan, the derivatives one vmap (integrate_pieces,
+    node_derivatives): f is compiled twice (once in the RK4 loop, once in the jvp) whatever the pieces.
     """
-    tb, qb, qdb, qddb = integrate(f, q_r, -tau_before, nodes)
-    parts = [(tb[::-1], qb[::-1], qdb[::-1], qddb[::-1])]
-    q0, t0 = q_r, 0.0
-    for t1 in (*tau_breaks, tau_after):
-        ta, qa, qda, qdda = integrate(f, q0, t1, nodes, tau_start=t0)
-        parts.append((ta[1:], qa[1:], qda[1:], qdda[1:]))
-        q0, t0 = qa[-1], t1
-    return tuple(jnp.concatenate([p[i] for p in parts]) for i in range(4))
+    ends = (*tau_breaks, tau_after)
+    pieces = [(0.0, -tau_before, True)] + [(t0, t1, j == 0) for j, (t0, t1) in enumerate(zip((0.0, *ends[:-1]), ends, strict=True))]
+    runs = integrate_pieces(f, q_r, pieces, nodes)
+    (tb, qb), fwd = runs[0], runs[1:]
+    tau = jnp.concatenate([tb[::-1]] + [t[1:] for t, _ in fwd])
+    q = jnp.concatenate([qb[::-1]] + [x[1:] for _, x in fwd])
+    qd, qdd = node_derivatives(f, q, tau)
+    return tau, q, qd, qdd
 
 
 def quintic(p0, v0, a0, p1, v1, a1, T, s):

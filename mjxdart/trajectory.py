@@ -262,6 +262,9 @@ def trapezoid_ramp_times(params: ThrowParams, position_limit=None):
 # again at every call (their bodies close over the release frame): 9-10 s per ballistic plan on the
 # 2-core CPU; jitted, the first plan takes 19 s (with the plan's other first compiles), later ones
 # 0.04 s, and the CLI's persistent compilation cache (mjxdart.compile_cache) keeps it across runs.
+# task_space.two_sided runs both sides and every piece in one scan with the RK4 stages as a loop, so
+# the velocity field compiles twice instead of 21 times: the ballistic nodes' compile 25.8 -> 7.0 s
+# (Intel 2-core CPU, float32; float64 nodes equal to 3e-12 rad/s^2).
 @functools.partial(jax.jit, static_argnames=("nodes",))
 def _ballistic_nodes(params: ThrowParams, chain, nodes: int):
     """(tau (M,), q, qd, qdd (M, 7)): the ballistic kind's coast and separation by differential IK."""
