@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import concurrent.futures
 import dataclasses
-import os
 from typing import NamedTuple
 
 import jax
@@ -44,8 +43,8 @@ import numpy as np
 import optax
 
 from mjxdart import board as board_mod
+from mjxdart import cpu_cores, flight, kinematics
 from mjxdart import drag as drag_mod
-from mjxdart import flight, kinematics
 from mjxdart.limits import JointLimits
 
 PAPER_BB_MIN = (0.125, -1.5, 0.4)
@@ -557,12 +556,13 @@ def make_solver(chain: kinematics.ArmChain, body: flight.DartBody, options: Solv
 
 def cpu_parts(n: int, cores: int | None = None) -> int:
     """How many concurrent calls `solve_in_parts` should split n starts into: on the CPU backend one
-    per core (at most 4) that divides n, since one call of the vmapped solver keeps only ~1.2 of 2
-    cores busy (benchmarks/README.md); 1 on an accelerator, where one call fills the device."""
+    per core (cores: default cpu_cores.available_cores(), a sweep worker's share), at most 4, that
+    divides n, since one call of the vmapped solver keeps only ~1.2 of 2 cores busy
+    (benchmarks/README.md); 1 on an accelerator, where one call fills the device."""
     if jax.default_backend() != "cpu":
         return 1
-    if cores is None:  # the cores this process may run on (sched_getaffinity is Linux-only)
-        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    if cores is None:
+        cores = cpu_cores.available_cores()
     p = max(1, min(4, cores))
     while n % p:
         p -= 1

@@ -40,7 +40,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from mjxdart import journal, plan_io
+from mjxdart import cpu_cores, journal, plan_io
 
 SPEC_FILE = "sweep.json"
 SUMMARY_FILE = "sweep_summary.json"
@@ -372,13 +372,16 @@ class SearchSolver:
 
 def spawn_workers(argv: Sequence[str], workers: int, progress: Callable[[str], None] = print) -> int:
     """Runs `mjxdart sweep ARGV --shard I/N` for I = 1..workers as child processes, worker I pinned to
-    GPU I (CUDA_VISIBLE_DEVICES: the I-th id of the parent's list, else I - 1; on a CPU-only machine the
-    workers share the cores). Returns 0 if every worker did, else the first failing exit code."""
+    GPU I (CUDA_VISIBLE_DEVICES: the I-th id of the parent's list, else I - 1). On a CPU-only machine the
+    workers share the cores: each is told its share ($MJXDART_CORES, mjxdart.cpu_cores), so that
+    the CPU's release NLP split (release.cpu_parts) does not oversubscribe them. Returns 0 if every
+    worker did, else the first failing exit code."""
     visible = os.environ.get("CUDA_VISIBLE_DEVICES")
     ids = [s for s in visible.split(",") if s.strip()] if visible else [str(i) for i in range(workers)]
+    share = str(cpu_cores.worker_share(workers))
     procs = []
     for i in range(workers):
-        env = dict(os.environ, CUDA_VISIBLE_DEVICES=ids[i % len(ids)])
+        env = dict(os.environ, CUDA_VISIBLE_DEVICES=ids[i % len(ids)], **{cpu_cores.CORES_ENV: share})
         cmd = [sys.executable, "-m", "mjxdart.cli", "sweep", *argv, "--shard", f"{i + 1}/{workers}"]
         procs.append(subprocess.Popen(cmd, env=env))
     progress(f"{workers} workers started (pids {', '.join(str(p.pid) for p in procs)})")

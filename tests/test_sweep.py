@@ -169,6 +169,41 @@ def test_worker_command_lines_drop_only_the_workers_option():
     assert cli._without_option(argv, "--workers") == ["--out", "sweep", "--x", "2", "--seed", "1"]
 
 
+def test_workers_are_told_their_share_of_the_cores(monkeypatch):
+    """On a CPU machine N workers share the cores: each gets cores // N (at least 1) in $MJXDART_CORES,
+    which the release NLP's split then uses instead of every core of the machine."""
+    from mjxdart import cpu_cores, release
+
+    started = []
+
+    class FakeProcess:
+        def __init__(self, cmd, env):
+            started.append((cmd, env))
+            self.pid = len(started)
+
+        def wait(self):
+            return 0
+
+    monkeypatch.setattr(sweep.subprocess, "Popen", FakeProcess)
+    monkeypatch.delenv("CUDA_VISIBLE_DEVICES", raising=False)
+    monkeypatch.setenv(cpu_cores.CORES_ENV, "8")  # the parent's own share: 8 cores
+    assert sweep.spawn_workers(["--out", "x"], 3, progress=lambda m: None) == 0
+    assert [env[cpu_cores.CORES_ENV] for _, env in started] == ["2", "2", "2"]
+    assert [env["CUDA_VISIBLE_DEVICES"] for _, env in started] == ["0", "1", "2"]
+    assert [cmd[-1] for cmd, _ in started] == ["1/3", "2/3", "3/3"]
+    started.clear()
+    monkeypatch.setenv(cpu_cores.CORES_ENV, "2")
+    sweep.spawn_workers(["--out", "x"], 4, progress=lambda m: None)
+    assert {env[cpu_cores.CORES_ENV] for _, env in started} == {"1"}  # never 0
+    # a worker's NLP splits over its share
+    monkeypatch.setenv(cpu_cores.CORES_ENV, "1")
+    assert cpu_cores.available_cores() == 1 and release.cpu_parts(512) == 1
+    monkeypatch.setenv(cpu_cores.CORES_ENV, "3")
+    assert release.cpu_parts(512) == 2  # 3 does not divide 512
+    monkeypatch.setenv(cpu_cores.CORES_ENV, "junk")  # not a count: the machine's own cores
+    assert cpu_cores.available_cores() == cpu_cores.machine_cores()
+
+
 @pytest.mark.slow
 def test_two_workers_solve_a_sweep_and_a_rerun_resumes_warm(tmp_path):
     """The real search, two boards 0.2 m apart, one per worker process; then one journal is removed
