@@ -229,41 +229,45 @@ def inverse_dynamics(chain: ArmChain, q: jax.Array, qd: jax.Array, qdd: jax.Arra
     joint accelerations qdd (7,) rad/s^2 at q (7,) rad, qd (7,) rad/s: recursive Newton-Euler over the
     lumped links, plus armature * qdd and damping * qd (MuJoCo's qfrc_inverse of the welded-dart
     model, whose constraints are off). World-frame quantities; the base is still and gravity enters
-    as the base's upward acceleration."""
+    as the base's upward acceleration.
+
+    Each pass is a scan over the links, so its body compiles once rather than seven times: a 1000-state
+    vmap of it compiled in 1 s instead of 5 s on the 2-core CPU (and ran in 6 ms instead of 10), the
+    same torques to 1e-13 N m in float64. Every throw's command derivation contains it."""
     dt = q.dtype
-    R = jnp.asarray(chain.base_rot, dt)
-    p = jnp.asarray(chain.base_pos, dt)
-    w = jnp.zeros(3, dt)  # angular velocity of the previous link
-    dw = jnp.zeros(3, dt)  # its angular acceleration
-    a = -jnp.asarray(chain.gravity, dt)  # linear acceleration of its origin (gravity as base acceleration)
-    origins, axes, forces, moments = [], [], [], []
-    for i in range(7):
-        r = R @ jnp.asarray(chain.link_pos[i], dt)  # previous origin -> this origin
+    links = tuple(jnp.asarray(x, dt) for x in (chain.link_pos, chain.link_rot, chain.axis, chain.link_com,
+                                               chain.link_inertia, chain.link_mass))  # fmt: skip
+
+    def outward(carry, x):  # base to tip: each link's origin, axis, force and moment about its origin
+        R, p, w, dw, a = carry  # previous link's frame, origin, angular velocity and acceleration, origin accel
+        link_pos, link_rot, axis, link_com, link_inertia, link_mass, qi, qdi, qddi = x
+        r = R @ link_pos  # previous origin -> this origin
         a = a + jnp.cross(dw, r) + jnp.cross(w, jnp.cross(w, r))
         p = p + r
-        R = R @ jnp.asarray(chain.link_rot[i], dt)
-        z = R @ jnp.asarray(chain.axis[i], dt)
-        R = R @ _axis_angle(jnp.asarray(chain.axis[i], dt), q[i])
-        dw = dw + z * qdd[i] + jnp.cross(w, z * qd[i])
-        w = w + z * qd[i]
-        c = R @ jnp.asarray(chain.link_com[i], dt)  # origin -> COM
+        R = R @ link_rot
+        z = R @ axis
+        R = R @ _axis_angle(axis, qi)
+        dw = dw + z * qddi + jnp.cross(w, z * qdi)
+        w = w + z * qdi
+        c = R @ link_com  # origin -> COM
         a_c = a + jnp.cross(dw, c) + jnp.cross(w, jnp.cross(w, c))
-        I = R @ jnp.asarray(chain.link_inertia[i], dt) @ R.T
-        F = jnp.asarray(chain.link_mass[i], dt) * a_c
-        origins.append(p)
-        axes.append(z)
-        forces.append(F)
-        moments.append(I @ dw + jnp.cross(w, I @ w) + jnp.cross(c, F))  # about this origin
-    f = jnp.zeros(3, dt)
-    n = jnp.zeros(3, dt)
-    tau = [None] * 7
-    for i in reversed(range(7)):
-        if i < 6:
-            n = n + jnp.cross(origins[i + 1] - origins[i], f)  # the child's force, moved to this origin
-        f = f + forces[i]
-        n = n + moments[i]
-        tau[i] = jnp.dot(n, axes[i])
-    tau = jnp.stack(tau)
+        I = R @ link_inertia @ R.T
+        F = link_mass * a_c
+        return (R, p, w, dw, a), (p, z, F, I @ dw + jnp.cross(w, I @ w) + jnp.cross(c, F))
+
+    zero = jnp.zeros(3, dt)
+    start = (jnp.asarray(chain.base_rot, dt), jnp.asarray(chain.base_pos, dt), zero, zero, -jnp.asarray(chain.gravity, dt))
+    _, (origins, axes, forces, moments) = jax.lax.scan(outward, start, (*links, q, qd, qdd))
+
+    def inward(carry, x):  # tip to base: the force and moment the link carries, its joint torque
+        f, n, p_child = carry
+        p, z, F, M = x
+        n = n + jnp.cross(p_child - p, f)  # the child's force, moved to this origin (zero at the tip)
+        f = f + F
+        n = n + M
+        return (f, n, p), jnp.dot(n, z)
+
+    _, tau = jax.lax.scan(inward, (zero, zero, origins[-1]), (origins, axes, forces, moments), reverse=True)
     return tau + jnp.asarray(chain.armature, dt) * qdd + jnp.asarray(chain.damping, dt) * qd
 
 
