@@ -130,10 +130,8 @@ def main() -> None:
                   f"{np.round(case['shift_mean_vector_mm'], 1)} mm, scatter about it {case['shift_scatter_rms_mm']:.1f} mm "
                   f"rms; hits spread {case['coarse_hit_spread_rms_mm']:.1f} / {case['fine_hit_spread_rms_mm']:.1f} mm rms; "
                   f"plan itself {shifts[0]:.1f} mm ({time.perf_counter() - t0:.0f} s)", flush=True)  # fmt: skip
-    path = pathlib.Path(args.out)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(out, indent=1) + "\n")
-    print(f"wrote {path}")
+    plan_io.atomic_write_text(args.out, json.dumps(out, indent=1) + "\n")  # an interrupted run leaves the old file
+    print(f"wrote {args.out}")
 
 
 if __name__ == "__main__":
