@@ -574,8 +574,8 @@ def solve_in_parts(solver, problem: ReleaseProblem, target: ReleaseTarget, start
     concurrently from threads (jax releases the GIL while a program runs; concurrent first calls
     compile it once), concatenated in order. WARNING: concurrent executions on XLA:CPU were seen to
     deadlock (two slow-suite searches on the 2-core host, 2026-12-18: every part's thread idle in
-    block_until_ready); the search no longer uses parts > 1, benchmarks/release_nlp.py --parts does. Each start's solve is independent of the others, but the
-    chunk width is another compilation of the same arithmetic, so a result may differ from the
+    block_until_ready); the search no longer uses it, benchmarks/release_nlp.py --parts does.
+    Each start's solve is independent of the others, but the chunk width is another compilation of the same arithmetic, so a result may differ from the
     one-call solve by float32 rounding."""
     if not (isinstance(parts, int) and parts >= 1 and starts.shape[0] % parts == 0):
         raise ValueError(f"parts: {parts!r}, allowed an integer >= 1 dividing the {starts.shape[0]} starts")

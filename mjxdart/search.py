@@ -601,7 +601,7 @@ def first_rollout(
         # One call. The CPU split over threads (release.cpu_parts) halved this solve on 2 cores, but two
         # pytest workers' searches hung in it on 2026-12-18 (every part's thread idle in
         # block_until_ready, py-spy): concurrent XLA:CPU executions can deadlock. Off until understood.
-        res = release.solve_in_parts(solver, problem_j, target0, Z0, 1)
+        res = solver(problem_j, target0, Z0)
         stats["nlp_solves"] += options.n_starts
         mv = np.nan_to_num(np.asarray(res.max_violation), nan=np.inf)
         n_tried = options.n_starts
