@@ -9,7 +9,7 @@ the same problem with the same constraint functions (jitted, float64), timed per
 search's speed bound and release box), `--linesearch` picks the L-BFGS line search, `--keys` repeats
 the solve for other start keys (one row each, with the feasible count and the best |v|^2: the solver's
 quality, not only its speed), `--parts` splits the starts into concurrent calls of one narrower
-program (release.solve_in_parts, as the main job does on a CPU).
+program (release.solve_in_parts; the main job's split is off since it deadlocked once).
 
 Run: python benchmarks/release_nlp.py [--starts N] [--slsqp-starts M] [--problem search] [--keys 0 1 2] [--parts auto];
 appends to benchmarks/release_nlp.csv.

@@ -597,11 +597,10 @@ def first_rollout(
         progress(f"release NLP: solving {options.n_starts} starts (the first target also compiles the solver)")
         solver = _cached(("solver", str(scene.path)), lambda: release.make_solver(chain, body))
         target0 = release.ReleaseTarget(board_j, jnp.zeros(2))
-        Z0 = release.starts(key, problem_j, chain, target0, options.n_starts)
         # One call. The CPU split over threads (release.cpu_parts) halved this solve on 2 cores, but two
         # pytest workers' searches hung in it on 2026-12-18 (every part's thread idle in
         # block_until_ready, py-spy): concurrent XLA:CPU executions can deadlock. Off until understood.
-        res = solver(problem_j, target0, Z0)
+        res = solver(problem_j, target0, release.starts(key, problem_j, chain, target0, options.n_starts))
         stats["nlp_solves"] += options.n_starts
         mv = np.nan_to_num(np.asarray(res.max_violation), nan=np.inf)
         n_tried = options.n_starts

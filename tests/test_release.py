@@ -101,7 +101,7 @@ def test_solver_options_name_the_allowed_values():
 
 
 def test_solve_in_parts_keeps_each_start_in_its_place():
-    """The NLP's starts run as concurrent chunks on a CPU: the chunks' results, concatenated, are
+    """The NLP's starts as concurrent chunks (benchmarks/release_nlp.py --parts): the chunks' results, concatenated, are
     the one-call results row for row (a stand-in solver: each row's result depends on its own start
     only, so the split must not move, drop or mix rows), and a split that does not divide is refused."""
     calls = []
