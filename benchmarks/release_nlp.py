@@ -8,8 +8,9 @@ the same problem with the same constraint functions (jitted, float64), timed per
 `--problem search` solves the main job's problem instead (search.release_problem: ramp-room rows, the
 search's speed bound and release box), `--linesearch` picks the L-BFGS line search, `--keys` repeats
 the solve for other start keys (one row each, with the feasible count and the best |v|^2: the solver's
-quality, not only its speed), `--parts` splits the starts into concurrent calls of one narrower
-program (release.solve_in_parts; the main job's split is off since it deadlocked once).
+quality, not only its speed), `--parts` splits the starts over processes as the main job does on a
+CPU (mjxdart.nlp_processes; its run_s then includes the child processes' start and compile, which
+every solve pays: what a cold search pays; compile_s is this process's compile of the chunk's width).
 
 Run: python benchmarks/release_nlp.py [--starts N] [--slsqp-starts M] [--problem search] [--keys 0 1 2] [--parts auto];
 appends to benchmarks/release_nlp.csv.
@@ -28,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjxdart import board as board_mod
-from mjxdart import flight, kinematics, release, search
+from mjxdart import flight, kinematics, nlp_processes, release, search
 from mjxdart import scene as scene_mod
 from mjxdart.limits import get_limits
 from mjxdart.results_file import append_rows, git_commit
@@ -50,7 +51,7 @@ def main() -> None:
     ap.add_argument("--problem", choices=("paper", "search"), default="paper")
     ap.add_argument("--linesearch", choices=("backtracking", "zoom"), default=release.SolverOptions().linesearch)
     ap.add_argument("--keys", type=int, nargs="+", default=[0], help="PRNG keys of the starts, one row each")
-    ap.add_argument("--parts", default="1", help="concurrent calls the starts are split into (release.solve_in_parts): "
+    ap.add_argument("--parts", default="1", help="processes the starts are split over (mjxdart.nlp_processes): "
                     "an integer dividing --starts, or 'auto' (release.cpu_parts: one per CPU core, 1 on a GPU)")
     ap.add_argument("--out", default=str(RESULTS))
     args = ap.parse_args()
@@ -70,7 +71,8 @@ def main() -> None:
     z0 = release.starts(jax.random.PRNGKey(args.keys[0]), prob, chain, target, n)
     t = time.perf_counter()
     one = solver.lower(prob, target, z0[: n // parts]).compile()  # one program of the chunk's width
-    compiled = lambda p, tg, z: release.solve_in_parts(one, p, tg, z, parts)  # noqa: E731
+    options = release.SolverOptions(linesearch=args.linesearch)
+    compiled = lambda p, tg, z: nlp_processes.solve_in_processes(chain, body, p, tg, z, parts, options, one)  # noqa: E731
     compile_s = time.perf_counter() - t
 
     slsqp_per_solve = float("nan")

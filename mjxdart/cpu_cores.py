@@ -1,10 +1,9 @@
 """How many CPU cores this process should use (no jax import: the sweep's parent process reads it too).
 
 `mjxdart sweep --workers N` on a CPU-only machine runs N worker processes on the same cores and tells
-each its share in $MJXDART_CORES; release.cpu_parts splits the release NLP over that many concurrent
-calls instead of over every core of the machine (N workers x all cores would oversubscribe them).
-Since the split deadlocked (release.solve_in_parts), only benchmarks/release_nlp.py --parts auto
-uses it; the share is kept for when a split that cannot hang returns.
+each its share in $MJXDART_CORES; release.cpu_parts splits the release NLP over that many processes
+(mjxdart.nlp_processes) instead of over every core of the machine (N workers x all cores would
+oversubscribe them). The test suite gives each pytest-xdist worker its share the same way.
 """
 
 from __future__ import annotations

@@ -33,7 +33,6 @@ drag-integrated predictor, so the DRAGGED dart lands on the target (the paper's 
 
 from __future__ import annotations
 
-import concurrent.futures
 import dataclasses
 from typing import NamedTuple
 
@@ -555,8 +554,8 @@ def make_solver(chain: kinematics.ArmChain, body: flight.DartBody, options: Solv
 
 
 def cpu_parts(n: int, cores: int | None = None) -> int:
-    """How many concurrent calls `solve_in_parts` should split n starts into: on the CPU backend one
-    per core (cores: default cpu_cores.available_cores(), a sweep worker's share), at most 4, that
+    """How many processes mjxdart.nlp_processes.solve_in_processes should split n starts over: on the
+    CPU backend one per core (cores: default cpu_cores.available_cores(), a sweep worker's share), at most 4, that
     divides n, since one call of the vmapped solver keeps only ~1.2 of 2 cores busy
     (benchmarks/README.md); 1 on an accelerator, where one call fills the device."""
     if jax.default_backend() != "cpu":
@@ -567,24 +566,6 @@ def cpu_parts(n: int, cores: int | None = None) -> int:
     while n % p:
         p -= 1
     return p
-
-
-def solve_in_parts(solver, problem: ReleaseProblem, target: ReleaseTarget, starts: jax.Array, parts: int) -> StartResults:
-    """solver(problem, target, starts) with the starts (n, 14) split into `parts` equal chunks run
-    concurrently from threads (jax releases the GIL while a program runs; concurrent first calls
-    compile it once), concatenated in order. WARNING: concurrent executions on XLA:CPU were seen to
-    deadlock (two slow-suite searches on the 2-core host, 2026-12-18: every part's thread idle in
-    block_until_ready); the search no longer uses it, benchmarks/release_nlp.py --parts does.
-    Each start's solve is independent of the others, but the chunk width is another compilation of the same arithmetic, so a result may differ from the
-    one-call solve by float32 rounding."""
-    if not (isinstance(parts, int) and parts >= 1 and starts.shape[0] % parts == 0):
-        raise ValueError(f"parts: {parts!r}, allowed an integer >= 1 dividing the {starts.shape[0]} starts")
-    if parts == 1:
-        return solver(problem, target, starts)
-    chunks = jnp.split(starts, parts)
-    with concurrent.futures.ThreadPoolExecutor(parts) as pool:
-        outs = list(pool.map(lambda z: jax.block_until_ready(solver(problem, target, z)), chunks))
-    return jax.tree.map(lambda *xs: jnp.concatenate(xs), *outs)
 
 
 def make_retargeter(chain: kinematics.ArmChain, body: flight.DartBody, iterations: int = 12, batched: bool = False):

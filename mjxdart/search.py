@@ -50,7 +50,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjxdart import board as board_mod
-from mjxdart import cmaes, flight, kinematics, release, rollout, shaping, trajectory
+from mjxdart import cmaes, flight, kinematics, nlp_processes, release, rollout, shaping, trajectory
 from mjxdart import drag as drag_mod
 from mjxdart import scene as scene_mod
 from mjxdart.limits import JointLimits
@@ -597,10 +597,12 @@ def first_rollout(
         progress(f"release NLP: solving {options.n_starts} starts (the first target also compiles the solver)")
         solver = _cached(("solver", str(scene.path)), lambda: release.make_solver(chain, body))
         target0 = release.ReleaseTarget(board_j, jnp.zeros(2))
-        # One call. The CPU split over threads (release.cpu_parts) halved this solve on 2 cores, but two
-        # pytest workers' searches hung in it on 2026-12-18 (every part's thread idle in
-        # block_until_ready, py-spy): concurrent XLA:CPU executions can deadlock. Off until understood.
-        res = solver(problem_j, target0, release.starts(key, problem_j, chain, target0, options.n_starts))
+        # On a CPU one process per core (release.cpu_parts): one call keeps ~1.2 of 2 cores busy, and
+        # threads of one process deadlocked (mjxdart.nlp_processes). On an accelerator one call.
+        Z0 = release.starts(key, problem_j, chain, target0, options.n_starts)
+        res = nlp_processes.solve_in_processes(
+            chain, body, problem_j, target0, Z0, release.cpu_parts(options.n_starts), solver=solver
+        )
         stats["nlp_solves"] += options.n_starts
         mv = np.nan_to_num(np.asarray(res.max_violation), nan=np.inf)
         n_tried = options.n_starts

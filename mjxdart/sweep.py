@@ -373,8 +373,8 @@ class SearchSolver:
 def spawn_workers(argv: Sequence[str], workers: int, progress: Callable[[str], None] = print) -> int:
     """Runs `mjxdart sweep ARGV --shard I/N` for I = 1..workers as child processes, worker I pinned to
     GPU I (CUDA_VISIBLE_DEVICES: the I-th id of the parent's list, else I - 1). On a CPU-only machine the
-    workers share the cores: each is told its share ($MJXDART_CORES, mjxdart.cpu_cores; only a CPU NLP
-    split would use it, and the search's is off: release.solve_in_parts). Returns 0 if every
+    workers share the cores: each is told its share ($MJXDART_CORES, mjxdart.cpu_cores), over which its
+    search splits the release NLP (release.cpu_parts). Returns 0 if every
     worker did, else the first failing exit code."""
     visible = os.environ.get("CUDA_VISIBLE_DEVICES")
     ids = [s for s in visible.split(",") if s.strip()] if visible else [str(i) for i in range(workers)]

@@ -10,7 +10,7 @@ import pathlib  # noqa: E402
 import shutil  # noqa: E402
 import tempfile  # noqa: E402
 
-from mjxdart import compile_cache  # noqa: E402
+from mjxdart import compile_cache, cpu_cores  # noqa: E402
 
 # One compilation cache for this session alone (mjxdart.compile_cache), empty at the start and
 # deleted at the end, never the user's: the CLI run in-process and in subprocesses uses it too.
@@ -28,6 +28,12 @@ else:
     atexit.register(shutil.rmtree, _SESSION_CACHE, True)
 os.environ[compile_cache.ENV] = str(_SESSION_CACHE)
 compile_cache.enable(_SESSION_CACHE)
+
+# Each pytest-xdist worker's share of the cores, as `mjxdart sweep --workers` gives its workers
+# (mjxdart.cpu_cores): a search's release NLP splits over that many processes (release.cpu_parts), so
+# two workers on 2 cores do not each start a child. tests/test_nlp_processes.py splits explicitly.
+if os.environ.get("PYTEST_XDIST_WORKER_COUNT", "").isdigit():
+    os.environ.setdefault(cpu_cores.CORES_ENV, str(cpu_cores.worker_share(int(os.environ["PYTEST_XDIST_WORKER_COUNT"]))))
 
 import pytest  # noqa: E402
 

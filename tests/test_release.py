@@ -100,32 +100,6 @@ def test_solver_options_name_the_allowed_values():
             release.SolverOptions(**{field: bad})
 
 
-def test_solve_in_parts_keeps_each_start_in_its_place():
-    """The NLP's starts as concurrent chunks (benchmarks/release_nlp.py --parts): the chunks' results, concatenated, are
-    the one-call results row for row (a stand-in solver: each row's result depends on its own start
-    only, so the split must not move, drop or mix rows), and a split that does not divide is refused."""
-    calls = []
-
-    @jax.jit
-    def solver(problem, target, z):
-        return {"z": z * problem, "cost": jnp.sum(z**2, axis=1) + target, "width": jnp.full(z.shape[0], z.shape[0])}
-
-    def counted(problem, target, z):
-        calls.append(z.shape[0])
-        return solver(problem, target, z)
-
-    Z = jnp.arange(12 * 14, dtype=jnp.float32).reshape(12, 14) / 100.0
-    one = release.solve_in_parts(counted, 2.0, 1.0, Z, 1)
-    four = release.solve_in_parts(counted, 2.0, 1.0, Z, 4)
-    assert calls == [12, 3, 3, 3, 3]
-    np.testing.assert_allclose(four["z"], one["z"], rtol=0, atol=0)
-    np.testing.assert_allclose(four["cost"], one["cost"], rtol=1e-6)
-    assert np.all(np.asarray(four["width"]) == 3)
-    for bad in (5, 0, -2):  # not dividing the 12 starts, or no chunk at all: the field and its range
-        with pytest.raises(ValueError, match="parts: .*dividing the 12 starts"):
-            release.solve_in_parts(counted, 2.0, 1.0, Z, bad)
-
-
 def test_cpu_parts_is_one_per_core_dividing_the_starts():
     assert jax.default_backend() == "cpu"  # the suite's backend: the split applies
     assert release.cpu_parts(512, cores=2) == 2
