@@ -184,30 +184,43 @@ class ArmPose:
     link_com: jax.Array
 
 
+def _link_unroll() -> int:
+    """How many links a scan over the chain unrolls: 1 on a CPU, where XLA's compile time dominates
+    (the body compiles once), all 7 on an accelerator, where each loop trip costs kernel launches
+    and the unrolled chain fuses (the code those GPU timings in benchmarks/ measured)."""
+    return 1 if jax.default_backend() == "cpu" else 7
+
+
 def forward(chain: ArmChain, q: jax.Array) -> ArmPose:
-    """Forward kinematics for joint angles q (7,) rad."""
+    """Forward kinematics for joint angles q (7,) rad.
+
+    A scan over the links, so its body compiles once rather than seven times (as inverse_dynamics):
+    the release NLP, whose every row and derivative runs it, compiled in XX s instead of YY s."""
     dt = q.dtype
-    R = jnp.asarray(chain.base_rot, dt)
-    p = jnp.asarray(chain.base_pos, dt)
-    origins, axes, coms = [], [], []
-    for i in range(7):
-        p = p + R @ jnp.asarray(chain.link_pos[i], dt)
-        R = R @ jnp.asarray(chain.link_rot[i], dt)
-        ax = jnp.asarray(chain.axis[i], dt)
-        origins.append(p)
-        axes.append(R @ ax)
-        R = R @ _axis_angle(ax, q[i])
-        coms.append(p + R @ jnp.asarray(chain.link_com[i], dt))
+    links = tuple(jnp.asarray(x, dt) for x in (chain.link_pos, chain.link_rot, chain.axis, chain.link_com))
+
+    def link(carry, x):
+        R, p = carry
+        link_pos, link_rot, axis, link_com, qi = x
+        p = p + R @ link_pos
+        R = R @ link_rot
+        z = R @ axis
+        R = R @ _axis_angle(axis, qi)
+        return (R, p), (p, z, p + R @ link_com)
+
+    (R, p), (origins, axes, coms) = jax.lax.scan(
+        link, (jnp.asarray(chain.base_rot, dt), jnp.asarray(chain.base_pos, dt)), (*links, q), unroll=_link_unroll()
+    )
     return ArmPose(
-        joint_pos=jnp.stack(origins),
-        joint_axis=jnp.stack(axes),
+        joint_pos=origins,
+        joint_axis=axes,
         link7_pos=p,
         link7_rot=R,
         tool_pos=p + R @ jnp.asarray(chain.tool_pos, dt),
         tool_rot=R @ jnp.asarray(chain.tool_rot, dt),
         dart_pos=p + R @ jnp.asarray(chain.dart_pos, dt),
         dart_rot=R @ jnp.asarray(chain.dart_rot, dt),
-        link_com=jnp.stack(coms),
+        link_com=coms,
     )
 
 
@@ -257,7 +270,7 @@ def inverse_dynamics(chain: ArmChain, q: jax.Array, qd: jax.Array, qdd: jax.Arra
 
     zero = jnp.zeros(3, dt)
     start = (jnp.asarray(chain.base_rot, dt), jnp.asarray(chain.base_pos, dt), zero, zero, -jnp.asarray(chain.gravity, dt))
-    _, (origins, axes, forces, moments) = jax.lax.scan(outward, start, (*links, q, qd, qdd))
+    _, (origins, axes, forces, moments) = jax.lax.scan(outward, start, (*links, q, qd, qdd), unroll=_link_unroll())
 
     def inward(carry, x):  # tip to base: the force and moment the link carries, its joint torque
         f, n, p_child = carry
@@ -267,7 +280,9 @@ def inverse_dynamics(chain: ArmChain, q: jax.Array, qd: jax.Array, qdd: jax.Arra
         n = n + M
         return (f, n, p), jnp.dot(n, z)
 
-    _, tau = jax.lax.scan(inward, (zero, zero, origins[-1]), (origins, axes, forces, moments), reverse=True)
+    _, tau = jax.lax.scan(
+        inward, (zero, zero, origins[-1]), (origins, axes, forces, moments), reverse=True, unroll=_link_unroll()
+    )
     return tau + jnp.asarray(chain.armature, dt) * qdd + jnp.asarray(chain.damping, dt) * qd
 
 

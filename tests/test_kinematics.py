@@ -4,11 +4,14 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+import pytest
 
 from mjxdart import kinematics
 
 
-def test_forward_matches_mujoco(scene):
+@pytest.mark.parametrize("unroll", [1, 7], ids=["scan (CPU)", "unrolled (accelerators)"])
+def test_forward_matches_mujoco(scene, monkeypatch, unroll):
+    monkeypatch.setattr(kinematics, "_link_unroll", lambda: unroll)  # both of the backends' link loops
     chain = kinematics.chain_from_scene(scene)
     m = scene.arm_model
     d = mujoco.MjData(m)

@@ -191,11 +191,17 @@ def test_finger_schedule_respects_wsg_limits():
         assert float(t_done) >= 2 * np.sqrt(0.0175 / 2.5) - 1e-3
 
 
-def test_inverse_dynamics_matches_c_mujoco(scene):
+@pytest.mark.parametrize("unroll", [1, 7], ids=["scan (CPU)", "unrolled (accelerators)"])
+def test_inverse_dynamics_matches_c_mujoco(scene, monkeypatch, unroll):
+    monkeypatch.setattr(kinematics, "_link_unroll", lambda: unroll)  # both of the backends' link loops
     with jax.enable_x64(True):
         rng = np.random.default_rng(5)
         q, qd, qdd = (rng.uniform(-2, 2, (4, 7)) for _ in range(3))
-        tau = np.asarray(trajectory.inverse_dynamics(scene, jnp.asarray(q), jnp.asarray(qd), jnp.asarray(qdd)))
+        if unroll == 1:  # the jitted program the command derivation uses (traced once per shape)
+            tau = np.asarray(trajectory.inverse_dynamics(scene, jnp.asarray(q), jnp.asarray(qd), jnp.asarray(qdd)))
+        else:  # traced here, with the patched unroll
+            one = lambda a, b, c: kinematics.inverse_dynamics(scene.arm_chain, a, b, c)  # noqa: E731
+            tau = np.asarray(jax.vmap(one)(jnp.asarray(q), jnp.asarray(qd), jnp.asarray(qdd)))
     m = scene.arm_model
     d = mujoco.MjData(m)
     for k in range(4):
