@@ -194,8 +194,10 @@ def _link_unroll() -> int:
 def forward(chain: ArmChain, q: jax.Array) -> ArmPose:
     """Forward kinematics for joint angles q (7,) rad.
 
-    A scan over the links, so its body compiles once rather than seven times (as inverse_dynamics):
-    the release NLP, whose every row and derivative runs it, compiled in XX s instead of YY s."""
+    A scan over the links on a CPU, so its body compiles once rather than seven times (as in
+    inverse_dynamics; accelerators unroll it, _link_unroll): the release NLP, whose every row and
+    derivative runs it, traced in 9.8 s instead of 22.1 and compiled in 17.9 s instead of 44.3
+    (256 starts, 2-core CPU, benchmarks/README.md)."""
     dt = q.dtype
     links = tuple(jnp.asarray(x, dt) for x in (chain.link_pos, chain.link_rot, chain.axis, chain.link_com))
 
