@@ -39,9 +39,10 @@ def test_same_seed_writes_the_same_plan(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_killed_throw_leaves_no_corrupt_output(tmp_path):
-    """`mjxdart throw` SIGKILLed at random moments of its run (compile, search, writing): every output
-    file it leaves is complete (plan.json passes the loader, summary.json parses, figures decode), and a
-    rerun into the same folder finishes and overwrites them cleanly."""
+    """`mjxdart throw` SIGKILLed at random moments of its run (compile, search, writing) and once while
+    its release NLP runs in two processes: every output file it leaves is complete (plan.json passes
+    the loader, summary.json parses, figures decode), the NLP's child process ends too, and a rerun
+    into the same folder finishes and overwrites them cleanly."""
     import os
     import subprocess
     import sys
@@ -79,6 +80,33 @@ def test_killed_throw_leaves_no_corrupt_output(tmp_path):
         proc.kill()
         proc.wait()
         check()
+    # Killed while its release NLP runs over two processes (as on a 2-core machine): the child
+    # process sees its parent gone and ends too (mjxdart.nlp_processes), leaving nothing running.
+    split_env = {**env, "MJXDART_CORES": "2"}
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=split_env)
+
+    def nlp_children():
+        found = []
+        for d in os.listdir("/proc"):
+            try:
+                argv = open(f"/proc/{d}/cmdline", "rb").read().split(b"\0")
+            except OSError:
+                continue
+            if b"mjxdart.nlp_processes" in argv and argv[-2:-1] == [str(proc.pid).encode()]:
+                found.append(int(d))
+        return found
+
+    deadline = time.monotonic() + full
+    while not nlp_children() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert nlp_children(), "the throw's release NLP started no child process"
+    proc.kill()
+    proc.wait()
+    deadline = time.monotonic() + 10.0
+    while nlp_children() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not nlp_children(), "the release NLP's child outlived its killed parent by 10 s"
+    check()
     assert subprocess.run(cmd, capture_output=True, env=env).returncode == 0
     check()
     assert (out / "plan.json").exists() and (out / "hit.png").exists()
