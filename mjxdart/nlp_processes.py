@@ -15,7 +15,9 @@ call over all the starts by float32 rounding: another width is another compilati
 
 A child that fails (cannot start, dies, writes no result) costs time, not the result: its chunk is
 solved in the parent afterwards, with a warning that quotes the child's stderr. The children are
-killed if the parent is interrupted, and end themselves within a second if it is killed.
+killed if the parent is interrupted, and end themselves within a second if it is killed (a killed
+parent leaves its temporary directory, mjxdart-nlp-*, a few kB of pickled inputs, in the system's
+temporary folder).
 """
 
 from __future__ import annotations
