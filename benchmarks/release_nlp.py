@@ -64,14 +64,14 @@ def main() -> None:
     lim = get_limits("paper")
     prob = jax.tree.map(jnp.asarray, _problem(args.problem, sc, lim))
     target = release.ReleaseTarget(board_mod.as_device(board_mod.default_board()), jnp.zeros(2))
-    solver = release.make_solver(chain, body, release.SolverOptions(linesearch=args.linesearch))
+    options = release.SolverOptions(linesearch=args.linesearch)
+    solver = release.make_solver(chain, body, options)
     parts = release.cpu_parts(n) if args.parts == "auto" else int(args.parts) if args.parts.isdigit() else 0
     if parts < 1 or n % parts:
         ap.error(f"--parts: {args.parts}, allowed 'auto' or an integer >= 1 dividing --starts ({n})")
     z0 = release.starts(jax.random.PRNGKey(args.keys[0]), prob, chain, target, n)
     t = time.perf_counter()
     one = solver.lower(prob, target, z0[: n // parts]).compile()  # one program of the chunk's width
-    options = release.SolverOptions(linesearch=args.linesearch)
     compiled = lambda p, tg, z: nlp_processes.solve_in_processes(chain, body, p, tg, z, parts, options, one)  # noqa: E731
     compile_s = time.perf_counter() - t
 
