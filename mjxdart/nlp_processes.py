@@ -76,7 +76,7 @@ def solve_in_processes(
         cache_min_s=float(jax.config.jax_persistent_cache_min_compile_time_secs),
     )
     env = dict(os.environ, JAX_PLATFORMS="cpu")
-    env[cpu_cores.CORES_ENV] = str(max(1, cpu_cores.available_cores() // parts))
+    env[cpu_cores.CORES_ENV] = str(cpu_cores.worker_share(parts))  # each process its share of the cores
     env["PYTHONPATH"] = os.pathsep.join([str(_PACKAGE_ROOT)] + [p for p in [env.get("PYTHONPATH", "")] if p])
     with tempfile.TemporaryDirectory(prefix="mjxdart-nlp-") as tmp:
         tmp = pathlib.Path(tmp)
