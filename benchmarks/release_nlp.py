@@ -9,8 +9,9 @@ the same problem with the same constraint functions (jitted, float64), timed per
 search's speed bound and release box), `--linesearch` picks the L-BFGS line search, `--keys` repeats
 the solve for other start keys (one row each, with the feasible count and the best |v|^2: the solver's
 quality, not only its speed), `--parts` splits the starts over processes as the main job does on a
-CPU (mjxdart.nlp_processes; its run_s then includes the child processes' start and compile, which
-every solve pays: what a cold search pays; compile_s is this process's compile of the chunk's width).
+CPU (mjxdart.nlp_processes; compile_s is this process's compile of the chunk's width; the untimed
+first call starts the worker processes and compiles theirs, and they serve the timed calls: run_s is
+what a later target of one process pays, a first target pays the workers' imports and compile too).
 
 Run: python benchmarks/release_nlp.py [--starts N] [--slsqp-starts M] [--problem search] [--keys 0 1 2] [--parts auto];
 appends to benchmarks/release_nlp.csv.

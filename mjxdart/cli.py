@@ -103,6 +103,11 @@ def _cmd_throw(args: argparse.Namespace) -> int:
         raise UserError(f"--out: {str(out)!r} exists and is not a directory")
     import jax
 
+    from mjxdart import nlp_processes, release
+
+    # On a CPU the release NLP is split over processes: its workers start now, so their imports overlap
+    # this process's tracing instead of delaying the NLP (none on an accelerator: cpu_parts is 1).
+    nlp_processes.warm_up(release.cpu_parts(args.starts) - 1)
     from mjxdart import board as board_mod
     from mjxdart import drag as drag_mod
     from mjxdart import plan_io, search

@@ -1,6 +1,7 @@
-"""The release NLP split over processes (mjxdart.nlp_processes): a chunk solved by a child process is
-bit for bit the chunk solved in this process, rows stay in their places, a failed child costs only
-time, and bad splits are refused naming the field."""
+"""The release NLP split over processes (mjxdart.nlp_processes): a chunk solved by a worker process is
+bit for bit the chunk solved in this process, rows stay in their places, a worker serves later solves
+(started ahead by warm_up or kept from the last solve) and ends with this process, a failed worker
+costs only time, and bad splits are refused naming the field."""
 
 import os
 import subprocess
@@ -29,6 +30,13 @@ def nlp(scene):
     return chain, body, problem, target, starts, options, release.make_solver(chain, body, options)
 
 
+@pytest.fixture(autouse=True)
+def no_workers_between_tests():
+    nlp_processes.shutdown()
+    yield
+    nlp_processes.shutdown()
+
+
 def test_a_chunk_solved_in_a_child_process_equals_the_chunk_solved_here(nlp):
     chain, body, problem, target, starts, options, solver = nlp
     with warnings.catch_warnings():
@@ -41,6 +49,26 @@ def test_a_chunk_solved_in_a_child_process_equals_the_chunk_solved_here(nlp):
         for group in here.violations:
             np.testing.assert_array_equal(np.asarray(split.violations[group][rows]), np.asarray(here.violations[group]))
     assert not np.array_equal(np.asarray(split.z[:4]), np.asarray(split.z[4:]))  # the halves differ: no row copied
+
+
+def test_a_warmed_up_worker_serves_solves_and_ends_with_shutdown(nlp):
+    chain, body, problem, target, starts, options, solver = nlp
+    nlp_processes.warm_up(1)
+    assert nlp_processes.idle_workers() == 1
+    (worker,) = nlp_processes._IDLE
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        first = nlp_processes.solve_in_processes(chain, body, problem, target, starts, 2, options, solver)
+        # Another board: the same worker, its solver already compiled, solves the new problem.
+        target2 = release.ReleaseTarget(board_mod.as_device(board_mod.board_at((2.5, 0.3, 1.5))), jnp.zeros(2))
+        second = nlp_processes.solve_in_processes(chain, body, problem, target2, starts, 2, options, solver)
+    assert nlp_processes._IDLE == [worker] and worker.jobs == 2  # no other process was started
+    np.testing.assert_array_equal(np.asarray(second.z[4:]), np.asarray(solver(problem, target2, starts[4:]).z))
+    assert not np.array_equal(np.asarray(first.z[4:]), np.asarray(second.z[4:]))
+    pid = worker.proc.pid
+    nlp_processes.shutdown()
+    assert nlp_processes.idle_workers() == 0 and worker.proc.returncode is not None
+    assert not os.path.exists(f"/proc/{pid}")  # ended and reaped
 
 
 def test_a_failed_child_is_solved_here_with_a_warning(nlp, monkeypatch):
