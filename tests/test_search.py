@@ -80,9 +80,12 @@ def test_killed_throw_leaves_no_corrupt_output(tmp_path):
         proc.kill()
         proc.wait()
         check()
-    # Killed while its release NLP runs over two processes (as on a 2-core machine): the child
+    # Killed while its release NLP runs over two processes (as on a 2-core machine): the worker
     # process sees its parent gone and ends too (mjxdart.nlp_processes), leaving nothing running.
-    split_env = {**env, "MJXDART_CORES": "2"}
+    # The worker starts at the job's top; it is solving while its job file (in1-*) exists.
+    jobs = tmp_path / "tmp"
+    jobs.mkdir()
+    split_env = {**env, "MJXDART_CORES": "2", "TMPDIR": str(jobs)}
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=split_env)
 
     def nlp_children():
@@ -97,15 +100,16 @@ def test_killed_throw_leaves_no_corrupt_output(tmp_path):
         return found
 
     deadline = time.monotonic() + full
-    while not nlp_children() and proc.poll() is None and time.monotonic() < deadline:
+    while not list(jobs.glob("mjxdart-nlp-*/in1-*")) and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.2)
-    assert nlp_children(), "the throw's release NLP started no child process"
+    assert list(jobs.glob("mjxdart-nlp-*/in1-*")), "the throw's release NLP sent no job to a worker"
+    assert nlp_children(), "the throw's release NLP has no worker process"
     proc.kill()
     proc.wait()
     deadline = time.monotonic() + 10.0
     while nlp_children() and time.monotonic() < deadline:
         time.sleep(0.2)
-    assert not nlp_children(), "the release NLP's child outlived its killed parent by 10 s"
+    assert not nlp_children(), "the release NLP's worker outlived its killed parent by 10 s"
     check()
     assert subprocess.run(cmd, capture_output=True, env=env).returncode == 0
     check()
