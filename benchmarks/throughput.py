@@ -16,8 +16,12 @@ With --throw default-plan the work is the main job's default throw instead
 (experiments/results/default_plan_cpu.json: trapezoid ramp, 584 full-scene steps at most, the
 torque-limited fast release), each lane's release velocity perturbed by 1 % as for the reference.
 
+With --ls-iterations N [M ...] the scene's constraint-solver line search is capped at each N in turn
+(scene.with_solver_options; the scene has 8): MJX and the C baseline run the capped model, and the
+rows say which (solver_iterations, ls_iterations columns).
+
 Run: python benchmarks/throughput.py [--batches 256 1024 ...] [--repeats 3] [--variants stop no-stop]
-[--throw reference|default-plan]
+[--throw reference|default-plan] [--ls-iterations 8 3]
 Appends one row per batch and variant to benchmarks/results.csv (date, commit, device kind, ...).
 """
 
@@ -29,6 +33,7 @@ import pathlib
 import jax
 
 from mjxdart import bench, plan_io
+from mjxdart import scene as scene_mod
 from mjxdart.results_file import append_rows, git_commit
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results.csv"
@@ -47,21 +52,29 @@ def main() -> None:
     ap.add_argument("--throw", choices=("reference", "default-plan"), default="reference",
                     help="reference: rollout.reference_throw (460 steps); default-plan: the main job's plan "
                          "(experiments/results/default_plan_cpu.json, 584 steps)")  # fmt: skip
+    ap.add_argument("--ls-iterations", type=int, nargs="+", default=None,
+                    help="the constraint solver's line-search caps to run (default: the scene's own)")
     args = ap.parse_args()
     batches = args.batches or bench.default_batches(jax.devices()[0])
     if jax.devices()[0].platform != "gpu" and args.batches is None:
         batches = [16, 64]
-    scene, chain = bench.load_scene_and_chain()
-    for variant in args.variants:
-        stop = variant == "stop"
-        if args.throw == "reference":
-            work = bench.reference_work(scene, chain, stop)
-        else:
-            work = bench.plan_work(scene, chain, plan_io.read_plan(DEFAULT_PLAN), "default-plan", stop)
-        rows = bench.run(bench.Bench(scene, chain, work), batches, jax.random.PRNGKey(0), args.repeats,
-                         args.baseline_batch, commit=git_commit(), on_row=lambda r: print(r, flush=True))  # fmt: skip
-        append_rows(pathlib.Path(args.out), rows)
-        print(f"appended {len(rows)} rows to {args.out}")
+    base_scene, chain = bench.load_scene_and_chain()
+    caps = args.ls_iterations or [int(base_scene.mj_model.opt.ls_iterations)]
+    try:
+        scenes = [scene_mod.with_solver_options(base_scene, ls_iterations=n) for n in caps]
+    except ValueError as e:
+        ap.error(f"--ls-iterations: {e}")
+    for scene in scenes:
+        for variant in args.variants:
+            stop = variant == "stop"
+            if args.throw == "reference":
+                work = bench.reference_work(scene, chain, stop)
+            else:
+                work = bench.plan_work(scene, chain, plan_io.read_plan(DEFAULT_PLAN), "default-plan", stop)
+            rows = bench.run(bench.Bench(scene, chain, work), batches, jax.random.PRNGKey(0), args.repeats,
+                             args.baseline_batch, commit=git_commit(), on_row=lambda r: print(r, flush=True))  # fmt: skip
+            append_rows(pathlib.Path(args.out), rows)
+            print(f"appended {len(rows)} rows to {args.out}")
 
 
 if __name__ == "__main__":

@@ -190,6 +190,8 @@ class Bench:
             program="stop" if self.work.cfg.stop_after_handoff else "no-stop",
             throw=self.work.name,
             mean_scene_steps=round(float(np.mean(np.asarray(out.scene_steps))), 1),
+            solver_iterations=int(self.scene.mj_model.opt.iterations),
+            ls_iterations=int(self.scene.mj_model.opt.ls_iterations),
         )
 
 

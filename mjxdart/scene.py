@@ -12,6 +12,7 @@ Names are resolved to integer ids once here; jitted code only sees integers.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import functools
 import pathlib
@@ -262,6 +263,24 @@ def load_scene(path: str | None = None) -> Scene:
         arm_tip_site=mujoco.mj_name2id(arm, mujoco.mjtObj.mjOBJ_SITE, "dart_tip"),
         arm_dart_body=mujoco.mj_name2id(arm, mujoco.mjtObj.mjOBJ_BODY, "dart_held"),
     )
+
+
+SOLVER_OPTIONS = {"iterations": (1, 1000), "ls_iterations": (1, 1000)}  # MjOption integer fields, allowed ranges
+
+
+def with_solver_options(scene: Scene, **options: int) -> Scene:
+    """A copy of `scene` whose full model has other constraint-solver settings (SOLVER_OPTIONS:
+    iterations=, ls_iterations=), for the C model and the MJX model alike (benchmarks, convergence
+    probes). Keep it out of the search: its jitted helpers are cached by the scene file's path."""
+    m = copy.deepcopy(scene.mj_model)
+    for name, value in options.items():
+        if name not in SOLVER_OPTIONS:
+            raise ValueError(f"solver option {name!r}: allowed {', '.join(SOLVER_OPTIONS)}")
+        lo, hi = SOLVER_OPTIONS[name]
+        if not (isinstance(value, int) and lo <= value <= hi):
+            raise ValueError(f"{name}: {value!r}, allowed an integer {lo} .. {hi}")
+        setattr(m.opt, name, value)
+    return dataclasses.replace(scene, mj_model=m)
 
 
 def load_planning_model(path: str | None = None) -> mujoco.MjModel:

@@ -196,3 +196,16 @@ def test_mismatched_mujoco_and_mjx_get_a_clear_error(monkeypatch):
     m = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom size='0.1'/></worldbody></mujoco>")
     with pytest.raises(RuntimeError, match=r"mujoco .* and mujoco-mjx .* do not match .*geom_solmix"):
         scene_mod.put_model(m)
+
+
+def test_solver_options_copy_changes_both_models_and_refuses_bad_fields(scene):
+    capped = scene_mod.with_solver_options(scene, ls_iterations=3, iterations=4)
+    assert (capped.mj_model.opt.ls_iterations, capped.mj_model.opt.iterations) == (3, 4)
+    assert (int(capped.mjx_model.opt.ls_iterations), int(capped.mjx_model.opt.iterations)) == (3, 4)
+    assert (scene.mj_model.opt.ls_iterations, scene.mj_model.opt.iterations) == (8, 10)  # the scene as it was
+    assert capped.arm_model is scene.arm_model and capped.index is scene.index
+    with pytest.raises(ValueError, match="solver option 'timestep': allowed iterations, ls_iterations"):
+        scene_mod.with_solver_options(scene, timestep=0.002)
+    for bad in (0, 1001, 2.5):
+        with pytest.raises(ValueError, match=r"ls_iterations: .*allowed an integer 1 \.\. 1000"):
+            scene_mod.with_solver_options(scene, ls_iterations=bad)
