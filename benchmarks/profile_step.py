@@ -10,7 +10,7 @@ the ramp, four pad contacts active; small velocity perturbations per lane):
   dart drag (mjxdart.drag.apply_to_data). The stages do not add up to the step exactly (fusion,
   the integrator); they show which part dominates.
 * variants: a 100-step lax.scan of mjx.step under model changes (solver iterations 10 / 4 / 1,
-  line-search iterations 3, the CG solver, joint limits off, contacts off, all constraints off) and the throw program itself (mjxdart.rollout.throw_program,
+  line-search iterations 8 (the scene had 8 until 2026-12-18, now 3), the CG solver, joint limits off, contacts off, all constraints off) and the throw program itself (mjxdart.rollout.throw_program,
   per full-scene step: control lookup, drag, grasp bookkeeping, flight and scoring on top).
 
 Run: python benchmarks/profile_step.py [--batch B] [--repeats 5] [--out benchmarks/profile.csv] [--no-stages]
@@ -139,7 +139,7 @@ def main() -> None:
         "scan mjx.step (scene: iterations 10)": mx,
         "scan mjx.step, iterations 4": _model(scene, iterations=4),
         "scan mjx.step, iterations 1": _model(scene, iterations=1),
-        "scan mjx.step, line-search iterations 3 (scene: 8)": _model(scene, ls_iterations=3),
+        "scan mjx.step, line-search iterations 8 (scene: 3)": _model(scene, ls_iterations=8),
         "scan mjx.step, solver CG (scene: Newton)": _model(scene, solver=int(mujoco.mjtSolver.mjSOL_CG)),
         "scan mjx.step, joint limits off (pad contacts stay)": _model(scene, disable=int(mujoco.mjtDisableBit.mjDSBL_LIMIT)),
         "scan mjx.step, contacts off": _model(scene, disable=int(mujoco.mjtDisableBit.mjDSBL_CONTACT)),

@@ -17,7 +17,7 @@ With --throw default-plan the work is the main job's default throw instead
 torque-limited fast release), each lane's release velocity perturbed by 1 % as for the reference.
 
 With --ls-iterations N [M ...] the scene's constraint-solver line search is capped at each N in turn
-(scene.with_solver_options; the scene has 8): MJX and the C baseline run the capped model, and the
+(scene.with_solver_options; the scene has 3, 8 until 2026-12-18): MJX and the C baseline run the capped model, and the
 rows say which (solver_iterations, ls_iterations columns).
 
 Run: python benchmarks/throughput.py [--batches 256 1024 ...] [--repeats 3] [--variants stop no-stop]

@@ -30,7 +30,10 @@
 -->
 <mujoco model="iiwa14_wsg50_dart">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.001" integrator="implicitfast" cone="pyramidal" iterations="10" ls_iterations="8" impratio="10"
+  <!-- ls_iterations 3 (MuJoCo's default 50, MJX's docs suggest fewer): MJX's constraint step +14 % on
+       an H100, whole throws ~+9 % on a CPU; the default plan's hit moved 0.002 mm in MJX and not at all
+       in C MuJoCo, whose line search here ends within one iteration (benchmarks/README.md). -->
+  <option timestep="0.001" integrator="implicitfast" cone="pyramidal" iterations="10" ls_iterations="3" impratio="10"
           gravity="0 0 -9.81">
     <flag eulerdamp="disable"/>
   </option>

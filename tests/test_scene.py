@@ -199,10 +199,11 @@ def test_mismatched_mujoco_and_mjx_get_a_clear_error(monkeypatch):
 
 
 def test_solver_options_copy_changes_both_models_and_refuses_bad_fields(scene):
-    capped = scene_mod.with_solver_options(scene, ls_iterations=3, iterations=4)
-    assert (capped.mj_model.opt.ls_iterations, capped.mj_model.opt.iterations) == (3, 4)
-    assert (int(capped.mjx_model.opt.ls_iterations), int(capped.mjx_model.opt.iterations)) == (3, 4)
-    assert (scene.mj_model.opt.ls_iterations, scene.mj_model.opt.iterations) == (8, 10)  # the scene as it was
+    before = (scene.mj_model.opt.ls_iterations, scene.mj_model.opt.iterations)
+    capped = scene_mod.with_solver_options(scene, ls_iterations=5, iterations=4)
+    assert (capped.mj_model.opt.ls_iterations, capped.mj_model.opt.iterations) == (5, 4) != before
+    assert (int(capped.mjx_model.opt.ls_iterations), int(capped.mjx_model.opt.iterations)) == (5, 4)
+    assert (scene.mj_model.opt.ls_iterations, scene.mj_model.opt.iterations) == before  # the scene as it was
     assert capped.arm_model is scene.arm_model and capped.index is scene.index
     with pytest.raises(ValueError, match="solver option 'timestep': allowed iterations, ls_iterations"):
         scene_mod.with_solver_options(scene, timestep=0.002)
