@@ -271,7 +271,8 @@ SOLVER_OPTIONS = {"iterations": (1, 1000), "ls_iterations": (1, 1000)}  # MjOpti
 def with_solver_options(scene: Scene, **options: int) -> Scene:
     """A copy of `scene` whose full model has other constraint-solver settings (SOLVER_OPTIONS:
     iterations=, ls_iterations=), for the C model and the MJX model alike (benchmarks, convergence
-    probes). Keep it out of the search: its jitted helpers are cached by the scene file's path."""
+    probes). The copy keeps the scene's path: the search's helpers cached by path (NLP, retargeter,
+    shaper) do not depend on these options, and the throw programs are cached per scene object."""
     m = copy.deepcopy(scene.mj_model)
     for name, value in options.items():
         if name not in SOLVER_OPTIONS:
