@@ -66,6 +66,10 @@ class RolloutConfig:
         recontact watch and the torque-saturation flag then cover the throw up to that step. Not
         with `record` (its series have the horizon's length). Off only to measure what it saves
         and that it changes nothing (tests/test_rollout.py).
+      carry_whole_data: the loops carry each step's whole mjx.Data (the program before 2026-12-18)
+        instead of its STATE_FIELDS. The same step from the same state either way (tests); XLA
+        compiles the two programs differently, so float32 rounding differs. On only to measure what
+        the state-only carry saves (benchmarks/throughput.py --variants whole-data).
     """
 
     trajectory: trajectory.TrajectoryConfig = trajectory.TrajectoryConfig()
@@ -75,6 +79,7 @@ class RolloutConfig:
     scan_unroll: int = 1
     restart_diverged: bool = True
     stop_after_handoff: bool = True
+    carry_whole_data: bool = False
 
 
 @jax.tree_util.register_dataclass
@@ -188,6 +193,24 @@ def _restart_state(scene: scene_mod.Scene, chain: kinematics.ArmChain, d0: mjx.D
     return (pick(d0.qpos, safe.qpos), jnp.zeros_like(d0.qvel), jnp.zeros_like(d0.qacc_warmstart), pick(u0, u_safe))
 
 
+# The mjx.Data fields one step reads from the step before: the loops carry only these, and each step
+# rebuilds its Data from the model's blank one. Every other field (kinematics, contacts, constraint
+# rows, solver state) is recomputed by mjx.step from them, so carrying it would only make every
+# iteration write the whole Data (~100 arrays) back into the loop state; with the state alone XLA
+# can keep a step's intermediates inside the step (tests/test_rollout.py: the same results).
+STATE_FIELDS = ("qpos", "qvel", "act", "qacc_warmstart", "time")
+
+
+def _carried(cfg: RolloutConfig, d: mjx.Data):
+    """What the loops carry of a step's Data: its STATE_FIELDS (or, with cfg.carry_whole_data, all of it)."""
+    return d if cfg.carry_whole_data else {f: getattr(d, f) for f in STATE_FIELDS}
+
+
+def _resumed(scene: scene_mod.Scene, cfg: RolloutConfig, carried) -> mjx.Data:
+    """The mjx.Data the next step starts from: the model's blank Data with the carried state."""
+    return carried if cfg.carry_whole_data else mjx.make_data(scene.mjx_model).replace(**carried)
+
+
 def _rel_pose(d: mjx.Data, ix: scene_mod.SceneIndex):
     """Dart pose in the link 7 frame (the frame of scene.grasp_reference)."""
     R7 = d.xmat[ix.link7_body]
@@ -241,7 +264,7 @@ def _throw_setup(scene, chain, cfg: RolloutConfig, params: trajectory.ThrowParam
         board=jax.tree.map(lambda x: jnp.asarray(x, dtype), board),
     )
     carry0 = dict(
-        d=d0,
+        state=_carried(cfg, d0),
         released=jnp.zeros((), bool),
         release_step=jnp.full((), -1, jnp.int32),
         recontact=jnp.zeros((), bool),
@@ -273,10 +296,10 @@ def _throw_step(scene, cfg: RolloutConfig, drag: drag_mod.DragModel, ctx: dict, 
     throws steps in lockstep until all are done, and nothing of a done throw's result reads it)."""
     ix = scene.index
     mx = scene.mjx_model
-    dtype = c["d"].qpos.dtype
+    d = _resumed(scene, cfg, c["state"])
+    dtype = d.qpos.dtype
     rel0_pos, rel0_rot = scene_mod.grasp_reference(scene)[:2]
     dead = ~c["finite"] & cfg.restart_diverged  # restarted (module docstring): still flagged diverged
-    d = c["d"]
     d = d.replace(
         qpos=jnp.where(dead, ctx["reset_qpos"], d.qpos),
         qvel=jnp.where(dead, ctx["reset_qvel"], d.qvel),
@@ -331,7 +354,7 @@ def _throw_step(scene, cfg: RolloutConfig, drag: drag_mod.DragModel, ctx: dict, 
         stop_qvel=qv,
     )
     out = {key: jnp.where(c["done"], c[key], v) for key, v in out.items()}
-    out["d"] = d
+    out["state"] = _carried(cfg, d)
     rec = None
     if cfg.record:
         rec = dict(dart_pos=dart_qpos[:3], slip_angle=slip_a, slip_translation=slip_t, pad_dist=pad)
@@ -343,7 +366,7 @@ def _throw_finish(scene, cfg: RolloutConfig, drag: drag_mod.DragModel, ctx: dict
     where the full-scene phase ended), the hit, the score and the flags."""
     ix = scene.index
     dt = cfg.trajectory.dt
-    d = c["d"]
+    d = _resumed(scene, cfg, c["state"])
     simulated = jnp.where(c["done"], c["stop_step"] + 1, jnp.asarray(horizon, jnp.int32))
     # The flight starts at the handoff, or where phase 1 ended (no handoff, or a recontact after it).
     use_hand = (c["hand_step"] >= 0) & ~c["late_contact"]

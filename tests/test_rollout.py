@@ -293,3 +293,25 @@ def test_release_solver_handles_unreachable_board(scene):
     assert sol.status == "infeasible"
     assert sol.binding and "infeasible" in sol.message
     assert np.all(np.isfinite(sol.q)) and np.all(np.isfinite(sol.v))
+
+
+def test_a_step_from_the_carried_state_alone_equals_the_step_from_the_whole_data(scene, throw_setup):
+    """The throw loops carry only rollout.STATE_FIELDS of each step's mjx.Data and start the next step
+    from the model's blank Data with them: mjx.step must read nothing else from the step before. Here,
+    mid-ramp with the pads gripping (step 150 of the reference throw's commands), every field of the
+    next step's Data is bit-equal either way."""
+    from mujoco import mjx
+
+    s = throw_setup
+    mx = scene.mjx_model
+    _, ctrl, qpos0 = rollout.shared_commands(scene, s["chain"], s["cfg"].trajectory)(s["params"])
+    step = jax.jit(lambda d, u: mjx.step(mx, d.replace(ctrl=u)))
+    d = jax.lax.fori_loop(0, 150, lambda k, d: mjx.step(mx, d.replace(ctrl=ctrl[k])), mjx.make_data(mx).replace(qpos=qpos0))
+    assert np.all(np.asarray(d._impl.contact.dist[:4]) < 0)  # all four pads in contact: a loaded step
+    blank = mjx.make_data(mx).replace(**{f: getattr(d, f) for f in rollout.STATE_FIELDS})
+    whole, rebuilt = step(d, ctrl[150]), step(blank, ctrl[150])
+    paths = [jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(whole)[0]]
+    differing = [p for p, a, b in zip(paths, jax.tree.leaves(whole), jax.tree.leaves(rebuilt), strict=True)
+                 if not np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True)]  # fmt: skip
+    assert differing == []
+    assert not np.array_equal(np.asarray(blank.xpos), np.asarray(d.xpos))  # the blank Data really is blank
