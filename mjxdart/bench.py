@@ -40,8 +40,8 @@ import numpy as np
 from mujoco import rollout as mj_rollout
 
 from mjxdart import board as board_mod
+from mjxdart import chunking, flight, kinematics, rollout, trajectory
 from mjxdart import drag as drag_mod
-from mjxdart import flight, kinematics, rollout, trajectory
 from mjxdart import scene as scene_mod
 
 REFERENCE_STEPS = 460  # the reference throw's time grid: 0.3 s ramp up, coast, ramp down at 1 ms
@@ -162,7 +162,8 @@ class Bench:
         since the process started, over batch: a per-throw figure only for batches run in ascending
         order; empty where the backend reports none), xla_bytes_per_throw (the compiled program's
         arguments + outputs + temporaries, over batch), valid_fraction, program ('stop'|'no-stop', + ', whole-data' with
-        RolloutConfig.carry_whole_data),
+        RolloutConfig.carry_whole_data), lane_chunk (the lanes of one MJX call inside the program where
+        chunking.lane_cap narrows it, e.g. jaxlib 0.10 on a CPU; empty: the whole batch at once).
         throw (the work's name), mean_scene_steps. Raises the XLA error if the batch does not fit."""
         if not 1 <= batch <= MAX_BATCH:
             raise ValueError(f"batch: {batch} is outside 1..{MAX_BATCH}")
@@ -194,6 +195,7 @@ class Bench:
             mean_scene_steps=round(float(np.mean(np.asarray(out.scene_steps))), 1),
             solver_iterations=int(self.scene.mj_model.opt.iterations),
             ls_iterations=int(self.scene.mj_model.opt.ls_iterations),
+            lane_chunk=chunking.lane_cap(self.device) or "",
         )
 
 

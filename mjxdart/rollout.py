@@ -35,8 +35,8 @@ import numpy as np
 from mujoco import mjx
 
 from mjxdart import board as board_mod
+from mjxdart import chunking, flight, kinematics, trajectory
 from mjxdart import drag as drag_mod
-from mjxdart import flight, kinematics, trajectory
 from mjxdart import scene as scene_mod
 
 CLEAR_DISTANCE = 0.01  # m: every pad this far from the released dart hands it to the dart-only flight
@@ -486,7 +486,18 @@ def simulate_throws(
     drag, noise and n_steps shared. Returns a ThrowResult with the batch axis. Each throw's result is
     `simulate_throw`'s: the batch steps in lockstep (one vmapped mjx.step per step) and, with
     cfg.stop_after_handoff, ends its full-scene phase when every throw is done or at the horizon
-    (a done throw keeps its outputs while the others finish)."""
+    (a done throw keeps its outputs while the others finish).
+
+    On a backend where one MJX call must stay narrow (chunking.lane_cap: jaxlib 0.10's CPU LAPACK
+    hangs on wide batches), a wider batch runs as a lax.map over chunks of the cap inside the same
+    program, each chunk with its own stopping loop."""
+    keys = noise_keys if noise_keys is not None else jnp.zeros(jax.tree.leaves(params)[0].shape[:1])
+    lanes = lambda p, b, k: _simulate_lanes(scene, chain, cfg, p, b, drag, None if noise_keys is None else k, noise, n_steps)  # noqa: E731
+    return chunking.map_lanes(lanes, chunking.lane_cap(), params, boards, keys)
+
+
+def _simulate_lanes(scene, chain, cfg: RolloutConfig, params, boards, drag, noise_keys, noise, n_steps) -> ThrowResult:
+    """simulate_throws for one batch, all lanes in one vmapped program."""
     if not _stops(cfg):  # every throw runs to the horizon: a vmap of simulate_throw is the same program
         if noise_keys is None:
             return jax.vmap(lambda p, b: simulate_throw(scene, chain, cfg, p, b, drag, n_steps=n_steps))(params, boards)
@@ -614,8 +625,6 @@ def chunked_throws(scene, chain, cfg: RolloutConfig, drag: drag_mod.DragModel, c
     fit the device (mjxdart.chunking; `chunk` overrides the automatic size). Same results as one batch up
     to float rounding of the program width (see mjxdart.chunking); its program is
     shared_throw_program's, so a chunk as wide as an earlier batch of that program is not compiled again."""
-    from mjxdart import chunking
-
     program = shared_throw_program(scene, chain, cfg)
 
     def run(params, boards):

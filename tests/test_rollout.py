@@ -315,3 +315,27 @@ def test_a_step_from_the_carried_state_alone_equals_the_step_from_the_whole_data
                  if not np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True)]  # fmt: skip
     assert differing == []
     assert not np.array_equal(np.asarray(blank.xpos), np.asarray(d.xpos))  # the blank Data really is blank
+
+
+def test_a_batch_wider_than_the_lane_cap_runs_in_chunks_inside_the_program(scene, throw_setup, batched_static, monkeypatch):
+    """Where one MJX call must stay narrow (chunking.lane_cap: jaxlib 0.10's CPU LAPACK hangs on wide
+    batches), simulate_throws runs the batch as a lax.map over chunks of the cap. Forced here to 2
+    lanes: the three lanes of batched_static run as chunks (0, 1) and (2, padding), each lane still
+    gets its own throw (the later opening releases later than the reference), the NaN lane stays
+    diverged and isolated, and the hits match the one-chunk program's up to the float rounding of
+    another program width (1.5 mm, as between the vmapped and the unbatched programs)."""
+    from mjxdart import chunking
+
+    s = throw_setup
+    _, batch, boards, cfg, out = batched_static
+    monkeypatch.setattr(chunking, "lane_cap", lambda device=None: 2)
+    chunked = rollout.throw_program(scene, s["chain"], cfg)(batch, boards, s["drag"])  # traced with the cap
+    ok = np.array([0, 2])
+    hits, ref = np.asarray(chunked.hit_board)[ok], np.asarray(out.hit_board)[ok]
+    np.testing.assert_allclose(hits, ref, atol=1.5e-3)
+    rel, rel_ref = np.asarray(chunked.release_time)[ok], np.asarray(out.release_time)[ok]
+    np.testing.assert_allclose(rel, rel_ref, atol=1.01 * DT)
+    assert abs(rel_ref[1] - rel_ref[0]) > 5 * DT, rel_ref  # the two clean lanes are different throws: no lane mix-up
+    np.testing.assert_allclose(np.asarray(chunked.handoff_time)[ok], np.asarray(out.handoff_time)[ok], atol=1.01 * DT)
+    assert bool(chunked.diverged[1]) and not bool(chunked.valid[1]) and not np.any(np.asarray(chunked.diverged)[ok])
+    assert np.asarray(chunked.hit_board).shape == np.asarray(out.hit_board).shape
