@@ -9,7 +9,7 @@ was 0.16 mm on the board, tests/test_rollout.py).
 
 `chunk_size(n, bytes_per_item)` picks the chunk from the device's free memory where the backend
 reports it (GPU: memory_stats), leaving half of it as headroom; on a backend that reports nothing
-(CPU) the whole batch is one chunk, at most `lane_cap()`.
+(CPU) the whole batch is one chunk.
 
 `lane_cap()` and `map_lanes(fn, cap, *args)`: the widest batch one MJX call may have on this
 backend, and a traced (inside-jit) split of a wider batch into a `lax.map` over chunks of that width.
@@ -27,26 +27,22 @@ instead: chunks of CPU_LANES run one after the other, each below the kernels' sp
 from __future__ import annotations
 
 import importlib.metadata
-import re
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from mjxdart._xla_env import _parse_version
 
 CPU_LANES = 64  # widest MJX batch per call on an affected CPU (measured safe up to 192; 64 is the
 #   CLI's CPU chunk since its start, and throws/s is flat from 32 to 128 lanes there)
 _LAPACK_SPLIT_JAXLIB = ((0, 10, 0), (0, 11, 1))  # [first with the blocking split, first without], jaxlib
 
 
-def _version(text: str) -> tuple[int, int, int]:
-    parts = [int(p) for p in re.findall(r"\d+", text)[:3]]
-    return tuple((parts + [0, 0, 0])[:3])  # type: ignore[return-value]
-
-
 def lapack_split_hangs(platform: str, jaxlib_version: str) -> bool:
     """Whether batched LAPACK kernels of this jaxlib can hang XLA:CPU on `platform` (module docstring)."""
     lo, hi = _LAPACK_SPLIT_JAXLIB
-    return platform == "cpu" and lo <= _version(jaxlib_version) < hi
+    return platform == "cpu" and lo <= _parse_version(jaxlib_version) < hi
 
 
 def lane_cap(device=None) -> int | None:
@@ -84,7 +80,7 @@ def chunk_size(n: int, bytes_per_item: float, device=None, headroom: float = 0.5
     except Exception:  # noqa: BLE001 - backends without the call
         stats = None
     if not stats or "bytes_limit" not in stats:
-        return max(1, min(n, lane_cap(device) or n))
+        return max(1, n)
     free = stats["bytes_limit"] - stats.get("bytes_in_use", 0)
     return int(max(1, min(n, headroom * free // max(bytes_per_item, 1.0))))
 

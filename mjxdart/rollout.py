@@ -196,7 +196,7 @@ def _restart_state(scene: scene_mod.Scene, chain: kinematics.ArmChain, d0: mjx.D
 # The mjx.Data fields one step reads from the step before: the loops carry only these, and each step
 # rebuilds its Data from the model's blank one. Every other field (kinematics, contacts, constraint
 # rows, solver state) is recomputed by mjx.step from them, so carrying it would only make every
-# iteration write the whole Data (~100 arrays) back into the loop state; with the state alone XLA
+# iteration write the whole Data (84 arrays) back into the loop state; with the state alone XLA
 # can keep a step's intermediates inside the step (tests/test_rollout.py: the same results).
 STATE_FIELDS = ("qpos", "qvel", "act", "qacc_warmstart", "time")
 

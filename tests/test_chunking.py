@@ -34,22 +34,16 @@ def test_bad_chunk_and_mismatched_batches_are_rejected():
         chunking.map_in_chunks(lambda x, y: x, 2, jnp.zeros(3), jnp.zeros(4))
 
 
-def test_chunk_size_without_memory_stats_is_the_whole_batch_up_to_the_lane_cap():
+def test_chunk_size_without_memory_stats_is_the_whole_batch():
     class NoStats:
-        platform = "tpu"
-
         def memory_stats(self):
             return None
-
-    class Cpu(NoStats):
-        platform = "cpu"
 
     class Gpu:
         def memory_stats(self):
             return {"bytes_limit": 80e9, "bytes_in_use": 0}
 
     assert chunking.chunk_size(1000, 1.5e6, NoStats()) == 1000
-    assert chunking.chunk_size(1000, 1.5e6, Cpu()) == (chunking.lane_cap(Cpu()) or 1000)
     assert chunking.chunk_size(100000, 1.5e6, Gpu()) == int(0.5 * 80e9 // 1.5e6)
     assert chunking.chunk_size(10, 1.5e6, Gpu()) == 10
 
