@@ -491,9 +491,8 @@ def simulate_throws(
     On a backend where one MJX call must stay narrow (chunking.lane_cap: jaxlib 0.10's CPU LAPACK
     hangs on wide batches), a wider batch runs as a lax.map over chunks of the cap inside the same
     program, each chunk with its own stopping loop."""
-    keys = noise_keys if noise_keys is not None else jnp.zeros(jax.tree.leaves(params)[0].shape[:1])
-    lanes = lambda p, b, k: _simulate_lanes(scene, chain, cfg, p, b, drag, None if noise_keys is None else k, noise, n_steps)  # noqa: E731
-    return chunking.map_lanes(lanes, chunking.lane_cap(), params, boards, keys)
+    lanes = lambda p, b, k: _simulate_lanes(scene, chain, cfg, p, b, drag, k, noise, n_steps)  # noqa: E731
+    return chunking.map_lanes(lanes, chunking.lane_cap(), params, boards, noise_keys)  # None: a leafless pytree
 
 
 def _simulate_lanes(scene, chain, cfg: RolloutConfig, params, boards, drag, noise_keys, noise, n_steps) -> ThrowResult:
