@@ -211,6 +211,11 @@ def _resumed(scene: scene_mod.Scene, cfg: RolloutConfig, carried) -> mjx.Data:
     return carried if cfg.carry_whole_data else mjx.make_data(scene.mjx_model).replace(**carried)
 
 
+def _state_field(cfg: RolloutConfig, carried, name: str) -> jax.Array:
+    """One of STATE_FIELDS from what the loops carry (no blank Data built around it)."""
+    return getattr(carried, name) if cfg.carry_whole_data else carried[name]
+
+
 def _rel_pose(d: mjx.Data, ix: scene_mod.SceneIndex):
     """Dart pose in the link 7 frame (the frame of scene.grasp_reference)."""
     R7 = d.xmat[ix.link7_body]
@@ -366,12 +371,12 @@ def _throw_finish(scene, cfg: RolloutConfig, drag: drag_mod.DragModel, ctx: dict
     where the full-scene phase ended), the hit, the score and the flags."""
     ix = scene.index
     dt = cfg.trajectory.dt
-    d = _resumed(scene, cfg, c["state"])
+    qpos, qvel = (_state_field(cfg, c["state"], f) for f in ("qpos", "qvel"))
     simulated = jnp.where(c["done"], c["stop_step"] + 1, jnp.asarray(horizon, jnp.int32))
     # The flight starts at the handoff, or where phase 1 ended (no handoff, or a recontact after it).
     use_hand = (c["hand_step"] >= 0) & ~c["late_contact"]
-    end_qpos = jnp.where(c["done"], c["stop_qpos"], d.qpos[ix.dart_qpos : ix.dart_qpos + 7])
-    end_qvel = jnp.where(c["done"], c["stop_qvel"], d.qvel[ix.dart_dof : ix.dart_dof + 6])
+    end_qpos = jnp.where(c["done"], c["stop_qpos"], qpos[ix.dart_qpos : ix.dart_qpos + 7])
+    end_qvel = jnp.where(c["done"], c["stop_qvel"], qvel[ix.dart_dof : ix.dart_dof + 6])
     dart_qpos = jnp.where(use_hand, c["hand_qpos"], end_qpos)
     qv = jnp.where(use_hand, c["hand_qvel"], end_qvel)
     q = dart_qpos[3:]

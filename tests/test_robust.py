@@ -218,12 +218,13 @@ def test_a_finalist_whose_replay_leaves_its_validation_range_gives_way_to_the_ne
 
 
 @pytest.mark.slow
-def test_noisy_program_with_zero_noise_is_the_nominal_throw_and_harden_runs_in_mjx(scene):
+def test_noisy_program_with_zero_noise_is_the_nominal_throw_and_harden_runs_in_mjx(scene, monkeypatch):
     """MJX: with zero noise every draw is the same throw, the nominal program's up to compile rounding;
-    with noise the draws differ; a two-member, one-generation harden runs end to end and returns
-    finite validation fitness."""
+    with noise the draws differ, and a batch wider than the lane cap (chunking.lane_cap, forced to 4:
+    chunks of 4 and 2 + padding) with a traced horizon gives every key its own draw; a two-member,
+    one-generation harden runs end to end and returns finite validation fitness."""
+    from mjxdart import chunking, kinematics, rollout, search
     from mjxdart import drag as drag_mod
-    from mjxdart import kinematics, rollout, search
 
     chain = kinematics.chain_from_scene(scene)
     params, board = rollout.reference_throw(scene, chain)
@@ -242,6 +243,22 @@ def test_noisy_program_with_zero_noise_is_the_nominal_throw_and_harden_runs_in_m
     noise = rollout.ThrowNoise(release_timing=1e-3)
     r = program(rollout.widen(params, width), rollout.widen(board, width), keys, noise)
     assert np.ptp(np.asarray(r.hit_board)[:, 1]) > 1e-4  # 1 ms timing noise moves the hit
+    # The robust hardening's widths on a CPU ((samples + 1) x popsize = 72 lanes) exceed the cap of 64:
+    # its chunked path, with the search's traced horizon, must keep each key's draw in its lane.
+    monkeypatch.setattr(chunking, "lane_cap", lambda device=None: 4)
+    chunked = jax.jit(lambda p, b, k, nz, n: rollout.simulate_throws(scene, chain, cfg, p, b, drag, k, nz, n_steps=n))
+    wide = rollout.ThrowNoise(joint_velocity=0.02)  # draws far apart next to the rounding of another width
+    r = program(rollout.widen(params, width), rollout.widen(board, width), keys, wide)
+    rc = chunked(rollout.widen(params, width), rollout.widen(board, width), keys, wide, cfg.trajectory.steps)
+    valid = np.asarray(r.valid) & np.asarray(rc.valid)
+    assert valid.sum() >= width - 1
+    # float rounding of another program width (as between the vmapped and unbatched programs, 1.5 mm)
+    hc, hn = np.asarray(rc.hit_board)[valid], np.asarray(r.hit_board)[valid]
+    np.testing.assert_allclose(hc, hn, atol=1.5e-3)
+    np.testing.assert_allclose(np.asarray(rc.release_time)[valid], np.asarray(r.release_time)[valid], atol=1.01 * scene.timestep)
+    gaps = np.linalg.norm(hc[:, None] - hn[None], axis=-1)  # chunked lane i against unchunked lane j
+    assert np.all(np.argmin(gaps, axis=1) == np.arange(len(hc))), gaps  # each lane nearest its own draw
+    monkeypatch.undo()
     opts = robust.RobustOptions(samples=2, popsize=2, generations=1, validation=6)
     out = robust.harden(lambda p, b, k: program(p, b, k, noise), params, board, jax.random.PRNGKey(0), opts,
                         progress=lambda s: None)  # fmt: skip
