@@ -85,6 +85,7 @@ def plot_hits(path, hits_board: np.ndarray, labels=None, title: str = "") -> Non
     hits = np.atleast_2d(np.asarray(hits_board, float)) * 1e3
     labels = labels or [None] * len(hits)
     edge = board_mod.BOARD_RADIUS * 1e3
+    labelled_marker = False  # a legend only for labelled markers (a miss's label is in its arrow's box)
     for (x, y), label in zip(hits, labels, strict=True):
         if not np.all(np.isfinite([x, y])):
             continue
@@ -92,6 +93,7 @@ def plot_hits(path, hits_board: np.ndarray, labels=None, title: str = "") -> Non
         if r <= edge:
             ax.plot(x, y, "x", color="white", ms=9, mew=2.5, zorder=5)
             ax.plot(x, y, "x", color=HIT_COLOUR, ms=8, mew=1.5, zorder=6, label=label)
+            labelled_marker |= bool(label)
         else:
             u = np.array([x, y]) / r
             ax.annotate(f"{label + chr(10) if label else ''}{r:.0f} mm off", xy=u * edge * 0.99, xytext=u * edge * 0.45,
@@ -100,7 +102,7 @@ def plot_hits(path, hits_board: np.ndarray, labels=None, title: str = "") -> Non
     ax.set_xlabel("board x, mm")
     ax.set_ylabel("board y, mm")
     ax.set_title(title)
-    if any(labels):
+    if labelled_marker:
         ax.legend(loc="lower right", fontsize=7)
     _save(fig, path)
     plt.close(fig)

@@ -55,6 +55,17 @@ def test_hit_and_joint_figures_are_written(tmp_path):
     assert not list(tmp_path.glob(".*partial*"))
 
 
+def test_a_labelled_miss_alone_draws_its_arrow_without_an_empty_legend(tmp_path):
+    """A miss off the board carries its label in its arrow's box: no legend then, and no matplotlib
+    warning about a legend without artists (a small-budget main job's miss raised one)."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        plots.plot_hits(tmp_path / "miss.png", np.array([[0.5, 0.4]]), ["simulated"])
+    assert Image.open(tmp_path / "miss.png").size[0] > 300
+
+
 def test_sweep_heatmap_puts_each_board_in_its_cell(tmp_path):
     """A 2 x 3 grid with one missing board and one miss (inf): the file is written, and each cell's
     colour orders like its value (small errors dark in viridis, large bright)."""
