@@ -6,6 +6,9 @@
 #   phase alone (#8), the release NLP (#8), the scene's line search capped at 8 again against its 3
 #   (#8), the loop carrying each step's whole mjx.Data again (#8); each with its own time limit so one slow
 #   part cannot cost the others (about 640 s in all: more than one device call's 600 s, so set TTS_S lower).
+# The device copies the working tree over git metadata that can be a stale commit's: name the tree
+# that runs, e.g. `MJXDART_COMMIT=$(git rev-parse --short HEAD) ...` written out in the command, or
+# the rows say '<stale>+dirty' (mjxdart.results_file.git_commit).
 set -u
 : "${OUT:?OUT must name the output directory}"
 cd "$(dirname "$0")"

@@ -4,22 +4,33 @@ from __future__ import annotations
 
 import csv
 import io
+import os
 import pathlib
 import subprocess
 
 from mjxdart.plan_io import atomic_write_text
 
+COMMIT_ENV = "MJXDART_COMMIT"  # names the source tree where git cannot (a copied working tree)
 
-def git_commit() -> str:
-    """Short hash of HEAD of the checkout this package is imported from (whatever the working
-    directory), or 'unknown' where it is not a git checkout (an installed wheel, the device machine)."""
+
+def git_commit(source: str | pathlib.Path | None = None) -> str:
+    """Short hash of HEAD of the checkout `source` (default: the one this package is imported from,
+    whatever the working directory), with '+dirty' where tracked files differ from HEAD; 'unknown'
+    where it is not a git checkout (an installed wheel). $MJXDART_COMMIT, where set, is returned
+    as is: the device machine runs a copy of the working tree whose git metadata can be a stale
+    commit's, so its rows read '<stale>+dirty' unless the command names the tree it ran."""
+    named = os.environ.get(COMMIT_ENV, "").strip()
+    if named:
+        return named
+    cwd = pathlib.Path(source) if source is not None else pathlib.Path(__file__).resolve().parent
     try:
-        return subprocess.check_output(
-            ["git", "rev-parse", "--short", "HEAD"], text=True, stderr=subprocess.DEVNULL,
-            cwd=pathlib.Path(__file__).resolve().parent,
-        ).strip()
+        head = subprocess.check_output(["git", "rev-parse", "--short", "HEAD"], text=True,
+                                       stderr=subprocess.DEVNULL, cwd=cwd).strip()  # fmt: skip
+        changed = subprocess.check_output(["git", "status", "--porcelain", "--untracked-files=no"], text=True,
+                                          stderr=subprocess.DEVNULL, cwd=cwd).strip()  # fmt: skip
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
+    return head + ("+dirty" if changed else "")
 
 
 def append_rows(path: str | pathlib.Path, rows: list[dict]) -> None:
