@@ -7,8 +7,9 @@
 #   (#8), the loop carrying each step's whole mjx.Data again (#8); each with its own time limit so one slow
 #   part cannot cost the others (about 640 s in all: more than one device call's 600 s, so set TTS_S lower).
 # The device copies the working tree over git metadata that can be a stale commit's: name the tree
-# that runs, e.g. `MJXDART_COMMIT=$(git rev-parse --short HEAD) ...` written out in the command, or
-# the rows say '<stale>+dirty' (mjxdart.results_file.git_commit).
+# that runs by its hash written out in the command (`MJXDART_COMMIT=07ad3f9 bash ...`: a `git
+# rev-parse` run on the device would print the stale hash), or the rows say '<stale>+dirty'
+# (mjxdart.results_file.git_commit).
 set -u
 : "${OUT:?OUT must name the output directory}"
 cd "$(dirname "$0")"
