@@ -20,10 +20,7 @@ With --ls-iterations N [M ...] the scene's constraint-solver line search is capp
 (scene.with_solver_options; the scene has 3, 8 until 2026-12-18): MJX and the C baseline run the capped model, and the
 rows say which (solver_iterations, ls_iterations columns).
 
-With --variants whole-data the stop program carries each step's whole mjx.Data through its loop (the
-program before 2026-12-18) instead of the state fields (rollout.STATE_FIELDS): what that saves.
-
-Run: python benchmarks/throughput.py [--batches 256 1024 ...] [--repeats 3] [--variants stop no-stop whole-data]
+Run: python benchmarks/throughput.py [--batches 256 1024 ...] [--repeats 3] [--variants stop no-stop]
 [--throw reference|default-plan] [--ls-iterations 8 3]
 Appends one row per batch and variant to benchmarks/results.csv (date, commit, device kind, ...).
 """
@@ -31,7 +28,6 @@ Appends one row per batch and variant to benchmarks/results.csv (date, commit, d
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import pathlib
 
 import jax
@@ -50,10 +46,9 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--baseline-batch", type=int, default=4096, help="largest C MuJoCo batch timed (default 4096)")
     ap.add_argument("--out", default=str(RESULTS))
-    ap.add_argument("--variants", nargs="+", choices=("stop", "no-stop", "whole-data"), default=["stop"],
+    ap.add_argument("--variants", nargs="+", choices=("stop", "no-stop"), default=["stop"],
                     help="stop: the full-scene phase ends after the handoffs (the default program); "
-                         "no-stop: every throw runs all its steps; whole-data: the stop program with "
-                         "each step's whole mjx.Data in the loop state (before 2026-12-18)")  # fmt: skip
+                         "no-stop: every throw runs all its steps")
     ap.add_argument("--throw", choices=("reference", "default-plan"), default="reference",
                     help="reference: rollout.reference_throw (460 steps); default-plan: the main job's plan "
                          "(experiments/results/default_plan_cpu.json, 584 steps)")  # fmt: skip
@@ -76,8 +71,6 @@ def main() -> None:
                 work = bench.reference_work(scene, chain, stop)
             else:
                 work = bench.plan_work(scene, chain, plan_io.read_plan(DEFAULT_PLAN), "default-plan", stop)
-            if variant == "whole-data":
-                work = dataclasses.replace(work, cfg=dataclasses.replace(work.cfg, carry_whole_data=True))
             rows = bench.run(bench.Bench(scene, chain, work), batches, jax.random.PRNGKey(0), args.repeats,
                              args.baseline_batch, commit=git_commit(), on_row=lambda r: print(r, flush=True))  # fmt: skip
             append_rows(pathlib.Path(args.out), rows)

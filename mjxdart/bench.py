@@ -161,8 +161,7 @@ class Bench:
         ratio_vs_c_mujoco (baseline time / MJX time), peak_device_bytes_per_throw (the device's peak
         since the process started, over batch: a per-throw figure only for batches run in ascending
         order; empty where the backend reports none), xla_bytes_per_throw (the compiled program's
-        arguments + outputs + temporaries, over batch), valid_fraction, program ('stop'|'no-stop', + ', whole-data' with
-        RolloutConfig.carry_whole_data), lane_chunk (the lanes of one MJX call inside the program where
+        arguments + outputs + temporaries, over batch), valid_fraction, program ('stop'|'no-stop'), lane_chunk (the lanes of one MJX call inside the program where
         chunking.lane_cap narrows it, e.g. jaxlib 0.10 on a CPU; empty: the whole batch at once).
         throw (the work's name), mean_scene_steps. Raises the XLA error if the batch does not fit."""
         if not 1 <= batch <= MAX_BATCH:
@@ -189,8 +188,7 @@ class Bench:
             peak_device_bytes_per_throw=_peak_bytes_per_throw(self.device, batch),
             xla_bytes_per_throw=_xla_bytes_per_throw(compiled, batch),
             valid_fraction=float(np.mean(np.asarray(out.valid))),
-            program=("stop" if self.work.cfg.stop_after_handoff else "no-stop")
-            + (", whole-data" if self.work.cfg.carry_whole_data else ""),
+            program=("stop" if self.work.cfg.stop_after_handoff else "no-stop"),
             throw=self.work.name,
             mean_scene_steps=round(float(np.mean(np.asarray(out.scene_steps))), 1),
             solver_iterations=int(self.scene.mj_model.opt.iterations),

@@ -66,10 +66,6 @@ class RolloutConfig:
         recontact watch and the torque-saturation flag then cover the throw up to that step. Not
         with `record` (its series have the horizon's length). Off only to measure what it saves
         and that it changes nothing (tests/test_rollout.py).
-      carry_whole_data: the loops carry each step's whole mjx.Data (the program before 2026-12-18)
-        instead of its STATE_FIELDS. The same step from the same state either way (tests); XLA
-        compiles the two programs differently, so float32 rounding differs. On only to measure what
-        the state-only carry saves (benchmarks/throughput.py --variants whole-data).
     """
 
     trajectory: trajectory.TrajectoryConfig = trajectory.TrajectoryConfig()
@@ -79,7 +75,6 @@ class RolloutConfig:
     scan_unroll: int = 1
     restart_diverged: bool = True
     stop_after_handoff: bool = True
-    carry_whole_data: bool = False
 
 
 @jax.tree_util.register_dataclass
@@ -201,19 +196,14 @@ def _restart_state(scene: scene_mod.Scene, chain: kinematics.ArmChain, d0: mjx.D
 STATE_FIELDS = ("qpos", "qvel", "act", "qacc_warmstart", "time")
 
 
-def _carried(cfg: RolloutConfig, d: mjx.Data):
-    """What the loops carry of a step's Data: its STATE_FIELDS (or, with cfg.carry_whole_data, all of it)."""
-    return d if cfg.carry_whole_data else {f: getattr(d, f) for f in STATE_FIELDS}
+def _carried(d: mjx.Data) -> dict[str, jax.Array]:
+    """What the loops carry of a step's Data: its STATE_FIELDS."""
+    return {f: getattr(d, f) for f in STATE_FIELDS}
 
 
-def _resumed(scene: scene_mod.Scene, cfg: RolloutConfig, carried) -> mjx.Data:
+def _resumed(scene: scene_mod.Scene, carried: dict[str, jax.Array]) -> mjx.Data:
     """The mjx.Data the next step starts from: the model's blank Data with the carried state."""
-    return carried if cfg.carry_whole_data else mjx.make_data(scene.mjx_model).replace(**carried)
-
-
-def _state_field(cfg: RolloutConfig, carried, name: str) -> jax.Array:
-    """One of STATE_FIELDS from what the loops carry (no blank Data built around it)."""
-    return getattr(carried, name) if cfg.carry_whole_data else carried[name]
+    return mjx.make_data(scene.mjx_model).replace(**carried)
 
 
 def _rel_pose(d: mjx.Data, ix: scene_mod.SceneIndex):
@@ -269,7 +259,7 @@ def _throw_setup(scene, chain, cfg: RolloutConfig, params: trajectory.ThrowParam
         board=jax.tree.map(lambda x: jnp.asarray(x, dtype), board),
     )
     carry0 = dict(
-        state=_carried(cfg, d0),
+        state=_carried(d0),
         released=jnp.zeros((), bool),
         release_step=jnp.full((), -1, jnp.int32),
         recontact=jnp.zeros((), bool),
@@ -301,7 +291,7 @@ def _throw_step(scene, cfg: RolloutConfig, drag: drag_mod.DragModel, ctx: dict, 
     throws steps in lockstep until all are done, and nothing of a done throw's result reads it)."""
     ix = scene.index
     mx = scene.mjx_model
-    d = _resumed(scene, cfg, c["state"])
+    d = _resumed(scene, c["state"])
     dtype = d.qpos.dtype
     rel0_pos, rel0_rot = scene_mod.grasp_reference(scene)[:2]
     dead = ~c["finite"] & cfg.restart_diverged  # restarted (module docstring): still flagged diverged
@@ -359,7 +349,7 @@ def _throw_step(scene, cfg: RolloutConfig, drag: drag_mod.DragModel, ctx: dict, 
         stop_qvel=qv,
     )
     out = {key: jnp.where(c["done"], c[key], v) for key, v in out.items()}
-    out["state"] = _carried(cfg, d)
+    out["state"] = _carried(d)
     rec = None
     if cfg.record:
         rec = dict(dart_pos=dart_qpos[:3], slip_angle=slip_a, slip_translation=slip_t, pad_dist=pad)
@@ -371,7 +361,7 @@ def _throw_finish(scene, cfg: RolloutConfig, drag: drag_mod.DragModel, ctx: dict
     where the full-scene phase ended), the hit, the score and the flags."""
     ix = scene.index
     dt = cfg.trajectory.dt
-    qpos, qvel = (_state_field(cfg, c["state"], f) for f in ("qpos", "qvel"))
+    qpos, qvel = c["state"]["qpos"], c["state"]["qvel"]
     simulated = jnp.where(c["done"], c["stop_step"] + 1, jnp.asarray(horizon, jnp.int32))
     # The flight starts at the handoff, or where phase 1 ended (no handoff, or a recontact after it).
     use_hand = (c["hand_step"] >= 0) & ~c["late_contact"]
