@@ -18,10 +18,11 @@ torque-limited fast release), each lane's release velocity perturbed by 1 % as f
 
 With --ls-iterations N [M ...] the scene's constraint-solver line search is capped at each N in turn
 (scene.with_solver_options; the scene has 3, 8 until 2026-12-18): MJX and the C baseline run the capped model, and the
-rows say which (solver_iterations, ls_iterations columns).
+rows say which (solver_iterations, ls_iterations columns). With --tolerance T [U ...] likewise for
+the solver's stopping tolerance (the scene has MuJoCo's default 1e-8; solver_tolerance column).
 
 Run: python benchmarks/throughput.py [--batches 256 1024 ...] [--repeats 3] [--variants stop no-stop]
-[--throw reference|default-plan] [--ls-iterations 8 3]
+[--throw reference|default-plan] [--ls-iterations 8 3] [--tolerance 1e-8 1e-4]
 Appends one row per batch and variant to benchmarks/results.csv (date, commit, device kind, ...).
 """
 
@@ -54,16 +55,19 @@ def main() -> None:
                          "(experiments/results/default_plan_cpu.json, 584 steps)")  # fmt: skip
     ap.add_argument("--ls-iterations", type=int, nargs="+", default=None,
                     help="the constraint solver's line-search caps to run (default: the scene's own)")
+    ap.add_argument("--tolerance", type=float, nargs="+", default=None,
+                    help="the constraint solver's stopping tolerances to run (default: the scene's own)")
     args = ap.parse_args()
     batches = args.batches or bench.default_batches(jax.devices()[0])
     if jax.devices()[0].platform != "gpu" and args.batches is None:
         batches = [16, 64]
     base_scene, chain = bench.load_scene_and_chain()
     caps = args.ls_iterations or [int(base_scene.mj_model.opt.ls_iterations)]
+    tols = args.tolerance or [float(base_scene.mj_model.opt.tolerance)]
     try:
-        scenes = [scene_mod.with_solver_options(base_scene, ls_iterations=n) for n in caps]
+        scenes = [scene_mod.with_solver_options(base_scene, ls_iterations=n, tolerance=t) for n in caps for t in tols]
     except ValueError as e:
-        ap.error(f"--ls-iterations: {e}")
+        ap.error(f"--ls-iterations / --tolerance: {e}")
     for scene in scenes:
         for variant in args.variants:
             stop = variant != "no-stop"

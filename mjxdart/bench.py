@@ -163,7 +163,7 @@ class Bench:
         order; empty where the backend reports none), xla_bytes_per_throw (the compiled program's
         arguments + outputs + temporaries, over batch), valid_fraction, program ('stop'|'no-stop'), lane_chunk (the lanes of one MJX call inside the program where
         chunking.lane_cap narrows it, e.g. jaxlib 0.10 on a CPU; empty: the whole batch at once).
-        throw (the work's name), mean_scene_steps. Raises the XLA error if the batch does not fit."""
+        throw (the work's name), mean_scene_steps, solver_iterations, ls_iterations, solver_tolerance. Raises the XLA error if the batch does not fit."""
         if not 1 <= batch <= MAX_BATCH:
             raise ValueError(f"batch: {batch} is outside 1..{MAX_BATCH}")
         pb, bb = lanes(self.work, batch, key)
@@ -193,6 +193,7 @@ class Bench:
             mean_scene_steps=round(float(np.mean(np.asarray(out.scene_steps))), 1),
             solver_iterations=int(self.scene.mj_model.opt.iterations),
             ls_iterations=int(self.scene.mj_model.opt.ls_iterations),
+            solver_tolerance=float(self.scene.mj_model.opt.tolerance),
             lane_chunk=chunking.lane_cap(self.device) or "",
         )
 

@@ -265,21 +265,29 @@ def load_scene(path: str | None = None) -> Scene:
     )
 
 
-SOLVER_OPTIONS = {"iterations": (1, 1000), "ls_iterations": (1, 1000)}  # MjOption integer fields, allowed ranges
+# MjOption fields a benchmark or probe may change: name -> (type, lowest, highest allowed).
+SOLVER_OPTIONS = {"iterations": (int, 1, 1000), "ls_iterations": (int, 1, 1000), "tolerance": (float, 0.0, 1.0)}
 
 
-def with_solver_options(scene: Scene, **options: int) -> Scene:
+def with_solver_options(scene: Scene, **options: float) -> Scene:
     """A copy of `scene` whose full model has other constraint-solver settings (SOLVER_OPTIONS:
-    iterations=, ls_iterations=), for the C model and the MJX model alike (benchmarks, convergence
-    probes). The copy keeps the scene's path: the search's helpers cached by path (NLP, retargeter,
-    shaper) do not depend on these options, and the throw programs are cached per scene object."""
+    iterations=, ls_iterations=, tolerance=), for the C model and the MJX model alike (benchmarks,
+    convergence probes). The copy keeps the scene's path: the search's helpers cached by path (NLP,
+    retargeter, shaper) do not depend on these options, and the throw programs are cached per scene
+    object."""
     m = copy.deepcopy(scene.mj_model)
     for name, value in options.items():
         if name not in SOLVER_OPTIONS:
             raise ValueError(f"solver option {name!r}: allowed {', '.join(SOLVER_OPTIONS)}")
-        lo, hi = SOLVER_OPTIONS[name]
-        if not (isinstance(value, int) and lo <= value <= hi):
-            raise ValueError(f"{name}: {value!r}, allowed an integer {lo} .. {hi}")
+        kind, lo, hi = SOLVER_OPTIONS[name]
+        if kind is int:
+            ok = isinstance(value, int) and not isinstance(value, bool) and lo <= value <= hi
+            allowed = f"an integer {lo} .. {hi}"
+        else:
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool) and lo <= value <= hi
+            allowed = f"a number {lo:g} .. {hi:g}"
+        if not ok:
+            raise ValueError(f"{name}: {value!r}, allowed {allowed}")
         setattr(m.opt, name, value)
     return dataclasses.replace(scene, mj_model=m)
 

@@ -125,7 +125,7 @@ def test_bench_cli_measures_a_small_batch(tmp_path):
     assert r["throw"] == "reference" and r["program"] == "stop" and int(r["c_mujoco_threads"]) == 1
     assert 0 < int(r["full_scene_steps"]) <= bench.REFERENCE_STEPS and float(r["valid_fraction"]) == 1.0
     assert float(r["throws_per_s"]) == pytest.approx(3 / float(r["run_s"]), rel=1e-2)
-    assert float(r["xla_bytes_per_throw"]) > 0
+    assert float(r["xla_bytes_per_throw"]) > 0 and float(r["solver_tolerance"]) == pytest.approx(1e-8)  # the scene's
     summary = json.loads((out / "bench.json").read_text())
     assert [row["batch"] for row in summary["rows"]] == [3]
 
