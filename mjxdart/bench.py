@@ -91,6 +91,12 @@ def c_mujoco_seconds(scene, ctrl: np.ndarray, qpos0: np.ndarray, batch: int, rep
                      threads: int | None = None) -> float:  # fmt: skip
     """Median seconds for `batch` open-loop rollouts of len(ctrl) steps in mujoco.rollout (threads: one
     MjData per thread, default all cores), all from qpos0 at rest, every rollout the ctrl (steps, nu)."""
+    return statistics.median(c_mujoco_times(scene, ctrl, qpos0, batch, repeats, threads))
+
+
+def c_mujoco_times(scene, ctrl: np.ndarray, qpos0: np.ndarray, batch: int, repeats: int,
+                   threads: int | None = None) -> list[float]:  # fmt: skip
+    """Seconds of each of `repeats` timed runs of c_mujoco_seconds' work (after one untimed warm-up)."""
     m = scene.mj_model
     nthread = threads or os.cpu_count() or 1
     datas = [mujoco.MjData(m) for _ in range(nthread)]
@@ -103,7 +109,7 @@ def c_mujoco_seconds(scene, ctrl: np.ndarray, qpos0: np.ndarray, batch: int, rep
         t = time.perf_counter()
         mj_rollout.rollout(m, datas, init, control, persistent_pool=True)
         times.append(time.perf_counter() - t)
-    return statistics.median(times)
+    return times
 
 
 def initial_state(m: mujoco.MjModel, qpos0: np.ndarray) -> np.ndarray:
@@ -158,12 +164,16 @@ class Bench:
         """Times one batch size: compile, MJX runs, the C MuJoCo baseline on the same steps. One row:
         date, commit, device, batch, full_scene_steps (the lockstep batch's), compile_s, run_s (median),
         throws_per_s, full_scene_steps_per_s, c_mujoco_threads, c_mujoco_throws_per_s,
-        ratio_vs_c_mujoco (baseline time / MJX time), peak_device_bytes_per_throw (the device's peak
-        since the process started, over batch: a per-throw figure only for batches run in ascending
-        order; empty where the backend reports none), xla_bytes_per_throw (the compiled program's
-        arguments + outputs + temporaries, over batch), valid_fraction, program ('stop'|'no-stop'), lane_chunk (the lanes of one MJX call inside the program where
+        ratio_vs_c_mujoco (baseline time / MJX time, both medians), c_mujoco_best_throws_per_s and
+        ratio_vs_best_c_mujoco (the baseline's fastest repeat: the ratio least flattering to MJX; the
+        baseline moved by 35 % between runs on the GPU machine), peak_device_bytes_per_throw (the
+        device's peak since the process started, over batch: a per-throw figure only for batches run
+        in ascending order; empty where the backend reports none), xla_bytes_per_throw (the compiled
+        program's arguments + outputs + temporaries, over batch), valid_fraction, program
+        ('stop'|'no-stop'), throw (the work's name), mean_scene_steps, solver_iterations,
+        ls_iterations, solver_tolerance, lane_chunk (the lanes of one MJX call inside the program where
         chunking.lane_cap narrows it, e.g. jaxlib 0.10 on a CPU; empty: the whole batch at once).
-        throw (the work's name), mean_scene_steps, solver_iterations, ls_iterations, solver_tolerance. Raises the XLA error if the batch does not fit."""
+        Raises the XLA error if the batch does not fit."""
         if not 1 <= batch <= MAX_BATCH:
             raise ValueError(f"batch: {batch} is outside 1..{MAX_BATCH}")
         pb, bb = lanes(self.work, batch, key)
@@ -171,7 +181,8 @@ class Bench:
         steps = int(np.max(np.asarray(out.scene_steps)))
         nb = min(batch, baseline_batch)
         nthread = threads or os.cpu_count() or 1
-        base_s = c_mujoco_seconds(self.scene, self.work.ctrl[:steps], self.work.qpos0, nb, repeats, nthread) * (batch / nb)
+        base_times = c_mujoco_times(self.scene, self.work.ctrl[:steps], self.work.qpos0, nb, repeats, nthread)
+        base_s, base_best_s = statistics.median(base_times) * (batch / nb), min(base_times) * (batch / nb)
         return dict(
             date=datetime.date.today().isoformat(),
             commit=commit,
@@ -185,6 +196,8 @@ class Bench:
             c_mujoco_threads=nthread,
             c_mujoco_throws_per_s=round(batch / base_s, 1),
             ratio_vs_c_mujoco=round(base_s / run_s, 2),
+            c_mujoco_best_throws_per_s=round(batch / base_best_s, 1),
+            ratio_vs_best_c_mujoco=round(base_best_s / run_s, 2),
             peak_device_bytes_per_throw=_peak_bytes_per_throw(self.device, batch),
             xla_bytes_per_throw=_xla_bytes_per_throw(compiled, batch),
             valid_fraction=float(np.mean(np.asarray(out.valid))),
@@ -308,7 +321,8 @@ def run(bench: Bench | FlightBench, batches: list[int], key: jax.Array, repeats:
             break
         steps = f"{row['full_scene_steps']} full-scene steps" if "full_scene_steps" in row else f"{row['flight_steps']} RK4 steps"
         log(f"batch {b}: {row['throws_per_s']:,.0f} throws/s ({steps}), "
-            f"C MuJoCo {row['c_mujoco_throws_per_s']:,.0f} on {row['c_mujoco_threads']} threads: {row['ratio_vs_c_mujoco']:.2f}x")  # fmt: skip
+            f"C MuJoCo {row['c_mujoco_throws_per_s']:,.0f} on {row['c_mujoco_threads']} threads: {row['ratio_vs_c_mujoco']:.2f}x"
+            + (f" ({row['ratio_vs_best_c_mujoco']:.2f}x against its fastest run)" if "ratio_vs_best_c_mujoco" in row else ""))  # fmt: skip
         rows.append(row)
         on_row(row)
     return rows

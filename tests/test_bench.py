@@ -46,6 +46,17 @@ def test_baseline_rollout_is_the_throw(scene, reference_work):
     assert n == bench.REFERENCE_STEPS and w.ctrl.shape == (n, m.nu)
 
 
+def test_baseline_times_are_each_repeat_and_the_seconds_their_median(scene, reference_work, monkeypatch):
+    """c_mujoco_times gives one time per repeat (the row's best baseline is their min), c_mujoco_seconds
+    their median: timed with a fake clock so the repeats differ by a known amount."""
+    w = reference_work
+    ticks = iter([0.0, 3.0, 10.0, 11.0, 20.0, 22.0])  # repeats of 3 s, 1 s and 2 s
+    monkeypatch.setattr(bench.time, "perf_counter", lambda: next(ticks))
+    assert bench.c_mujoco_times(scene, w.ctrl[:5], w.qpos0, 2, 3, threads=1) == [3.0, 1.0, 2.0]
+    ticks = iter([0.0, 3.0, 10.0, 11.0, 20.0, 22.0])
+    assert bench.c_mujoco_seconds(scene, w.ctrl[:5], w.qpos0, 2, 3, threads=1) == 2.0
+
+
 def test_lanes_perturb_each_release_velocity(reference_work):
     pb, bb = bench.lanes(reference_work, 64, jax.random.PRNGKey(3))
     ratio = np.asarray(pb.v_release) / np.asarray(reference_work.params.v_release)
@@ -126,6 +137,8 @@ def test_bench_cli_measures_a_small_batch(tmp_path):
     assert 0 < int(r["full_scene_steps"]) <= bench.REFERENCE_STEPS and float(r["valid_fraction"]) == 1.0
     assert float(r["throws_per_s"]) == pytest.approx(3 / float(r["run_s"]), rel=1e-2)
     assert float(r["xla_bytes_per_throw"]) > 0 and float(r["solver_tolerance"]) == pytest.approx(1e-8)  # the scene's
+    assert float(r["c_mujoco_best_throws_per_s"]) == float(r["c_mujoco_throws_per_s"])  # one repeat: best = median
+    assert float(r["ratio_vs_best_c_mujoco"]) == float(r["ratio_vs_c_mujoco"])
     summary = json.loads((out / "bench.json").read_text())
     assert [row["batch"] for row in summary["rows"]] == [3]
 
