@@ -5,7 +5,7 @@
 # time limit so one slow part cannot cost the others (limits from the 2026-12-21 H100 calls):
 #   tts         time to solution, then warm new targets (#7; the first target compiles, ~200 s)
 #   throughput  whole throws at 8192, 32768 and 65536 lanes (#8)
-#   tolerance   the solver's stopping tolerance 1e-4 against the scene's 1e-8, interleaved (#8)
+#   tolerance   the solver's stopping tolerance 1e-4 against the scene's 1e-8, one process (#8)
 #   big         131072 lanes, the largest batch #8 asks for (0.6 MB a throw; not run yet)
 #   ls          the scene's line search capped at 8 again against its 3 (#8)
 #   flight      the flight phase alone (#8), rows appended to flight_phase.csv
