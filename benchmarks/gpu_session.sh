@@ -34,7 +34,8 @@ part tolerance && throw "${TOL_S:-140}" --batches 32768 --tolerance 1e-8 1e-4
 part big && throw "${BIG_S:-80}" --batches 131072
 part ls && throw "${LS_S:-90}" --batches 32768 --ls-iterations 8
 part flight && timeout "${FLIGHT_S:-100}" python -m mjxdart.cli bench --phase flight --out "$OUT/bench" 2>&1 | tail -8 \
-  && tail -n +2 "$OUT/bench/bench_flight.csv" >> "$OUT/flight_phase.csv"
+  && python -c "import csv, sys; from mjxdart.results_file import append_rows; \
+append_rows(sys.argv[1], list(csv.DictReader(open(sys.argv[2]))))" "$OUT/flight_phase.csv" "$OUT/bench/bench_flight.csv"
 part nlp && timeout "${NLP_S:-120}" python release_nlp.py --problem search --starts 4096 --slsqp-starts 0 --repeats 1 \
   --out "$OUT/nlp.csv" 2>&1 | tail -6
 exit 0
