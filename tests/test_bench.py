@@ -13,6 +13,7 @@ import pytest
 from mujoco import rollout as mj_rollout
 
 from mjxdart import bench, cli, kinematics, trajectory
+from mjxdart import scene as scene_mod
 
 
 @pytest.fixture(scope="module")
@@ -136,7 +137,7 @@ def test_bench_cli_measures_a_small_batch(tmp_path):
     assert r["throw"] == "reference" and r["program"] == "stop" and int(r["c_mujoco_threads"]) == 1
     assert 0 < int(r["full_scene_steps"]) <= bench.REFERENCE_STEPS and float(r["valid_fraction"]) == 1.0
     assert float(r["throws_per_s"]) == pytest.approx(3 / float(r["run_s"]), rel=1e-2)
-    assert float(r["xla_bytes_per_throw"]) > 0 and float(r["solver_tolerance"]) == pytest.approx(1e-8)  # the scene's
+    assert float(r["xla_bytes_per_throw"]) > 0 and float(r["solver_tolerance"]) == pytest.approx(float(scene_mod.load_scene().mj_model.opt.tolerance))
     assert float(r["c_mujoco_best_throws_per_s"]) == float(r["c_mujoco_throws_per_s"])  # one repeat: best = median
     assert float(r["ratio_vs_best_c_mujoco"]) == float(r["ratio_vs_c_mujoco"])
     summary = json.loads((out / "bench.json").read_text())

@@ -205,8 +205,8 @@ def test_solver_options_copy_changes_both_models_and_refuses_bad_fields(scene):
     assert (int(capped.mjx_model.opt.ls_iterations), int(capped.mjx_model.opt.iterations)) == (5, 4)
     assert (scene.mj_model.opt.ls_iterations, scene.mj_model.opt.iterations) == before  # the scene as it was
     assert capped.arm_model is scene.arm_model and capped.index is scene.index
-    loose = scene_mod.with_solver_options(scene, tolerance=1e-4)
-    assert float(loose.mjx_model.opt.tolerance) == pytest.approx(1e-4) != scene.mj_model.opt.tolerance
+    loose = scene_mod.with_solver_options(scene, tolerance=1e-3)
+    assert float(loose.mjx_model.opt.tolerance) == pytest.approx(1e-3) != scene.mj_model.opt.tolerance
     with pytest.raises(ValueError, match="solver option 'timestep': allowed iterations, ls_iterations, tolerance"):
         scene_mod.with_solver_options(scene, timestep=0.002)
     for bad in (0, 1001, 2.5, True):
