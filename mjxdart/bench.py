@@ -29,6 +29,7 @@ from __future__ import annotations
 import dataclasses
 import datetime
 import os
+import platform
 import statistics
 import time
 from collections.abc import Callable
@@ -99,17 +100,36 @@ def c_mujoco_times(scene, ctrl: np.ndarray, qpos0: np.ndarray, batch: int, repea
     """Seconds of each of `repeats` timed runs of c_mujoco_seconds' work (after one untimed warm-up)."""
     m = scene.mj_model
     nthread = threads or os.cpu_count() or 1
-    datas = [mujoco.MjData(m) for _ in range(nthread)]
-    state = initial_state(m, qpos0)
-    init = np.tile(state, (batch, 1))
-    control = np.tile(ctrl[None], (batch, 1, 1))
-    mj_rollout.rollout(m, datas, init[:2], control[:2])  # warm the thread pool
+    init = np.tile(initial_state(m, qpos0), (batch, 1))
+    return _timed_rollouts(m, nthread, init, repeats, control=np.tile(ctrl[None], (batch, 1, 1)))
+
+
+def _timed_rollouts(m: mujoco.MjModel, threads: int, init: np.ndarray, repeats: int, **kwargs) -> list[float]:
+    """Seconds of each of `repeats` mujoco.rollout calls from the (batch, nstate) states `init` on
+    `threads` MjData (kwargs: its control= or nstep=), after one untimed two-rollout warm-up of the
+    thread pool."""
+    datas = [mujoco.MjData(m) for _ in range(threads)]
+    warm = {k: (v[:2] if isinstance(v, np.ndarray) else v) for k, v in kwargs.items()}
+    mj_rollout.rollout(m, datas, init[:2], **warm)
     times = []
     for _ in range(repeats):
         t = time.perf_counter()
-        mj_rollout.rollout(m, datas, init, control, persistent_pool=True)
+        mj_rollout.rollout(m, datas, init, persistent_pool=True, **kwargs)
         times.append(time.perf_counter() - t)
     return times
+
+
+def host_cpu() -> str:
+    """The host's CPU model and logical core count, e.g. 'Intel(R) Xeon(R) Processor x16' (the C MuJoCo
+    baseline's machine: its speed differs between machines of the same device kind)."""
+    name = ""
+    try:
+        with open("/proc/cpuinfo") as f:
+            name = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), "")
+    except OSError:
+        pass
+    name = name or platform.processor() or platform.machine() or "unknown"
+    return f"{name} x{os.cpu_count() or 1}"
 
 
 def initial_state(m: mujoco.MjModel, qpos0: np.ndarray) -> np.ndarray:
@@ -169,7 +189,8 @@ class Bench:
         baseline moved by 35 % between runs on the GPU machine), peak_device_bytes_per_throw (the
         device's peak since the process started, over batch: a per-throw figure only for batches run
         in ascending order; empty where the backend reports none), xla_bytes_per_throw (the compiled
-        program's arguments + outputs + temporaries, over batch), valid_fraction, program
+        program's arguments + outputs + temporaries, over batch), host_cpu (the baseline's CPU model and
+        core count, `host_cpu`), valid_fraction, program
         ('stop'|'no-stop'), throw (the work's name), mean_scene_steps, solver_iterations,
         ls_iterations, solver_tolerance, lane_chunk (the lanes of one MJX call inside the program where
         chunking.lane_cap narrows it, e.g. jaxlib 0.10 on a CPU; empty: the whole batch at once).
@@ -198,6 +219,7 @@ class Bench:
             ratio_vs_c_mujoco=round(base_s / run_s, 2),
             c_mujoco_best_throws_per_s=round(batch / base_best_s, 1),
             ratio_vs_best_c_mujoco=round(base_best_s / run_s, 2),
+            host_cpu=host_cpu(),
             peak_device_bytes_per_throw=_peak_bytes_per_throw(self.device, batch),
             xla_bytes_per_throw=_xla_bytes_per_throw(compiled, batch),
             valid_fraction=float(np.mean(np.asarray(out.valid))),
@@ -238,25 +260,19 @@ class FlightBench:
             mujoco.mj_getState(m, d, init[i], mujoco.mjtState.mjSTATE_FULLPHYSICS)
         return init
 
-    def c_mujoco_seconds(self, states, batch: int, repeats: int, threads: int) -> float:
-        """Median seconds for `batch` free-dart rollouts of self.steps steps in mujoco.rollout from the
-        first `batch` release states (c_initial_states)."""
-        m = self.dart_model
-        datas = [mujoco.MjData(m) for _ in range(threads)]
+    def c_mujoco_times(self, states, batch: int, repeats: int, threads: int) -> list[float]:
+        """Seconds of each of `repeats` timed runs of `batch` free-dart rollouts of self.steps steps in
+        mujoco.rollout from the first `batch` release states (c_initial_states)."""
         init = self.c_initial_states(states, batch)
-        mj_rollout.rollout(m, datas, init[:2], nstep=self.steps)  # warm the thread pool
-        times = []
-        for _ in range(repeats):
-            t = time.perf_counter()
-            mj_rollout.rollout(m, datas, init, nstep=self.steps, persistent_pool=True)
-            times.append(time.perf_counter() - t)
-        return statistics.median(times)
+        return _timed_rollouts(self.dart_model, threads, init, repeats, nstep=self.steps)
 
     def measure(self, batch: int, key: jax.Array, repeats: int = 3, baseline_batch: int = 4096,
                 threads: int | None = None, commit: str = "unknown") -> dict:  # fmt: skip
         """One batch size: date, commit, device, phase ('flight'), batch, flight_steps (RK4 steps per
         throw), compile_s, run_s, throws_per_s, rk4_steps_per_s, c_mujoco_threads, c_mujoco_throws_per_s
-        (the free dart, same steps), ratio_vs_c_mujoco, xla_bytes_per_throw, crossed_fraction, throw."""
+        (the free dart, same steps), ratio_vs_c_mujoco (medians), c_mujoco_best_throws_per_s and
+        ratio_vs_best_c_mujoco (the baseline's fastest repeat), host_cpu, xla_bytes_per_throw,
+        crossed_fraction, throw."""
         if not 1 <= batch <= MAX_BATCH:
             raise ValueError(f"batch: {batch} is outside 1..{MAX_BATCH}")
         pb, bb = lanes(self.work, batch, key)
@@ -264,7 +280,8 @@ class FlightBench:
         compiled, compile_s, out, run_s = compile_and_time(self.sim, (states, bb), repeats)
         nb = min(batch, baseline_batch)
         nthread = threads or os.cpu_count() or 1
-        base_s = self.c_mujoco_seconds(states, nb, repeats, nthread) * (batch / nb)
+        base_times = self.c_mujoco_times(states, nb, repeats, nthread)
+        base_s, base_best_s = statistics.median(base_times) * (batch / nb), min(base_times) * (batch / nb)
         return dict(
             date=datetime.date.today().isoformat(),
             commit=commit,
@@ -279,6 +296,9 @@ class FlightBench:
             c_mujoco_threads=nthread,
             c_mujoco_throws_per_s=round(batch / base_s, 1),
             ratio_vs_c_mujoco=round(base_s / run_s, 2),
+            c_mujoco_best_throws_per_s=round(batch / base_best_s, 1),
+            ratio_vs_best_c_mujoco=round(base_best_s / run_s, 2),
+            host_cpu=host_cpu(),
             xla_bytes_per_throw=_xla_bytes_per_throw(compiled, batch),
             crossed_fraction=float(np.mean(np.asarray(out.crossed))),
             throw=self.work.name,

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 
 import jax
 import mujoco
@@ -140,6 +141,7 @@ def test_bench_cli_measures_a_small_batch(tmp_path):
     assert float(r["xla_bytes_per_throw"]) > 0 and float(r["solver_tolerance"]) == pytest.approx(float(scene_mod.load_scene().mj_model.opt.tolerance))
     assert float(r["c_mujoco_best_throws_per_s"]) == float(r["c_mujoco_throws_per_s"])  # one repeat: best = median
     assert float(r["ratio_vs_best_c_mujoco"]) == float(r["ratio_vs_c_mujoco"])
+    assert r["host_cpu"] == bench.host_cpu()
     summary = json.loads((out / "bench.json").read_text())
     assert [row["batch"] for row in summary["rows"]] == [3]
 
@@ -174,3 +176,15 @@ def test_flight_bench_measures_a_batch(flight_bench):
     assert row["throws_per_s"] == pytest.approx(16 / row["run_s"], rel=2e-2)
     assert row["rk4_steps_per_s"] == pytest.approx(row["throws_per_s"] * flight_bench.steps, rel=2e-2)
     assert row["c_mujoco_throws_per_s"] > 0 and row["ratio_vs_c_mujoco"] > 0
+    assert row["c_mujoco_best_throws_per_s"] == row["c_mujoco_throws_per_s"]  # one repeat: best = median
+    assert row["host_cpu"] == bench.host_cpu() and row["host_cpu"].endswith(f" x{os.cpu_count()}")
+
+
+def test_flight_baseline_times_each_repeat(flight_bench, reference_work, monkeypatch):
+    """FlightBench.c_mujoco_times gives one time per repeat (the row's best baseline is their min),
+    timed with a fake clock so the repeats differ by a known amount."""
+    pb, _ = bench.lanes(reference_work, 2, jax.random.PRNGKey(0))
+    states = flight_bench.release(pb.q_release, pb.v_release)
+    ticks = iter([0.0, 3.0, 10.0, 11.0])
+    monkeypatch.setattr(bench.time, "perf_counter", lambda: next(ticks))
+    assert flight_bench.c_mujoco_times(states, 2, 2, threads=1) == [3.0, 1.0]
