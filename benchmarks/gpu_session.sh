@@ -5,8 +5,8 @@
 # time limit so one slow part cannot cost the others (limits from the 2026-12-21 H100 calls):
 #   tts         time to solution, then warm new targets (#7; the first target compiles, ~200 s)
 #   throughput  whole throws at 8192, 32768 and 65536 lanes (#8)
-#   tolerance   the solver's stopping tolerance 1e-4 against the scene's 1e-8, one process (#8)
-#   big         131072 lanes, the largest batch #8 asks for (0.6 MB a throw; not run yet)
+#   tolerance   the solver's stopping tolerance: MuJoCo's 1e-8 against the scene's 1e-4, one process (#8)
+#   big         98304 lanes, the largest batch measured to fit (131072 asked XLA for 73.9 GiB)
 #   ls          the scene's line search capped at 8 again against its 3 (#8)
 #   flight      the flight phase alone (#8), rows appended to flight_phase.csv
 #   nlp         the release NLP (#8)
@@ -28,10 +28,10 @@ throw() {  # throughput.py on the default plan under a time limit: throw LIMIT_S
   timeout "$1" python throughput.py --variants stop --throw default-plan --out "$OUT/throughput.csv" "${@:2}" 2>&1 \
     | grep -v warp | tail -8
 }
-part tts && timeout "${TTS_S:-260}" python time_to_solution.py --warm --out "$OUT/tts.csv" 2>&1 | grep -v "^ " | tail -40
+part tts && timeout "${TTS_S:-280}" python time_to_solution.py --warm --out "$OUT/tts.csv" 2>&1 | grep -v "^ " | tail -40
 part throughput && throw "${THROUGHPUT_S:-200}" --batches 8192 32768 65536
 part tolerance && throw "${TOL_S:-140}" --batches 32768 --tolerance 1e-8 1e-4
-part big && throw "${BIG_S:-80}" --batches 131072
+part big && throw "${BIG_S:-120}" --batches 98304
 part ls && throw "${LS_S:-90}" --batches 32768 --ls-iterations 8
 part flight && timeout "${FLIGHT_S:-100}" python -m mjxdart.cli bench --phase flight --out "$OUT/bench" 2>&1 | tail -8 \
   && python -c "import csv, sys; from mjxdart.results_file import append_rows; \
