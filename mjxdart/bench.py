@@ -48,6 +48,7 @@ from mjxdart import scene as scene_mod
 REFERENCE_STEPS = 460  # the reference throw's time grid: 0.3 s ramp up, coast, ramp down at 1 ms
 VELOCITY_SPREAD = 0.01  # relative std of the per-lane release-velocity perturbation
 MAX_BATCH = 1 << 20
+SINGLE_THREAD_BATCH = 128  # throws of the one-thread baseline (c_mujoco_1thread_throws_per_s)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -189,8 +190,10 @@ class Bench:
         baseline moved by 35 % between runs on the GPU machine), peak_device_bytes_per_throw (the
         device's peak since the process started, over batch: a per-throw figure only for batches run
         in ascending order; empty where the backend reports none), xla_bytes_per_throw (the compiled
-        program's arguments + outputs + temporaries, over batch), host_cpu (the baseline's CPU model and
-        core count, `host_cpu`), valid_fraction, program
+        program's arguments + outputs + temporaries, over batch), c_mujoco_1thread_throws_per_s (the
+        same throws on one thread, min(batch, baseline_batch, SINGLE_THREAD_BATCH) of them, one run: it
+        tells a host's per-core speed from its scaling over cores), host_cpu (the baseline's CPU model
+        and core count, `host_cpu`), valid_fraction, program
         ('stop'|'no-stop'), throw (the work's name), mean_scene_steps, solver_iterations,
         ls_iterations, solver_tolerance, lane_chunk (the lanes of one MJX call inside the program where
         chunking.lane_cap narrows it, e.g. jaxlib 0.10 on a CPU; empty: the whole batch at once).
@@ -204,6 +207,8 @@ class Bench:
         nthread = threads or os.cpu_count() or 1
         base_times = c_mujoco_times(self.scene, self.work.ctrl[:steps], self.work.qpos0, nb, repeats, nthread)
         base_s, base_best_s = statistics.median(base_times) * (batch / nb), min(base_times) * (batch / nb)
+        n1 = min(nb, SINGLE_THREAD_BATCH)
+        one_s = c_mujoco_times(self.scene, self.work.ctrl[:steps], self.work.qpos0, n1, 1, 1)[0]
         return dict(
             date=datetime.date.today().isoformat(),
             commit=commit,
@@ -219,6 +224,7 @@ class Bench:
             ratio_vs_c_mujoco=round(base_s / run_s, 2),
             c_mujoco_best_throws_per_s=round(batch / base_best_s, 1),
             ratio_vs_best_c_mujoco=round(base_best_s / run_s, 2),
+            c_mujoco_1thread_throws_per_s=round(n1 / one_s, 1),
             host_cpu=host_cpu(),
             peak_device_bytes_per_throw=_peak_bytes_per_throw(self.device, batch),
             xla_bytes_per_throw=_xla_bytes_per_throw(compiled, batch),
@@ -342,7 +348,8 @@ def run(bench: Bench | FlightBench, batches: list[int], key: jax.Array, repeats:
         steps = f"{row['full_scene_steps']} full-scene steps" if "full_scene_steps" in row else f"{row['flight_steps']} RK4 steps"
         log(f"batch {b}: {row['throws_per_s']:,.0f} throws/s ({steps}), "
             f"C MuJoCo {row['c_mujoco_throws_per_s']:,.0f} on {row['c_mujoco_threads']} threads: {row['ratio_vs_c_mujoco']:.2f}x"
-            + (f" ({row['ratio_vs_best_c_mujoco']:.2f}x against its fastest run)" if "ratio_vs_best_c_mujoco" in row else ""))  # fmt: skip
+            + (f" ({row['ratio_vs_best_c_mujoco']:.2f}x against its fastest run)" if "ratio_vs_best_c_mujoco" in row else "")
+            + (f"; C on one thread {row['c_mujoco_1thread_throws_per_s']:,.0f}" if "c_mujoco_1thread_throws_per_s" in row else ""))  # fmt: skip
         rows.append(row)
         on_row(row)
     return rows
