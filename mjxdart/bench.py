@@ -187,7 +187,7 @@ class Bench:
         throws_per_s, full_scene_steps_per_s, c_mujoco_threads, c_mujoco_throws_per_s,
         ratio_vs_c_mujoco (baseline time / MJX time, both medians), c_mujoco_best_throws_per_s and
         ratio_vs_best_c_mujoco (the baseline's fastest repeat: the ratio least flattering to MJX; the
-        baseline moved by 35 % between runs on the GPU machine), peak_device_bytes_per_throw (the
+        baseline moved by 35 % between runs on one GPU machine, and 2x between two), peak_device_bytes_per_throw (the
         device's peak since the process started, over batch: a per-throw figure only for batches run
         in ascending order; empty where the backend reports none), xla_bytes_per_throw (the compiled
         program's arguments + outputs + temporaries, over batch), c_mujoco_1thread_throws_per_s (the

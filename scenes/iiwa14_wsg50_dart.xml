@@ -33,8 +33,9 @@
   <!-- ls_iterations 3 (MuJoCo's default 50, MJX's docs suggest fewer): MJX's constraint step +14 % on
        an H100, whole throws ~+9 % on a CPU; the default plan's hit moved 0.002 mm in MJX and not at all
        in C MuJoCo, whose line search here ends within one iteration (benchmarks/README.md).
-       tolerance 1e-4 (MuJoCo's default 1e-8, below float32's resolution, so MJX's vmapped Newton loop
-       ran every lane to the batch's slowest): whole throws +16 % on an H100 (2026-12-21); the default
+       tolerance 1e-4 (MuJoCo's default 1e-8 is below float32's resolution: MJX's Newton loop ran a lane
+       until an iteration changed nothing, and a vmapped loop runs to the batch's slowest lane): whole
+       throws +16 % on an H100 (2026-12-21); the default
        plan's C MuJoCo float64 hit moved 0.07 mm, 64 perturbed MJX throws a median 0.004 mm (max
        0.95 mm), no flag changed; 1e-3 moved C 5.2 mm and 8 of 64 MJX lanes > 1 mm (benchmarks/README.md). -->
   <option timestep="0.001" integrator="implicitfast" cone="pyramidal" iterations="10" ls_iterations="3" tolerance="1e-4" impratio="10"

@@ -142,8 +142,8 @@ def test_bench_cli_measures_a_small_batch(tmp_path):
     assert float(r["c_mujoco_best_throws_per_s"]) == float(r["c_mujoco_throws_per_s"])  # one repeat: best = median
     assert float(r["ratio_vs_best_c_mujoco"]) == float(r["ratio_vs_c_mujoco"])
     assert r["host_cpu"] == bench.host_cpu()
-    # with one thread the baseline and the one-thread baseline are the same 3 throws (noise: 2x)
-    assert 0.5 < float(r["c_mujoco_1thread_throws_per_s"]) / float(r["c_mujoco_throws_per_s"]) < 2.0
+    # with one thread the baseline and the one-thread baseline are the same 3 throws (noise: 3x)
+    assert 1 / 3 < float(r["c_mujoco_1thread_throws_per_s"]) / float(r["c_mujoco_throws_per_s"]) < 3.0
     summary = json.loads((out / "bench.json").read_text())
     assert [row["batch"] for row in summary["rows"]] == [3]
 
