@@ -11,7 +11,8 @@ the ramp, four pad contacts active; small velocity perturbations per lane):
   the integrator); they show which part dominates.
 * variants: a 100-step lax.scan of mjx.step under model changes (solver iterations 10 / 4 / 1,
   line-search iterations 8 (the scene had 8 until 2026-12-18, now 3), the CG solver, joint limits off, contacts off, all constraints off) and the throw program itself (mjxdart.rollout.throw_program,
-  per full-scene step: control lookup, drag, grasp bookkeeping, flight and scoring on top).
+  per full-scene step: control lookup, drag, grasp bookkeeping, flight and scoring on top), and its
+  setup stage alone (rollout._throw_setup: plan, commands, start state), per full-scene step too.
 
 Run: python benchmarks/profile_step.py [--batch B] [--repeats 5] [--out benchmarks/profile.csv] [--no-stages]
      [--variants WORD ...]  (only the variants whose name contains a word, e.g. "scene" CG limits)
@@ -163,6 +164,11 @@ def main() -> None:
     pb = widen(params).replace(v_release=widen(params).v_release * (1 + 1e-3 * noise[:, :7]))
     first, t = _time(program, pb, widen(jax.tree.map(jnp.asarray, board)), drag, repeats=max(1, args.repeats // 2))
     add("variant", "throw program (460 full-scene steps + flight + scoring), per full-scene step", first, t, 460)
+    # the program's first stage alone (rollout._throw_setup: plan, commands by inverse dynamics, start
+    # state, restart state), so the program's cost over the bare scans splits into setup and the rest
+    setup = jax.jit(jax.vmap(lambda p, b: rollout._throw_setup(scene, chain, cfg, p, b, None, None)))
+    first, t = _time(setup, pb, widen(jax.tree.map(jnp.asarray, board)), repeats=args.repeats)
+    add("variant", "the throw program's setup alone (plan, commands, start state), per full-scene step", first, t, 460)
     print(f"mid-throw state: {n_contacts} contacts with negative distance")
     append_rows(pathlib.Path(args.out), rows)
 
