@@ -19,7 +19,7 @@ torque-limited fast release), each lane's release velocity perturbed by 1 % as f
 With --ls-iterations N [M ...] the scene's constraint-solver line search is capped at each N in turn
 (scene.with_solver_options; the scene has 3, 8 until 2026-12-18): MJX and the C baseline run the capped model, and the
 rows say which (solver_iterations, ls_iterations columns). With --tolerance T [U ...] likewise for
-the solver's stopping tolerance (the scene has MuJoCo's default 1e-8; solver_tolerance column).
+the solver's stopping tolerance (the scene has 1e-4 since f88d270, MuJoCo's default is 1e-8; solver_tolerance column).
 
 Run: python benchmarks/throughput.py [--batches 256 1024 ...] [--repeats 3] [--variants stop no-stop]
 [--throw reference|default-plan] [--ls-iterations 8 3] [--tolerance 1e-8 1e-4]
