@@ -12,10 +12,17 @@ the ramp, four pad contacts active; small velocity perturbations per lane):
 * variants: a 100-step lax.scan of mjx.step under model changes (solver iterations 10 / 4 / 1,
   line-search iterations 8 (the scene had 8 until 2026-12-18, now 3), the CG solver, joint limits off, contacts off, all constraints off) and the throw program itself (mjxdart.rollout.throw_program,
   per full-scene step: control lookup, drag, grasp bookkeeping, flight and scoring on top), and its
-  setup stage alone (rollout._throw_setup: plan, commands, start state), per full-scene step too.
+  setup stage alone (rollout._throw_setup: plan, commands, start state), per full-scene step too;
+  and the same throws bare: the setup, then a lax.scan of mjx.step over each throw's own commands
+  for as many steps as the program ran, carrying the program's rollout.STATE_FIELDS (no drag, no
+  bookkeeping, no stopping loop), so that the
+  program's cost over the mid-throw scan splits into what the throw's later steps cost anyway (the
+  release needs more solver iterations than the held dart) and what the program adds. Every
+  "per full-scene step" figure divides by the steps the program ran (its throws' largest
+  scene_steps).
 
 Run: python benchmarks/profile_step.py [--batch B] [--repeats 5] [--out benchmarks/profile.csv] [--no-stages]
-     [--variants WORD ...]  (only the variants whose name contains a word, e.g. "scene" CG limits)
+     [--throw reference|default-plan] [--variants WORD ...]  (only the variants whose name contains a word, e.g. "scene" CG limits)
 """
 
 from __future__ import annotations
@@ -33,12 +40,12 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
+from mjxdart import bench, plan_io, rollout, trajectory
 from mjxdart import drag as drag_mod
-from mjxdart import kinematics, rollout, trajectory
-from mjxdart import scene as scene_mod
 from mjxdart.results_file import append_rows, git_commit
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "profile.csv"
+DEFAULT_PLAN = pathlib.Path(__file__).resolve().parent.parent / "experiments" / "results" / "default_plan_cpu.json"
 SCAN_STEPS = 100
 WARM_STEPS = 150  # steps into the reference throw where the states are taken
 
@@ -74,13 +81,19 @@ def main() -> None:
     ap.add_argument("--no-stages", action="store_true", help="skip the single-stage timings")
     ap.add_argument("--variants", nargs="*", default=None,
                     help="only the variants whose name contains one of these words (default: all)")
+    ap.add_argument("--throw", choices=("reference", "default-plan"), default="reference",
+                    help="the throw whose states and program are timed: rollout.reference_throw (460 steps, "
+                         "the default) or the main job's plan (experiments/results/default_plan_cpu.json, "
+                         "throughput.py's headline work)")  # fmt: skip
     args = ap.parse_args()
     gpu = jax.default_backend() == "gpu"
     B = args.batch or (8192 if gpu else 8)
-    scene = scene_mod.load_scene()
-    chain = kinematics.chain_from_scene(scene)
-    params, board = rollout.reference_throw(scene, chain)
-    cfg = rollout.RolloutConfig(trajectory=trajectory.TrajectoryConfig(kind="smooth", steps=460))
+    scene, chain = bench.load_scene_and_chain()
+    if args.throw == "default-plan":
+        work = bench.plan_work(scene, chain, plan_io.read_plan(DEFAULT_PLAN), "default-plan")
+    else:
+        work = bench.reference_work(scene, chain)
+    params, board, cfg = work.params, work.board, work.cfg
     plan = trajectory.make_plan(params, cfg.trajectory, chain=chain)
     ctrl, _ = trajectory.actuator_commands(scene, plan)
     mx = scene.mjx_model
@@ -103,7 +116,7 @@ def main() -> None:
     u_mid = ctrl[WARM_STEPS]
     drag = drag_mod.WeathervaneDrag()
     device = jax.devices()[0].device_kind
-    common = dict(date=datetime.date.today().isoformat(), commit=git_commit(), device=device, batch=B)
+    common = dict(date=datetime.date.today().isoformat(), commit=git_commit(), device=device, batch=B, throw=args.throw)
     rows = []
 
     overhead = {}
@@ -162,13 +175,28 @@ def main() -> None:
     program = rollout.throw_program(scene, chain, cfg)
     widen = lambda tree: jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x), (B,) + jnp.shape(x)), tree)  # noqa: E731
     pb = widen(params).replace(v_release=widen(params).v_release * (1 + 1e-3 * noise[:, :7]))
-    first, t = _time(program, pb, widen(jax.tree.map(jnp.asarray, board)), drag, repeats=max(1, args.repeats // 2))
-    add("variant", "throw program (460 full-scene steps + flight + scoring), per full-scene step", first, t, 460)
+    boards = widen(jax.tree.map(jnp.asarray, board))
+    first, t = _time(program, pb, boards, drag, repeats=max(1, args.repeats // 2))
+    n_run = int(np.max(np.asarray(program(pb, boards, drag).scene_steps)))  # its stopping loop's trip count
+    add("variant", f"throw program ({n_run} full-scene steps + flight + scoring), per full-scene step", first, t, n_run)
     # the program's first stage alone (rollout._throw_setup: plan, commands by inverse dynamics, start
     # state, restart state), so the program's cost over the bare scans splits into setup and the rest
     setup = jax.jit(jax.vmap(lambda p, b: rollout._throw_setup(scene, chain, cfg, p, b, None, None)))
-    first, t = _time(setup, pb, widen(jax.tree.map(jnp.asarray, board)), repeats=args.repeats)
-    add("variant", "the throw program's setup alone (plan, commands, start state), per full-scene step", first, t, 460)
+    first, t = _time(setup, pb, boards, repeats=args.repeats)
+    add("variant", "the throw program's setup alone (plan, commands, start state), per full-scene step", first, t, n_run)
+
+    def bare(p, b):  # the same throws without the program: setup, then mjx.step over their own commands,
+        # carrying what the program's loop carries (rollout.STATE_FIELDS, not the whole Data)
+        carry0, ctx = rollout._throw_setup(scene, chain, cfg, p, b, None, None)
+
+        def one(c, uk):
+            return rollout._carried(mjx.step(mx, rollout._resumed(scene, c).replace(ctrl=uk))), None
+
+        return jax.lax.scan(one, carry0["state"], ctx["ctrl"][:n_run])[0]["qpos"]
+
+    first, t = _time(jax.jit(jax.vmap(bare)), pb, boards, repeats=max(1, args.repeats // 2))
+    add("variant", f"the same throws bare: setup + scan of mjx.step over their {n_run} commands (the program's "
+        "carry; no drag, no bookkeeping, no stop), per full-scene step", first, t, n_run)  # fmt: skip
     print(f"mid-throw state: {n_contacts} contacts with negative distance")
     append_rows(pathlib.Path(args.out), rows)
 
