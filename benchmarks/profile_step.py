@@ -10,10 +10,12 @@ the ramp, four pad contacts active; small velocity perturbations per lane):
   dart drag (mjxdart.drag.apply_to_data). The stages do not add up to the step exactly (fusion,
   the integrator); they show which part dominates.
 * variants: a 100-step lax.scan of mjx.step under model changes (solver iterations 10 / 4 / 1,
-  line-search iterations 8 (the scene had 8 until 2026-12-18, now 3), the CG solver, joint limits off, contacts off, all constraints off) and the throw program itself (mjxdart.rollout.throw_program,
+  line-search iterations 8 (the scene had 8 until 2026-12-18, now 3), the CG solver, joint limits off, contacts off,
+  all constraints off), the scene stepped by mjxdart.newton.step instead (the throw program's step
+  since it came: MJX's Newton solver with one Hessian factorization fewer), the throw program itself (mjxdart.rollout.throw_program,
   per full-scene step: control lookup, drag, grasp bookkeeping, flight and scoring on top), and its
   setup stage alone (rollout._throw_setup: plan, commands, start state), per full-scene step too;
-  and the same throws bare: the setup, then a lax.scan of mjx.step over each throw's own commands
+  and the same throws bare: the setup, then a lax.scan of the program's step (newton.step) over each throw's own commands
   for as many steps as the program ran, carrying the program's rollout.STATE_FIELDS (no drag, no
   bookkeeping, no stopping loop), so that the
   program's cost over the mid-throw scan splits into what the throw's later steps cost anyway (the
@@ -40,7 +42,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from mjxdart import bench, plan_io, rollout, trajectory
+from mjxdart import bench, newton, plan_io, rollout, trajectory
 from mjxdart import drag as drag_mod
 from mjxdart.results_file import append_rows, git_commit
 
@@ -171,6 +173,14 @@ def main() -> None:
 
         first, t = _time(jax.jit(jax.vmap(run)), batch.qpos, batch.qvel, repeats=args.repeats)
         add("variant", name, first, t, SCAN_STEPS)
+    if args.variants is None or any(w in "scan newton.step (lazy Newton direction; scene)" for w in args.variants):
+
+        def run_lazy(qpos, qvel):  # the scene's model, stepped by mjxdart.newton.step (the throw program's step)
+            d = mjx.make_data(mx).replace(qpos=qpos, qvel=qvel, act=d_mid.act)
+            return jax.lax.scan(lambda d, uk: (newton.step(mx, d.replace(ctrl=uk)), None), d, u)[0].qpos
+
+        first, t = _time(jax.jit(jax.vmap(run_lazy)), batch.qpos, batch.qvel, repeats=args.repeats)
+        add("variant", "scan newton.step (lazy Newton direction; scene)", first, t, SCAN_STEPS)
 
     program = rollout.throw_program(scene, chain, cfg)
     widen = lambda tree: jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x), (B,) + jnp.shape(x)), tree)  # noqa: E731
@@ -190,12 +200,13 @@ def main() -> None:
         carry0, ctx = rollout._throw_setup(scene, chain, cfg, p, b, None, None)
 
         def one(c, uk):
-            return rollout._carried(mjx.step(mx, rollout._resumed(scene, c).replace(ctrl=uk))), None
+            d = rollout._resumed(scene, c).replace(ctrl=uk)
+            return rollout._carried(newton.step(mx, d) if cfg.lazy_newton else mjx.step(mx, d)), None
 
         return jax.lax.scan(one, carry0["state"], ctx["ctrl"][:n_run])[0]["qpos"]
 
     first, t = _time(jax.jit(jax.vmap(bare)), pb, boards, repeats=max(1, args.repeats // 2))
-    add("variant", f"the same throws bare: setup + scan of mjx.step over their {n_run} commands (the program's "
+    add("variant", f"the same throws bare: setup + scan of the program's step over their {n_run} commands (the program's "
         "carry; no drag, no bookkeeping, no stop), per full-scene step", first, t, n_run)  # fmt: skip
     print(f"mid-throw state: {n_contacts} contacts with negative distance")
     append_rows(pathlib.Path(args.out), rows)

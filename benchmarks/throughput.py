@@ -20,15 +20,18 @@ With --ls-iterations N [M ...] the scene's constraint-solver line search is capp
 (scene.with_solver_options; the scene has 3, 8 until 2026-12-18): MJX and the C baseline run the capped model, and the
 rows say which (solver_iterations, ls_iterations columns). With --tolerance T [U ...] likewise for
 the solver's stopping tolerance (the scene has 1e-4 since f88d270, MuJoCo's default is 1e-8; solver_tolerance column).
+With --newton mjx lazy the program steps with mjx.step, then with mjxdart.newton.step (the default:
+one Hessian factorization fewer per step, the same iterates; newton column), in one process.
 
 Run: python benchmarks/throughput.py [--batches 256 1024 ...] [--repeats 3] [--variants stop no-stop]
-[--throw reference|default-plan] [--ls-iterations 8 3] [--tolerance 1e-8 1e-4]
+[--throw reference|default-plan] [--ls-iterations 8 3] [--tolerance 1e-8 1e-4] [--newton mjx lazy]
 Appends one row per batch and variant to benchmarks/results.csv (date, commit, device kind, ...).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import pathlib
 
 import jax
@@ -57,6 +60,8 @@ def main() -> None:
                     help="the constraint solver's line-search caps to run (default: the scene's own)")
     ap.add_argument("--tolerance", type=float, nargs="+", default=None,
                     help="the constraint solver's stopping tolerances to run (default: the scene's own)")
+    ap.add_argument("--newton", nargs="+", choices=("lazy", "mjx"), default=["lazy"],
+                    help="the full-scene step: lazy (mjxdart.newton.step, the default) and/or mjx (mjx.step)")
     args = ap.parse_args()
     batches = args.batches or bench.default_batches(jax.devices()[0])
     if jax.devices()[0].platform != "gpu" and args.batches is None:
@@ -75,10 +80,12 @@ def main() -> None:
                 work = bench.reference_work(scene, chain, stop)
             else:
                 work = bench.plan_work(scene, chain, plan_io.read_plan(DEFAULT_PLAN), "default-plan", stop)
-            rows = bench.run(bench.Bench(scene, chain, work), batches, jax.random.PRNGKey(0), args.repeats,
-                             args.baseline_batch, commit=git_commit(), on_row=lambda r: print(r, flush=True))  # fmt: skip
-            append_rows(pathlib.Path(args.out), rows)
-            print(f"appended {len(rows)} rows to {args.out}")
+            for newton in args.newton:
+                w = dataclasses.replace(work, cfg=dataclasses.replace(work.cfg, lazy_newton=newton == "lazy"))
+                rows = bench.run(bench.Bench(scene, chain, w), batches, jax.random.PRNGKey(0), args.repeats,
+                                 args.baseline_batch, commit=git_commit(), on_row=lambda r: print(r, flush=True))  # fmt: skip
+                append_rows(pathlib.Path(args.out), rows)
+                print(f"appended {len(rows)} rows to {args.out}")
 
 
 if __name__ == "__main__":

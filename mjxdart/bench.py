@@ -195,7 +195,8 @@ class Bench:
         tells a host's per-core speed from its scaling over cores), host_cpu (the baseline's CPU model
         and core count, `host_cpu`), valid_fraction, program
         ('stop'|'no-stop'), throw (the work's name), mean_scene_steps, solver_iterations,
-        ls_iterations, solver_tolerance, lane_chunk (the lanes of one MJX call inside the program where
+        ls_iterations, solver_tolerance, newton ('lazy': the program steps with mjxdart.newton.step,
+        'mjx': with mjx.step; RolloutConfig.lazy_newton), lane_chunk (the lanes of one MJX call inside the program where
         chunking.lane_cap narrows it, e.g. jaxlib 0.10 on a CPU; empty: the whole batch at once).
         Raises the XLA error if the batch does not fit."""
         if not 1 <= batch <= MAX_BATCH:
@@ -235,6 +236,7 @@ class Bench:
             solver_iterations=int(self.scene.mj_model.opt.iterations),
             ls_iterations=int(self.scene.mj_model.opt.ls_iterations),
             solver_tolerance=float(self.scene.mj_model.opt.tolerance),
+            newton="lazy" if self.work.cfg.lazy_newton else "mjx",
             lane_chunk=chunking.lane_cap(self.device) or "",
         )
 

@@ -3,8 +3,9 @@
 `simulate_throw` is a pure function of one throw (unbatched); batch it with `jax.vmap` at the edge
 (`batched_throws`). Two phases:
   1. the full scene in MJX for `RolloutConfig.steps` steps: servo commands from the plan's command
-     series, drag on the dart (`drag.apply_to_data`) before every `mjx.step`, the WSG opening on its
-     schedule, the dart leaving the fingers by contact;
+     series, drag on the dart (`drag.apply_to_data`) before every step (`newton.step`: `mjx.step`
+     with one Hessian factorization fewer), the WSG opening on its schedule, the dart leaving the
+     fingers by contact;
   2. from the dart's state at the HANDOFF, the first step at which every pad is `CLEAR_DISTANCE`
      away from the released dart, the constraint-free dart-only flight of `mjxdart.flight` (RK4 +
      the same drag) to the board plane, where the TIP's crossing of the plane is the hit (segment
@@ -35,7 +36,7 @@ import numpy as np
 from mujoco import mjx
 
 from mjxdart import board as board_mod
-from mjxdart import chunking, flight, kinematics, trajectory
+from mjxdart import chunking, flight, kinematics, newton, trajectory
 from mjxdart import drag as drag_mod
 from mjxdart import scene as scene_mod
 
@@ -66,6 +67,10 @@ class RolloutConfig:
         recontact watch and the torque-saturation flag then cover the throw up to that step. Not
         with `record` (its series have the horizon's length). Off only to measure what it saves
         and that it changes nothing (tests/test_rollout.py).
+      lazy_newton: step the full scene with `newton.step` (MJX's Newton solver with each iteration's
+        direction formed only when that iteration runs: one Hessian factorization fewer per step,
+        the same iterates; whole throws +10 % on an H200) instead of `mjx.step`. Off only to measure
+        it against MJX's own step.
     """
 
     trajectory: trajectory.TrajectoryConfig = trajectory.TrajectoryConfig()
@@ -75,6 +80,7 @@ class RolloutConfig:
     scan_unroll: int = 1
     restart_diverged: bool = True
     stop_after_handoff: bool = True
+    lazy_newton: bool = True
 
 
 @jax.tree_util.register_dataclass
@@ -302,7 +308,7 @@ def _throw_step(scene, cfg: RolloutConfig, drag: drag_mod.DragModel, ctx: dict, 
         ctrl=jnp.where(dead, ctx["reset_u"], ctx["ctrl"][k]),
     )
     d = drag_mod.apply_to_data(drag, d, ix.dart_body, ix.dart_qpos, ix.dart_dof)
-    d = mjx.step(mx, d)
+    d = newton.step(mx, d) if cfg.lazy_newton else mjx.step(mx, d)
     pad = _pad_distances(d, ix)
     touching = jnp.any(pad < 0)
     after_open = k >= ctx["open_step"]
@@ -582,7 +588,10 @@ def stored_commands_error(d: dict, scene, chain, cfg: RolloutConfig, params: tra
 def throw_program(scene, chain, cfg: RolloutConfig, dynamic_horizon: bool = False):
     """jit(simulate_throws) over (params, boards) with the drag model as an unbatched ARGUMENT:
     the one program that both the search and `mjxdart simulate` run, so that a replay at the same
-    batch width is bit-identical (a constant-folded drag, or another width, rounds differently).
+    batch width is bit-identical (a constant-folded drag, or another width, rounds differently) on a
+    CPU. On a GPU two runs of one executable differ: 28 % of 32768 perturbed default-plan throws moved
+    more than 1 mm, median 0.011 mm (H200, 2026-12-21, benchmarks/README.md). The run-to-run
+    difference is not there with XLA_FLAGS=--xla_gpu_deterministic_ops=true, which runs 32 % slower.
     With `dynamic_horizon` it takes a 4th unbatched argument, the full-scene steps n_steps <=
     cfg.trajectory.steps (simulate_throw's), so one compile serves every horizon up to the grid's."""
     if dynamic_horizon:

@@ -1,0 +1,95 @@
+"""mjxdart.newton: MJX's Newton solver with the direction formed lazily, against mjx.step itself."""
+
+from __future__ import annotations
+
+import copy
+
+import jax
+import mujoco
+import numpy as np
+import pytest
+from mujoco import mjx
+
+from mjxdart import newton
+from mjxdart import scene as scene_mod
+
+
+def _opening_throw(scene, steps: int):
+    """(MjData at the start, ctrl (steps, nu)): the held dart with the arm accelerating and the
+    fingers commanded open at the middle step, so the run has held steps (one Newton iteration)
+    and release steps (several, as contacts break)."""
+    m, ix = scene.mj_model, scene.index
+    q0 = np.array([0.1, 0.5, -0.2, -1.2, 0.3, 0.8, 0.1])
+    d = mujoco.MjData(m)
+    d.qpos[:] = scene_mod.settled_grasp(scene, q0)
+    closed, opened = scene_mod.finger_commands()
+    ctrl = np.zeros((steps, m.nu))
+    ctrl[:, ix.arm_actuators] = scene_mod.arm_hold_command(scene, q0) + 0.01  # 20 N m, unclamped
+    ctrl[:, ix.finger_actuators] = closed
+    ctrl[steps // 2 :, ix.finger_actuators] = opened
+    return d, ctrl
+
+
+def _run(step, mx, dx, ctrl):
+    """qpos, qvel and pad distances after each step of ctrl."""
+    out = []
+    for u in ctrl:
+        dx = step(mx, dx.replace(ctrl=u))
+        out.append((np.asarray(dx.qpos), np.asarray(dx.qvel), np.asarray(dx._impl.contact.dist[:4])))
+    return [np.stack(x) for x in zip(*out, strict=True)]
+
+
+def test_lazy_step_follows_mjx_step_through_a_release(scene):
+    """60 steps in float64, the fingers opening at step 30: the same trajectory as mjx.step's to
+    float64 rounding (the iterates are the same; only their fusion differs)."""
+    assert newton.unsupported_reason(scene.mjx_model) is None  # the installed MJX runs the lazy path
+    d, ctrl = _opening_throw(scene, 60)
+    with jax.enable_x64(True):
+        mx = mjx.put_model(scene.mj_model)
+        dx = mjx.put_data(scene.mj_model, d)
+        want_q, want_v, dist = _run(jax.jit(mjx.step), mx, dx, ctrl)
+        got_q, got_v, _ = _run(jax.jit(newton.step), mx, dx, ctrl)
+    assert np.all(dist[:30] < 0) and np.any(dist[-1] > 0), "the pads should hold, then let go"
+    assert np.max(np.abs(got_q - want_q)) < 1e-10
+    assert np.max(np.abs(got_v - want_v)) < 1e-7
+
+
+def _count(jaxpr, name: str) -> int:
+    """How many equations of primitive `name` a closed jaxpr holds, sub-jaxprs (loop bodies) included."""
+    n = 0
+    for eqn in jaxpr.eqns:
+        n += eqn.primitive.name == name
+        for p in eqn.params.values():
+            for sub in p if isinstance(p, (tuple, list)) else (p,):
+                inner = getattr(sub, "jaxpr", None)
+                if inner is not None:
+                    n += _count(inner if hasattr(inner, "eqns") else sub.jaxpr, name)
+    return n
+
+
+def test_lazy_step_factors_one_hessian_fewer(scene):
+    """MJX's solve factors the Hessian before its loop and in every iteration; the lazy one only in
+    the iterations (implicitfast's own factorization is in both)."""
+    mx = scene.mjx_model
+    dx = mjx.make_data(mx)
+    stock = _count(jax.make_jaxpr(mjx.step)(mx, dx).jaxpr, "cholesky")
+    lazy = _count(jax.make_jaxpr(newton.step)(mx, dx).jaxpr, "cholesky")
+    assert stock >= 2 and lazy == stock - 1, (stock, lazy)
+
+
+@pytest.mark.parametrize(
+    "field, value, words",
+    [("solver", mujoco.mjtSolver.mjSOL_CG, "not Newton"), ("integrator", mujoco.mjtIntegrator.mjINT_RK4, "integrator")],
+)
+def test_unsupported_model_falls_back_to_mjx_step(scene, monkeypatch, field, value, words):
+    monkeypatch.setattr(newton, "_warned", set())
+    m = copy.deepcopy(scene.mj_model)
+    setattr(m.opt, field, int(value))
+    mx = mjx.put_model(m)
+    dx = mjx.make_data(mx)
+    assert words in newton.unsupported_reason(mx)
+    with pytest.warns(UserWarning, match=f"falls back to mjx.step: .*{words}"):
+        got = jax.make_jaxpr(newton.step)(mx, dx)
+    want = jax.make_jaxpr(mjx.step)(mx, dx)
+    assert _count(got.jaxpr, "cholesky") == _count(want.jaxpr, "cholesky")
+    assert len(got.jaxpr.eqns) == len(want.jaxpr.eqns)
