@@ -73,6 +73,7 @@ def main() -> None:
         scenes = [scene_mod.with_solver_options(base_scene, ls_iterations=n, tolerance=t) for n in caps for t in tols]
     except ValueError as e:
         ap.error(f"--ls-iterations / --tolerance: {e}")
+    commit = git_commit()  # before any row is appended: the results file itself would make the tree dirty
     for scene in scenes:
         for variant in args.variants:
             stop = variant != "no-stop"
@@ -83,7 +84,7 @@ def main() -> None:
             for newton in args.newton:
                 w = dataclasses.replace(work, cfg=dataclasses.replace(work.cfg, lazy_newton=newton == "lazy"))
                 rows = bench.run(bench.Bench(scene, chain, w), batches, jax.random.PRNGKey(0), args.repeats,
-                                 args.baseline_batch, commit=git_commit(), on_row=lambda r: print(r, flush=True))  # fmt: skip
+                                 args.baseline_batch, commit=commit, on_row=lambda r: print(r, flush=True))  # fmt: skip
                 append_rows(pathlib.Path(args.out), rows)
                 print(f"appended {len(rows)} rows to {args.out}")
 
