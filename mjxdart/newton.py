@@ -21,9 +21,10 @@ held-dart scan runs +12-14 % (9.40 / 9.49 against 8.25 / 8.45 M steps/s).
 
 What it needs of MJX: the JAX implementation, the Newton solver, and no sensors; the integrator
 must be Euler or implicitfast. It also uses the solver module's internals (`Context`,
-`_update_constraint`, `_update_gradient`, `_linesearch`, `_rescale`), as in mujoco-mjx 3.3-4.0.
-`step` falls back to `mjx.step`, with one warning naming the reason, where any of that is missing,
-so a model or an MJX version this does not cover still steps as MJX does.
+`_update_constraint`, `_update_gradient`, `_linesearch`, `_rescale`), those of mujoco-mjx 3.17.0.
+That is the only version checked: tests/test_newton.py holds `step` to `mjx.step` in float64 on the
+installed one. `step` falls back to `mjx.step`, with one warning naming the reason, where a name is
+missing or the model is not covered, so such a model or MJX version still steps as MJX does.
 """
 
 from __future__ import annotations
@@ -60,6 +61,8 @@ def solve(m: mjx.Model, d: mjx.Data) -> mjx.Data:
     direction formed at the start of each iteration that runs. Returns d with qacc,
     qfrc_constraint and the constraint forces set. Shapes are mjx.Data's (one lane; vmap for a
     batch)."""
+    if m.opt.solver != mjx.SolverType.NEWTON:  # the CG direction also reads the previous gradient
+        raise ValueError(f"newton.solve: opt.solver is {m.opt.solver!r}; only Newton is covered (use mjx.solve)")
     S = _mjx_solver
 
     def gradient(ctx):  # the master cost's gradient at ctx.qacc (MJX's _update_gradient, no Hessian)

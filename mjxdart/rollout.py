@@ -615,8 +615,8 @@ def _shared(scene, chain, key, build):
 def shared_throw_program(scene, chain, cfg: RolloutConfig, dynamic_horizon: bool = False):
     """throw_program, built once per (scene, chain, cfg, dynamic_horizon) in a process: the search's
     lanes, `mjxdart simulate`'s replay and the tests then share one compile (a full-length MJX throw
-    compiles in 30-90 s on a 2-core CPU) and, at one width, one bit-identical program. Benchmarks that
-    time compilation call throw_program itself."""
+    compiles in 30-90 s on a 2-core CPU) and, at one width, one program (bit-identical runs on a CPU;
+    on a GPU see throw_program). Benchmarks that time compilation call throw_program itself."""
     return _shared(scene, chain, ("throw", cfg, dynamic_horizon), lambda: throw_program(scene, chain, cfg, dynamic_horizon))
 
 

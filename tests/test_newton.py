@@ -93,3 +93,11 @@ def test_unsupported_model_falls_back_to_mjx_step(scene, monkeypatch, field, val
     want = jax.make_jaxpr(mjx.step)(mx, dx)
     assert _count(got.jaxpr, "cholesky") == _count(want.jaxpr, "cholesky")
     assert len(got.jaxpr.eqns) == len(want.jaxpr.eqns)
+
+
+def test_solve_refuses_a_cg_model(scene):
+    m = copy.deepcopy(scene.mj_model)
+    m.opt.solver = int(mujoco.mjtSolver.mjSOL_CG)
+    mx = mjx.put_model(m)
+    with pytest.raises(ValueError, match="only Newton is covered"):
+        newton.solve(mx, mjx.make_data(mx))
