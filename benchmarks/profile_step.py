@@ -151,36 +151,29 @@ def main() -> None:
         first, t = _time(fn, batch, repeats=args.repeats)
         add("stage", name, first, t, 1)
 
-    variants = {
-        "scan mjx.step (scene: iterations 10)": mx,
-        "scan mjx.step, iterations 4": _model(scene, iterations=4),
-        "scan mjx.step, iterations 1": _model(scene, iterations=1),
-        "scan mjx.step, line-search iterations 8 (scene: 3)": _model(scene, ls_iterations=8),
-        "scan mjx.step, solver CG (scene: Newton)": _model(scene, solver=int(mujoco.mjtSolver.mjSOL_CG)),
-        "scan mjx.step, joint limits off (pad contacts stay)": _model(scene, disable=int(mujoco.mjtDisableBit.mjDSBL_LIMIT)),
-        "scan mjx.step, contacts off": _model(scene, disable=int(mujoco.mjtDisableBit.mjDSBL_CONTACT)),
-        "scan mjx.step, constraints off": _model(scene, disable=int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT)),
+    variants = {  # name: (model, step function)
+        "scan mjx.step (scene: iterations 10)": (mx, mjx.step),
+        "scan mjx.step, iterations 4": (_model(scene, iterations=4), mjx.step),
+        "scan mjx.step, iterations 1": (_model(scene, iterations=1), mjx.step),
+        "scan mjx.step, line-search iterations 8 (scene: 3)": (_model(scene, ls_iterations=8), mjx.step),
+        "scan mjx.step, solver CG (scene: Newton)": (_model(scene, solver=int(mujoco.mjtSolver.mjSOL_CG)), mjx.step),
+        "scan mjx.step, joint limits off (pad contacts stay)": (_model(scene, disable=int(mujoco.mjtDisableBit.mjDSBL_LIMIT)), mjx.step),
+        "scan mjx.step, contacts off": (_model(scene, disable=int(mujoco.mjtDisableBit.mjDSBL_CONTACT)), mjx.step),
+        "scan mjx.step, constraints off": (_model(scene, disable=int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT)), mjx.step),
+        "scan newton.step (lazy Newton direction; scene)": (mx, newton.step),  # the throw program's step
     }
     u = ctrl[WARM_STEPS : WARM_STEPS + SCAN_STEPS]
     if args.variants is not None:
         variants = {k: v for k, v in variants.items() if any(w in k for w in args.variants)}
-    for name, m in variants.items():
+    for name, (m, step) in variants.items():
 
-        def run(qpos, qvel, m=m):
+        def run(qpos, qvel, m=m, step=step):
             # fresh Data of this model (disabled constraints change the constraint arrays' sizes)
             d = mjx.make_data(m).replace(qpos=qpos, qvel=qvel, act=d_mid.act)
-            return jax.lax.scan(lambda d, uk: (mjx.step(m, d.replace(ctrl=uk)), None), d, u)[0].qpos
+            return jax.lax.scan(lambda d, uk: (step(m, d.replace(ctrl=uk)), None), d, u)[0].qpos
 
         first, t = _time(jax.jit(jax.vmap(run)), batch.qpos, batch.qvel, repeats=args.repeats)
         add("variant", name, first, t, SCAN_STEPS)
-    if args.variants is None or any(w in "scan newton.step (lazy Newton direction; scene)" for w in args.variants):
-
-        def run_lazy(qpos, qvel):  # the scene's model, stepped by mjxdart.newton.step (the throw program's step)
-            d = mjx.make_data(mx).replace(qpos=qpos, qvel=qvel, act=d_mid.act)
-            return jax.lax.scan(lambda d, uk: (newton.step(mx, d.replace(ctrl=uk)), None), d, u)[0].qpos
-
-        first, t = _time(jax.jit(jax.vmap(run_lazy)), batch.qpos, batch.qvel, repeats=args.repeats)
-        add("variant", "scan newton.step (lazy Newton direction; scene)", first, t, SCAN_STEPS)
 
     program = rollout.throw_program(scene, chain, cfg)
     widen = lambda tree: jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x), (B,) + jnp.shape(x)), tree)  # noqa: E731
