@@ -188,13 +188,14 @@ def main() -> None:
     first, t = _time(setup, pb, boards, repeats=args.repeats)
     add("variant", "the throw program's setup alone (plan, commands, start state), per full-scene step", first, t, n_run)
 
-    def bare(p, b):  # the same throws without the program: setup, then mjx.step over their own commands,
-        # carrying what the program's loop carries (rollout.STATE_FIELDS, not the whole Data)
+    program_step = rollout.full_scene_step(cfg)
+
+    def bare(p, b):  # the same throws without the program: setup, then the program's step over their own
+        # commands, carrying what the program's loop carries (rollout.STATE_FIELDS, not the whole Data)
         carry0, ctx = rollout._throw_setup(scene, chain, cfg, p, b, None, None)
 
         def one(c, uk):
-            d = rollout._resumed(scene, c).replace(ctrl=uk)
-            return rollout._carried(newton.step(mx, d) if cfg.lazy_newton else mjx.step(mx, d)), None
+            return rollout._carried(program_step(mx, rollout._resumed(scene, c).replace(ctrl=uk))), None
 
         return jax.lax.scan(one, carry0["state"], ctx["ctrl"][:n_run])[0]["qpos"]
 

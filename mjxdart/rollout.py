@@ -291,6 +291,12 @@ def _throw_setup(scene, chain, cfg: RolloutConfig, params: trajectory.ThrowParam
     return carry0, ctx
 
 
+def full_scene_step(cfg: RolloutConfig):
+    """The step function (mjx.Model, mjx.Data) -> mjx.Data that the throw's full-scene phase runs:
+    `newton.step`, or `mjx.step` with cfg.lazy_newton off."""
+    return newton.step if cfg.lazy_newton else mjx.step
+
+
 def _throw_step(scene, cfg: RolloutConfig, drag: drag_mod.DragModel, ctx: dict, c: dict, k: jax.Array):
     """One full-scene step k of one throw: (carry, record or None). A throw that is `done` (stopped
     after its handoff) keeps every output of its carry; only its mjx.Data moves on (a batch of
@@ -308,7 +314,7 @@ def _throw_step(scene, cfg: RolloutConfig, drag: drag_mod.DragModel, ctx: dict, 
         ctrl=jnp.where(dead, ctx["reset_u"], ctx["ctrl"][k]),
     )
     d = drag_mod.apply_to_data(drag, d, ix.dart_body, ix.dart_qpos, ix.dart_dof)
-    d = newton.step(mx, d) if cfg.lazy_newton else mjx.step(mx, d)
+    d = full_scene_step(cfg)(mx, d)
     pad = _pad_distances(d, ix)
     touching = jnp.any(pad < 0)
     after_open = k >= ctx["open_step"]
