@@ -80,13 +80,16 @@ def solve(m: mjx.Model, d: mjx.Data) -> mjx.Data:
         ctx = S._update_constraint(m, d, ctx)
         return gradient(ctx).replace(solver_niter=ctx.solver_niter + 1)
 
-    qacc = d.qacc_smooth
-    if not m.opt.disableflags & mjx.DisableBit.WARMSTART:  # MJX's warm start: the cheaper of the two
+    # MJX's warm start: start from the cheaper of qacc_warmstart and qacc_smooth. MJX builds both
+    # contexts, compares their costs and then builds a third at the chosen qacc; a context is a
+    # function of qacc alone here (d's other fields are shared), so the chosen one is kept instead.
+    ctx = S.Context.create(m, d.replace(qacc=d.qacc_smooth), grad=False)
+    if not m.opt.disableflags & mjx.DisableBit.WARMSTART:
         warm = S.Context.create(m, d.replace(qacc=d.qacc_warmstart), grad=False)
-        smooth = S.Context.create(m, d.replace(qacc=d.qacc_smooth), grad=False)
-        qacc = jnp.where(warm.cost < smooth.cost, d.qacc_warmstart, d.qacc_smooth)
-    d = d.replace(qacc=qacc)
-    ctx = gradient(S.Context.create(m, d, grad=False))
+        use_warm = warm.cost < ctx.cost
+        ctx = jax.tree.map(lambda w, s: jnp.where(use_warm, w, s), warm, ctx)
+    d = d.replace(qacc=ctx.qacc)
+    ctx = gradient(ctx)
     ctx = jax.lax.while_loop(running, iteration, ctx)
     return d.tree_replace({"qfrc_constraint": ctx.qfrc_constraint, "qacc": ctx.qacc, "_impl.efc_force": ctx.efc_force})
 

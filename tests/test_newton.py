@@ -77,6 +77,26 @@ def test_lazy_step_factors_one_hessian_fewer(scene):
     assert stock >= 2 and lazy == stock - 1, (stock, lazy)
 
 
+@pytest.mark.parametrize("warmstart", [True, False])
+def test_warm_start_builds_one_context_fewer(scene, monkeypatch, warmstart):
+    """MJX's warm start builds the warm and the smooth contexts, then a third at the cheaper one's
+    qacc; the lazy solve keeps the cheaper one (2 contexts). Without warm start both build one."""
+    from mujoco.mjx._src import solver as mjx_solver
+
+    m = copy.deepcopy(scene.mj_model)
+    if not warmstart:
+        m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_WARMSTART)
+    mx = mjx.put_model(m)
+    dx = mjx.make_data(mx)
+    made = []
+    create = mjx_solver.Context.create.__func__
+    monkeypatch.setattr(mjx_solver.Context, "create", classmethod(lambda cls, *a, **k: made.append(1) or create(cls, *a, **k)))
+    jax.make_jaxpr(lambda m, d: mjx.step(m, d))(mx, dx)  # fresh functions: a cached trace counts none
+    stock, made[:] = len(made), []
+    jax.make_jaxpr(lambda m, d: newton.step(m, d))(mx, dx)
+    assert (stock, len(made)) == ((3, 2) if warmstart else (1, 1))
+
+
 @pytest.mark.parametrize(
     "field, value, words",
     [("solver", mujoco.mjtSolver.mjSOL_CG, "not Newton"), ("integrator", mujoco.mjtIntegrator.mjINT_RK4, "integrator")],
