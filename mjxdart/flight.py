@@ -150,6 +150,7 @@ def simulate_flight(
     dt: float = 1e-3,
     horizon: float = 1.0,
     record_path: bool = False,
+    stop_at_crossing: bool = False,
 ) -> FlightResult:
     """Integrates the dart (RK4, fixed dt) until its tip crosses the board plane.
 
@@ -161,7 +162,14 @@ def simulate_flight(
       dt: step, s (static).
       horizon: longest flight simulated, s (static).
       record_path: also return the COM path (static).
+      stop_at_crossing: integrate in a while loop that ends once the tip has crossed (under vmap:
+        once every lane's has) instead of a scan over the whole horizon (static). The same steps and
+        the same result; a while loop has no reverse-mode derivative (jax.jvp / jacfwd still work),
+        so it is off by default and the throw program, itself a while loop, turns it on. Not with
+        record_path (the path has the horizon's length).
     """
+    if stop_at_crossing and record_path:
+        raise ValueError("simulate_flight: stop_at_crossing cannot be combined with record_path (a fixed-length path)")
     n = int(np.ceil(horizon / dt))
     dtype = state.pos.dtype
     s0 = board_mod.signed_distance(board, tip_position(body, state))
@@ -200,7 +208,14 @@ def simulate_flight(
         step=jnp.zeros((), jnp.int32),
         count=jnp.zeros((), jnp.int32),
     )
-    (_, _, crossed, hit), path = jax.lax.scan(step, (state, s0, jnp.zeros((), bool), hit0), None, length=n)
+    carry0 = (state, s0, jnp.zeros((), bool), hit0)
+    if stop_at_crossing:
+        _, (_, _, crossed, hit) = jax.lax.while_loop(lambda kc: (kc[0] < n) & ~kc[1][2],
+                                                     lambda kc: (kc[0] + 1, step(kc[1], None)[0]),
+                                                     (jnp.zeros((), jnp.int32), carry0))  # fmt: skip
+        path = None
+    else:
+        (_, _, crossed, hit), path = jax.lax.scan(step, carry0, None, length=n)
     time = jnp.where(crossed, (hit["step"] + hit["t_frac"]) * dt, n * dt)
     hit_b = board_mod.to_board(board, hit["tip"])[:2]
     path = jnp.concatenate([state.pos[None], path]) if record_path else jnp.zeros((0, 3), dtype)

@@ -384,7 +384,8 @@ def _throw_finish(scene, cfg: RolloutConfig, drag: drag_mod.DragModel, ctx: dict
     q = dart_qpos[3:]
     state = flight.DartState(pos=dart_qpos[:3], quat=q / jnp.linalg.norm(q), vel=qv[:3], omega=qv[3:])
     body = flight.dart_body_from_scene(scene)
-    fl = flight.simulate_flight(body, drag, ctx["board"], state, cfg.flight_dt, cfg.flight_horizon, record_path=cfg.record)
+    fl = flight.simulate_flight(body, drag, ctx["board"], state, cfg.flight_dt, cfg.flight_horizon, record_path=cfg.record,
+                                stop_at_crossing=_stops(cfg))  # fmt: skip
     finite = c["finite"] & jnp.all(jnp.isfinite(fl.hit_board))
     valid = finite & fl.crossed
     hit = jnp.where(finite, fl.hit_board, jnp.nan)

@@ -157,6 +157,27 @@ def test_weathervane_wavelength_and_decay():
     assert abs(results[8.0] - results[4.0]) / results[6.0] <= 0.10
 
 
+def test_flight_stopped_at_crossing_is_the_full_horizon_scan():
+    """The while loop that ends once every lane has crossed gives the scan's results, lane for lane:
+    three speeds (different crossing steps) and a slow lob that never reaches the board (runs the
+    whole horizon in both)."""
+    board = board_mod.facing_robot([2.37, 0.0, 1.5])
+    lanes = [_launch(v, aoa_deg=5.0, elevation_deg=e)[1] for v, e in ((4.0, 25.0), (6.0, 15.0), (9.0, 5.0), (1.0, 80.0))]
+    states = jax.tree.map(lambda *x: jnp.stack(x), *lanes)
+    body = flight.DartBody()
+
+    def run(stop):
+        f = lambda s: flight.simulate_flight(body, drag.WeathervaneDrag(), board, s, stop_at_crossing=stop)  # noqa: E731
+        return jax.jit(jax.vmap(f))(states)
+
+    scan, early = run(False), run(True)
+    assert list(np.asarray(scan.crossed)) == [True, True, True, False]
+    for name in ("crossed", "time", "hit_world", "hit_board", "quat", "vel", "angle_of_attack"):
+        np.testing.assert_allclose(np.asarray(getattr(early, name)), np.asarray(getattr(scan, name)), rtol=0, atol=1e-6, err_msg=name)
+    with pytest.raises(ValueError, match="record_path"):
+        flight.simulate_flight(body, drag.no_drag(), board, lanes[0], record_path=True, stop_at_crossing=True)
+
+
 def test_range_loss_is_centimetres_not_decimetres():
     """Straight 6 m/s throw over 2.37 m: drag lowers the hit by a few cm at most (the seed's was tens)."""
     board = board_mod.facing_robot([2.37, 0.0, 1.5])
