@@ -68,7 +68,7 @@ class RolloutConfig:
         with `record` (its series have the horizon's length). Off only to measure what it saves
         and that it changes nothing (tests/test_rollout.py). On, the dart-only flight also ends
         once every lane has crossed the board (flight.simulate_flight's stop_at_crossing) instead
-        of running its whole flight_horizon; off, both phases are scans.
+        of running its whole flight_horizon (off: a scan over the horizon, reverse-differentiable).
       lazy_newton: step the full scene with `newton.step` (MJX's Newton solver with each iteration's
         direction formed only when that iteration runs: one Hessian factorization fewer per step,
         the same iterates, and one warm-start context fewer; whole throws +12 % on an H200) instead
