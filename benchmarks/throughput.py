@@ -22,9 +22,12 @@ rows say which (solver_iterations, ls_iterations columns). With --tolerance T [U
 the solver's stopping tolerance (the scene has 1e-4 since f88d270, MuJoCo's default is 1e-8; solver_tolerance column).
 With --newton mjx lazy the program steps with mjx.step, then with mjxdart.newton.step (the default:
 one Hessian factorization fewer per step, the same iterates; newton column), in one process.
+With --flight-loop scan stop the program's dart-only flight runs its whole horizon, then ends at the
+board crossing (the default; flight_loop column), in one process (with --newton: every pair).
 
 Run: python benchmarks/throughput.py [--batches 256 1024 ...] [--repeats 3] [--variants stop no-stop]
 [--throw reference|default-plan] [--ls-iterations 8 3] [--tolerance 1e-8 1e-4] [--newton mjx lazy]
+[--flight-loop scan stop]
 Appends one row per batch and variant to benchmarks/results.csv (date, commit, device kind, ...).
 """
 
@@ -62,6 +65,8 @@ def main() -> None:
                     help="the constraint solver's stopping tolerances to run (default: the scene's own)")
     ap.add_argument("--newton", nargs="+", choices=("lazy", "mjx"), default=["lazy"],
                     help="the full-scene step: lazy (mjxdart.newton.step, the default) and/or mjx (mjx.step)")
+    ap.add_argument("--flight-loop", nargs="+", choices=("stop", "scan"), default=["stop"],
+                    help="the dart-only flight: stop at the board crossing (the default) and/or scan its whole horizon")
     args = ap.parse_args()
     batches = args.batches or bench.default_batches(jax.devices()[0])
     if jax.devices()[0].platform != "gpu" and args.batches is None:
@@ -81,8 +86,9 @@ def main() -> None:
                 work = bench.reference_work(scene, chain, stop)
             else:
                 work = bench.plan_work(scene, chain, plan_io.read_plan(DEFAULT_PLAN), "default-plan", stop)
-            for newton in args.newton:
-                w = dataclasses.replace(work, cfg=dataclasses.replace(work.cfg, lazy_newton=newton == "lazy"))
+            for newton, loop in [(n, f) for n in args.newton for f in args.flight_loop]:
+                cfg = dataclasses.replace(work.cfg, lazy_newton=newton == "lazy", flight_stop_at_crossing=loop == "stop")
+                w = dataclasses.replace(work, cfg=cfg)
                 rows = bench.run(bench.Bench(scene, chain, w), batches, jax.random.PRNGKey(0), args.repeats,
                                  args.baseline_batch, commit=commit, on_row=lambda r: print(r, flush=True))  # fmt: skip
                 append_rows(pathlib.Path(args.out), rows)

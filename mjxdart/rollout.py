@@ -66,9 +66,13 @@ class RolloutConfig:
         docstring). The hit is the same (the flight starts from the handoff either way); the late
         recontact watch and the torque-saturation flag then cover the throw up to that step. Not
         with `record` (its series have the horizon's length). Off only to measure what it saves
-        and that it changes nothing (tests/test_rollout.py). On, the dart-only flight also ends
-        once every lane has crossed the board (flight.simulate_flight's stop_at_crossing) instead
-        of running its whole flight_horizon (off: a scan over the horizon, reverse-differentiable).
+        and that it changes nothing (tests/test_rollout.py).
+      flight_stop_at_crossing: with stop_after_handoff (and not record), end the dart-only flight
+        once every lane's tip has crossed the board (flight.simulate_flight's stop_at_crossing, a
+        while loop) instead of running its whole flight_horizon. The same result; the default
+        plan's 0.56-0.62 s lob skips ~38 % of the 1 s horizon's steps. Without stop_after_handoff
+        the flight is a scan either way (the no-stop program keeps reverse-mode derivatives). Off
+        only to measure what it saves (benchmarks/throughput.py --flight-loop).
       lazy_newton: step the full scene with `newton.step` (MJX's Newton solver with each iteration's
         direction formed only when that iteration runs: one Hessian factorization fewer per step,
         the same iterates, and one warm-start context fewer; whole throws +12 % on an H200) instead
@@ -83,6 +87,7 @@ class RolloutConfig:
     restart_diverged: bool = True
     stop_after_handoff: bool = True
     lazy_newton: bool = True
+    flight_stop_at_crossing: bool = True
 
 
 @jax.tree_util.register_dataclass
@@ -387,7 +392,7 @@ def _throw_finish(scene, cfg: RolloutConfig, drag: drag_mod.DragModel, ctx: dict
     state = flight.DartState(pos=dart_qpos[:3], quat=q / jnp.linalg.norm(q), vel=qv[:3], omega=qv[3:])
     body = flight.dart_body_from_scene(scene)
     fl = flight.simulate_flight(body, drag, ctx["board"], state, cfg.flight_dt, cfg.flight_horizon, record_path=cfg.record,
-                                stop_at_crossing=_stops(cfg))  # fmt: skip
+                                stop_at_crossing=_flight_stops(cfg))  # fmt: skip
     finite = c["finite"] & jnp.all(jnp.isfinite(fl.hit_board))
     valid = finite & fl.crossed
     hit = jnp.where(finite, fl.hit_board, jnp.nan)
@@ -433,6 +438,11 @@ def _stops(cfg: RolloutConfig) -> bool:
     """Whether a throw's full-scene phase ends after its handoff (not with `record`: its series have the
     horizon's length)."""
     return cfg.stop_after_handoff and not cfg.record
+
+
+def _flight_stops(cfg: RolloutConfig) -> bool:
+    """Whether a throw's dart-only flight ends at the board crossing (RolloutConfig.flight_stop_at_crossing)."""
+    return _stops(cfg) and cfg.flight_stop_at_crossing
 
 
 def _horizon(cfg: RolloutConfig, n_steps):
