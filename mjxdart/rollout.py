@@ -67,16 +67,16 @@ class RolloutConfig:
         recontact watch and the torque-saturation flag then cover the throw up to that step. Not
         with `record` (its series have the horizon's length). Off only to measure what it saves
         and that it changes nothing (tests/test_rollout.py).
+      lazy_newton: step the full scene with `newton.step` (MJX's Newton solver with each iteration's
+        direction formed only when that iteration runs: one Hessian factorization fewer per step,
+        the same iterates, and one warm-start context fewer; whole throws +12 % on an H200) instead
+        of `mjx.step`. Off only to measure it against MJX's own step.
       flight_stop_at_crossing: with stop_after_handoff (and not record), end the dart-only flight
         once every lane's tip has crossed the board (flight.simulate_flight's stop_at_crossing, a
         while loop) instead of running its whole flight_horizon. The same result; the default
         plan's 0.56-0.62 s lob skips ~38 % of the 1 s horizon's steps. Without stop_after_handoff
         the flight is a scan either way (the no-stop program keeps reverse-mode derivatives). Off
         only to measure what it saves (benchmarks/throughput.py --flight-loop).
-      lazy_newton: step the full scene with `newton.step` (MJX's Newton solver with each iteration's
-        direction formed only when that iteration runs: one Hessian factorization fewer per step,
-        the same iterates, and one warm-start context fewer; whole throws +12 % on an H200) instead
-        of `mjx.step`. Off only to measure it against MJX's own step.
     """
 
     trajectory: trajectory.TrajectoryConfig = trajectory.TrajectoryConfig()
