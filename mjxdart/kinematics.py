@@ -157,7 +157,24 @@ def _np_quat2mat(q: np.ndarray) -> np.ndarray:
 def _axis_angle(axis: jax.Array, angle: jax.Array) -> jax.Array:
     """Rodrigues rotation (3, 3) about a unit axis."""
     K = jnp.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]], dtype=angle.dtype)
-    return jnp.eye(3, dtype=angle.dtype) + jnp.sin(angle) * K + (1 - jnp.cos(angle)) * (K @ K)
+    return jnp.eye(3, dtype=angle.dtype) + jnp.sin(angle) * K + (1 - jnp.cos(angle)) * _mm(K, K)
+
+
+def _mv(A: jax.Array, v: jax.Array) -> jax.Array:
+    """A @ v for A (3, 3) and v (3,), written as a product and a sum. Under a vmap over thousands of
+    throws a matmul this small becomes a batched dot of its own that writes its result to memory;
+    products and sums fuse with the cross products around them into a few elementwise kernels."""
+    return A[:, 0] * v[0] + A[:, 1] * v[1] + A[:, 2] * v[2]
+
+
+def _mtv(A: jax.Array, v: jax.Array) -> jax.Array:
+    """A.T @ v for A (3, 3) and v (3,), as _mv."""
+    return A[0] * v[0] + A[1] * v[1] + A[2] * v[2]
+
+
+def _mm(A: jax.Array, B: jax.Array) -> jax.Array:
+    """A @ B for (3, 3) matrices, as _mv."""
+    return A[:, 0:1] * B[0] + A[:, 1:2] * B[1] + A[:, 2:3] * B[2]
 
 
 @jax.tree_util.register_dataclass
@@ -256,19 +273,19 @@ def inverse_dynamics(chain: ArmChain, q: jax.Array, qd: jax.Array, qdd: jax.Arra
     def outward(carry, x):  # base to tip: each link's origin, axis, force and moment about its origin
         R, p, w, dw, a = carry  # previous link's frame, origin, angular velocity and acceleration, origin accel
         link_pos, link_rot, axis, link_com, link_inertia, link_mass, qi, qdi, qddi = x
-        r = R @ link_pos  # previous origin -> this origin
+        r = _mv(R, link_pos)  # previous origin -> this origin
         a = a + jnp.cross(dw, r) + jnp.cross(w, jnp.cross(w, r))
         p = p + r
-        R = R @ link_rot
-        z = R @ axis
-        R = R @ _axis_angle(axis, qi)
+        R = _mm(R, link_rot)
+        z = _mv(R, axis)
+        R = _mm(R, _axis_angle(axis, qi))
         dw = dw + z * qddi + jnp.cross(w, z * qdi)
         w = w + z * qdi
-        c = R @ link_com  # origin -> COM
+        c = _mv(R, link_com)  # origin -> COM
         a_c = a + jnp.cross(dw, c) + jnp.cross(w, jnp.cross(w, c))
-        I = R @ link_inertia @ R.T
+        Iw, Idw = (_mv(R, _mv(link_inertia, _mtv(R, v))) for v in (w, dw))  # world inertia R I R^T times w, dw
         F = link_mass * a_c
-        return (R, p, w, dw, a), (p, z, F, I @ dw + jnp.cross(w, I @ w) + jnp.cross(c, F))
+        return (R, p, w, dw, a), (p, z, F, Idw + jnp.cross(w, Iw) + jnp.cross(c, F))
 
     zero = jnp.zeros(3, dt)
     start = (jnp.asarray(chain.base_rot, dt), jnp.asarray(chain.base_pos, dt), zero, zero, -jnp.asarray(chain.gravity, dt))
@@ -280,7 +297,7 @@ def inverse_dynamics(chain: ArmChain, q: jax.Array, qd: jax.Array, qdd: jax.Arra
         n = n + jnp.cross(p_child - p, f)  # the child's force, moved to this origin (zero at the tip)
         f = f + F
         n = n + M
-        return (f, n, p), jnp.dot(n, z)
+        return (f, n, p), n[0] * z[0] + n[1] * z[1] + n[2] * z[2]
 
     _, tau = jax.lax.scan(
         inward, (zero, zero, origins[-1]), (origins, axes, forces, moments), reverse=True, unroll=_link_unroll()
