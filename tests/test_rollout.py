@@ -221,7 +221,10 @@ def test_batched_equals_per_throw_and_nan_is_isolated(scene, throw_setup, throw_
     assert int(throw_result.scene_steps) == steps
     hand = int(round(float(out.handoff_time[0]) / DT))
     assert hand < int(out.scene_steps[0]) < steps, (hand, int(out.scene_steps[0]), steps)
-    assert float(out.handoff_time[0]) == pytest.approx(float(throw_result.handoff_time))
+    # the handoff is the first step past a pad-clearance threshold, so the two programs' rounding can
+    # move it by one step (measured: 0.400 against 0.399 s once kinematics.inverse_dynamics wrote its
+    # 3x3 products out as multiply-adds, 559bf8a); more than one step is a real difference
+    assert float(out.handoff_time[0]) == pytest.approx(float(throw_result.handoff_time), abs=1.5 * DT)
     for flag in ("contact_after_release", "torque_saturated", "saturated_before_release", "not_released", "valid"):
         assert bool(getattr(out, flag)[0]) == bool(getattr(throw_result, flag)), flag
     assert int(out.scene_steps[1]) == steps  # the diverged lane never hands off: it runs to the horizon
