@@ -161,9 +161,13 @@ def _axis_angle(axis: jax.Array, angle: jax.Array) -> jax.Array:
 
 
 def _mv(A: jax.Array, v: jax.Array) -> jax.Array:
-    """A @ v for A (3, 3) and v (3,), written as a product and a sum. Under a vmap over thousands of
-    throws a matmul this small becomes a batched dot of its own that writes its result to memory;
-    products and sums fuse with the cross products around them into a few elementwise kernels."""
+    """A @ v for A (3, 3) and v (3,), written out as multiply-adds (no dot, no reduction).
+
+    inverse_dynamics uses these: under the throw setup's vmap each 3x3 matmul was a batched dot of
+    its own; written out, the Newton-Euler passes are elementwise work. The setup ran 177 -> 85 ms
+    (2-core CPU, 128 throws, benchmarks/README.md; not yet measured on a GPU). A jnp.sum(A * v)
+    form was 4x slower on the CPU. `forward` keeps its matmuls: written out, the release NLP that
+    runs it took 65 s instead of 46 in the main job on the same CPU."""
     return A[:, 0] * v[0] + A[:, 1] * v[1] + A[:, 2] * v[2]
 
 
