@@ -171,11 +171,6 @@ def _mv(A: jax.Array, v: jax.Array) -> jax.Array:
     return A[:, 0] * v[0] + A[:, 1] * v[1] + A[:, 2] * v[2]
 
 
-def _mtv(A: jax.Array, v: jax.Array) -> jax.Array:
-    """A.T @ v for A (3, 3) and v (3,), as _mv."""
-    return A[0] * v[0] + A[1] * v[1] + A[2] * v[2]
-
-
 def _mm(A: jax.Array, B: jax.Array) -> jax.Array:
     """A @ B for (3, 3) matrices, as _mv."""
     return A[:, 0:1] * B[0] + A[:, 1:2] * B[1] + A[:, 2:3] * B[2]
@@ -287,7 +282,7 @@ def inverse_dynamics(chain: ArmChain, q: jax.Array, qd: jax.Array, qdd: jax.Arra
         w = w + z * qdi
         c = _mv(R, link_com)  # origin -> COM
         a_c = a + jnp.cross(dw, c) + jnp.cross(w, jnp.cross(w, c))
-        Iw, Idw = (_mv(R, _mv(link_inertia, _mtv(R, v))) for v in (w, dw))  # world inertia R I R^T times w, dw
+        Iw, Idw = (_mv(R, _mv(link_inertia, _mv(R.T, v))) for v in (w, dw))  # world inertia R I R^T times w, dw
         F = link_mass * a_c
         return (R, p, w, dw, a), (p, z, F, Idw + jnp.cross(w, Iw) + jnp.cross(c, F))
 
