@@ -20,7 +20,7 @@
 # (mjxdart.results_file.git_commit).
 set -u
 : "${OUT:?OUT must name the output directory}"
-PARTS=" ${PARTS:-tts throughput newton flightloop tolerance big ls flight nlp} "
+PARTS=" ${PARTS-tts throughput newton flightloop tolerance big ls flight nlp} "  # unset: all; PARTS="": none (only the copies)
 cd "$(dirname "$0")"
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader || true
 cp time_to_solution.csv "$OUT/tts.csv"; cp time_to_solution.log "$OUT/tts.log"
