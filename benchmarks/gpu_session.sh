@@ -5,6 +5,7 @@
 # time limit so one slow part cannot cost the others (limits from the 2026-12-21 H100 calls):
 #   tts         time to solution, then warm new targets (#7; the first target compiles, ~200 s)
 #   throughput  whole throws at 8192, 32768 and 65536 lanes (#8)
+#   small       whole throws at 256, 1024 and 4096 lanes (#8 asks for the curve from 256; never run on a GPU yet; ~120 s is an estimate)
 #   newton      whole throws at 32768 stepped by mjx.step, then by mjxdart.newton.step (the default), one process (#8)
 #   flightloop  whole throws at 32768 with the flight scanning its whole horizon, then stopping at the board (the default)
 #   tolerance   the solver's stopping tolerance: MuJoCo's 1e-8 against the scene's 1e-4, one process (#8)
@@ -12,7 +13,7 @@
 #   ls          the scene's line search capped at 8 again against its 3 (#8)
 #   flight      the flight phase alone (#8), rows appended to flight_phase.csv
 #   nlp         the release NLP (#8)
-# All of them take ~1150 s, more than one device call's 600 s: choose with PARTS, e.g.
+# All of them take ~1270 s, more than one device call's 600 s: choose with PARTS, e.g.
 # `PARTS="tts flight nlp"` in one call and `PARTS="throughput tolerance big"` in the next.
 # The device copies the working tree over git metadata that can be a stale commit's: name the tree
 # that runs by its hash written out in the command (`MJXDART_COMMIT=07ad3f9 bash ...`: a `git
@@ -20,7 +21,7 @@
 # (mjxdart.results_file.git_commit).
 set -u
 : "${OUT:?OUT must name the output directory}"
-PARTS=" ${PARTS-tts throughput newton flightloop tolerance big ls flight nlp} "  # unset: all; PARTS="": none (only the copies)
+PARTS=" ${PARTS-tts throughput small newton flightloop tolerance big ls flight nlp} "  # unset: all; PARTS="": none (only the copies)
 cd "$(dirname "$0")"
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader || true
 cp time_to_solution.csv "$OUT/tts.csv"; cp time_to_solution.log "$OUT/tts.log"
@@ -32,6 +33,7 @@ throw() {  # throughput.py on the default plan under a time limit: throw LIMIT_S
 }
 part tts && timeout "${TTS_S:-280}" python time_to_solution.py --warm --out "$OUT/tts.csv" 2>&1 | grep -v "^ " | tail -40
 part throughput && throw "${THROUGHPUT_S:-200}" --batches 8192 32768 65536
+part small && throw "${SMALL_S:-150}" --batches 256 1024 4096
 part newton && throw "${NEWTON_S:-150}" --batches 32768 --newton mjx lazy
 part flightloop && throw "${FLIGHTLOOP_S:-150}" --batches 32768 --flight-loop scan stop
 part tolerance && throw "${TOL_S:-140}" --batches 32768 --tolerance 1e-8 1e-4
