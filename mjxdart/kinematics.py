@@ -166,9 +166,9 @@ def _mv(A: jax.Array, v: jax.Array) -> jax.Array:
     inverse_dynamics uses these: under the throw setup's vmap each 3x3 matmul was a batched dot of
     its own; written out, the Newton-Euler passes are elementwise work. The setup ran 177 -> 85 ms
     (2-core CPU, 128 throws) and 96 -> 73 ms on an H100 (32768 throws; the whole throw program
-    +1.5 %), benchmarks/README.md. A jnp.sum(A * v)
-    form was 4x slower on the CPU. `forward` keeps its matmuls: written out, the release NLP that
-    runs it took 65 s instead of 46 in the main job on the same CPU."""
+    +1.5 %), benchmarks/README.md. A jnp.sum(A * v) form was 4x slower on the CPU. `forward` keeps
+    its matmuls: written out, the release NLP that runs it took 65 s instead of 46 in the main job on
+    the same CPU."""
     return A[:, 0] * v[0] + A[:, 1] * v[1] + A[:, 2] * v[2]
 
 
