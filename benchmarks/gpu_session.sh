@@ -5,7 +5,7 @@
 # time limit so one slow part cannot cost the others (limits from the 2026-12-21 H100 calls):
 #   tts         time to solution, then warm new targets (#7; the first target compiles, ~200 s)
 #   throughput  whole throws at 8192, 32768 and 65536 lanes (#8)
-#   small       whole throws at 256, 1024 and 4096 lanes (#8 asks for the curve from 256; never run on a GPU yet; ~120 s is an estimate)
+#   small       whole throws at 256, 1024 and 4096 lanes (#8 asks for the curve from 256; with flight and nlp 120 s in all on the 2026-12-22 H100)
 #   newton      whole throws at 32768 stepped by mjx.step, then by mjxdart.newton.step (the default), one process (#8)
 #   flightloop  whole throws at 32768 with the flight scanning its whole horizon, then stopping at the board (the default)
 #   tolerance   the solver's stopping tolerance: MuJoCo's 1e-8 against the scene's 1e-4, one process (#8)
