@@ -168,7 +168,8 @@ def _mv(A: jax.Array, v: jax.Array) -> jax.Array:
     (2-core CPU, 128 throws) and 96 -> 73 ms on an H100 (32768 throws; the whole throw program
     +1.5 %), benchmarks/README.md. A jnp.sum(A * v) form was 4x slower on the CPU. `forward` keeps
     its matmuls: written out, the release NLP that runs it took 65 s instead of 46 in the main job on
-    the same CPU."""
+    the same CPU. Only `_axis_angle`'s K @ K, which both use, is `_mm`: against K @ K it moved the
+    NLP's feasible starts by float32 rounding alone (149 vs 163 of 4608, 1.6 +- 1.3 a key)."""
     return A[:, 0] * v[0] + A[:, 1] * v[1] + A[:, 2] * v[2]
 
 
