@@ -26,6 +26,7 @@ Used by `mjxdart bench` and benchmarks/throughput.py; one result row per batch (
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import datetime
 import os
@@ -75,18 +76,23 @@ def _work(name, scene, chain, params, board, cfg) -> Work:
     return Work(name, params, board, cfg, np.asarray(ctrl, np.float64), qpos0)
 
 
-def reference_work(scene, chain, stop: bool = True) -> Work:
-    """rollout.reference_throw on its 460-step smooth grid; stop: end the full scene after the handoff."""
+def reference_work(scene, chain, stop: bool = True, physics_substeps: int = 1) -> Work:
+    """rollout.reference_throw on its 460-step smooth grid; stop: end the full scene after the handoff;
+    physics_substeps: physics steps per 1 ms control period (RolloutConfig.physics_substeps)."""
     params, board = rollout.reference_throw(scene, chain)
     tc = trajectory.TrajectoryConfig(kind="smooth", steps=REFERENCE_STEPS)
-    return _work("reference", scene, chain, params, board, rollout.RolloutConfig(trajectory=tc, stop_after_handoff=stop))
+    cfg = rollout.RolloutConfig(trajectory=tc, stop_after_handoff=stop, physics_substeps=physics_substeps)
+    return _work("reference", scene, chain, params, board, cfg)
 
 
-def plan_work(scene, chain, d: dict, name: str, stop: bool = True) -> Work:
-    """A validated plan dict (plan_io.read_plan) on the horizon it was simulated with (its trajectory.steps)."""
+def plan_work(scene, chain, d: dict, name: str, stop: bool = True, physics_substeps: int | None = None) -> Work:
+    """A validated plan dict (plan_io.read_plan) on the horizon it was simulated with (its trajectory.steps),
+    at physics_substeps per control period (None: the plan's own)."""
     params, grid_cfg, board = rollout.throw_from_plan(d)
     tc = dataclasses.replace(grid_cfg.trajectory, steps=int(d["trajectory"]["steps"]))
-    return _work(name, scene, chain, params, board, rollout.RolloutConfig(trajectory=tc, stop_after_handoff=stop))
+    n = grid_cfg.physics_substeps if physics_substeps is None else physics_substeps
+    cfg = rollout.RolloutConfig(trajectory=tc, stop_after_handoff=stop, physics_substeps=n)
+    return _work(name, scene, chain, params, board, cfg)
 
 
 def c_mujoco_seconds(scene, ctrl: np.ndarray, qpos0: np.ndarray, batch: int, repeats: int,
@@ -97,9 +103,15 @@ def c_mujoco_seconds(scene, ctrl: np.ndarray, qpos0: np.ndarray, batch: int, rep
 
 
 def c_mujoco_times(scene, ctrl: np.ndarray, qpos0: np.ndarray, batch: int, repeats: int,
-                   threads: int | None = None) -> list[float]:  # fmt: skip
-    """Seconds of each of `repeats` timed runs of c_mujoco_seconds' work (after one untimed warm-up)."""
+                   threads: int | None = None, substeps: int = 1) -> list[float]:  # fmt: skip
+    """Seconds of each of `repeats` timed runs of c_mujoco_seconds' work (after one untimed warm-up).
+    substeps: each command row held over this many steps of the scene's timestep / substeps (as
+    RolloutConfig.physics_substeps)."""
     m = scene.mj_model
+    if substeps > 1:
+        m = copy.copy(m)
+        m.opt.timestep = scene.timestep / substeps
+        ctrl = np.repeat(ctrl, substeps, axis=0)
     nthread = threads or os.cpu_count() or 1
     init = np.tile(initial_state(m, qpos0), (batch, 1))
     return _timed_rollouts(m, nthread, init, repeats, control=np.tile(ctrl[None], (batch, 1, 1)))
@@ -207,10 +219,11 @@ class Bench:
         steps = int(np.max(np.asarray(out.scene_steps)))
         nb = min(batch, baseline_batch)
         nthread = threads or os.cpu_count() or 1
-        base_times = c_mujoco_times(self.scene, self.work.ctrl[:steps], self.work.qpos0, nb, repeats, nthread)
+        sub = self.work.cfg.physics_substeps
+        base_times = c_mujoco_times(self.scene, self.work.ctrl[:steps], self.work.qpos0, nb, repeats, nthread, sub)
         base_s, base_best_s = statistics.median(base_times) * (batch / nb), min(base_times) * (batch / nb)
         n1 = min(nb, SINGLE_THREAD_BATCH)
-        one_s = c_mujoco_times(self.scene, self.work.ctrl[:steps], self.work.qpos0, n1, 1, 1)[0]
+        one_s = c_mujoco_times(self.scene, self.work.ctrl[:steps], self.work.qpos0, n1, 1, 1, sub)[0]
         return dict(
             date=datetime.date.today().isoformat(),
             commit=commit,
@@ -221,6 +234,7 @@ class Bench:
             run_s=round(run_s, 4),
             throws_per_s=round(batch / run_s, 1),
             full_scene_steps_per_s=round(batch * steps / run_s),
+            physics_steps_per_s=round(batch * steps * self.work.cfg.physics_substeps / run_s),
             c_mujoco_threads=nthread,
             c_mujoco_throws_per_s=round(batch / base_s, 1),
             ratio_vs_c_mujoco=round(base_s / run_s, 2),
@@ -240,6 +254,8 @@ class Bench:
             newton="lazy" if self.work.cfg.lazy_newton else "mjx",
             flight_loop="stop" if rollout._flight_stops(self.work.cfg) else "scan",
             lane_chunk=chunking.lane_cap(self.device) or "",
+            control_period_s=self.work.cfg.trajectory.dt,
+            physics_step_s=self.work.cfg.physics_step,
         )
 
 

@@ -30,10 +30,12 @@ from mjxdart import scene as scene_mod
 
 
 def scene_variant(directory: str | pathlib.Path, dt: float, pad_time_constant: float | None = None,
-                  pad_solimp: tuple | None = None) -> scene_mod.Scene:  # fmt: skip
+                  pad_solimp: tuple | None = None, friction_scale: float | None = None,
+                  cone: str | None = None) -> scene_mod.Scene:  # fmt: skip
     """The bundled throw scene with timestep `dt` (s) and, if given, every pad pair's solref time
-    constant (s) and solimp (3 or 5 numbers: dmin, dmax, width m[, midpoint, power]), written as an
-    MJCF file into `directory` and loaded from there."""
+    constant (s), solimp (3 or 5 numbers: dmin, dmax, width m[, midpoint, power]) and friction
+    (scaled by friction_scale), and the friction cone ('pyramidal' or 'elliptic'), written as an MJCF
+    file into `directory` and loaded from there."""
     if not 1e-6 <= dt <= 0.01:
         raise ValueError(f"dt: {dt!r}, allowed 1e-6 .. 0.01 s")
     if pad_time_constant is not None and not 0.0 < pad_time_constant <= 1.0:
@@ -43,14 +45,24 @@ def scene_variant(directory: str | pathlib.Path, dt: float, pad_time_constant: f
         if not ok:
             raise ValueError(f"pad_solimp: {pad_solimp!r}, allowed (dmin, dmax, width[, midpoint, power]) with "
                              "0 < dmin, dmax < 1 and width > 0 m")  # fmt: skip
+    if friction_scale is not None and not 0.0 < friction_scale <= 10.0:
+        raise ValueError(f"friction_scale: {friction_scale!r}, allowed 0 < value <= 10")
+    cones = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL, "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC}
+    if cone is not None and cone not in cones:
+        raise ValueError(f"cone: {cone!r}, allowed {', '.join(cones)}")
     spec = mujoco.MjSpec.from_file(str(scene_mod.SCENE_DIR / scene_mod.DEFAULT_SCENE))
     spec.option.timestep = dt
+    if cone is not None:
+        spec.option.cone = cones[cone]
     for pair in spec.pairs:
+        if friction_scale is not None:
+            pair.friction = [float(x) * friction_scale for x in pair.friction]
         if pad_time_constant is not None:
             pair.solref = [pad_time_constant, pair.solref[1]]
         if pad_solimp is not None:
             pair.solimp = list(pad_solimp) + list(pair.solimp[len(pad_solimp) :])
     tag = "" if pad_solimp is None else "_si" + "_".join(f"{x:g}" for x in pad_solimp)
+    tag += ("" if friction_scale is None else f"_mu{friction_scale:g}") + ("" if cone is None else f"_{cone}")
     path = pathlib.Path(directory) / f"scene_dt{dt:g}_tc{pad_time_constant}{tag}.xml"
     path.write_text(spec.to_xml())
     return scene_mod.load_scene(str(path))
@@ -73,8 +85,9 @@ def command_series(scene: scene_mod.Scene, params: trajectory.ThrowParams, kind:
 
 
 def c_mujoco_hit(scene, ctrl: np.ndarray, qpos0: np.ndarray, board: board_mod.BoardPose, drag, t_max: float = 2.0,
-                 trace: list | None = None, trace_every: float = 0.01):  # fmt: skip
-    """Float64 C MuJoCo run of a command series (N, nu), each row held for one step (the last held
+                 trace: list | None = None, trace_every: float = 0.01, hold: int = 1):  # fmt: skip
+    """Float64 C MuJoCo run of a command series (N, nu), each row held for `hold` steps of the scene's
+    timestep (zero-order hold: a command series of control period hold x timestep; the last row held
     after the end), the drag (mjxdart.drag, evaluated in float64) on the dart every step, until the
     dart tip crosses the board face or t_max (s).
 
@@ -100,7 +113,7 @@ def c_mujoco_hit(scene, ctrl: np.ndarray, qpos0: np.ndarray, board: board_mod.Bo
                 # d.ncon is of the state before the last step; the position stage gives this state's
                 mujoco.mj_fwdPosition(m, d)
                 trace.append((k * dt, d.qpos[:7].copy(), d.qvel[:7].copy(), d.qvel[va : va + 6].copy(), int(d.ncon)))
-            d.ctrl[:] = ctrl[min(k, len(ctrl) - 1)]
+            d.ctrl[:] = ctrl[min(k // hold, len(ctrl) - 1)]
             R = d.xmat[ix.dart_body].reshape(3, 3)
             d.xfrc_applied[ix.dart_body] = np.asarray(drag_row(R, d.qvel[va : va + 3], d.qvel[va + 3 : va + 6]))
             tip_prev = d.site_xpos[ix.tip_site].copy()
@@ -140,6 +153,35 @@ def throw_hits(params: trajectory.ThrowParams, cfg: trajectory.TrajectoryConfig,
         hit, t_hit, t_contact = c_mujoco_hit(scene, ctrl, qpos0, board, drag_mod.WeathervaneDrag())
         points, sector, ring = (int(x) for x in board_mod.score(jnp.asarray(np.nan_to_num(hit, nan=1.0))))
         out.append({"step_s": dt, "hit_board_m": hit.tolist(), "error_m": float(np.linalg.norm(hit)),
+                    "points": points, "sector": sector, "ring": ring, "t_hit_s": t_hit,
+                    "last_pad_contact_s": t_contact})  # fmt: skip
+    return out
+
+
+def held_hits(d: dict, substeps, directory: str | pathlib.Path, progress=None, drag=None, **variant) -> list[dict]:
+    """A saved plan's own command series (a validated plan dict, plan_io.read_plan: its stored
+    `actuator_commands.ctrl`, one row per control period, and `initial_state.qpos`) replayed in C
+    MuJoCo float64 as a fixed-rate controller executes it: each row held (zero-order hold) over n
+    physics steps of control_period / n, for each n of `substeps`. Nothing is re-derived, so this is
+    the plan as a robot would run it. drag: the model (default: the plan's, mjxdart.drag.from_plan);
+    variant: scene_variant's contact options (pad_time_constant, pad_solimp, friction_scale, cone), a
+    sensitivity check of the contact model rather than of the step.
+    Returns per n {"substeps", "step_s", "hit_board_m" (2,) or NaN, "error_m", "points", "sector",
+    "ring", "t_hit_s", "last_pad_contact_s"}."""
+    ctrl = np.asarray(d["actuator_commands"]["ctrl"], np.float64)
+    qpos0 = np.asarray(d["initial_state"]["qpos"], np.float64)
+    period = float(d["actuator_commands"].get("period", d["scene"]["timestep"]))
+    board = board_mod.BoardPose(centre=np.asarray(d["board"]["centre"], np.float64), rot=np.asarray(d["board"]["rot"], np.float64))
+    drag = drag if drag is not None else drag_mod.from_plan(d)
+    out = []
+    for n in substeps:
+        dt = period / int(n)
+        if progress is not None:
+            progress(f"C MuJoCo float64, commands held {period * 1e3:g} ms, physics step {dt * 1e3:g} ms")
+        scene = scene_variant(directory, dt, **variant)
+        hit, t_hit, t_contact = c_mujoco_hit(scene, ctrl, qpos0, board, drag, hold=int(n))
+        points, sector, ring = (int(x) for x in board_mod.score(jnp.asarray(np.nan_to_num(hit, nan=1.0))))
+        out.append({"substeps": int(n), "step_s": dt, "hit_board_m": hit.tolist(), "error_m": float(np.linalg.norm(hit)),
                     "points": points, "sector": sector, "ring": ring, "t_hit_s": t_hit,
                     "last_pad_contact_s": t_contact})  # fmt: skip
     return out

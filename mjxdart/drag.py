@@ -224,3 +224,27 @@ def paper_textbook_matrix(air_density: float = 1.2) -> MatrixDrag:
 def drag_power(model: DragModel, spatial_velocity: jax.Array) -> jax.Array:
     """Power (W) the drag does on the dart, wrench . V (both dart frame); <= 0 for a passive model."""
     return jnp.dot(wrench(model, spatial_velocity), spatial_velocity)
+
+
+def from_plan(d: dict) -> DragModel:
+    """The drag model a validated plan dict names (`drag.model`, `drag.parameters`), float64 host arrays.
+    Raises ValueError naming the field for an unknown model or a parameter out of range."""
+    spec = d.get("drag") or {}
+    name, params = spec.get("model"), dict(spec.get("parameters") or {})
+    models = {"WeathervaneDrag": WeathervaneDrag, "MatrixDrag": MatrixDrag}
+    if name not in models:
+        raise ValueError(f"drag.model: {name!r}, allowed {', '.join(models)}")
+    fields = {f.name for f in dataclasses.fields(models[name])}
+    unknown = sorted(set(params) - fields)
+    if unknown:
+        raise ValueError(f"drag.parameters: unknown {unknown} for {name}, allowed {sorted(fields)}")
+    out = {}
+    for k, v in params.items():
+        a = np.asarray(v, np.float64)
+        shape = (3,) if k == "wind" else (6, 6) if k == "matrix" else ()
+        if a.shape != shape or not np.all(np.isfinite(a)):
+            raise ValueError(f"drag.parameters.{k}: {v!r}, allowed finite numbers of shape {shape}")
+        if name == "WeathervaneDrag" and k != "wind" and not (a > 0 if k != "cp_offset" else a >= 0):
+            raise ValueError(f"drag.parameters.{k}: {v!r}, allowed a positive number")
+        out[k] = a
+    return models[name](**out)

@@ -77,6 +77,12 @@ class RolloutConfig:
         plan's 0.56-0.62 s lob skips ~38 % of the 1 s horizon's steps. Without stop_after_handoff
         the flight is a scan either way (the no-stop program keeps reverse-mode derivatives). Off
         only to measure what it saves (benchmarks/throughput.py --flight-loop).
+      physics_substeps: physics steps per control period. The command series has one row per control
+        period (trajectory.dt, the scene's timestep: 1 ms, the iiwa's controller rate); each row is
+        held (zero-order hold) over this many steps of trajectory.dt / physics_substeps, with the
+        drag applied before each. The release bookkeeping (release, handoff, stop) reads the state at
+        the end of each control period; a pad touch or a saturated servo at any physics step counts.
+        Only the memory of one control period's state grows with it, not the carried state.
     """
 
     trajectory: trajectory.TrajectoryConfig = trajectory.TrajectoryConfig()
@@ -88,6 +94,16 @@ class RolloutConfig:
     stop_after_handoff: bool = True
     lazy_newton: bool = True
     flight_stop_at_crossing: bool = True
+    physics_substeps: int = 1
+
+    def __post_init__(self):
+        if not isinstance(self.physics_substeps, int) or not 1 <= self.physics_substeps <= 256:
+            raise ValueError(f"physics_substeps: {self.physics_substeps!r}, allowed an integer 1 .. 256")
+
+    @property
+    def physics_step(self) -> float:
+        """The physics step, s: the control period (trajectory.dt) over physics_substeps."""
+        return self.trajectory.dt / self.physics_substeps
 
 
 @jax.tree_util.register_dataclass
@@ -309,7 +325,6 @@ def _throw_step(scene, cfg: RolloutConfig, drag: drag_mod.DragModel, ctx: dict, 
     after its handoff) keeps every output of its carry; only its mjx.Data moves on (a batch of
     throws steps in lockstep until all are done, and nothing of a done throw's result reads it)."""
     ix = scene.index
-    mx = scene.mjx_model
     d = _resumed(scene, c["state"])
     dtype = d.qpos.dtype
     rel0_pos, rel0_rot = scene_mod.grasp_reference(scene)[:2]
@@ -320,10 +335,39 @@ def _throw_step(scene, cfg: RolloutConfig, drag: drag_mod.DragModel, ctx: dict, 
         qacc_warmstart=jnp.where(dead, ctx["reset_warm"], d.qacc_warmstart),
         ctrl=jnp.where(dead, ctx["reset_u"], ctx["ctrl"][k]),
     )
-    d = drag_mod.apply_to_data(drag, d, ix.dart_body, ix.dart_qpos, ix.dart_dof)
-    d = full_scene_step(cfg)(mx, d)
-    pad = _pad_distances(d, ix)
+    torque_lim = jnp.asarray(ix.arm_torque_limit, dtype)
+    mx = scene.physics_model(cfg.physics_substeps)
+
+    def physics_step(d):
+        d = drag_mod.apply_to_data(drag, d, ix.dart_body, ix.dart_qpos, ix.dart_dof)
+        return full_scene_step(cfg)(mx, d)
+
+    def saturated(force):
+        return jnp.any(jnp.abs(force[ix.arm_actuators]) >= torque_lim * (1 - 1e-6))
+
+    if cfg.physics_substeps == 1:
+        d = physics_step(d)
+        pad = _pad_distances(d, ix)
+        touch_mid = sat_mid = jnp.zeros((), bool)
+    else:  # the command held over every physics step of the control period (one compiled step body)
+        u = d.ctrl
+
+        def sub(_, sc):
+            di = physics_step(_resumed(scene, sc["state"]).replace(ctrl=u))
+            pad_i = _pad_distances(di, ix)
+            return dict(state=_carried(di), touch=sc["touch"] | jnp.any(pad_i < 0),
+                        sat=sc["sat"] | saturated(di.actuator_force), pad=pad_i, xpos=di.xpos, xmat=di.xmat,
+                        force=di.actuator_force)  # fmt: skip
+
+        sc0 = dict(state=_carried(d), touch=jnp.zeros((), bool), sat=jnp.zeros((), bool),
+                   pad=jnp.zeros(len(ix.pad_pairs), dtype), xpos=d.xpos, xmat=d.xmat, force=d.actuator_force)  # fmt: skip
+        sc = jax.lax.fori_loop(0, cfg.physics_substeps, sub, sc0)
+        # the end state of the control period, with the observables of its last physics step (the
+        # poses, pad distances and forces mjx.step leaves: those of the state before that step)
+        d = _resumed(scene, sc["state"]).replace(ctrl=u, xpos=sc["xpos"], xmat=sc["xmat"], actuator_force=sc["force"])
+        pad, touch_mid, sat_mid = sc["pad"], sc["touch"], sc["sat"]
     touching = jnp.any(pad < 0)
+    touched = touching | touch_mid  # at any physics step of this control period
     after_open = k >= ctx["open_step"]
     newly = jnp.logical_and(jnp.logical_and(after_open, ~touching), ~c["released"])
     released = jnp.logical_or(c["released"], newly)
@@ -339,15 +383,14 @@ def _throw_step(scene, cfg: RolloutConfig, drag: drag_mod.DragModel, ctx: dict, 
     at_release = k == ctx["release_step_plan"]
     axis = d.xmat[ix.dart_body][:, 2]
     ang = jnp.arccos(jnp.clip(jnp.dot(axis, qv[:3]) / (jnp.linalg.norm(qv[:3]) + 1e-9), -1.0, 1.0))
-    torque_lim = jnp.asarray(ix.arm_torque_limit, dtype)
-    sat = jnp.any(jnp.abs(d.actuator_force[ix.arm_actuators]) >= torque_lim * (1 - 1e-6))
+    sat = sat_mid | saturated(d.actuator_force)
     before_release = k <= ctx["release_step_plan"]
     track = jnp.where(before_release, jnp.max(jnp.abs(d.qpos[ix.arm_qpos] - ctx["plan_q"][k])), 0.0)
     finite = jnp.logical_and(c["finite"], jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel)))
     out = dict(
         released=released,
         release_step=jnp.where(newly, k, c["release_step"]),
-        recontact=jnp.logical_or(c["recontact"], jnp.logical_and(c["released"], touching)),
+        recontact=jnp.logical_or(c["recontact"], jnp.logical_and(c["released"], touched)),
         slip_angle=jnp.maximum(c["slip_angle"], slip_a),
         slip_translation=jnp.maximum(c["slip_translation"], slip_t),
         saturated=jnp.logical_or(c["saturated"], sat),
@@ -361,7 +404,7 @@ def _throw_step(scene, cfg: RolloutConfig, drag: drag_mod.DragModel, ctx: dict, 
         hand_step=jnp.where(hand, k, c["hand_step"]),
         hand_qpos=jnp.where(hand, dart_qpos, c["hand_qpos"]),
         hand_qvel=jnp.where(hand, qv, c["hand_qvel"]),
-        late_contact=jnp.logical_or(c["late_contact"], jnp.logical_and(c["hand_step"] >= 0, touching)),
+        late_contact=jnp.logical_or(c["late_contact"], jnp.logical_and(c["hand_step"] >= 0, touched)),
         done=stop,
         stop_step=jnp.where(stop, k, -1),
         stop_qpos=dart_qpos,
@@ -567,6 +610,7 @@ def throw_from_plan(d: dict, record: bool = False):
             position_limit=None if pos_lim is None else tuple(float(x) for x in pos_lim),
         ),
         record=record,
+        physics_substeps=int(d["scene"].get("physics_substeps", 1)),
     )  # fmt: skip
     board = board_mod.BoardPose(centre=jnp.asarray(d["board"]["centre"]), rot=jnp.asarray(d["board"]["rot"]))
     return params, cfg, board

@@ -127,7 +127,25 @@ class Scene:
 
     @property
     def timestep(self) -> float:
+        """The scene's step, s: the control period of every command series (one row per step)."""
         return float(self.mj_model.opt.timestep)
+
+    def physics_model(self, substeps: int = 1):
+        """The mjx model that steps the scene `substeps` times per control period (timestep / substeps,
+        every other number the scene's), built once per count; 1 is `mjx_model` itself."""
+        if substeps == 1:
+            return self.mjx_model
+        if not isinstance(substeps, int) or substeps < 1:
+            raise ValueError(f"physics substeps: {substeps!r}, allowed an integer >= 1")
+        cache = self.__dict__.setdefault("_physics_models", {})
+        if substeps not in cache:
+            import jax
+
+            m = copy.copy(self.mj_model)
+            m.opt.timestep = self.timestep / substeps
+            with jax.ensure_compile_time_eval():
+                cache[substeps] = put_model(m)
+        return cache[substeps]
 
 
 def _ids(m: mujoco.MjModel, kind: mujoco.mjtObj, names) -> np.ndarray:

@@ -1,0 +1,116 @@
+"""Commands held over finer physics steps: MJX (RolloutConfig.physics_substeps) against plain C MuJoCo
+float64 (c_reference.held_hits / c_mujoco_hit with `hold`), and the converged-physics check's verdict
+(mjxdart.convergence).
+
+The throw is rollout.reference_throw with the `ballistic` coast: the pads carry no load while they
+open, so its release is one the physics resolves and two simulators of the same held commands must
+agree on it (a loaded release amplifies float32 rounding into mm)."""
+
+
+import numpy as np
+import pytest
+
+from mjxdart import c_reference, convergence, kinematics, rollout, trajectory
+from mjxdart import drag as drag_mod
+
+SUBSTEPS = 4
+STEPS = 500  # 0.5 s of commands at 1 ms
+
+
+@pytest.fixture(scope="module")
+def ballistic(scene):
+    chain = kinematics.chain_from_scene(scene)
+    params, board = rollout.reference_throw(scene, chain)
+    tc = trajectory.TrajectoryConfig(kind="ballistic", steps=STEPS)
+    _, ctrl, qpos0 = rollout.shared_commands(scene, chain, tc)(params)
+    return chain, params, board, tc, np.asarray(ctrl, np.float64), np.asarray(qpos0, np.float64)
+
+
+def _c_hit(tmp_path, ctrl, qpos0, board, substeps):
+    s = c_reference.scene_variant(tmp_path, 0.001 / substeps)
+    hit, t_hit, _ = c_reference.c_mujoco_hit(s, ctrl, qpos0, board, drag_mod.WeathervaneDrag(), hold=substeps)
+    assert np.isfinite(hit).all() and 0.3 < t_hit < 1.5
+    return hit
+
+
+def test_mjx_substeps_match_c_mujoco_with_the_commands_held(scene, ballistic, tmp_path):
+    chain, params, board, tc, ctrl, qpos0 = ballistic
+    cfg = rollout.RolloutConfig(trajectory=tc, physics_substeps=SUBSTEPS)
+    assert cfg.physics_step == pytest.approx(0.00025)
+    program = rollout.throw_program(scene, chain, cfg)
+    r = program(rollout.widen(params, 1), rollout.widen(board, 1), drag_mod.WeathervaneDrag())
+    mjx_hit = np.asarray(r.hit_board[0], np.float64)
+    c_hit = _c_hit(tmp_path, ctrl, qpos0, board, SUBSTEPS)
+    gap = float(np.linalg.norm(mjx_hit - c_hit))
+    print(f"ballistic reference throw at 1/{SUBSTEPS} ms: MJX {mjx_hit * 1e3} mm, C float64 {c_hit * 1e3} mm, gap {gap * 1e3:.2f} mm")
+    assert gap < 2e-3
+    assert not bool(r.contact_after_release[0]) and not bool(r.not_released[0])
+
+
+def test_holding_a_command_is_not_re_deriving_it(scene, ballistic, tmp_path):
+    """hold=n runs each row n times: the same series at 1/n ms lands elsewhere than the 1 ms one, and the
+    same as the series repeated row by row n times at hold=1 (zero-order hold spelled out)."""
+    _, _, board, _, ctrl, qpos0 = ballistic
+    held = _c_hit(tmp_path, ctrl, qpos0, board, 2)
+    s = c_reference.scene_variant(tmp_path, 0.0005)
+    spelled, _, _ = c_reference.c_mujoco_hit(s, np.repeat(ctrl, 2, axis=0), qpos0, board, drag_mod.WeathervaneDrag())
+    np.testing.assert_allclose(held, spelled, atol=1e-12)
+
+
+def test_rollout_config_rejects_bad_substeps(scene):
+    for bad in (0, -1, 2.0, 300):
+        with pytest.raises(ValueError, match="physics_substeps"):
+            rollout.RolloutConfig(physics_substeps=bad)
+    with pytest.raises(ValueError, match="substeps"):
+        scene.physics_model(0)
+    assert scene.physics_model(1) is scene.mjx_model
+    assert float(scene.physics_model(8).opt.timestep) == pytest.approx(0.001 / 8)
+
+
+def _plan(recorded):
+    return {"actuator_commands": {"period": 0.001, "ctrl": [[0.0]]}, "scene": {"timestep": 0.001, "physics_substeps": 1},
+            "simulated": {"hit_board": recorded}}
+
+
+@pytest.mark.parametrize(
+    "hits, recorded, converged",
+    [
+        ({1: (0.0, 0.0), 2: (0.0005, 0.0), 16: (0.001, 0.0)}, (0.0, 0.0), True),
+        ({1: (0.0, 0.0), 2: (0.0015, 0.0), 16: (0.0015, 0.0)}, (0.0015, 0.0), False),  # halving moves it 1.5 mm
+        ({1: (0.0, 0.0), 2: (0.0, 0.0005), 16: (0.0, 0.05)}, (0.0, 0.0), False),  # the reference lands 50 mm off
+        ({1: (0.0, 0.0), 2: (np.nan, np.nan), 16: (0.0, 0.0)}, (0.0, 0.0), False),  # a missed board plane
+    ],
+)
+def test_the_check_flags_what_the_step_decides(monkeypatch, hits, recorded, converged):
+    def fake(d, substeps, directory, progress=None, drag=None):
+        assert list(substeps) == [1, 2, 16]
+        return [{"substeps": n, "step_s": 0.001 / n, "hit_board_m": list(hits[n]), "error_m": float(np.linalg.norm(hits[n])),
+                 "points": 0, "sector": 0, "ring": 0, "t_hit_s": 0.5, "last_pad_contact_s": 0.3} for n in substeps]
+
+    monkeypatch.setattr(c_reference, "held_hits", fake)
+    check = convergence.check_plan(_plan(list(recorded)))
+    assert check["converged"] is converged
+    d = convergence.annotate(_plan(list(recorded)), check)
+    assert d["simulated"]["unconverged"] is (not converged)
+    assert "UNCONVERGED" in convergence.describe(check) or converged
+
+
+def test_step_counts():
+    assert convergence.step_counts(1) == (1, 2, 16)
+    assert convergence.step_counts(8) == (8, 16, 32)
+    with pytest.raises(ValueError):
+        convergence.step_counts(0)
+
+
+def test_a_saved_loaded_release_plan_is_flagged_unconverged(tmp_path):
+    """The kept main-job plan of 2026-12 (a joint-space coast: the pads push the dart while they open): its
+    own commands held at 1 ms and 0.5 ms land more than 1 mm apart, so the check must not pass it."""
+    import pathlib
+
+    from mjxdart import plan_io
+
+    d = plan_io.read_plan(pathlib.Path(__file__).resolve().parent.parent / "experiments" / "results" / "default_plan_cpu.json")
+    check = convergence.check_plan(d, reference_substeps=4)
+    print({r["substeps"]: np.round(np.asarray(r["hit_board_m"]) * 1e3, 1).tolist() for r in check["hits"]})
+    assert check["halving_shift_m"] > convergence.HALVING_TOL_M
+    assert not check["converged"]
