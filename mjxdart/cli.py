@@ -118,7 +118,7 @@ def _cmd_throw(args: argparse.Namespace) -> int:
     noise, ropts = _robust_settings(args)
     options = search.SearchOptions(n_starts=args.starts, candidates=args.candidates, refine_iterations=args.refine,
                                    stall_iterations=args.stall, kind=args.kind, method=args.method, speed_limit=args.speed_limit,
-                                   lanes_within_tol=_lanes_within_tol(args, ropts))  # fmt: skip
+                                   lanes_within_tol=_lanes_within_tol(args, ropts), physics_substeps=args.physics_substeps)  # fmt: skip
     scene = scene_mod.load_scene()
     _check_reference_step(args.reference_step, scene)
     drag = drag_mod.WeathervaneDrag()
@@ -140,6 +140,13 @@ def _cmd_throw(args: argparse.Namespace) -> int:
     summary["plan"] = str(out / "plan.json")
     if robust_info is not None:
         summary["robust"] = robust_info
+    check = _convergence(out / "plan.json", args, log)
+    if check is not None:
+        from mjxdart import convergence
+
+        summary["convergence"] = convergence._finite_json(check)
+        summary["flags"]["unconverged"] = not check["converged"]
+        summary["converged_error_mm"] = check["converged_error_m"] * 1e3 if math.isfinite(check["converged_error_m"]) else None
     plan_io.atomic_write_text(out / "summary.json", json.dumps(summary, indent=1))
     if args.reference_step is not None:  # the saved plan against the finer step (C MuJoCo float64)
         log(f"checking the plan at a {args.reference_step:g} s step (C MuJoCo float64)")
@@ -151,9 +158,14 @@ def _cmd_throw(args: argparse.Namespace) -> int:
     else:
         print(
             f"target {centre} m | hit ({summary['hit_board_m'][0] * 1e3:+.1f}, {summary['hit_board_m'][1] * 1e3:+.1f}) mm"
-            f" | error {summary['error_mm']:.1f} mm | {summary['score']} | NLP {summary['release_nlp']}"
+            f" | error {summary['error_mm']:.1f} mm at the search's {scene.timestep / args.physics_substeps * 1e3:g} ms physics step"
+            f" | {summary['score']} | NLP {summary['release_nlp']}"
             f" | {stats['rollouts']} rollouts, {stats['wall_s']:.0f} s on {stats['device']}"
         )
+        if check is not None:
+            from mjxdart import convergence
+
+            print(convergence.describe(check))
         bad = [k for k, v in summary["flags"].items() if v] + summary["limits_violated"]
         if bad:
             print(f"flags: {', '.join(bad)}")
@@ -216,7 +228,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     noise, ropts = _robust_settings(args)
     options = search.SearchOptions(n_starts=args.starts, candidates=args.candidates, refine_iterations=args.refine,
                                    stall_iterations=args.stall, kind=args.kind, method=args.method, speed_limit=args.speed_limit,
-                                   lanes_within_tol=_lanes_within_tol(args, ropts))  # fmt: skip
+                                   lanes_within_tol=_lanes_within_tol(args, ropts), physics_substeps=args.physics_substeps)  # fmt: skip
     spec = {"centres": centres.tolist(), "preset": args.preset, "seed": args.seed, "options": dataclasses.asdict(options)}
     if noise is not None:  # only then: a sweep without hardening keeps the spec it always had
         spec["robust"] = {"noise": dataclasses.asdict(noise), "options": ropts.spec()}
@@ -232,7 +244,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         if rc != 0:
             print(f"mjxdart sweep: a worker failed (exit {rc}); finished boards are kept, rerun to resume", file=sys.stderr)
     else:
-        solver = sweep.SearchSolver(args.preset, options, args.seed, progress=quiet, noise=noise, robust_options=ropts)
+        solver = sweep.SearchSolver(args.preset, options, args.seed, progress=quiet, noise=noise, robust_options=ropts,
+                                    check_substeps=None if args.no_check else args.check_substeps)  # fmt: skip
         sweep.run_shard(centres, out, solver, shard, shards, progress=quiet)
         rc = 0
     summary = sweep.write_summary(centres, out)
@@ -241,7 +254,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     else:
         med = summary["error_mm_median"]
         print(f"sweep: {summary['done']} of {summary['boards']} boards done, {summary['hit_board']} on the board, "
-              f"{summary['within_goal_clean']} clean within {summary['goal_mm']:g} mm"
+              f"{summary['within_goal_clean']} clean within {summary['goal_mm']:g} mm in the converged physics "
+              f"({summary['converged']} converged, {summary['checked']} checked)"
               + ("" if med is None else f"; error median {med:.1f} mm, p90 {summary['error_mm_p90']:.1f}, "
                  f"max {summary['error_mm_max']:.1f}")
               + f"; {summary['rollouts_total']} rollouts, {summary['wall_s_total']:.0f} s of solves on {', '.join(summary['devices'])}")  # fmt: skip
@@ -345,6 +359,15 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         out["reproduces_recorded_hit"] = bool(np.allclose(out["hit_board_m"], rec, atol=1e-4))
     if args.reference_step is not None:
         out.update(_reference_hits(args.plan, scene, args.reference_step, quiet=args.json))
+    if noise is None and not args.no_check:  # the plan exactly as recorded, at finer physics steps
+        from mjxdart import convergence
+
+        log = (lambda s: None) if args.json else (lambda s: print(f"simulate: {s}", file=sys.stderr, flush=True))
+        check = convergence.check_plan(d, args.check_substeps, progress=log)
+        out["convergence"] = convergence._finite_json(check)
+        out["converged"] = check["converged"]
+        if not args.json:
+            print(convergence.describe(check), file=sys.stderr)
     if args.out is not None:
         hits = [out["hit_board_m"]] + ([rec] if rec is not None else [])
         labels = ["re-simulated"] + (["recorded"] if rec is not None else [])
@@ -529,7 +552,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     batches = args.batches or bench.default_batches(device, args.phase)
     scene, chain = bench.load_scene_and_chain()
     stop = not args.no_stop
-    work = bench.reference_work(scene, chain, stop) if plan_d is None else bench.plan_work(scene, chain, plan_d, args.plan, stop)
+    if args.physics_substeps is not None and args.phase == "flight":
+        raise UserError("--physics-substeps: the full-scene phase's; --phase flight has none")
+    work = (bench.reference_work(scene, chain, stop, args.physics_substeps or 1) if plan_d is None
+            else bench.plan_work(scene, chain, plan_d, args.plan, stop, args.physics_substeps))  # fmt: skip
     out.mkdir(parents=True, exist_ok=True)
     flight_only = args.phase == "flight"
     csv_path = out / ("bench_flight.csv" if flight_only else "bench.csv")
@@ -590,6 +616,32 @@ class _Parser(argparse.ArgumentParser):
 
 
 THROW_METHODS = ("gauss-newton", "aim-off", "cmaes", "auto")  # = mjxdart.search.METHODS (kept jax-free here; tests check it)
+
+
+def _add_check_options(p: argparse.ArgumentParser, what: str, search: bool = True) -> None:
+    if search:
+        p.add_argument("--physics-substeps", type=_positive_int("--physics-substeps", 1, 256), default=1,
+                       help="physics steps per 1 ms control period in the search's rollouts (each command held "
+                            "over them; default 1)")  # fmt: skip
+    p.add_argument("--check-substeps", type=_positive_int("--check-substeps", 2, 256), default=16,
+                   help=f"converged-physics check of {what} (mjxdart.convergence: the stored commands held per control "
+                        "period in C MuJoCo float64 at the plan's step, half of it and 1/N of the period): N "
+                        "(default 16)")  # fmt: skip
+    p.add_argument("--no-check", action="store_true", help=f"skip the converged-physics check of {what}")
+
+
+def _convergence(plan_path, args, log) -> dict | None:
+    """The converged-physics check of a written plan file (None with --no-check); the file is rewritten
+    with the check in `simulated.convergence` and the flag `simulated.unconverged`."""
+    if args.no_check:
+        return None
+    from mjxdart import convergence, plan_io
+
+    d = plan_io.read_plan(plan_path)
+    log("converged-physics check: the stored commands in C MuJoCo float64 at finer physics steps")
+    check = convergence.check_plan(d, args.check_substeps, progress=log)
+    plan_io.atomic_write_text(plan_path, json.dumps(convergence.annotate(d, check), indent=1, allow_nan=True))
+    return check
 
 
 def _add_robust_options(p: argparse.ArgumentParser, what: str) -> None:
@@ -665,6 +717,7 @@ def build_parser() -> argparse.ArgumentParser:
     th.add_argument("--reference-step", type=_bounded_float("--reference-step", 1e-5, 1e-3), default=None,
                     help="after the search, check the plan in plain C MuJoCo float64 at this finer step, s (as "
                          "`simulate --reference-step`; summary.json's `reference`)")  # fmt: skip
+    _add_check_options(th, "the plan it writes")
     _add_robust_options(th, "the throw")
     th.add_argument("--out", default="out", help="output directory (default ./out)")
     th.add_argument("--json", action="store_true", help="print one JSON summary line")
@@ -686,6 +739,7 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--stall", type=_positive_int("--stall", 0, 100), default=3, help="as throw")
     sw.add_argument("--seed", type=_positive_int("--seed", 0, 2**31 - 1), default=0,
                     help="board i's key is fold_in(PRNGKey(seed), i), whatever shard solves it")  # fmt: skip
+    _add_check_options(sw, "every board's plan")
     _add_robust_options(sw, "every board's throw")
     sw.add_argument("--workers", type=_positive_int("--workers", 1, 64), default=1,
                     help="worker processes, worker I on GPU I (CUDA_VISIBLE_DEVICES); default 1")  # fmt: skip
@@ -708,6 +762,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="also run the plan in plain C MuJoCo float64 at the scene's step and at this finer step, "
                          "s, and report both hits (README: the release is not converged at 1 ms; 3.125e-5 "
                          "resolves the default plan to ~3 mm, ~45 s on a 2-core CPU)")  # fmt: skip
+    _add_check_options(si, "the plan (without noise)", search=False)
     si.add_argument("--out", default=None,
                     help="also write simulate.json, hits.png (the hits on the board) and, with --samples, "
                          "samples.npz (every draw's hit, error, score and flags) to this directory")  # fmt: skip
@@ -736,6 +791,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "throw's rigid release state (rows in bench_flight.csv)")  # fmt: skip
     bn.add_argument("--no-stop", action="store_true",
                     help="run every throw's full scene for all its steps (default: stop after the handoff)")  # fmt: skip
+    bn.add_argument("--physics-substeps", type=_positive_int("--physics-substeps", 1, 256), default=None,
+                    help="physics steps per 1 ms control period, each command held over them, in MJX and in the "
+                         "C baseline (default: 1, or the --plan's own)")  # fmt: skip
     bn.add_argument("--repeats", type=_positive_int("--repeats", 1, 100), default=3, help="timed runs per batch (median; default 3)")
     bn.add_argument("--baseline-batch", type=_positive_int("--baseline-batch", 1, 1 << 20), default=4096,
                     help="largest C MuJoCo batch timed; larger ones scale linearly (default 4096)")  # fmt: skip

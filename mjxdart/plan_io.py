@@ -72,7 +72,8 @@ def plan_to_dict(plan, result, scene, drag_model) -> dict:
     score = board_mod.describe(int(result.points), int(result.sector), int(result.ring))
     return {
         "schema_version": SCHEMA_VERSION,
-        "scene": {"file": scene.path.name, "timestep": plan.dt},
+        "scene": {"file": scene.path.name, "timestep": plan.dt,
+                  "physics_substeps": int(getattr(plan, "physics_substeps", 1))},
         "board": {"centre": _tolist(plan.board.centre), "rot": _tolist(plan.board.rot)},
         "limits_preset": plan.limits_name,
         "release_problem": {f.name: _tolist(getattr(plan.problem, f.name)) for f in dataclasses.fields(plan.problem)},
@@ -86,7 +87,7 @@ def plan_to_dict(plan, result, scene, drag_model) -> dict:
             "grid_steps": getattr(plan, "grid_steps", None),
             "params": {f.name: _tolist(getattr(p, f.name)) for f in dataclasses.fields(p)},
         },
-        "actuator_commands": {"actuators": names, "ctrl": _tolist(plan.ctrl)},
+        "actuator_commands": {"actuators": names, "period": plan.dt, "ctrl": _tolist(plan.ctrl)},
         "drag": {"model": type(drag_model).__name__, "parameters": drag_fields},
         "predicted": {
             "hit_board": _tolist(
@@ -95,7 +96,7 @@ def plan_to_dict(plan, result, scene, drag_model) -> dict:
             "time": plan.release.time,
             "aim": _tolist(plan.aim),
         },
-        "simulated": {**res, "score": score},
+        "simulated": {**res, "score": score, "physics_step": plan.dt / int(getattr(plan, "physics_substeps", 1))},
         "limit_report": plan.limit_report.as_dict(),
         "created_by": "mjxdart",
     }
@@ -200,6 +201,12 @@ def read_plan(path) -> dict:
     if grid is not None and (not isinstance(grid, int) or isinstance(grid, bool) or not steps <= grid <= 100000):
         raise PlanError(f"trajectory.grid_steps: {grid!r}, allowed null or an integer trajectory.steps ({steps}) .. 100000")
     ts = d["scene"].get("timestep")
-    if not isinstance(ts, (int, float)) or not 1e-5 <= ts <= 0.01:
+    if not isinstance(ts, (int, float)) or isinstance(ts, bool) or not 1e-5 <= ts <= 0.01:
         raise PlanError(f"scene.timestep: {ts!r}, allowed 1e-5 .. 0.01 s")
+    ns = d["scene"].get("physics_substeps", 1)
+    if not isinstance(ns, int) or isinstance(ns, bool) or not 1 <= ns <= 256:
+        raise PlanError(f"scene.physics_substeps: {ns!r}, allowed an integer 1 .. 256")
+    period = d["actuator_commands"].get("period", ts)
+    if not isinstance(period, (int, float)) or isinstance(period, bool) or not np.isclose(period, ts, rtol=1e-9, atol=0.0):
+        raise PlanError(f"actuator_commands.period: {period!r}, allowed the scene's timestep {ts!r} s (one command row per step)")
     return d

@@ -462,7 +462,7 @@ def plan_setting(plan, scene=None, drag=None) -> PlanSetting:
     plan_limits = search.planning_limits(get_limits(plan.limits_name), v_max)
     traj = trajectory.TrajectoryConfig(kind=plan.kind, dt=plan.dt, steps=int(plan.grid_steps or plan.steps),
                                        position_limit=plan.position_limit)  # fmt: skip
-    cfg = rollout.RolloutConfig(trajectory=traj)
+    cfg = rollout.RolloutConfig(trajectory=traj, physics_substeps=int(plan.physics_substeps))
     limit_excess = rollout.batched_limit_excess(scene, plan_limits, plan.kind, plan.position_limit)
     program = noisy_program(scene, chain, cfg, drag)
     board = board_mod.as_device(plan.board)
@@ -515,7 +515,8 @@ def harden_plan(plan, result, noise: rollout.ThrowNoise, key: jax.Array, options
     sim = rollout.shared_throw_program(scene, chain, cfg, dynamic_horizon=True)
 
     def horizon(params):  # a later opening releases later: the horizon it needs, within the program's grid
-        clear = search.rollout_config(float(trajectory.release_clear_time(params, plan.kind)), plan.kind, plan.dt)
+        clear = search.rollout_config(float(trajectory.release_clear_time(params, plan.kind)), plan.kind, plan.dt,
+                                      physics_substeps=int(plan.physics_substeps))
         return min(max(int(plan.steps), clear.trajectory.steps), traj.steps)
 
     def replay(params):

@@ -122,6 +122,11 @@ class SearchOptions:
         starts: 0.9 -> no feasible start, 0.95 -> 1).
       t_coast: constant-velocity segment around the release, s (None: trajectory.DEFAULT_T_COAST of
         the kind); the NLP's ramp-room rows and the ramps use the same value.
+      physics_substeps: physics steps per control period in every rollout of the search
+        (rollout.RolloutConfig.physics_substeps): the command series keeps the scene's 1 ms control
+        period and each row is held over this many steps of 1 ms / physics_substeps. 1 searches the
+        1 ms model, whose loaded release the converged physics does not share (mjxdart.convergence
+        checks every plan); the cost of a rollout grows with it.
       shape: move every candidate (release state and ramp durations) by mjxdart.shaping until its
         planned ramp keeps the joint range, speeds and inverse-dynamics torques, hit on the aim; the
         closed loop then re-aims by re-shaping. False: the older fixed ramp lengthening
@@ -146,6 +151,7 @@ class SearchOptions:
     t_coast: float | None = None
     shape: bool = False
     cma_generations: int | None = None
+    physics_substeps: int = 1
 
     def generations(self) -> int:
         """CMA-ES generations in use."""
@@ -178,17 +184,18 @@ class ThrowPlan:
     sim_batch: int = 1  # vmap width of the rollout that produced the recorded result (for exact replays)
     grid_steps: int | None = None  # static grid of that rollout's program when `steps` was its dynamic
     #   horizon (rollout.throw_program(dynamic_horizon=True)); None: a static scan of `steps`
+    physics_substeps: int = 1  # physics steps per control period (dt) of the rollout that produced the result
 
 
 def rollout_config(
-    clear_time: float, kind: str, dt: float, record: bool = False, position_limit=None
+    clear_time: float, kind: str, dt: float, record: bool = False, position_limit=None, physics_substeps: int = 1
 ) -> rollout.RolloutConfig:
     """Full-scene horizon: the ramp up and release segments (`trajectory.release_clear_time`, s), then
     0.04 s (ballistic: the dart has already slid out of the jaws) or 0.12 s for the fingers to clear."""
     tail = 0.04 if kind == "ballistic" else 0.12
     steps = int(np.ceil((0.02 + clear_time + tail) / dt))
     traj = trajectory.TrajectoryConfig(kind=kind, dt=dt, steps=steps, position_limit=position_limit)
-    return rollout.RolloutConfig(trajectory=traj, record=record)
+    return rollout.RolloutConfig(trajectory=traj, record=record, physics_substeps=physics_substeps)
 
 
 _COMPILED: dict = {}
@@ -674,7 +681,8 @@ def first_rollout(
     # every target whose horizon fits the grid.
     horizon = float(np.max(np.asarray(trajectory.release_clear_time(params_k, options.kind))))
     n_steps = rollout_config(horizon, options.kind, scene.timestep).trajectory.steps
-    cfg = grid_config(rollout_config(horizon, options.kind, scene.timestep, position_limit=fit))
+    cfg = grid_config(rollout_config(horizon, options.kind, scene.timestep, position_limit=fit,
+                                     physics_substeps=options.physics_substeps))
     sim_fn = rollout.shared_throw_program(scene, chain, cfg, dynamic_horizon=True)
     sim = lambda p, b: sim_fn(p, b, drag, n_steps)  # noqa: E731
     t_sim = time.perf_counter()
@@ -888,5 +896,6 @@ def _solve(key, board, limits, options, drag, scene, progress, warm_states):
         position_limit=fit,
         sim_batch=k,
         grid_steps=cfg.trajectory.steps,
+        physics_substeps=cfg.physics_substeps,
     )
     return throw_plan, result, stats

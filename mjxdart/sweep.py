@@ -219,12 +219,18 @@ def summarise(centres: np.ndarray, out: str | os.PathLike, recs: dict[int, dict]
     errs = np.array([np.inf if r.get("error_mm") is None else r["error_mm"] for r in recs.values()], float)
     finite = errs[np.isfinite(errs)]
     clean = np.array([bool(r.get("clean")) for r in recs.values()], bool)
+    # a board counts within the goal only with its converged-physics check passed, at the converged hit
+    conv = np.array([bool(r.get("converged")) for r in recs.values()], bool)
+    cerr = np.array([np.inf if r.get("converged_error_mm") is None else r["converged_error_mm"] for r in recs.values()], float)
     pct = lambda q: None if len(finite) == 0 else round(float(np.percentile(finite, q)), 3)  # noqa: E731
     return {
         "boards": int(len(centres)),
         "done": int(len(recs)),
         "hit_board": int(len(finite)),
-        "within_goal_clean": int(np.sum((errs <= GOAL_MM) & clean)),
+        "within_goal_clean": int(np.sum((cerr <= GOAL_MM) & clean & conv)),
+        "checked": int(sum("converged" in r for r in recs.values())),
+        "converged": int(conv.sum()),
+        "within_goal_at_search_step": int(np.sum((errs <= GOAL_MM) & clean)),
         "goal_mm": GOAL_MM,
         "error_mm_median": pct(50),
         "error_mm_p90": pct(90),
@@ -336,6 +342,7 @@ class SearchSolver:
     progress: Callable[[str], None] = lambda s: None
     noise: object | None = None  # rollout.ThrowNoise
     robust_options: object | None = None  # robust.RobustOptions (None: its defaults)
+    check_substeps: int | None = None  # mjxdart.convergence's reference substeps; None: no check
 
     def __call__(self, index: int, centre: np.ndarray, warm_states, board_dir: pathlib.Path) -> dict:
         import jax
@@ -363,11 +370,32 @@ class SearchSolver:
             stats = dict(stats, wall_s=stats["wall_s"] + info["wall_s"], rollouts=stats["rollouts"] + info["rollouts"])
             robust_report = robust.report(info, ropts, nominal)
         board_dir.mkdir(parents=True, exist_ok=True)
-        plan_io.write_plan(board_dir / "plan.json", plan, result, scene, drag)
+        d = plan_io.write_plan(board_dir / "plan.json", plan, result, scene, drag)
         rec = outcome(plan, result, stats, board_dir)
         if robust_report is not None:
             rec["robust"] = robust_report
+        if self.check_substeps is not None:
+            from mjxdart import convergence
+
+            check = convergence.check_plan(d, self.check_substeps)
+            plan_io.atomic_write_text(board_dir / "plan.json", json.dumps(convergence.annotate(d, check), indent=1, allow_nan=True))
+            rec.update(converged_record(check))
+            log(convergence.describe(check))
         return rec
+
+
+def converged_record(check: dict) -> dict:
+    """The journal fields of a board's converged-physics check (mjxdart.convergence.check_plan)."""
+    e = check["converged_error_m"]
+    return {
+        "converged": bool(check["converged"]),
+        "converged_error_mm": round(e * 1e3, 4) if np.isfinite(e) else None,
+        "converged_hit_board_m": check["converged_hit_board_m"] if np.isfinite(e) else None,
+        "halving_shift_mm": round(check["halving_shift_m"] * 1e3, 4) if np.isfinite(check["halving_shift_m"]) else None,
+        "recorded_shift_mm": None if check["recorded_shift_m"] is None or not np.isfinite(check["recorded_shift_m"])
+        else round(check["recorded_shift_m"] * 1e3, 4),
+        "check_substeps": [int(r["substeps"]) for r in check["hits"]],
+    }
 
 
 def spawn_workers(argv: Sequence[str], workers: int, progress: Callable[[str], None] = print) -> int:
