@@ -84,6 +84,11 @@ class ReleaseProblem:
         release: qdd = J^+ (g - Jdot v) per joint <= coast_accel. Without them the minimum-speed
         optimum is a whip-like state whose tool path is strongly curved, and keeping the gripper on
         the dart's parabola there needs 1e5 rad/s^2 (measured on the default board).
+      coast_load: m/s^2 or None. With it, the 7 coast rows instead bound the pad load of a constant
+        joint-velocity coast through the release (pad_load's b in the gripper frame): |b_x| (finger
+        travel) and |b_z| at most coast_load, and b_y <= 0 (the pads pull the dart back along its axis:
+        once they part it slides forward out of the jaws). The release the WSG can let go of cleanly.
+        On the default board no start of 256 meets it at 2 m/s^2 (experiments/release_unloading.py).
     """
 
     q_max: jax.Array
@@ -99,6 +104,7 @@ class ReleaseProblem:
     ramp_factor: jax.Array | float = 1.5
     coast_accel: jax.Array | None = None
     ramp_torque: jax.Array | None = None
+    coast_load: jax.Array | float | None = None
 
     @staticmethod
     def from_limits(limits: JointLimits, **overrides) -> ReleaseProblem:
@@ -203,8 +209,29 @@ def constraint_rows(
 N_G, N_H = 30, 5  # rows of constraint_rows
 
 
+def pad_load(chain: kinematics.ArmChain, q: jax.Array, v: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(b (3,) m/s^2, alpha (3,) rad/s^2): the held dart's acceleration relative to a free dart, a - g,
+    and the gripper's angular acceleration, on a constant joint-velocity coast through (q, v): what
+    the pads must carry while they open (zero: the dart leaves on its own, whenever they part)."""
+
+    def twist(qq):
+        pose = kinematics.forward(chain, qq)
+        J_p, J_r = kinematics.point_jacobian(pose, pose.dart_pos)
+        return jnp.concatenate([J_p @ v, J_r @ v])
+
+    acc = jax.jvp(twist, (q,), (v,))[1]
+    return acc[:3] - jnp.asarray(chain.gravity, q.dtype), acc[3:]
+
+
 def coast_rows(problem: ReleaseProblem, chain: kinematics.ArmChain, q: jax.Array, v: jax.Array) -> jax.Array:
-    """(7,) |qdd_i| / coast_accel_i - 1 of the ballistic coast at the release (all -1 without coast_accel)."""
+    """(7,) |qdd_i| / coast_accel_i - 1 of the ballistic coast at the release, or with coast_load the pad
+    load rows (ReleaseProblem.coast_load; the last 4 then -1); all -1 without either."""
+    if problem.coast_load is not None:
+        b, _ = pad_load(chain, q, v)
+        R = kinematics.forward(chain, q).tool_rot  # gripper frame: x finger travel, y approach (dart axis)
+        bg = R.T @ b
+        lim = jnp.asarray(problem.coast_load, q.dtype)
+        return jnp.concatenate([jnp.abs(bg[0::2]) / lim - 1.0, jnp.array([bg[1] / lim]), -jnp.ones(4, q.dtype)])
     if problem.coast_accel is None:
         return -jnp.ones(7, q.dtype)
     from mjxdart import task_space

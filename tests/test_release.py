@@ -107,3 +107,23 @@ def test_cpu_parts_is_one_per_core_dividing_the_starts():
     assert release.cpu_parts(6, cores=4) == 3  # the largest that divides the starts
     assert release.cpu_parts(7, cores=2) == 1
     assert release.cpu_parts(512, cores=1) == 1
+
+
+def test_pad_load_is_the_coast_acceleration_less_gravity(scene):
+    """release.pad_load's b against a central second difference of the dart's COM position along the
+    constant joint-velocity path q + v t (float64), minus gravity; alpha against the first difference
+    of the gripper's angular velocity J_r(q + v t) v."""
+    chain = kinematics.chain_from_scene(scene)
+    q = np.array([-1.76, 1.28, 1.36, -1.20, 1.49, 1.24, -2.74])
+    v = np.array([5.8, -4.8, 2.0, 5.3, 4.1, -4.8, 1.4])
+    h = 1e-4
+    with jax.enable_x64(True):
+        qj, vj = jnp.asarray(q), jnp.asarray(v)
+        b, alpha = release.pad_load(chain, qj, vj)
+        pos = lambda t: kinematics.forward(chain, qj + vj * t).dart_pos  # noqa: E731
+        acc = (pos(h) - 2 * pos(0.0) + pos(-h)) / h**2
+        omega = lambda t: kinematics.point_jacobian(kinematics.forward(chain, qj + vj * t), jnp.zeros(3))[1] @ vj  # noqa: E731
+        dw = (omega(h) - omega(-h)) / (2 * h)
+        np.testing.assert_allclose(np.asarray(b), np.asarray(acc) - chain.gravity, rtol=1e-5, atol=1e-3)
+        np.testing.assert_allclose(np.asarray(alpha), np.asarray(dw), rtol=1e-5, atol=1e-3)
+    assert float(np.linalg.norm(np.asarray(b))) > 20.0  # a whip-like release state: the pads carry tens of m/s^2

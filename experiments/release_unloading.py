@@ -1,0 +1,82 @@
+"""Can the default board be thrown with a release the pads let go of cleanly? (release NLP, CPU)
+
+The pad load of a release (release.pad_load): the acceleration the pads must give the held dart
+beyond gravity, b = a - g, on the joint-space coast through the release state. The WSG 50 opens
+each finger at 2.5 m/s^2, so a clean release needs |b| along the finger travel well under that
+(the dart otherwise follows a retreating pad or bounces between them as they part).
+
+1. The search's own problem (search.release_problem): feasible starts and the |b| of each.
+2. The same with the pad-load rows (ReleaseProblem.coast_load, m/s^2; gripper frame: |b_x|, |b_z| <=
+   coast_load, b_y <= 0): how many starts stay feasible.
+3. For the best state of 1: the joint torques the ballistic coast (task_space.release_acceleration:
+   the gripper following the free dart, b = 0) would need, as fractions of the limits.
+
+Run: python experiments/release_unloading.py [--starts 256] [--loads 2 15]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mjxdart import board as board_mod
+from mjxdart import flight, kinematics, release, search, task_space
+from mjxdart import scene as scene_mod
+from mjxdart.limits import get_limits
+
+RESULTS = pathlib.Path(__file__).resolve().parent / "results" / "release_unloading_cpu.json"
+
+
+def _report(chain, res, tol=1e-5):
+    mv = np.asarray(res.max_violation)
+    out = []
+    for i in np.argsort(mv)[:5]:
+        z = res.z[i]
+        b, alpha = release.pad_load(chain, z[:7], z[7:])
+        R = kinematics.forward(chain, z[:7]).tool_rot
+        out.append({"max_violation": float(mv[i]), "cost": float(res.cost[i]), "b_gripper_m_s2": np.asarray(R.T @ b).round(2).tolist(),
+                    "alpha_rad_s2": float(jnp.linalg.norm(alpha))})  # fmt: skip
+    return int((mv <= tol).sum()), out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--starts", type=int, default=256)
+    ap.add_argument("--loads", type=float, nargs="+", default=[2.0, 15.0])
+    args = ap.parse_args()
+    sc = scene_mod.load_scene()
+    chain, body = kinematics.chain_from_scene(sc), flight.dart_body_from_scene(sc)
+    lim = get_limits("paper")
+    base = search.release_problem(sc, lim, search.SearchOptions())
+    target = release.ReleaseTarget(board_mod.as_device(board_mod.default_board()), jnp.zeros(2))
+    solver = release.make_solver(chain, body, release.SolverOptions())
+    z0 = release.starts(jax.random.PRNGKey(0), jax.tree.map(jnp.asarray, base), chain, target, args.starts)
+    out = {"starts": args.starts}
+    res = solver(jax.tree.map(jnp.asarray, base), target, z0)
+    n, best = _report(chain, res)
+    out["search_problem"] = {"feasible": n, "best": best}
+    print(f"search problem: {n} of {args.starts} feasible; pad load b (gripper frame) of the best: "
+          f"{[r['b_gripper_m_s2'] for r in best]}")  # fmt: skip
+    i = int(np.argmin(np.where(np.asarray(res.max_violation) <= 1e-5, np.asarray(res.cost), np.inf)))
+    z = res.z[i]
+    qdd = task_space.release_acceleration(chain, z[:7], z[7:])
+    tau = kinematics.inverse_dynamics(chain, z[:7], z[7:], qdd)
+    ratio = (np.abs(np.asarray(tau)) / np.asarray(lim.torque, float)).round(2).tolist()
+    out["ballistic_coast_torque_over_limit"] = ratio
+    print(f"ballistic coast at its cheapest feasible state: torque / limit {ratio}")
+    for load in args.loads:
+        res = solver(jax.tree.map(jnp.asarray, base.replace(coast_load=load)), target, z0)
+        n, best = _report(chain, res)
+        out[f"coast_load_{load:g}"] = {"feasible": n, "best": best}
+        print(f"pad-load rows at {load:g} m/s^2: {n} of {args.starts} feasible; least violating b {[r['b_gripper_m_s2'] for r in best[:3]]}")
+    RESULTS.write_text(json.dumps(out, indent=1))
+    print(f"wrote {RESULTS}")
+
+
+if __name__ == "__main__":
+    main()
