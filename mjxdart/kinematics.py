@@ -47,6 +47,7 @@ class ArmChain:
         that COM in the link frame: each body lumped onto its nearest arm-joint ancestor (fingers at
         the grasp, scene.index.finger_contact_q; the welded dart on link 7).
       armature: (7,) kg m^2 rotor inertia, damping: (7,) N m s/rad joint damping, gravity: (3,) m/s^2.
+      torque_limit: (7,) N m, the servos' force range (the `unloaded` coast's torque metric).
     """
 
     link_pos: np.ndarray
@@ -67,6 +68,7 @@ class ArmChain:
     armature: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(7))
     damping: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(7))
     gravity: np.ndarray = dataclasses.field(default_factory=lambda: np.array([0.0, 0.0, -9.81]))
+    torque_limit: np.ndarray = dataclasses.field(default_factory=lambda: np.full(7, np.inf))
 
 
 def chain_from_scene(scene: Scene) -> ArmChain:
@@ -118,6 +120,7 @@ def chain_from_scene(scene: Scene) -> ArmChain:
         armature=np.array([m.dof_armature[m.jnt_dofadr[m.body_jntadr[b]]] for b in bodies]),
         damping=np.array([m.dof_damping[m.jnt_dofadr[m.body_jntadr[b]]] for b in bodies]),
         gravity=m.opt.gravity.copy(),
+        torque_limit=tau_max.copy(),
     )
 
 

@@ -20,7 +20,7 @@ import numpy as np
 
 SCHEMA_VERSION = 1
 # = mjxdart.trajectory.KINDS, repeated here so that validating a plan needs no jax (tests check it).
-TRAJECTORY_KINDS = ("ballistic", "smooth", "trapezoid", "paper_linear", "task_linear")
+TRAJECTORY_KINDS = ("ballistic", "smooth", "trapezoid", "unloaded", "paper_linear", "task_linear")
 
 
 class PlanError(ValueError):

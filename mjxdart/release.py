@@ -42,7 +42,7 @@ import numpy as np
 import optax
 
 from mjxdart import board as board_mod
-from mjxdart import cpu_cores, flight, kinematics
+from mjxdart import cpu_cores, flight, kinematics, unloading
 from mjxdart import drag as drag_mod
 from mjxdart.limits import JointLimits
 
@@ -85,10 +85,13 @@ class ReleaseProblem:
         optimum is a whip-like state whose tool path is strongly curved, and keeping the gripper on
         the dart's parabola there needs 1e5 rad/s^2 (measured on the default board).
       coast_load: m/s^2 or None. With it, the 7 coast rows instead bound the pad load of a constant
-        joint-velocity coast through the release (pad_load's b in the gripper frame): |b_x| (finger
+        joint-velocity coast through the release (unloading.pad_load's b in the gripper frame): |b_x| (finger
         travel) and |b_z| at most coast_load, and b_y <= 0 (the pads pull the dart back along its axis:
         once they part it slides forward out of the jaws). The release the WSG can let go of cleanly.
         On the default board no start of 256 meets it at 2 m/s^2 (experiments/release_unloading.py).
+      coast_unload: a share of the torque limits, or None. With it, the 7 coast rows instead bound the
+        torques that take the pad load off at the release instant (unloading.unloading_torque: the
+        `unloaded` kind's coast, the gripper's orientation free) to that share of chain.torque_limit.
     """
 
     q_max: jax.Array
@@ -105,6 +108,7 @@ class ReleaseProblem:
     coast_accel: jax.Array | None = None
     ramp_torque: jax.Array | None = None
     coast_load: jax.Array | float | None = None
+    coast_unload: jax.Array | float | None = None
 
     @staticmethod
     def from_limits(limits: JointLimits, **overrides) -> ReleaseProblem:
@@ -209,25 +213,15 @@ def constraint_rows(
 N_G, N_H = 30, 5  # rows of constraint_rows
 
 
-def pad_load(chain: kinematics.ArmChain, q: jax.Array, v: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """(b (3,) m/s^2, alpha (3,) rad/s^2): the held dart's acceleration relative to a free dart, a - g,
-    and the gripper's angular acceleration, on a constant joint-velocity coast through (q, v): what
-    the pads must carry while they open (zero: the dart leaves on its own, whenever they part)."""
-
-    def twist(qq):
-        pose = kinematics.forward(chain, qq)
-        J_p, J_r = kinematics.point_jacobian(pose, pose.dart_pos)
-        return jnp.concatenate([J_p @ v, J_r @ v])
-
-    acc = jax.jvp(twist, (q,), (v,))[1]
-    return acc[:3] - jnp.asarray(chain.gravity, q.dtype), acc[3:]
-
-
 def coast_rows(problem: ReleaseProblem, chain: kinematics.ArmChain, q: jax.Array, v: jax.Array) -> jax.Array:
     """(7,) |qdd_i| / coast_accel_i - 1 of the ballistic coast at the release, or with coast_load the pad
     load rows (ReleaseProblem.coast_load; the last 4 then -1); all -1 without either."""
+    if problem.coast_unload is not None:
+        tau_max = jnp.asarray(chain.torque_limit, q.dtype)
+        tau, _ = unloading.unloading_torque(chain, q, v, tau_max)
+        return jnp.abs(tau) / (jnp.asarray(problem.coast_unload, q.dtype) * tau_max) - 1.0
     if problem.coast_load is not None:
-        b, _ = pad_load(chain, q, v)
+        b, _ = unloading.pad_load(chain, q, v)
         R = kinematics.forward(chain, q).tool_rot  # gripper frame: x finger travel, y approach (dart axis)
         bg = R.T @ b
         lim = jnp.asarray(problem.coast_load, q.dtype)

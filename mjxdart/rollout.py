@@ -828,6 +828,8 @@ def default_open_lead(t_coast: float, kind: str) -> float:
     the coast (smooth, ballistic), at the planned release (trapezoid), or at the release (paper kinds)."""
     if kind == "trapezoid":
         return TRAPEZOID_OPEN_LEAD
+    if kind == "unloaded":  # the grip goes RELEASE_DELAY after the command, at the unloaded coast's middle
+        return RELEASE_DELAY
     if kind in COAST_KINDS:
         return 0.5 * t_coast + RELEASE_DELAY - RELEASE_MARGIN
     return RELEASE_DELAY

@@ -127,6 +127,8 @@ class SearchOptions:
         period and each row is held over this many steps of 1 ms / physics_substeps. 1 searches the
         1 ms model, whose loaded release the converged physics does not share (mjxdart.convergence
         checks every plan); the cost of a rollout grows with it.
+      unload_torque: ('unloaded' kind) the share of the torque limits the release NLP lets the unloaded
+        coast take at the release instant (ReleaseProblem.coast_unload); None: no such rows.
       shape: move every candidate (release state and ramp durations) by mjxdart.shaping until its
         planned ramp keeps the joint range, speeds and inverse-dynamics torques, hit on the aim; the
         closed loop then re-aims by re-shaping. False: the older fixed ramp lengthening
@@ -152,6 +154,7 @@ class SearchOptions:
     shape: bool = False
     cma_generations: int | None = None
     physics_substeps: int = 1
+    unload_torque: float | None = 0.9
 
     def generations(self) -> int:
         """CMA-ES generations in use."""
@@ -492,6 +495,8 @@ def release_problem(scene: scene_mod.Scene, limits: JointLimits, options: Search
         overrides["ramp_torque"] = float(options.ramp_torque) * np.asarray(limits.torque, float)
     if options.kind == "ballistic":  # release states whose gripper can follow the free dart
         overrides["coast_accel"] = overrides["a_max"]
+    if options.kind == "unloaded" and options.unload_torque is not None:  # ... whose arm can take the pad load off
+        overrides["coast_unload"] = float(options.unload_torque)
     if options.speed_limit is not None:
         overrides["v_max"] = np.full(7, float(options.speed_limit))
     if options.bb_min is not None:

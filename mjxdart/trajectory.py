@@ -30,6 +30,16 @@ Four ramp kinds, all sampled on a fixed time grid t_k = k dt and returning q, qd
   fast release states of the default board would need ~10x the torque-limited joint accelerations
   to keep the gripper on the dart's parabola (release NLP with ReleaseProblem.coast_accel: no
   feasible start), so `smooth` stays the search default.
+* `unloaded` -- the trapezoid's ramps with an UNLOADED coast: through the coast the dart point
+  follows the free dart's gravity parabola, at each instant with the joint accelerations that cost
+  the least |tau / tau_max|^2 (mjxdart.unloading.coast_nodes; the gripper's orientation is left
+  free, which is what keeps it within the torque limits where `ballistic`'s orientation task is not).
+  The pads then carry nothing while they open, so the dart leaves on the same flight whenever they
+  part and the physics step resolves the release (mjxdart.convergence). It enters as a correction
+  delta(t) to the trapezoid's joint path: the unloaded coast minus the constant-velocity one inside
+  the coast (zero, with zero rate, at the release), and quintics from rest over the ramp up into it
+  and from it back to rest over the ramp down (q, qd, qdd continuous). The correction adds speed and
+  torque the trapezoid did not have: the limit reports check it.
 * `task_linear` -- the seed paper's first method (section III-E1): the dart point on a straight
   task-space line with constant acceleration to the release velocity and constant deceleration
   after it, by differential IK (mjxdart.task_space). It may leave the joint range or collide: the
@@ -60,17 +70,19 @@ from mjxdart import scene as scene_mod
 
 WSG_REL_SPEED = 0.42  # m/s between the fingers
 WSG_REL_ACCEL = 5.0  # m/s^2 between the fingers
-KINDS = ("ballistic", "smooth", "trapezoid", "paper_linear", "task_linear")
-NEEDS_CHAIN = ("ballistic", "task_linear")
-COAST_KINDS = ("smooth", "trapezoid", "ballistic")  # kinds with a coast of duration t_coast around the release
-FIT_KINDS = ("smooth", "trapezoid")  # kinds whose ramps fit inside a TrajectoryConfig.position_limit
-DEFAULT_T_COAST = {"smooth": 0.08, "ballistic": 0.08, "trapezoid": 0.04}  # s, the search's coast per kind
+KINDS = ("ballistic", "smooth", "trapezoid", "unloaded", "paper_linear", "task_linear")
+NEEDS_CHAIN = ("ballistic", "task_linear", "unloaded")
+COAST_KINDS = ("smooth", "trapezoid", "ballistic", "unloaded")  # kinds with a coast of duration t_coast around the release
+FIT_KINDS = ("smooth", "trapezoid", "unloaded")  # kinds whose ramps fit inside a TrajectoryConfig.position_limit
+TRAPEZOID_KINDS = ("trapezoid", "unloaded")  # kinds whose ramps are trapezoid_ramp's
+DEFAULT_T_COAST = {"smooth": 0.08, "ballistic": 0.08, "trapezoid": 0.04, "unloaded": 0.06}  # s, the search's coast per kind
 TRAPEZOID_JERK_FRACTION = 0.2  # each jerk phase of a trapezoid ramp, as a fraction of the ramp time
 # Ramp time from rest to v at peak acceleration a is RAMP_TIME_FACTOR[kind] * v / a.
 RAMP_TIME_FACTOR = {
     "smooth": 1.5,
     "ballistic": 1.5,
     "trapezoid": 1.0 / (1.0 - TRAPEZOID_JERK_FRACTION),
+    "unloaded": 1.0 / (1.0 - TRAPEZOID_JERK_FRACTION),
     "paper_linear": 1.0,
     "task_linear": 1.0,
 }
@@ -283,6 +295,32 @@ def _ballistic_nodes(params: ThrowParams, chain, nodes: int):
 
 
 @functools.partial(jax.jit, static_argnames=("nodes",))
+def _unload_nodes(params: ThrowParams, chain, tau_max, nodes: int):
+    """(tau (M,), delta, delta_d, delta_dd (M, 7)): the `unloaded` kind's coast as a correction to the
+    constant-velocity coast q_r + v_r tau over tau in [-t_coast/2, t_coast/2]."""
+    from mjxdart import unloading
+
+    q_r, v_r = params.q_release, params.v_release
+    tau, q, qd, qdd = unloading.coast_nodes(chain, q_r, v_r, 0.5 * params.t_coast, tau_max, nodes)
+    return tau, q - q_r - v_r * tau[:, None], qd - v_r, qdd
+
+
+def _unload_correction(params: ThrowParams, cfg: TrajectoryConfig, T: jax.Array, chain):
+    """(delta, delta_d, delta_dd), each (N, 7), at T = t - t_start (N, 1) of the `unloaded` kind."""
+    tau_max = jnp.asarray(chain.torque_limit, params.v_release.dtype)
+    tn, d, dd, ddd = _unload_nodes(params, chain, tau_max, cfg.nodes)
+    t1 = params.t_up
+    t2 = t1 + params.t_coast
+    zero = jnp.zeros_like(params.v_release)
+    up = task_space.quintic(zero, zero, zero, d[0], dd[0], ddd[0], params.t_up, jnp.clip(T, 0.0, t1))
+    coast = task_space.hermite(tn, d, dd, ddd, T[:, 0] - t1 - 0.5 * params.t_coast)
+    down = task_space.quintic(d[-1], dd[-1], ddd[-1], zero, zero, zero, params.t_down, jnp.clip(T - t2, 0.0, params.t_down))
+    out = tuple(jnp.where(T < t2, c, dn) for c, dn in zip(coast, down, strict=True))
+    out = tuple(jnp.where(T < t1, u, o) for u, o in zip(up, out, strict=True))
+    return tuple(jnp.where(T < 0, 0.0, o) for o in out)
+
+
+@functools.partial(jax.jit, static_argnames=("nodes",))
 def _task_linear_nodes(params: ThrowParams, chain, nodes: int):
     """(tau (M,), q, qd, qdd (M, 7)): the task-space line by differential IK."""
     q_r, v_r = params.q_release, params.v_release
@@ -360,9 +398,9 @@ def joint_trajectory(params: ThrowParams, cfg: TrajectoryConfig, t: jax.Array, c
     q_r, v_r = params.q_release, params.v_release
     T = t[:, None] - cfg.t_start
     zero = jnp.zeros_like(v_r)
-    if cfg.kind in NEEDS_CHAIN:
-        if chain is None:
-            raise ValueError(f"trajectory kind {cfg.kind!r} needs the arm chain (pass chain=...)")
+    if cfg.kind in NEEDS_CHAIN and chain is None:
+        raise ValueError(f"trajectory kind {cfg.kind!r} needs the arm chain (pass chain=...)")
+    if cfg.kind in ("ballistic", "task_linear"):
         build = _ballistic if cfg.kind == "ballistic" else _task_linear
         segs, default, release_time, q0 = build(params, cfg, T, chain)
     elif cfg.kind == "paper_linear":
@@ -383,7 +421,7 @@ def joint_trajectory(params: ThrowParams, cfg: TrajectoryConfig, t: jax.Array, c
         t2 = t1 + params.t_coast
         t3 = t2 + params.t_down
         coast = (q_cb + v_r * (T - t1), v_r + 0 * T, zero + 0 * T)
-        if cfg.kind == "trapezoid":
+        if cfg.kind in TRAPEZOID_KINDS:
             T_up, T_down = trapezoid_ramp_times(params, cfg.position_limit)
             q0, q_end = q_cb - 0.5 * v_r * T_up, q_ce + 0.5 * v_r * T_down
             pu, vu, au = trapezoid_ramp(v_r, T_up, T - (t1 - T_up))  # joint j rests until t1 - T_up[j]
@@ -395,6 +433,9 @@ def joint_trajectory(params: ThrowParams, cfg: TrajectoryConfig, t: jax.Array, c
             up = _quintic(q0, zero, q_cb, v_r, params.t_up, jnp.clip(T, 0.0, t1))
             down = _quintic(q_ce, v_r, q_end, zero, params.t_down, jnp.clip(T - t2, 0.0, params.t_down))
         release_time = cfg.t_start + t1 + 0.5 * params.t_coast
+        if cfg.kind == "unloaded":
+            corr = _unload_correction(params, cfg, T, chain)
+            up, coast, down = (tuple(a + b for a, b in zip(seg, corr, strict=True)) for seg in (up, coast, down))
         segs = [
             ((T < 0), (q0 + 0 * T, zero + 0 * T, zero + 0 * T)),
             ((T < t1), up),

@@ -8,7 +8,7 @@ import pytest
 
 from mjxdart import board as board_mod
 from mjxdart import drag as drag_mod
-from mjxdart import flight, kinematics, release
+from mjxdart import flight, kinematics, release, unloading
 from mjxdart.limits import get_limits
 
 
@@ -110,7 +110,7 @@ def test_cpu_parts_is_one_per_core_dividing_the_starts():
 
 
 def test_pad_load_is_the_coast_acceleration_less_gravity(scene):
-    """release.pad_load's b against a central second difference of the dart's COM position along the
+    """unloading.pad_load's b against a central second difference of the dart's COM position along the
     constant joint-velocity path q + v t (float64), minus gravity; alpha against the first difference
     of the gripper's angular velocity J_r(q + v t) v."""
     chain = kinematics.chain_from_scene(scene)
@@ -119,7 +119,7 @@ def test_pad_load_is_the_coast_acceleration_less_gravity(scene):
     h = 1e-4
     with jax.enable_x64(True):
         qj, vj = jnp.asarray(q), jnp.asarray(v)
-        b, alpha = release.pad_load(chain, qj, vj)
+        b, alpha = unloading.pad_load(chain, qj, vj)
         pos = lambda t: kinematics.forward(chain, qj + vj * t).dart_pos  # noqa: E731
         acc = (pos(h) - 2 * pos(0.0) + pos(-h)) / h**2
         omega = lambda t: kinematics.point_jacobian(kinematics.forward(chain, qj + vj * t), jnp.zeros(3))[1] @ vj  # noqa: E731
@@ -127,3 +127,30 @@ def test_pad_load_is_the_coast_acceleration_less_gravity(scene):
         np.testing.assert_allclose(np.asarray(b), np.asarray(acc) - chain.gravity, rtol=1e-5, atol=1e-3)
         np.testing.assert_allclose(np.asarray(alpha), np.asarray(dw), rtol=1e-5, atol=1e-3)
     assert float(np.linalg.norm(np.asarray(b))) > 20.0  # a whip-like release state: the pads carry tens of m/s^2
+
+
+def test_unloading_torque_frees_the_dart_at_least_cost(scene):
+    """unloading.unloading_torque's qdd makes the dart point accelerate at g (the pad load b vanishes) and
+    no other qdd that does so costs less in |tau / tau_max|^2 (null-space moves of it, float64)."""
+    chain = kinematics.chain_from_scene(scene)
+    q = np.array([-1.76, 1.28, 1.36, -1.20, 1.49, 1.24, -2.74])
+    v = np.array([5.8, -4.8, 2.0, 5.3, 4.1, -4.8, 1.4])
+    tau_max = np.array([320.0, 320, 176, 176, 110, 40, 40])
+    with jax.enable_x64(True):
+        qj, vj = jnp.asarray(q), jnp.asarray(v)
+        tau, qdd = unloading.unloading_torque(chain, qj, vj, tau_max)
+
+        def twist(qq, vv):
+            p = kinematics.forward(chain, qq)
+            return kinematics.point_jacobian(p, p.dart_pos)[0] @ vv
+
+        acc = jax.jvp(lambda qq, vv: twist(qq, vv), (qj, vj), (vj, qdd))[1]
+        np.testing.assert_allclose(np.asarray(acc), chain.gravity, atol=1e-6)
+        np.testing.assert_allclose(np.asarray(tau), np.asarray(kinematics.inverse_dynamics(chain, qj, vj, qdd)), atol=1e-8)
+        J = np.asarray(jax.jacfwd(lambda vv: twist(qj, vv))(vj))
+        null = np.linalg.svd(J)[2][3:].T  # (7, 4) directions that leave the dart point's acceleration alone
+        cost = lambda x: float(np.sum((np.asarray(kinematics.inverse_dynamics(chain, qj, vj, jnp.asarray(x))) / tau_max) ** 2))  # noqa: E731
+        base = cost(np.asarray(qdd))
+        rng = np.random.default_rng(0)
+        for _ in range(8):
+            assert cost(np.asarray(qdd) + null @ rng.normal(0, 2.0, 4)) >= base - 1e-9
