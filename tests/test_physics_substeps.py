@@ -7,6 +7,8 @@ open, so its release is one the physics resolves and two simulators of the same 
 agree on it (a loaded release amplifies float32 rounding into mm)."""
 
 
+import pathlib
+
 import numpy as np
 import pytest
 
@@ -114,3 +116,49 @@ def test_a_saved_loaded_release_plan_is_flagged_unconverged(tmp_path):
     print({r["substeps"]: np.round(np.asarray(r["hit_board_m"]) * 1e3, 1).tolist() for r in check["hits"]})
     assert check["halving_shift_m"] > convergence.HALVING_TOL_M
     assert not check["converged"]
+
+
+CONVERGED_PLAN = pathlib.Path(__file__).resolve().parent.parent / "experiments" / "results" / "converged_plan_1.25m_cpu.json"
+
+
+def test_a_converged_plan_holds_in_this_mjx_and_in_c_mujoco(scene):
+    """The kept `--kind unloaded --physics-substeps 8` plan for the board at (1.25, -0.3, 1.2) m: the
+    check passes on it (C MuJoCo float64, its stored commands held at 1 ms, at 1/8, 1/16 and 1/32 ms),
+    its converged hit is within 5 mm of the bull, and this version's MJX re-simulation of its
+    parameters at its step lands within 2 mm of that converged hit: fails if either simulator drifts."""
+    from mjxdart import plan_io
+
+    d = plan_io.read_plan(CONVERGED_PLAN)
+    check = convergence.check_plan(d)
+    print(convergence.describe(check))
+    assert check["converged"] and check["plan_substeps"] == 8
+    ref = np.asarray(check["converged_hit_board_m"])
+    assert float(np.linalg.norm(ref)) <= 5e-3
+    chain = kinematics.chain_from_scene(scene)
+    params, cfg, board = rollout.throw_from_plan(d)
+    assert cfg.physics_substeps == 8 and cfg.trajectory.kind == "unloaded"
+    program = rollout.throw_program(scene, chain, cfg, dynamic_horizon=True)
+    r = program(rollout.widen(params, 1), rollout.widen(board, 1), drag_mod.WeathervaneDrag(), rollout.plan_horizon(d))
+    mjx_hit = np.asarray(r.hit_board[0], np.float64)
+    print(f"MJX {mjx_hit * 1e3} mm, C float64 at 1/32 ms {ref * 1e3} mm")
+    assert float(np.linalg.norm(mjx_hit - ref)) <= convergence.RECORDED_TOL_M
+    assert not any(bool(getattr(r, f)[0]) for f in rollout.FLAGS)
+
+
+@pytest.mark.slow
+def test_throw_finds_a_converged_throw_where_the_arm_can_unload_the_pads(tmp_path):
+    """`mjxdart throw --kind unloaded --physics-substeps 8` on the board at (1.25, -0.3, 1.2) m with a small
+    budget: the plan it writes passes the converged-physics check, lands within 5 mm of the bull at
+    1/32 ms and within 2 mm of its recorded hit (~3 min on a 2-core CPU, compiles included)."""
+    import json
+
+    from mjxdart import cli
+
+    rc = cli.main(["throw", "--board", "1.25", "-0.3", "1.2", "--kind", "unloaded", "--physics-substeps", "8",
+                   "--starts", "256", "--candidates", "8", "--out", str(tmp_path), "--json"])  # fmt: skip
+    assert rc == 0
+    s = json.loads((tmp_path / "summary.json").read_text())
+    print(s["convergence"]["converged_hit_board_m"], s["flags"])
+    assert s["flags"]["unconverged"] is False
+    assert s["converged_error_mm"] <= 5.0
+    assert s["convergence"]["recorded_shift_m"] <= convergence.RECORDED_TOL_M
