@@ -127,6 +127,11 @@ class SearchOptions:
         period and each row is held over this many steps of 1 ms / physics_substeps. 1 searches the
         1 ms model, whose loaded release the converged physics does not share (mjxdart.convergence
         checks every plan); the cost of a rollout grows with it.
+      check_lanes: after the closed loop, the converged-physics check (mjxdart.convergence, C MuJoCo
+        float64, ~1-3 s a lane) runs on up to this many of the clean lanes within ACCEPT_ERROR, most
+        accurate first, and the first that passes it is kept (0: off; the kept lane is then the most
+        accurate clean one, as the check after the search may flag). On a 24-board sweep a lane that
+        was clean at the search's step landed 59 mm off in the converged physics.
       unload_torque: ('unloaded' kind) the share of the torque limits the release NLP lets the unloaded
         coast take at the release instant (ReleaseProblem.coast_unload); None: no such rows.
       shape: move every candidate (release state and ramp durations) by mjxdart.shaping until its
@@ -155,6 +160,7 @@ class SearchOptions:
     cma_generations: int | None = None
     physics_substeps: int = 1
     unload_torque: float | None = 0.9
+    check_lanes: int = 4
 
     def generations(self) -> int:
         """CMA-ES generations in use."""
@@ -783,7 +789,7 @@ def solve_throw(
     "eligible": (k,) bool, the clean lanes within ACCEPT_ERROR (robust.harden_plan screens them)}."""
     if warm_states is not None and len(warm_states):
         plan, result, stats = _solve(key, board, limits, options, drag, scene, progress, warm_states)
-        clean = is_clean(plan, result)
+        clean = is_clean(plan, result) and stats.get("converged_pick", {}).get("converged", True)
         if not stats["warm_start"] or (float(result.error) <= options.warm_accept and (clean or not options.warm_needs_clean)):
             return plan, result, stats
         why = "is flagged" if float(result.error) <= options.warm_accept else f"is above {options.warm_accept * 1e3:.0f} mm"
@@ -804,6 +810,43 @@ def solve_throw(
                 stats.pop("lanes", None)
         return plan, result, stats
     return _solve(key, board, limits, options, drag, scene, progress, None)
+
+
+def lane_plan_dict(c: Candidates, params: trajectory.ThrowParams, hit_board) -> dict:
+    """The fields of a plan dict (plan_io) that mjxdart.convergence.check_plan reads, for one lane of the
+    candidates `c` (unbatched params; hit_board (2,) its recorded hit, m): its command series on c's
+    grid cut to the simulated horizon, the settled grasp, the board, the drag, the physics step."""
+    import dataclasses as dc
+
+    _, ctrl, qpos0 = rollout.shared_commands(c.scene, c.chain, c.cfg.trajectory)(params)
+    drag = {"model": type(c.drag).__name__,
+            "parameters": {f.name: np.asarray(getattr(c.drag, f.name), float).tolist() for f in dc.fields(c.drag)}}  # fmt: skip
+    return {
+        "scene": {"timestep": c.scene.timestep, "physics_substeps": int(c.cfg.physics_substeps)},
+        "actuator_commands": {"period": c.scene.timestep, "ctrl": np.asarray(ctrl, np.float64)[: c.n_steps]},
+        "initial_state": {"qpos": np.asarray(qpos0, np.float64)},
+        "board": {"centre": np.asarray(c.board.centre, float).tolist(), "rot": np.asarray(c.board.rot, float).tolist()},
+        "drag": drag,
+        "simulated": {"hit_board": np.asarray(hit_board, float).tolist()},
+    }
+
+
+def _converged_lane(c: Candidates, params_k, results, order, j: int, stats: dict, progress) -> int:
+    """SearchOptions.check_lanes: the first lane of `order` (indices, best first) whose throw passes the
+    converged-physics check, trying at most check_lanes of them; `j` if none does (or none is given).
+    stats["converged_pick"]: {"tried", "lane", "converged"}."""
+    from mjxdart import convergence
+
+    tried = 0
+    for i in [int(x) for x in order[: c.options.check_lanes]]:
+        tried += 1
+        check = convergence.check_plan(lane_plan_dict(c, _lane(params_k, i), np.asarray(results.hit_board[i])))
+        progress(f"lane #{i}: {convergence.describe(check)}")
+        if check["converged"]:
+            stats["converged_pick"] = {"tried": tried, "lane": i, "converged": True}
+            return i
+    stats["converged_pick"] = {"tried": tried, "lane": j, "converged": False}
+    return j
 
 
 def is_clean(plan: ThrowPlan, result: rollout.ThrowResult) -> bool:
@@ -837,6 +880,13 @@ def _solve(key, board, limits, options, drag, scene, progress, warm_states):
         best = (float(result.error), params, result, z, reps[j], aims[j])
         progress(f"closed loop: lane errors {np.round(err * 1e3, 1)} mm; clean (limits, no saturation, no "
                  f"recontact) {clean.astype(int)}; best #{j}")  # fmt: skip
+        if options.check_lanes:
+            eligible = np.flatnonzero(clean & (np.asarray(err) <= ACCEPT_ERROR))
+            j = _converged_lane(c, params_k, results, eligible[np.argsort(np.asarray(err)[eligible])], j, stats, progress)
+            params, result = _lane(params_k, j), _lane(results, j)
+            z = jnp.concatenate([params.q_release, params.v_release])
+            feasible_j = bool(c.nlp_violation[j] <= 1e-5)
+            best = (float(result.error), params, result, z, reps[j], aims[j])
         # every refined lane, for a later pick that ranks the accurate clean ones by more than their error
         stats["lanes"] = {"params": params_k, "error": np.asarray(err, np.float64), "chosen": j,
                           "eligible": clean & (np.asarray(err) <= ACCEPT_ERROR)}  # fmt: skip

@@ -287,13 +287,19 @@ def write_summary(centres: np.ndarray, out: str | os.PathLike) -> dict:
         for z in np.unique(c[:, 2]):
             at = np.isclose(c[:, 2], z)
             png = out / f"sweep_z{z:.2f}.png"
-            panels = {"simulated radial error (full MJX)": err[at],
+            panels = {"simulated radial error (full MJX, the search's step)": err[at],
                       "clean throws only (no flag, every limit kept)": np.where(clean[at], err[at], np.nan)}  # fmt: skip
+            if summary["checked"]:  # the converged-physics check's hits: what counts
+                cerr = np.array([np.inf if recs[i].get("converged_error_mm") is None else recs[i]["converged_error_mm"]
+                                 for i in idx], float)  # fmt: skip
+                conv = np.array([bool(recs[i].get("converged")) for i in idx])
+                panels["converged physics (C float64), clean and converged only"] = np.where(clean[at] & conv[at], cerr[at], np.nan)
             noisy = np.array([noisy_error_mm(recs[i]) for i in idx], float)
             if not np.all(np.isnan(noisy)):  # hardened throws: their error under the noise as well
                 panels[f"{summary['robust_objective']} error under noise (hardened)"] = noisy[at]
             plots.plot_sweep_heatmap(png, c[at], panels, title=f"board sweep at height {z:.2f} m: {int(at.sum())} boards",
-                                     vmin=0.1, vmax=1000.0, missing_labels={list(panels)[1]: "flagged"})  # fmt: skip
+                                     vmin=0.1, vmax=1000.0,
+                                     missing_labels={k: "flagged" for k in list(panels)[1:3]})  # fmt: skip
             figures.append(str(png))
     summary["figures"] = figures
     plan_io.atomic_write_text(out / SUMMARY_FILE, json.dumps(summary, indent=1))

@@ -98,7 +98,8 @@ class FakeSolver:
         self.calls.append((index, None if warm is None else np.asarray(warm).copy()))
         states = np.full((2, 14), float(index))
         return {"error_mm": 1.0 + index, "score": "x", "clean": index != 3, "warm_start": warm is not None,
-                "rollouts": 10, "wall_s": 1.0, "device": "fake", "release_states": states}  # fmt: skip
+                "rollouts": 10, "wall_s": 1.0, "device": "fake", "release_states": states,
+                "converged": index != 2, "converged_error_mm": 1.5 + index}  # fmt: skip
 
 
 def test_interrupted_sweep_resumes_and_warm_starts_from_the_nearest_solved_board(tmp_path):
@@ -124,7 +125,10 @@ def test_interrupted_sweep_resumes_and_warm_starts_from_the_nearest_solved_board
     recs = sweep.records(tmp_path)
     assert sorted(recs) == list(range(6)) and len(journal.read(sweep.journal_path(tmp_path, 0, 1))) == 6
     s = sweep.write_summary(centres, tmp_path)
-    assert (s["done"], s["hit_board"], s["within_goal_clean"], s["missing"]) == (6, 6, 4, [])  # 1..6 mm, #3 flagged
+    # 1..6 mm at the search's step, #3 flagged; converged 1.5..6.5 mm, #2 unconverged: within the goal only
+    # clean AND converged, at the converged hit (#0, #1)
+    assert (s["done"], s["hit_board"], s["within_goal_clean"], s["missing"]) == (6, 6, 2, [])
+    assert (s["within_goal_at_search_step"], s["checked"], s["converged"]) == (4, 6, 5)
     assert s["error_mm_median"] == pytest.approx(3.5) and s["error_mm_max"] == pytest.approx(6.0)
     assert all(pathlib_exists(f) for f in s["figures"])
     assert json.loads((tmp_path / sweep.SUMMARY_FILE).read_text())["done"] == 6
