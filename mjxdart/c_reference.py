@@ -84,6 +84,13 @@ def command_series(scene: scene_mod.Scene, params: trajectory.ThrowParams, kind:
     return ctrl, qpos0
 
 
+# The drag wrench of one step, one compiled program per process (the drag model is an argument, not a
+# constant: a jit per call compiled a new program for every replay, and a sweep's converged-physics
+# checks ran one process out of memory maps). Called with numpy rows: jnp.asarray of three rows a step
+# was 18 of the 25 s of a 1/32 ms run.
+_DRAG_ROW = jax.jit(drag_mod.xfrc_applied_world)
+
+
 def c_mujoco_hit(scene, ctrl: np.ndarray, qpos0: np.ndarray, board: board_mod.BoardPose, drag, t_max: float = 2.0,
                  trace: list | None = None, trace_every: float = 0.01, hold: int = 1):  # fmt: skip
     """Float64 C MuJoCo run of a command series (N, nu), each row held for `hold` steps of the scene's
@@ -106,8 +113,8 @@ def c_mujoco_hit(scene, ctrl: np.ndarray, qpos0: np.ndarray, board: board_mod.Bo
     side_prev, last_contact = float(rot[:, 2] @ (d.site_xpos[ix.tip_site] - centre)), np.nan
     every = max(1, int(round(trace_every / dt)))
     with jax.enable_x64(True):
-        # called with numpy rows: jnp.asarray of three rows a step was 18 of the 25 s of a 1/32 ms run
-        drag_row = jax.jit(lambda R, v, w: drag_mod.xfrc_applied_world(drag, R, v, w))
+        drag64 = jax.tree.map(lambda x: np.asarray(x, np.float64), drag)
+        drag_row = lambda R, v, w: _DRAG_ROW(drag64, R, v, w)  # noqa: E731
         for k in range(int(np.ceil(t_max / dt))):
             if trace is not None and k % every == 0:
                 # d.ncon is of the state before the last step; the position stage gives this state's
