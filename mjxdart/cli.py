@@ -255,8 +255,11 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         med = summary["error_mm_median"]
         print(f"sweep: {summary['done']} of {summary['boards']} boards done, {summary['hit_board']} on the board, "
               f"{summary['within_goal_clean']} clean within {summary['goal_mm']:g} mm in the converged physics "
-              f"({summary['converged']} converged, {summary['checked']} checked)"
-              + ("" if med is None else f"; error median {med:.1f} mm, p90 {summary['error_mm_p90']:.1f}, "
+              f"({summary['converged']} converged, {summary['checked']} checked"
+              + ("" if summary["converged_error_mm_median"] is None else
+                 f"; converged hit median {summary['converged_error_mm_median']:.1f} mm, p90 {summary['converged_error_mm_p90']:.1f}")
+              + ")"
+              + ("" if med is None else f"; at the search's step median {med:.1f} mm, p90 {summary['error_mm_p90']:.1f}, "
                  f"max {summary['error_mm_max']:.1f}")
               + f"; {summary['rollouts_total']} rollouts, {summary['wall_s_total']:.0f} s of solves on {', '.join(summary['devices'])}")  # fmt: skip
         if summary.get("robust_boards"):

@@ -231,6 +231,8 @@ def summarise(centres: np.ndarray, out: str | os.PathLike, recs: dict[int, dict]
         "checked": int(sum("converged" in r for r in recs.values())),
         "converged": int(conv.sum()),
         "within_goal_at_search_step": int(np.sum((errs <= GOAL_MM) & clean)),
+        "converged_error_mm_median": None if not np.isfinite(cerr).any() else round(float(np.median(cerr[np.isfinite(cerr)])), 3),
+        "converged_error_mm_p90": None if not np.isfinite(cerr).any() else round(float(np.percentile(cerr[np.isfinite(cerr)], 90)), 3),
         "goal_mm": GOAL_MM,
         "error_mm_median": pct(50),
         "error_mm_p90": pct(90),
