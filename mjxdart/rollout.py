@@ -82,7 +82,8 @@ class RolloutConfig:
         held (zero-order hold) over this many steps of trajectory.dt / physics_substeps, with the
         drag applied before each. The release bookkeeping (release, handoff, stop) reads the state at
         the end of each control period; a pad touch or a saturated servo at any physics step counts.
-        Only the memory of one control period's state grows with it, not the carried state.
+        Neither the command series nor the carried state grows with it: a lane's device memory is the
+        same at any count (500,903-501,037 bytes at 1, 4 and 16 on the CPU, benchmarks/README.md).
     """
 
     trajectory: trajectory.TrajectoryConfig = trajectory.TrajectoryConfig()
