@@ -144,7 +144,7 @@ def _cmd_throw(args: argparse.Namespace) -> int:
     if check is not None:
         from mjxdart import convergence
 
-        summary["convergence"] = convergence._finite_json(check)
+        summary["convergence"] = convergence.finite_json(check)
         summary["flags"]["unconverged"] = not check["converged"]
         summary["converged_error_mm"] = check["converged_error_m"] * 1e3 if math.isfinite(check["converged_error_m"]) else None
     plan_io.atomic_write_text(out / "summary.json", json.dumps(summary, indent=1))
@@ -367,7 +367,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
         log = (lambda s: None) if args.json else (lambda s: print(f"simulate: {s}", file=sys.stderr, flush=True))
         check = convergence.check_plan(d, args.check_substeps, progress=log)
-        out["convergence"] = convergence._finite_json(check)
+        out["convergence"] = convergence.finite_json(check)
         out["converged"] = check["converged"]
         if not args.json:
             print(convergence.describe(check), file=sys.stderr)

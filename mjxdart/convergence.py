@@ -90,7 +90,7 @@ def annotate(d: dict, check: dict) -> dict:
     """d (a plan dict) with the check stored as `simulated.convergence` and the flag
     `simulated.unconverged`; returns d."""
     sim = d.setdefault("simulated", {})
-    sim["convergence"] = _finite_json(check)
+    sim["convergence"] = finite_json(check)
     sim["unconverged"] = not check["converged"]
     return d
 
@@ -108,12 +108,12 @@ def describe(check: dict) -> str:
             f"{verdict}")  # fmt: skip
 
 
-def _finite_json(x):
+def finite_json(x):
     """x with every non-finite float as None (plan.json and summaries stay strict JSON)."""
     if isinstance(x, dict):
-        return {k: _finite_json(v) for k, v in x.items()}
+        return {k: finite_json(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [_finite_json(v) for v in x]
+        return [finite_json(v) for v in x]
     if isinstance(x, float) and not np.isfinite(x):
         return None
     return x
