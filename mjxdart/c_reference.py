@@ -157,12 +157,15 @@ def throw_hits(params: trajectory.ThrowParams, cfg: trajectory.TrajectoryConfig,
             progress(f"C MuJoCo float64 at a {dt:g} s step ({int(round(cfg.steps * cfg.dt / dt))} command rows)")
         scene = scene_variant(directory, dt, pad_time_constant, pad_solimp)
         ctrl, qpos0 = command_series(scene, params, cfg.kind, cfg.steps * cfg.dt, cfg.position_limit)
-        hit, t_hit, t_contact = c_mujoco_hit(scene, ctrl, qpos0, board, drag_mod.WeathervaneDrag())
-        points, sector, ring = (int(x) for x in board_mod.score(jnp.asarray(np.nan_to_num(hit, nan=1.0))))
-        out.append({"step_s": dt, "hit_board_m": hit.tolist(), "error_m": float(np.linalg.norm(hit)),
-                    "points": points, "sector": sector, "ring": ring, "t_hit_s": t_hit,
-                    "last_pad_contact_s": t_contact})  # fmt: skip
+        out.append({"step_s": dt, **_hit_row(*c_mujoco_hit(scene, ctrl, qpos0, board, drag_mod.WeathervaneDrag()))})
     return out
+
+
+def _hit_row(hit: np.ndarray, t_hit: float, t_contact: float) -> dict:
+    """The JSON row of one c_mujoco_hit result: the hit (2,) m or NaN, its error, score and times."""
+    points, sector, ring = (int(x) for x in board_mod.score(jnp.asarray(np.nan_to_num(hit, nan=1.0))))
+    return {"hit_board_m": hit.tolist(), "error_m": float(np.linalg.norm(hit)), "points": points, "sector": sector,
+            "ring": ring, "t_hit_s": t_hit, "last_pad_contact_s": t_contact}  # fmt: skip
 
 
 def held_hits(d: dict, substeps, directory: str | pathlib.Path, progress=None, drag=None, **variant) -> list[dict]:
@@ -186,11 +189,7 @@ def held_hits(d: dict, substeps, directory: str | pathlib.Path, progress=None, d
         if progress is not None:
             progress(f"C MuJoCo float64, commands held {period * 1e3:g} ms, physics step {dt * 1e3:g} ms")
         scene = scene_variant(directory, dt, **variant)
-        hit, t_hit, t_contact = c_mujoco_hit(scene, ctrl, qpos0, board, drag, hold=int(n))
-        points, sector, ring = (int(x) for x in board_mod.score(jnp.asarray(np.nan_to_num(hit, nan=1.0))))
-        out.append({"substeps": int(n), "step_s": dt, "hit_board_m": hit.tolist(), "error_m": float(np.linalg.norm(hit)),
-                    "points": points, "sector": sector, "ring": ring, "t_hit_s": t_hit,
-                    "last_pad_contact_s": t_contact})  # fmt: skip
+        out.append({"substeps": int(n), "step_s": dt, **_hit_row(*c_mujoco_hit(scene, ctrl, qpos0, board, drag, hold=int(n)))})
     return out
 
 

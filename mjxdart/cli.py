@@ -640,11 +640,8 @@ def _convergence(plan_path, args, log) -> dict | None:
         return None
     from mjxdart import convergence, plan_io
 
-    d = plan_io.read_plan(plan_path)
     log("converged-physics check: the stored commands in C MuJoCo float64 at finer physics steps")
-    check = convergence.check_plan(d, args.check_substeps, progress=log)
-    plan_io.atomic_write_text(plan_path, json.dumps(convergence.annotate(d, check), indent=1, allow_nan=True))
-    return check
+    return convergence.check_plan_file(plan_path, plan_io.read_plan(plan_path), args.check_substeps, progress=log)
 
 
 def _add_robust_options(p: argparse.ArgumentParser, what: str) -> None:

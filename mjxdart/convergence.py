@@ -95,6 +95,18 @@ def annotate(d: dict, check: dict) -> dict:
     return d
 
 
+def check_plan_file(path, d: dict, reference_substeps: int = REFERENCE_SUBSTEPS, progress=None) -> dict:
+    """check_plan of the plan dict `d` written at `path` (plan.json), the file then rewritten atomically
+    with the check recorded (annotate). Returns the check."""
+    import json
+
+    from mjxdart import plan_io
+
+    check = check_plan(d, reference_substeps, progress=progress)
+    plan_io.atomic_write_text(path, json.dumps(annotate(d, check), indent=1, allow_nan=True))
+    return check
+
+
 def describe(check: dict) -> str:
     """One line for a person: the converged hit and the verdict."""
     e = check["converged_error_m"]

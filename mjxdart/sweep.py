@@ -286,15 +286,14 @@ def write_summary(centres: np.ndarray, out: str | os.PathLike) -> dict:
         c = np.asarray(centres, float)[idx]
         err = np.array([np.inf if recs[i].get("error_mm") is None else recs[i]["error_mm"] for i in idx], float)
         clean = np.array([bool(recs[i].get("clean")) for i in idx])
+        cerr = np.array([np.inf if recs[i].get("converged_error_mm") is None else recs[i]["converged_error_mm"] for i in idx], float)
+        conv = np.array([bool(recs[i].get("converged")) for i in idx])
         for z in np.unique(c[:, 2]):
             at = np.isclose(c[:, 2], z)
             png = out / f"sweep_z{z:.2f}.png"
             panels = {"simulated radial error (full MJX, the search's step)": err[at],
                       "clean throws only (no flag, every limit kept)": np.where(clean[at], err[at], np.nan)}  # fmt: skip
             if summary["checked"]:  # the converged-physics check's hits: what counts
-                cerr = np.array([np.inf if recs[i].get("converged_error_mm") is None else recs[i]["converged_error_mm"]
-                                 for i in idx], float)  # fmt: skip
-                conv = np.array([bool(recs[i].get("converged")) for i in idx])
                 panels["converged physics (C float64), clean and converged only"] = np.where(clean[at] & conv[at], cerr[at], np.nan)
             noisy = np.array([noisy_error_mm(recs[i]) for i in idx], float)
             if not np.all(np.isnan(noisy)):  # hardened throws: their error under the noise as well
@@ -385,8 +384,7 @@ class SearchSolver:
         if self.check_substeps is not None:
             from mjxdart import convergence
 
-            check = convergence.check_plan(d, self.check_substeps)
-            plan_io.atomic_write_text(board_dir / "plan.json", json.dumps(convergence.annotate(d, check), indent=1, allow_nan=True))
+            check = convergence.check_plan_file(board_dir / "plan.json", d, self.check_substeps)
             rec.update(converged_record(check))
             log(convergence.describe(check))
         return rec
