@@ -89,9 +89,13 @@ class ReleaseProblem:
         travel) and |b_z| at most coast_load, and b_y <= 0 (the pads pull the dart back along its axis:
         once they part it slides forward out of the jaws). The release the WSG can let go of cleanly.
         On the default board no start of 256 meets it at 2 m/s^2 (experiments/release_unloading.py).
-      coast_unload: a share of the torque limits, or None. With it, the 7 coast rows instead bound the
-        torques that take the pad load off at the release instant (unloading.unloading_torque: the
-        `unloaded` kind's coast, the gripper's orientation free) to that share of chain.torque_limit.
+      coast_unload: a share of the torque limits, or None. With it, the 7 coast rows instead bound,
+        per joint, the larger of two ratios of the unloaded coast (unloading.unloading_torque: the
+        `unloaded` kind's coast, the gripper's orientation free): the torque that takes the pad load
+        off at the release instant over that share of chain.torque_limit, and the joint speed at the
+        coast's ends, |v| + t_coast / 2 |qdd| to first order, over v_max. The release speed alone is
+        not enough: on a board 1.8 m out the coast's own acceleration carried joint 6 from 5.0 to
+        5.8 rad/s at its end (v_max 5.2).
     """
 
     q_max: jax.Array
@@ -217,9 +221,7 @@ def coast_rows(problem: ReleaseProblem, chain: kinematics.ArmChain, q: jax.Array
     """(7,) |qdd_i| / coast_accel_i - 1 of the ballistic coast at the release, or with coast_load the pad
     load rows (ReleaseProblem.coast_load; the last 4 then -1); all -1 without either."""
     if problem.coast_unload is not None:
-        tau_max = jnp.asarray(chain.torque_limit, q.dtype)
-        tau, _ = unloading.unloading_torque(chain, q, v, tau_max)
-        return jnp.abs(tau) / (jnp.asarray(problem.coast_unload, q.dtype) * tau_max) - 1.0
+        return unload_rows(problem, chain, q, v)
     if problem.coast_load is not None:
         b, _ = unloading.pad_load(chain, q, v)
         R = kinematics.forward(chain, q).tool_rot  # gripper frame: x finger travel, y approach (dart axis)
@@ -232,6 +234,17 @@ def coast_rows(problem: ReleaseProblem, chain: kinematics.ArmChain, q: jax.Array
 
     qdd = task_space.release_acceleration(chain, q, v)
     return jnp.sqrt(qdd**2 + 1e-12) / jnp.asarray(problem.coast_accel, q.dtype) - 1.0
+
+
+def unload_rows(problem: ReleaseProblem, chain: kinematics.ArmChain, q: jax.Array, v: jax.Array) -> jax.Array:
+    """(7,) the coast_unload rows (ReleaseProblem.coast_unload): per joint the larger of the unloading
+    torque's share of the limit at the release and the coast-end speed's share of v_max."""
+    tau_max = jnp.asarray(chain.torque_limit, q.dtype)
+    h = 0.5 * jnp.asarray(problem.t_coast, q.dtype)
+    tau, a = unloading.unloading_torque(chain, q, v, tau_max)
+    torque = jnp.abs(tau) / (jnp.asarray(problem.coast_unload, q.dtype) * tau_max)
+    speed = (jnp.abs(v) + h * jnp.sqrt(a**2 + 1e-12)) / jnp.asarray(problem.v_max, q.dtype)
+    return jnp.maximum(torque, speed) - 1.0
 
 
 def ramp_accel(problem: ReleaseProblem, chain: kinematics.ArmChain, q: jax.Array, v: jax.Array):

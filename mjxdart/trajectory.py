@@ -30,16 +30,18 @@ Four ramp kinds, all sampled on a fixed time grid t_k = k dt and returning q, qd
   fast release states of the default board would need ~10x the torque-limited joint accelerations
   to keep the gripper on the dart's parabola (release NLP with ReleaseProblem.coast_accel: no
   feasible start), so `smooth` stays the search default.
-* `unloaded` -- the trapezoid's ramps with an UNLOADED coast: through the coast the dart point
+* `unloaded` -- trapezoid-like ramps around an UNLOADED coast: through the coast the dart point
   follows the free dart's gravity parabola, at each instant with the joint accelerations that cost
   the least |tau / tau_max|^2 (mjxdart.unloading.coast_nodes; the gripper's orientation is left
   free, which is what keeps it within the torque limits where `ballistic`'s orientation task is not).
   The pads then carry nothing while they open, so the dart leaves on the same flight whenever they
-  part and the physics step resolves the release (mjxdart.convergence). It enters as a correction
-  delta(t) to the trapezoid's joint path: the unloaded coast minus the constant-velocity one inside
-  the coast (zero, with zero rate, at the release), and quintics from rest over the ramp up into it
-  and from it back to rest over the ramp down (q, qd, qdd continuous). The correction adds speed and
-  torque the trapezoid did not have: the limit reports check it.
+  part and the physics step resolves the release (mjxdart.convergence). Each joint's ramp up ends
+  in the coast's start state and its ramp down starts from the coast's end state, velocity AND
+  acceleration (trapezoid_ramp_to: the last jerk phase runs to the coast's acceleration instead of
+  to zero), so q, qd and qdd are continuous and the ramps carry the coast's acceleration on rather
+  than braking it and picking it up again. The coast adds speed and torque the trapezoid did not
+  have: the release NLP's coast_unload rows bound them at the coast's ends, the limit reports check
+  the whole plan.
 * `task_linear` -- the seed paper's first method (section III-E1): the dart point on a straight
   task-space line with constant acceleration to the release velocity and constant deceleration
   after it, by differential IK (mjxdart.task_space). It may leave the joint range or collide: the
@@ -220,6 +222,24 @@ def trapezoid_ramp(v: jax.Array, T: jax.Array, s: jax.Array, f: float = TRAPEZOI
     return out
 
 
+def trapezoid_ramp_to(v: jax.Array, a_end: jax.Array, T: jax.Array, s: jax.Array, f: float = TRAPEZOID_JERK_FRACTION):
+    """Ramp from rest (p = 0, qd = 0, qdd = 0) to (qd = v, qdd = a_end) over T: trapezoid_ramp's
+    acceleration profile, except that its last jerk phase runs from the plateau to a_end instead of
+    to 0 (the plateau then is (v - a_end f T / 2) / (T (1 - f))). With a_end = 0 it is trapezoid_ramp.
+
+    Args:
+      v, a_end: (..., 7) end velocity rad/s and end acceleration rad/s^2.  T: ramp time, s
+        (broadcasts).  s: times in [0, T], s (clipped).  f: jerk-phase fraction in (0, 0.5].
+    Returns:
+      (p, pd, pdd): travel from the start, rad; rad/s; rad/s^2.
+    """
+    tj = f * T
+    p, pd, pdd = trapezoid_ramp(v - 0.5 * a_end * tj, T, s, f)
+    x = jnp.clip(jnp.clip(s, 0.0, T) - (T - tj), 0.0, tj)  # time into the last jerk phase
+    k = a_end / tj
+    return p + k * x**3 / 6.0, pd + 0.5 * k * x**2, pdd + k * x
+
+
 LIMIT_MARGIN = 0.02  # rad kept free at the joint stops by the smooth ramp's rest ends
 
 
@@ -305,19 +325,29 @@ def _unload_nodes(params: ThrowParams, chain, tau_max, nodes: int):
     return tau, q - q_r - v_r * tau[:, None], qd - v_r, qdd
 
 
-def _unload_correction(params: ThrowParams, cfg: TrajectoryConfig, T: jax.Array, chain):
-    """(delta, delta_d, delta_dd), each (N, 7), at T = t - t_start (N, 1) of the `unloaded` kind."""
+def _unloaded_segments(params: ThrowParams, cfg: TrajectoryConfig, T: jax.Array, chain):
+    """(up, coast, down, q0, q_end) of the `unloaded` kind at T = t - t_start (N, 1): the unloaded coast
+    (unloading.coast_nodes) and per-joint trapezoid ramps planned INTO its start state and OUT OF its
+    end state (velocity and acceleration, trapezoid_ramp_to), so that the ramps carry the coast's own
+    acceleration instead of braking it to zero and picking it up again."""
     tau_max = jnp.asarray(chain.torque_limit, params.v_release.dtype)
     tn, d, dd, ddd = _unload_nodes(params, chain, tau_max, cfg.nodes)
-    t1 = params.t_up
-    t2 = t1 + params.t_coast
-    zero = jnp.zeros_like(params.v_release)
-    up = task_space.quintic(zero, zero, zero, d[0], dd[0], ddd[0], params.t_up, jnp.clip(T, 0.0, t1))
-    coast = task_space.hermite(tn, d, dd, ddd, T[:, 0] - t1 - 0.5 * params.t_coast)
-    down = task_space.quintic(d[-1], dd[-1], ddd[-1], zero, zero, zero, params.t_down, jnp.clip(T - t2, 0.0, params.t_down))
-    out = tuple(jnp.where(T < t2, c, dn) for c, dn in zip(coast, down, strict=True))
-    out = tuple(jnp.where(T < t1, u, o) for u, o in zip(up, out, strict=True))
-    return tuple(jnp.where(T < 0, 0.0, o) for o in out)
+    q_r, v_r = params.q_release, params.v_release
+    half = 0.5 * params.t_coast
+    t1, t2 = params.t_up, params.t_up + params.t_coast
+    q_cb, v_cb, a_cb = q_r - v_r * half + d[0], v_r + dd[0], ddd[0]
+    q_ce, v_ce, a_ce = q_r + v_r * half + d[-1], v_r + dd[-1], ddd[-1]
+    T_up, T_down = trapezoid_ramp_times(params, cfg.position_limit)
+    p_up = trapezoid_ramp_to(v_cb, a_cb, T_up, T_up)[0]
+    q0 = q_cb - p_up
+    pu, vu, au = trapezoid_ramp_to(v_cb, a_cb, T_up, T - (t1 - T_up))  # joint j rests until t1 - T_up[j]
+    up = (q0 + pu, vu, au)
+    q_c, v_c, a_c = task_space.hermite(tn, q_r + v_r * tn[:, None] + d, v_r + dd, ddd, T[:, 0] - t1 - half)
+    p_dn = trapezoid_ramp_to(v_ce, -a_ce, T_down, T_down)[0]
+    r = T_down - jnp.clip(T - t2, 0.0, T_down)  # time left in the ramp down
+    pd, vd, ad = trapezoid_ramp_to(v_ce, -a_ce, T_down, r)
+    down = (q_ce + p_dn - pd, vd, -ad)
+    return up, (q_c, v_c, a_c), down, q0, q_ce + p_dn
 
 
 @functools.partial(jax.jit, static_argnames=("nodes",))
@@ -434,8 +464,7 @@ def joint_trajectory(params: ThrowParams, cfg: TrajectoryConfig, t: jax.Array, c
             down = _quintic(q_ce, v_r, q_end, zero, params.t_down, jnp.clip(T - t2, 0.0, params.t_down))
         release_time = cfg.t_start + t1 + 0.5 * params.t_coast
         if cfg.kind == "unloaded":
-            corr = _unload_correction(params, cfg, T, chain)
-            up, coast, down = (tuple(a + b for a, b in zip(seg, corr, strict=True)) for seg in (up, coast, down))
+            up, coast, down, q0, q_end = _unloaded_segments(params, cfg, T, chain)
         segs = [
             ((T < 0), (q0 + 0 * T, zero + 0 * T, zero + 0 * T)),
             ((T < t1), up),
