@@ -25,7 +25,10 @@ import jax.numpy as jnp
 from mjxdart import drag as drag_mod
 from mjxdart import kinematics, rollout, trajectory
 from mjxdart import scene as scene_mod
+from mjxdart.process import configure_process
 from mjxdart.results_file import append_rows, git_commit
+
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "latency.csv"
 

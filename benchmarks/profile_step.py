@@ -44,7 +44,10 @@ from mujoco import mjx
 
 from mjxdart import bench, newton, plan_io, rollout, trajectory
 from mjxdart import drag as drag_mod
+from mjxdart.process import configure_process
 from mjxdart.results_file import append_rows, git_commit
+
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "profile.csv"
 DEFAULT_PLAN = pathlib.Path(__file__).resolve().parent.parent / "experiments" / "results" / "default_plan_cpu.json"

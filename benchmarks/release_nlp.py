@@ -33,7 +33,10 @@ from mjxdart import board as board_mod
 from mjxdart import flight, kinematics, nlp_processes, release, search
 from mjxdart import scene as scene_mod
 from mjxdart.limits import get_limits
+from mjxdart.process import configure_process
 from mjxdart.results_file import append_rows, git_commit
+
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "release_nlp.csv"
 

@@ -24,7 +24,10 @@ import numpy as np
 from mjxdart import board as board_mod
 from mjxdart import search
 from mjxdart.limits import get_limits
+from mjxdart.process import configure_process
 from mjxdart.results_file import append_rows, git_commit
+
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "time_to_solution.csv"
 TARGETS = [(2.0, -0.3, 1.5), (2.0, 0.0, 1.6), (2.2, -0.5, 1.4)]

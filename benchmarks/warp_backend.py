@@ -34,7 +34,10 @@ from mujoco import rollout as mj_rollout
 from mjxdart import bench, flight, kinematics, rollout, trajectory
 from mjxdart import drag as drag_mod
 from mjxdart import scene as scene_mod
+from mjxdart.process import configure_process
 from mjxdart.results_file import append_rows, git_commit
+
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "warp_backend.csv"
 CONTACTS_PER_LANE = 8  # four sphere-capsule pad pairs give one contact each; room to spare

@@ -20,6 +20,9 @@ import time
 import numpy as np
 
 from mjxdart import c_reference, plan_io
+from mjxdart.process import configure_process
+
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results" / "converged_check_cpu.json"
 VARIANTS = {

@@ -22,6 +22,9 @@ import numpy as np  # noqa: E402
 
 from mjxdart import board as board_mod  # noqa: E402
 from mjxdart import drag, flight  # noqa: E402
+from mjxdart.process import configure_process
+
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
 
 DT, STEPS = 1e-3, 1500
 OUT = pathlib.Path(__file__).resolve().parent / "figures" / "drag_validation.png"

@@ -29,6 +29,9 @@ from mjxdart import drag as drag_mod
 from mjxdart import flight, kinematics, release, rollout, search, shaping, trajectory
 from mjxdart import scene as scene_mod
 from mjxdart.limits import get_limits
+from mjxdart.process import configure_process
+
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
 
 
 def main(argv=None):

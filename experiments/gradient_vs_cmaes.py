@@ -40,6 +40,9 @@ from mjxdart import board as board_mod
 from mjxdart import drag as drag_mod
 from mjxdart import flight, journal, rollout, search
 from mjxdart.limits import get_limits
+from mjxdart.process import configure_process
+
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
 
 GRID = [(2.0, -0.3), (1.8, -0.1), (2.2, -0.5), (2.4, 0.1), (1.8, 0.3), (2.2, 0.1), (2.0, 0.3), (2.4, -0.3)]
 FD_STEPS = (0.003, 0.01, 0.03)  # rad/s, central differences of the full rollout

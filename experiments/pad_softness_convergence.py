@@ -39,6 +39,9 @@ import numpy as np  # noqa: E402
 
 from mjxdart import c_reference, plan_io, rollout  # noqa: E402
 from mjxdart import drag as drag_mod  # noqa: E402
+from mjxdart.process import configure_process  # noqa: E402
+
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 DEFAULT_PLAN = RESULTS / "default_plan_cpu.json"

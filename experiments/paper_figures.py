@@ -20,6 +20,9 @@ import numpy as np
 from mjxdart import drag as drag_mod
 from mjxdart import flight, kinematics, plan_io, plots, rollout, trajectory
 from mjxdart import scene as scene_mod
+from mjxdart.process import configure_process
+
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
 
 OUT = pathlib.Path(__file__).resolve().parent / "figures" / "paper_figures.png"
 

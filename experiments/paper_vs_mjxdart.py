@@ -32,6 +32,9 @@ from mjxdart import collision, flight, journal, kinematics, release, rollout, se
 from mjxdart import drag as drag_mod
 from mjxdart import scene as scene_mod
 from mjxdart.limits import get_limits
+from mjxdart.process import configure_process
+
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
 
 FOLLOW_CAP = 0.3  # m of tool travel after the release (the paper's proposed cap)
 GRID = list(itertools.product((2.0, 1.8, 2.2, 2.4), (-0.3, -0.5, -0.1, 0.1, 0.3)))

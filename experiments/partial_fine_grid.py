@@ -29,6 +29,9 @@ import numpy as np  # noqa: E402
 from mjxdart import board as board_mod  # noqa: E402
 from mjxdart import c_reference, plan_io, rollout  # noqa: E402
 from mjxdart import drag as drag_mod  # noqa: E402
+from mjxdart.process import configure_process  # noqa: E402
+
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
 
 ROOT = pathlib.Path(__file__).resolve().parent
 FINE, COARSE = 1 / 32000, 1e-3

@@ -22,6 +22,9 @@ import numpy as np
 from mjxdart import board as board_mod
 from mjxdart import flight, kinematics, release, rollout, scene
 from mjxdart.limits import get_limits
+from mjxdart.process import configure_process
+
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
 
 
 def main() -> None:

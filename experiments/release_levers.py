@@ -45,6 +45,9 @@ import numpy as np  # noqa: E402
 
 from mjxdart import c_reference, kinematics, plan_io, rollout, trajectory  # noqa: E402
 from mjxdart import scene as scene_mod  # noqa: E402
+from mjxdart.process import configure_process  # noqa: E402
+
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
 
 GRIDS = (0.001, 0.0005, 0.00025, 0.000125)  # s
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"

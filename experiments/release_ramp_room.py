@@ -18,6 +18,9 @@ import numpy as np
 from mjxdart import board as board_mod
 from mjxdart import flight, kinematics, release, rollout, scene
 from mjxdart.limits import get_limits
+from mjxdart.process import configure_process
+
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
 
 OPEN_BOX = dict(bb_min=np.array([-0.5, -1.5, 0.3]), bb_max=np.array([1.2, 0.8, 2.0]))
 

@@ -31,6 +31,9 @@ from mjxdart import board as board_mod
 from mjxdart import flight, kinematics, release, search, task_space, unloading
 from mjxdart import scene as scene_mod
 from mjxdart.limits import get_limits
+from mjxdart.process import configure_process
+
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results" / "release_unloading_cpu.json"
 

@@ -42,6 +42,9 @@ from mjxdart import compile_cache, journal, robust, rollout, search
 from mjxdart import drag as drag_mod
 from mjxdart import scene as scene_mod
 from mjxdart.limits import get_limits
+from mjxdart.process import configure_process
+
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 

@@ -39,6 +39,9 @@ from mjxdart import board as board_mod
 from mjxdart import collision, flight, kinematics, release, rollout, rrt, search, task_space, trajectory
 from mjxdart import scene as scene_mod
 from mjxdart.limits import get_limits
+from mjxdart.process import configure_process
+
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
 
 FOLLOW_CAP = 0.3  # m of tool travel in the paper_linear follow-through
 BOARDS = [(1.6, 0.0, 1.5), (2.0, -0.3, 1.5), (2.4, 0.3, 1.6)]

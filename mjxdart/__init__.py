@@ -1,14 +1,69 @@
-"""mjxdart: GPU-batched dart throwing with a KUKA iiwa 14 + Schunk WSG 50 in MuJoCo MJX."""
+"""mjxdart: GPU-batched dart throwing with a KUKA iiwa 14 + Schunk WSG 50 in MuJoCo MJX.
 
-from mjxdart._xla_env import configure_xla_flags as _configure_xla_flags
+The public face (``__all__``): plan a throw (``solve_throw`` with ``SearchOptions``), re-simulate it
+(``simulate_plan``), check it in the converged physics (``check_plan``), harden it against gripper
+timing (``harden_plan``), read and write plan.json, and the board and joint-limit helpers. The
+modules behind it are listed in README.md's layout.
 
-_configure_xla_flags()  # before jax initialises any backend
+Importing mjxdart changes no process-wide state: not ``jax.config``, not ``XLA_FLAGS``. The entry
+points above run with float32 matmuls at full precision in scope (``precise``; GPUs default them to
+TF32, too coarse for the release NLP and MJX contact). On a CPU with jax 0.7.1-0.10.x, MJX needs an
+XLA:CPU flag set before jax starts a backend: call ``configure_xla_flags()`` first (the ``mjxdart``
+command does), or MJX runs 100-1000x slower there (``mjxdart._xla_env``).
+"""
 
-import jax as _jax  # noqa: E402
-
-# GPUs default float32 matmuls to TF32 (~1e-3 relative error): kinematics, the release NLP's 1e-5
-# feasibility and MJX contact all need true float32. Measured on an H100: with the default
-# precision 0 of 4096 release starts converged where CPU float32 converged 2-7 %.
-_jax.config.update("jax_default_matmul_precision", "highest")
+import contextlib as _contextlib
+import importlib.util as _importlib_util
+import io as _io
+import sys as _sys
 
 __version__ = "0.1.0"
+
+
+def _import_mjx_quietly() -> None:
+    """Imports mujoco.mjx, dropping the two lines it prints when Warp is not installed ("Failed to
+    import warp: ...", "Failed to import mujoco_warp: ..."); anything else it prints goes through."""
+    if "mujoco.mjx" in _sys.modules or _importlib_util.find_spec("warp") is not None:
+        return
+    buf = _io.StringIO()
+    with _contextlib.redirect_stdout(buf):
+        import mujoco.mjx  # noqa: F401
+    for line in buf.getvalue().splitlines():
+        if not line.startswith(("Failed to import warp:", "Failed to import mujoco_warp:")):
+            print(line)
+
+
+_import_mjx_quietly()
+
+from mjxdart._xla_env import configure_xla_flags  # noqa: E402
+from mjxdart.board import BoardPose, board_at, default_board  # noqa: E402
+from mjxdart.convergence import check_plan  # noqa: E402
+from mjxdart.limits import PRESETS, JointLimits, get_limits  # noqa: E402
+from mjxdart.plan_io import read_plan, write_plan  # noqa: E402
+from mjxdart.precision import precise  # noqa: E402
+from mjxdart.robust import RobustOptions, harden_plan  # noqa: E402
+from mjxdart.rollout import ThrowNoise, ThrowResult, simulate_plan  # noqa: E402
+from mjxdart.search import SearchOptions, ThrowPlan, solve_throw  # noqa: E402
+
+__all__ = [
+    "BoardPose",
+    "JointLimits",
+    "PRESETS",
+    "RobustOptions",
+    "SearchOptions",
+    "ThrowNoise",
+    "ThrowPlan",
+    "ThrowResult",
+    "__version__",
+    "board_at",
+    "check_plan",
+    "configure_xla_flags",
+    "default_board",
+    "get_limits",
+    "harden_plan",
+    "precise",
+    "read_plan",
+    "simulate_plan",
+    "solve_throw",
+    "write_plan",
+]

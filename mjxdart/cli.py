@@ -113,12 +113,13 @@ def _cmd_throw(args: argparse.Namespace) -> int:
     from mjxdart import plan_io, search
     from mjxdart import scene as scene_mod
 
-    log = (lambda s: None) if args.json else (lambda s: print(f"[{time.strftime('%H:%M:%S')}] {s}", flush=True))
+    log = _logger(args)
     board = board_mod.board_at(centre)
     noise, ropts = _robust_settings(args)
     options = search.SearchOptions(n_starts=args.starts, candidates=args.candidates, refine_iterations=args.refine,
                                    stall_iterations=args.stall, kind=args.kind, method=args.method, speed_limit=args.speed_limit,
-                                   lanes_within_tol=_lanes_within_tol(args, ropts), physics_substeps=args.physics_substeps)  # fmt: skip
+                                   lanes_within_tol=_lanes_within_tol(args, ropts), physics_substeps=args.physics_substeps,
+                                   verbose=args.verbose)  # fmt: skip
     scene = scene_mod.load_scene()
     _check_reference_step(args.reference_step, scene)
     drag = drag_mod.WeathervaneDrag()
@@ -228,8 +229,9 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     noise, ropts = _robust_settings(args)
     options = search.SearchOptions(n_starts=args.starts, candidates=args.candidates, refine_iterations=args.refine,
                                    stall_iterations=args.stall, kind=args.kind, method=args.method, speed_limit=args.speed_limit,
-                                   lanes_within_tol=_lanes_within_tol(args, ropts), physics_substeps=args.physics_substeps)  # fmt: skip
-    spec = {"centres": centres.tolist(), "preset": args.preset, "seed": args.seed, "options": dataclasses.asdict(options)}
+                                   lanes_within_tol=_lanes_within_tol(args, ropts), physics_substeps=args.physics_substeps,
+                                   verbose=args.verbose)  # fmt: skip
+    spec = {"centres": centres.tolist(), "preset": args.preset, "seed": args.seed, "options": {k: v for k, v in dataclasses.asdict(options).items() if k != "verbose"}}
     if noise is not None:  # only then: a sweep without hardening keeps the spec it always had
         spec["robust"] = {"noise": dataclasses.asdict(noise), "options": ropts.spec()}
     out.mkdir(parents=True, exist_ok=True)
@@ -237,7 +239,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         sweep.write_spec(out, spec)
     except sweep.SweepError as e:
         raise UserError(str(e)) from None
-    log = (lambda s: print(f"[{time.strftime('%H:%M:%S')}] {s}", file=sys.stderr, flush=True))
+    log = _logger(args, sys.stderr, quiet=False)
     quiet = (lambda s: None) if args.json else log
     if args.workers > 1:
         rc = sweep.spawn_workers(_without_option(args._argv, "--workers"), args.workers, quiet)
@@ -550,7 +552,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     from mjxdart import bench
     from mjxdart.results_file import append_rows, git_commit
 
-    log = (lambda s: None) if args.json else (lambda s: print(f"[{time.strftime('%H:%M:%S')}] {s}", flush=True))
+    log = _logger(args)
     device = jax.devices()[0]
     batches = args.batches or bench.default_batches(device, args.phase)
     scene, chain = bench.load_scene_and_chain()
@@ -623,6 +625,8 @@ THROW_METHODS = ("gauss-newton", "aim-off", "cmaes", "auto")  # = mjxdart.search
 
 def _add_check_options(p: argparse.ArgumentParser, what: str, search: bool = True) -> None:
     if search:
+        p.add_argument("--verbose", action="store_true",
+                       help="progress lines carry every lane's error array (default: the best lane and how many are within the goal)")  # fmt: skip
         p.add_argument("--physics-substeps", type=_positive_int("--physics-substeps", 1, 256), default=1,
                        help="physics steps per 1 ms control period in the search's rollouts (each command held "
                             "over them; default 1)")  # fmt: skip
@@ -812,10 +816,22 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _logger(args, stream=None, quiet: bool | None = None):
+    """The progress printer of a command: "[HH:MM:SS +ELAPSED s] message", one line each, flushed;
+    silent under --json (quiet None) or when quiet is True."""
+    t0 = time.perf_counter()
+    if (getattr(args, "json", False) if quiet is None else quiet):
+        return lambda s: None
+    return lambda s: print(f"[{time.strftime('%H:%M:%S')} +{time.perf_counter() - t0:.0f} s] {s}", file=stream or sys.stdout, flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)  # argparse errors exit 2 with a one-line message
     args._argv = list(sys.argv[1:] if argv is None else argv)
+    from mjxdart.process import configure_process
+
+    configure_process()  # the XLA:CPU flag and full matmul precision, for this process (not on import)
     if args.command in ("throw", "sweep", "simulate", "render"):
         from mjxdart import compile_cache
 

@@ -110,14 +110,13 @@ def check_plan_file(path, d: dict, reference_substeps: int = REFERENCE_SUBSTEPS,
 def describe(check: dict) -> str:
     """One line for a person: the converged hit and the verdict."""
     e = check["converged_error_m"]
-    err = "no board crossing" if not np.isfinite(e) else f"{e * 1e3:.1f} mm from the bull, {check['converged_score']}"
+    err = "no board crossing" if not np.isfinite(e) else f"{e * 1e3:.1f} mm from the bull ({check['converged_score']})"
     verdict = "converged" if check["converged"] else "UNCONVERGED"
     half = check["halving_shift_m"]
     rec = check["recorded_shift_m"]
-    return (f"converged physics (C float64, {check['control_period_s'] * 1e3:g} ms commands held, "
-            f"1/{check['reference_substeps']} of it per step): {err} | halving the plan's step moves the hit "
-            f"{half * 1e3:.1f} mm, the reference is {'-' if rec is None else f'{rec * 1e3:.1f} mm'} from the recorded hit: "
-            f"{verdict}")  # fmt: skip
+    step = f"{check['control_period_s'] * 1e3:g}/{check['reference_substeps']} ms"
+    return (f"{verdict}: {err} at {step} (C float64, commands held {check['control_period_s'] * 1e3:g} ms); halving "
+            f"the step moves it {half * 1e3:.1f} mm; {'-' if rec is None else f'{rec * 1e3:.1f} mm'} from the recorded hit")  # fmt: skip
 
 
 def finite_json(x):

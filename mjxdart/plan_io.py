@@ -102,8 +102,18 @@ def plan_to_dict(plan, result, scene, drag_model) -> dict:
     }
 
 
-def write_plan(path, plan, result, scene, drag_model) -> dict:
-    """Serialises and writes plan.json atomically; returns the dict."""
+def write_plan(path, plan, result, scene=None, drag_model=None) -> dict:
+    """Serialises a search.ThrowPlan and its rollout.ThrowResult and writes plan.json atomically;
+    returns the dict (the form read_plan returns). scene: the one the plan was searched in (default
+    scene.load_scene()); drag_model: the search's (default drag.WeathervaneDrag(), solve_throw's)."""
+    if scene is None:
+        from mjxdart import scene as scene_mod
+
+        scene = scene_mod.load_scene()
+    if drag_model is None:
+        from mjxdart import drag as drag_mod
+
+        drag_model = drag_mod.WeathervaneDrag()
     d = plan_to_dict(plan, result, scene, drag_model)
     atomic_write_text(path, json.dumps(d, indent=1, allow_nan=True))
     return d

@@ -43,6 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjxdart import chunking, cmaes, rollout
+from mjxdart.precision import precise
 
 # m per unit of penalised share (and per limit excess). 20x the search's CMA_PENALTY (0.05 m) on
 # purpose: the robust fitness is a mean over draws, so with 0.05 m a member with 1 saturated draw of
@@ -469,6 +470,7 @@ def plan_setting(plan, scene=None, drag=None) -> PlanSetting:
     return PlanSetting(scene, drag, chain, v_max, plan_limits, traj, cfg, limit_excess, program, board)
 
 
+@precise
 def harden_plan(plan, result, noise: rollout.ThrowNoise, key: jax.Array, options: RobustOptions = RobustOptions(),
                 scene=None, drag=None, progress=print, lanes=None, setting: PlanSetting | None = None):  # fmt: skip
     """A search.ThrowPlan (and its ThrowResult) -> (ThrowPlan, ThrowResult, info): `harden` around the

@@ -39,6 +39,7 @@ from mjxdart import board as board_mod
 from mjxdart import chunking, flight, kinematics, newton, trajectory
 from mjxdart import drag as drag_mod
 from mjxdart import scene as scene_mod
+from mjxdart.precision import precise
 
 CLEAR_DISTANCE = 0.01  # m: every pad this far from the released dart hands it to the dart-only flight
 WATCH_DISTANCE = 0.05  # m: after the handoff, every pad this far from the dart ends the full-scene phase
@@ -682,6 +683,26 @@ def shared_throw_program(scene, chain, cfg: RolloutConfig, dynamic_horizon: bool
     compiles in 30-90 s on a 2-core CPU) and, at one width, one program (bit-identical runs on a CPU;
     on a GPU see throw_program). Benchmarks that time compilation call throw_program itself."""
     return _shared(scene, chain, ("throw", cfg, dynamic_horizon), lambda: throw_program(scene, chain, cfg, dynamic_horizon))
+
+
+@precise
+def simulate_plan(d: dict, scene=None, drag=None) -> ThrowResult:
+    """A validated plan dict (mjxdart.plan_io.read_plan) re-simulated in MJX as its search ran it: its
+    parameters on its time grid and horizon, at its physics step (scene.physics_substeps), with its
+    drag model (drag.from_plan, unless `drag` is given), through the search's own program at the
+    recorded batch width, so that on a CPU the recorded hit comes back exactly. One unbatched
+    ThrowResult (hit_board (2,) m, error m, flags). The command series is this version's derivation
+    from the parameters (stored_commands_error says whether it matches the stored one); the
+    converged verdict is convergence.check_plan's (C MuJoCo float64, the stored commands)."""
+    scene = scene_mod.load_scene() if scene is None else scene
+    chain = kinematics.chain_from_scene(scene)
+    params, cfg, board = throw_from_plan(d)
+    drag = drag_mod.from_plan(d) if drag is None else drag
+    width = int(d["trajectory"].get("sim_batch", 1))
+    horizon = plan_horizon(d)
+    program = shared_throw_program(scene, chain, cfg, dynamic_horizon=horizon is not None)
+    out = program(widen(params, width), widen(board, width), drag, *(() if horizon is None else (horizon,)))
+    return jax.tree.map(lambda x: x[0], out)
 
 
 BYTES_PER_THROW = 1.6e6  # device memory per throw at batch >= 8192 (H100, benchmarks/README.md: 1.45-1.54 MB)

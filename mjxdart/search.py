@@ -54,6 +54,7 @@ from mjxdart import cmaes, flight, kinematics, nlp_processes, release, rollout, 
 from mjxdart import drag as drag_mod
 from mjxdart import scene as scene_mod
 from mjxdart.limits import JointLimits
+from mjxdart.precision import precise
 
 METHODS = ("gauss-newton", "aim-off", "cmaes", "auto")
 CLOSED_LOOP_METHODS = ("gauss-newton", "cmaes", "auto")  # batched over all candidate lanes
@@ -132,6 +133,8 @@ class SearchOptions:
         accurate first, and the first that passes it is kept (0: off; the kept lane is then the most
         accurate clean one, as the check after the search may flag). On a 24-board sweep a lane that
         was clean at the search's step landed 59 mm off in the converged physics.
+      verbose: progress lines carry every lane's error (and limit excess) array; without it one
+        line per stage gives the best lane and how many lanes are within ACCEPT_ERROR and clean.
       unload_torque: ('unloaded' kind) the share of the torque limits the release NLP lets the unloaded
         coast take at the release instant (ReleaseProblem.coast_unload); None: no such rows.
       shape: move every candidate (release state and ramp durations) by mjxdart.shaping until its
@@ -161,6 +164,7 @@ class SearchOptions:
     physics_substeps: int = 1
     unload_torque: float | None = 0.9
     check_lanes: int = 4
+    verbose: bool = False
 
     def generations(self) -> int:
         """CMA-ES generations in use."""
@@ -325,6 +329,22 @@ def _accepted_error(clean: np.ndarray, err: np.ndarray, n: int = 1) -> float:
     return float(np.sort(np.where(clean & (err <= ACCEPT_ERROR), err, np.inf))[n - 1])
 
 
+def lane_summary(err_m, clean=None, verbose: bool = False, name: str = "lanes") -> str:
+    """One progress phrase for k lanes' errors err_m (k,) m and, if given, their clean flags (k,):
+    "best 0.4 mm (#3), 5 of 16 lanes within 5 mm and clean"; with `verbose` the per-lane errors in mm
+    follow. Non-finite errors (lanes that never reached the board) count as outside."""
+    err = np.asarray(err_m, np.float64).reshape(-1) * 1e3
+    finite = np.isfinite(err)
+    ok = finite & (err <= ACCEPT_ERROR * 1e3)
+    if clean is not None:
+        ok &= np.asarray(clean, bool).reshape(-1)
+    best = f"best {np.min(err[finite]):.1f} mm (#{int(np.flatnonzero(finite)[np.argmin(err[finite])])})" if finite.any() else "no lane reached the board"
+    out = f"{best}, {int(ok.sum())} of {len(err)} {name} within {ACCEPT_ERROR * 1e3:g} mm" + (" and clean" if clean is not None else "")
+    if verbose:
+        out += f"; per lane {np.array2string(np.round(err, 1), max_line_width=1 << 20)} mm"
+    return out
+
+
 def _nth(n: int) -> str:
     """'best ' (n = 1) or 'n-th best ' for progress lines."""
     return "best " if n == 1 else f"{n}-th best "
@@ -394,13 +414,14 @@ def _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board
         best_use = np.where(better[:, None], use, best_use)
         best_f = np.where(better, f, best_f)
         scale = jnp.where(m, jnp.minimum(scale * 1.5, 1.0), scale * 0.5)
-        over = "" if joint_use is None else f"; over limits by {np.round(_limit_excess(best_use) * 100, 1)} %"
+        over = ""
+        if joint_use is not None and options.verbose:
+            over = f"; over limits by {np.array2string(np.round(_limit_excess(best_use) * 100, 1), max_line_width=1 << 20)} %"
         over += f"; {int(np.sum(~alive))} lanes retired" if not alive.all() else ""
         clean = _loop_clean(best_r, best_use)
         accepted.append(_accepted_error(clean, best_err, n))
         over += f"; {_nth(n)}accepted {accepted[-1] * 1e3:.2f} mm"
-        progress(f"refine {it + 1}: lane errors {np.round(best_err * 1e3, 1)} mm{over} (step {t_sim - t_it:.2f} s, "
-                 f"rollout {t_end - t_sim:.2f} s, bookkeeping {time.perf_counter() - t_end:.2f} s)")  # fmt: skip
+        progress(f"refine {it + 1}: {lane_summary(best_err, clean, options.verbose)}{over} ({t_end - t_it:.1f} s)")
     return best_p, best_r, best_err
 
 
@@ -478,8 +499,11 @@ def _refine_cmaes(options, key, params_k, results, boards, sim, gn_step, board_j
         best_p, best_r = _take(mk, trial, best_p), _take(mk, res, best_r)
         best_f = np.where(better, f, best_f)
         best_err = np.where(better, np.asarray(res.error, np.float64), best_err)
-        progress(f"cma-es {g + 1}: best fitness per lane {np.round(np.min(best_f[: m * P].reshape(m, P), axis=1) * 1e3, 1)} mm; "
-                 f"sigma {np.round(np.asarray(states.sigma), 4)}")  # fmt: skip
+        lane_f = np.min(best_f[: m * P].reshape(m, P), axis=1)
+        line = f"cma-es {g + 1}: best fitness {np.min(lane_f) * 1e3:.1f} mm over {m} lanes"
+        if options.verbose:
+            line += f"; per lane {np.round(lane_f * 1e3, 1)} mm, sigma {np.round(np.asarray(states.sigma), 4)}"
+        progress(line)
     stats["cma_generations"] = stats.get("cma_generations", 0) + done
     return best_p, best_r, best_err
 
@@ -653,7 +677,7 @@ def first_rollout(
         aims = aims - miss
         Z = retarget(problem_j, board_j, aims, Z).z
     ev = retarget(problem_j, board_j, aims, Z)
-    progress(f"drag aim-off: predicted misses {np.round(np.linalg.norm(np.asarray(dragged(Z)), axis=1) * 1e3, 2)} mm")
+    progress(f"drag aim-off: predicted misses {lane_summary(np.linalg.norm(np.asarray(dragged(Z)), axis=1), None, options.verbose, 'starts')}")
 
     # 3. Ramps for every candidate, then all simulated in one batch (common horizon). With `shape`, the
     #    whole throw (release state and ramp durations) is moved until the planned ramp keeps the joint
@@ -702,8 +726,8 @@ def first_rollout(
     err = np.asarray(results.error)
     t_ramps, t_sim = t_sim - t_ramps, time.perf_counter() - t_sim
     clean = np.array([not r.violated for r in reports]) & ~np.asarray(results.torque_saturated)
-    progress(f"{k} candidate throws simulated: errors {np.round(err * 1e3, 1)} mm; limit-clean {clean.astype(int)} "
-             f"(ramps {t_ramps:.2f} s, rollout {t_sim:.2f} s)")  # fmt: skip
+    progress(f"{k} candidate throws simulated: {lane_summary(err, clean, options.verbose, 'candidates')} "
+             f"(ramps {t_ramps:.1f} s, rollout {t_sim:.1f} s)")  # fmt: skip
     return Candidates(
         options=options, key=key, board=board, board_j=board_j, boards=boards, limits=limits, plan_limits=plan_limits,
         problem=problem, problem_j=problem_j, scene=scene, chain=chain, drag=drag, params_k=params_k, results=results,
@@ -766,6 +790,7 @@ def _best_lane(err, reports, results, recontact: bool):
     return int(np.argmin(key)), clean
 
 
+@precise
 def solve_throw(
     key: jax.Array,
     board: board_mod.BoardPose,
@@ -878,8 +903,7 @@ def _solve(key, board, limits, options, drag, scene, progress, warm_states):
         z = jnp.concatenate([params.q_release, params.v_release])
         feasible_j = bool(c.nlp_violation[j] <= 1e-5)  # the lane's NLP start
         best = (float(result.error), params, result, z, reps[j], aims[j])
-        progress(f"closed loop: lane errors {np.round(err * 1e3, 1)} mm; clean (limits, no saturation, no "
-                 f"recontact) {clean.astype(int)}; best #{j}")  # fmt: skip
+        progress(f"closed loop: {lane_summary(err, clean, options.verbose)} (clean: limits, no saturation, no recontact)")
         if options.check_lanes:
             eligible = np.flatnonzero(clean & (np.asarray(err) <= ACCEPT_ERROR))
             j = _converged_lane(c, params_k, results, eligible[np.argsort(np.asarray(err)[eligible])], j, stats, progress)

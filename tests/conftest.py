@@ -1,8 +1,10 @@
 """Shared test setup: the XLA:CPU flag before jax loads, x64 off by default, one scene per session."""
 
-from mjxdart._xla_env import configure_xla_flags
+from mjxdart.process import configure_process
 
-configure_xla_flags()
+# The XLA:CPU flag before jax starts a backend, and the precision the entry points set in scope for
+# the whole session: the tests call the library's internals too (mjxdart.process).
+configure_process()
 
 import atexit  # noqa: E402
 import os  # noqa: E402
