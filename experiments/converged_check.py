@@ -3,7 +3,9 @@
 For each plan file: its stored command series, each row held over its 1 ms control period, replayed
 at physics steps of 1 ms / n for n in --substeps (mjxdart.c_reference.held_hits); then, at the
 reference step (1/16 ms), the same replay with the pad contact's solref time constant 2 -> 4 ms, the
-pad friction x0.8 and x1.2, and the elliptic friction cone (the issue's sensitivity table).
+pad friction x0.8 and x1.2, and the elliptic friction cone (the issue's sensitivity table), each
+variant also at 2x and 4x the reference's substeps: its shift is meaningful only where the variant
+itself has converged.
 
 Run: python experiments/converged_check.py PLAN.json [PLAN2.json ...] [--substeps 1,2,4,8,16,32,64]
 Writes experiments/results/converged_check_cpu.json and prints a table (mm from the bull).
@@ -24,6 +26,8 @@ from mjxdart.process import configure_process
 
 configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
 
+VARIANT_REFINEMENT = (1, 2, 4)  # each variant also at 2x and 4x the reference's substeps: a variant model may
+#   need a finer step than the scene's (the elliptic cone on this grasp: docs/sharp-bits.md)
 RESULTS = pathlib.Path(__file__).resolve().parent / "results" / "converged_check_cpu.json"
 VARIANTS = {
     "pads 4 ms": dict(pad_time_constant=0.004),
@@ -49,9 +53,14 @@ def main() -> None:
             rows = c_reference.held_hits(d, subs, tmp)
             ref = np.asarray(next(r for r in rows if r["substeps"] == args.reference)["hit_board_m"])
             sens = {}
-            for name, v in VARIANTS.items():
-                r = c_reference.held_hits(d, [args.reference], tmp, **v)[0]
-                sens[name] = {"hit_board_m": r["hit_board_m"], "shift_m": float(np.linalg.norm(np.asarray(r["hit_board_m"]) - ref))}
+            for name, v in VARIANTS.items():  # each model at the reference step and finer: is the variant itself converged?
+                steps = [args.reference * f for f in VARIANT_REFINEMENT]
+                vr = c_reference.held_hits(d, steps, tmp, **v)
+                hits = [np.asarray(r["hit_board_m"]) for r in vr]
+                sens[name] = {"hit_board_m": vr[0]["hit_board_m"], "shift_m": float(np.linalg.norm(hits[0] - ref)),
+                              "finer": [{"substeps": r["substeps"], "hit_board_m": r["hit_board_m"],
+                                         "shift_m": float(np.linalg.norm(h - ref))} for r, h in zip(vr[1:], hits[1:], strict=True)],
+                              "halving_shift_m": float(np.linalg.norm(hits[1] - hits[0]))}  # fmt: skip
             rec = d.get("simulated", {}).get("hit_board")
             out.append({"plan": str(path), "recorded_hit_board_m": rec, "held": rows, "reference_substeps": args.reference,
                         "sensitivity": sens, "wall_s": round(time.perf_counter() - t, 1)})
@@ -63,7 +72,9 @@ def main() -> None:
                 print(f"  1/{r['substeps']:<3} ms: hit {np.round(h * 1e3, 1).tolist()} mm, {r['error_m'] * 1e3:.1f} mm from the bull{step}")
                 prev = h
             for name, s in sens.items():
-                print(f"  at 1/{args.reference} ms, {name}: the hit moves {s['shift_m'] * 1e3:.1f} mm")
+                finer = ", ".join(f"1/{f['substeps']}: {f['shift_m'] * 1e3:.1f}" for f in s["finer"])
+                print(f"  at 1/{args.reference} ms, {name}: the hit moves {s['shift_m'] * 1e3:.1f} mm (the variant at {finer} mm; "
+                      f"its own halving {s['halving_shift_m'] * 1e3:.1f} mm)")
     pathlib.Path(args.out).write_text(json.dumps(out, indent=1))
     print(f"wrote {args.out}")
 

@@ -91,6 +91,7 @@ def _summary(plan, result, stats, board_centre) -> dict:
 
 
 def _cmd_throw(args: argparse.Namespace) -> int:
+    run, options, noise, ropts = _settings(args)
     centre = validate_board(args.board)
     from mjxdart import limits as limits_mod
 
@@ -107,7 +108,7 @@ def _cmd_throw(args: argparse.Namespace) -> int:
 
     # On a CPU the release NLP is split over processes: its workers start now, so their imports overlap
     # this process's tracing instead of delaying the NLP (none on an accelerator: cpu_parts is 1).
-    nlp_processes.warm_up(release.cpu_parts(args.starts) - 1)
+    nlp_processes.warm_up(release.cpu_parts(options.n_starts) - 1)
     from mjxdart import board as board_mod
     from mjxdart import drag as drag_mod
     from mjxdart import plan_io, search
@@ -115,11 +116,6 @@ def _cmd_throw(args: argparse.Namespace) -> int:
 
     log = _logger(args)
     board = board_mod.board_at(centre)
-    noise, ropts = _robust_settings(args)
-    options = search.SearchOptions(n_starts=args.starts, candidates=args.candidates, refine_iterations=args.refine,
-                                   stall_iterations=args.stall, kind=args.kind, method=args.method, speed_limit=args.speed_limit,
-                                   lanes_within_tol=_lanes_within_tol(args, ropts), physics_substeps=args.physics_substeps,
-                                   verbose=args.verbose)  # fmt: skip
     scene = scene_mod.load_scene()
     _check_reference_step(args.reference_step, scene)
     drag = drag_mod.WeathervaneDrag()
@@ -137,6 +133,7 @@ def _cmd_throw(args: argparse.Namespace) -> int:
         robust_info = robust.report(info, ropts, nominal)
     out.mkdir(parents=True, exist_ok=True)
     plan_io.write_plan(out / "plan.json", plan, result, scene, drag)
+    _write_config(out, "throw", dict(run, board=centre), options, ropts)
     summary = _summary(plan, result, stats, centre)
     summary["plan"] = str(out / "plan.json")
     if robust_info is not None:
@@ -159,7 +156,7 @@ def _cmd_throw(args: argparse.Namespace) -> int:
     else:
         print(
             f"target {centre} m | hit ({summary['hit_board_m'][0] * 1e3:+.1f}, {summary['hit_board_m'][1] * 1e3:+.1f}) mm"
-            f" | error {summary['error_mm']:.1f} mm at the search's {scene.timestep / args.physics_substeps * 1e3:g} ms physics step"
+            f" | error {summary['error_mm']:.1f} mm at the search's {scene.timestep / options.physics_substeps * 1e3:g} ms physics step"
             f" | {summary['score']} | NLP {summary['release_nlp']}"
             f" | {stats['rollouts']} rollouts, {stats['wall_s']:.0f} s on {stats['device']}"
         )
@@ -224,19 +221,15 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     out = pathlib.Path(args.out)
     if out.exists() and not out.is_dir():
         raise UserError(f"--out: {str(out)!r} exists and is not a directory")
-    from mjxdart import search
 
-    noise, ropts = _robust_settings(args)
-    options = search.SearchOptions(n_starts=args.starts, candidates=args.candidates, refine_iterations=args.refine,
-                                   stall_iterations=args.stall, kind=args.kind, method=args.method, speed_limit=args.speed_limit,
-                                   lanes_within_tol=_lanes_within_tol(args, ropts), physics_substeps=args.physics_substeps,
-                                   verbose=args.verbose)  # fmt: skip
+    run, options, noise, ropts = _settings(args)
     spec = {"centres": centres.tolist(), "preset": args.preset, "seed": args.seed, "options": {k: v for k, v in dataclasses.asdict(options).items() if k != "verbose"}}
     if noise is not None:  # only then: a sweep without hardening keeps the spec it always had
         spec["robust"] = {"noise": dataclasses.asdict(noise), "options": ropts.spec()}
     out.mkdir(parents=True, exist_ok=True)
     try:
         sweep.write_spec(out, spec)
+        _write_config(out, "sweep", {k: v for k, v in run.items() if k != "board"}, options, ropts)
     except sweep.SweepError as e:
         raise UserError(str(e)) from None
     log = _logger(args, sys.stderr, quiet=False)
@@ -623,6 +616,101 @@ class _Parser(argparse.ArgumentParser):
 THROW_METHODS = ("gauss-newton", "aim-off", "cmaes", "auto")  # = mjxdart.search.METHODS (kept jax-free here; tests check it)
 
 
+def _add_search_options(p: argparse.ArgumentParser, seed_help: str) -> None:
+    """The search's options, shared by `throw` and `sweep` (declared once). Each maps to a field of
+    search.SearchOptions (SEARCH_FLAGS); --config FILE.toml sets any field, these flags override it."""
+    p.add_argument("--config", default=None, metavar="FILE.toml",
+                   help="run configuration: [run], [search] (every SearchOptions field), [robust] (every RobustOptions "
+                        "field); flags given on the command line override it. Each run writes its resolved "
+                        "config.toml, which repeats the run (mjxdart.config)")  # fmt: skip
+    p.add_argument("--preset", default="paper", help="limits preset: paper, paper_strict, iiwa14, iiwa7 (default paper)")
+    p.add_argument("--speed-limit", type=_bounded_float("--speed-limit", 0.1, 20.0), default=6.5,
+                   help="joint-speed bound of the release NLP, rad/s (default 6.5: the paper's 5 is infeasible)")  # fmt: skip
+    p.add_argument("--kind", choices=list(_plan_io.TRAJECTORY_KINDS), default="trapezoid",
+                   help="ramp kind (mjxdart.trajectory; default trapezoid)")  # fmt: skip
+    p.add_argument("--starts", type=_positive_int("--starts", 1, 1_000_000), default=512,
+                   help="NLP multi-starts (default 512: search.SearchOptions.n_starts)")  # fmt: skip
+    p.add_argument("--candidates", type=_positive_int("--candidates", 1, 4096), default=16,
+                   help="release states simulated and refined side by side (default 16)")  # fmt: skip
+    p.add_argument("--method", choices=list(THROW_METHODS), default="auto",
+                   help="closed-loop refinement on the simulated miss: gauss-newton (predictor Jacobian), "
+                        "aim-off (NLP re-aim), cmaes (CMA-ES over rollouts), auto (gauss-newton, then "
+                        "cmaes if no clean lane is within 1 mm); default auto")  # fmt: skip
+    p.add_argument("--refine", type=_positive_int("--refine", 0, 100), default=12, help="closed-loop iterations (CMA-ES: generations; default 12)")
+    p.add_argument("--stall", type=_positive_int("--stall", 0, 100), default=3,
+                   help="stop the Gauss-Newton loop when its best accepted lane gains < 10 %% in this many "
+                        "iterations (0: off; default 3)")  # fmt: skip
+    p.add_argument("--seed", type=_positive_int("--seed", 0, 2**31 - 1), default=0, help=seed_help)
+
+
+# command-line flag dest -> (config table, field, value transform): what a flag sets when given
+SEARCH_FLAGS = {
+    "starts": ("search", "n_starts", None), "candidates": ("search", "candidates", None),
+    "refine": ("search", "refine_iterations", None), "stall": ("search", "stall_iterations", None),
+    "kind": ("search", "kind", None), "method": ("search", "method", None), "speed_limit": ("search", "speed_limit", None),
+    "physics_substeps": ("search", "physics_substeps", None), "verbose": ("search", "verbose", None),
+    "robust_samples": ("robust", "samples", None), "robust_generations": ("robust", "generations", None),
+    "robust_no_screen": ("robust", "screen_lanes", lambda v: not v), "robust_screen_nodes": ("robust", "screen_nodes", None),
+    "robust_node_rule": ("robust", "node_rule", None),
+    "board": ("run", "board", lambda v: [float(x) for x in v]), "preset": ("run", "preset", None), "seed": ("run", "seed", None),
+    "robust_timing": ("run", "robust_timing", None), "robust_velocity": ("run", "robust_velocity", None),
+}  # fmt: skip
+
+
+def _given(args: argparse.Namespace, dest: str) -> bool:
+    """Whether the command line gave the flag of `dest` (--dest-with-dashes, or --flag=value)."""
+    flag = "--" + dest.replace("_", "-")
+    return any(t == flag or t.startswith(flag + "=") for t in getattr(args, "_argv", []))
+
+
+def _settings(args: argparse.Namespace):
+    """(run dict, SearchOptions, ThrowNoise | None, RobustOptions | None) of a throw or sweep: the
+    --config file's tables (if any), the flags given on the command line over them, and the flags'
+    defaults for the rest. args' run fields (board, preset, seed, robust_*) are set to the result."""
+    from mjxdart import config, rollout, search
+
+    tables = {"run": {}, "search": {}, "robust": {}}
+    if args.config is not None:
+        try:
+            tables = config.read(args.config)
+        except config.ConfigError as e:
+            raise UserError(f"--config {args.config}: {e}") from None
+    for dest, (table, field, fn) in SEARCH_FLAGS.items():
+        if not hasattr(args, dest):
+            continue
+        if _given(args, dest) or field not in tables[table]:
+            v = getattr(args, dest)
+            tables[table][field] = v if fn is None else fn(v)
+    run = tables["run"]
+    for k in ("board", "preset", "seed", "robust_timing", "robust_velocity"):
+        if k in run:
+            setattr(args, k, run[k])
+    noise = ropts = None
+    if run.get("robust_timing") or run.get("robust_velocity"):
+        noise = rollout.ThrowNoise(release_timing=run["robust_timing"], joint_velocity=run["robust_velocity"])
+        try:
+            ropts = config.build("robust", tables["robust"])
+        except config.ConfigError as e:
+            raise UserError(f"--config: {e}" if args.config else str(e)) from None
+    if "lanes_within_tol" not in tables["search"]:
+        tables["search"]["lanes_within_tol"] = search.ROBUST_LANES if ropts is not None and ropts.screen_lanes else 1
+    try:
+        options = config.build("search", tables["search"])
+    except config.ConfigError as e:
+        raise UserError(f"--config: {e}" if args.config else str(e)) from None
+    return run, options, noise, ropts
+
+
+def _write_config(out: pathlib.Path, command: str, run: dict, options, ropts) -> pathlib.Path:
+    """out/config.toml: the run's resolved configuration (`--config` it to repeat the run)."""
+    from mjxdart import config
+
+    path = out / "config.toml"
+    config.write(path, run, options, ropts, header=f"mjxdart {command}: the resolved configuration of this run "
+                                                    f"(mjxdart {command} --config {path.name} repeats it)")  # fmt: skip
+    return path
+
+
 def _add_check_options(p: argparse.ArgumentParser, what: str, search: bool = True) -> None:
     if search:
         p.add_argument("--verbose", action="store_true",
@@ -669,26 +757,6 @@ def _add_robust_options(p: argparse.ArgumentParser, what: str) -> None:
                    help="harden the search's kept throw as is, without first ranking its accurate clean lanes under the noise")  # fmt: skip
 
 
-def _robust_settings(args: argparse.Namespace):
-    """(rollout.ThrowNoise, robust.RobustOptions) of the --robust-* options, or (None, None) when off."""
-    if not (args.robust_timing or args.robust_velocity):
-        return None, None
-    from mjxdart import robust, rollout
-
-    noise = rollout.ThrowNoise(release_timing=args.robust_timing, joint_velocity=args.robust_velocity)
-    return noise, robust.RobustOptions(samples=args.robust_samples, generations=args.robust_generations,
-                                       screen_lanes=not args.robust_no_screen, screen_nodes=args.robust_screen_nodes,
-                                       node_rule=args.robust_node_rule)  # fmt: skip
-
-
-def _lanes_within_tol(args: argparse.Namespace, ropts) -> int:
-    """SearchOptions.lanes_within_tol: search.ROBUST_LANES when the throw is hardened with the lane
-    screen (robust.screen needs accurate lanes to compare), else 1 (the search as it always ran)."""
-    from mjxdart import search
-
-    return search.ROBUST_LANES if ropts is not None and ropts.screen_lanes else 1
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="mjxdart", description="GPU-batched dart throwing with an iiwa 14 in MJX.",
                 epilog="Compiled programs are kept in $MJXDART_CACHE_DIR (default ~/.cache/mjxdart/xla; "
@@ -698,26 +766,7 @@ def build_parser() -> argparse.ArgumentParser:
     th = sub.add_parser("throw", help="find a throw that hits the board (the main job)")
     th.add_argument("--board", nargs=3, default=[2.0, -0.3, 1.5], metavar=("X", "Y", "Z"),
                     help="board face centre, m (default: the seed paper's 2.0 -0.3 1.5)")  # fmt: skip
-    th.add_argument(
-        "--preset", default="paper", help="limits preset: paper, paper_strict, iiwa14, iiwa7 (default paper)"
-    )
-    th.add_argument("--speed-limit", type=_bounded_float("--speed-limit", 0.1, 20.0), default=6.5,
-                    help="joint-speed bound of the release NLP, rad/s (default 6.5: the paper's 5 is infeasible)")  # fmt: skip
-    th.add_argument("--kind", choices=list(_plan_io.TRAJECTORY_KINDS), default="trapezoid",
-                    help="ramp kind (mjxdart.trajectory; default trapezoid)")  # fmt: skip
-    th.add_argument("--starts", type=_positive_int("--starts", 1, 1_000_000), default=512,
-                    help="NLP multi-starts (default 512: search.SearchOptions.n_starts)")  # fmt: skip
-    th.add_argument("--candidates", type=_positive_int("--candidates", 1, 4096), default=16,
-                    help="release states simulated and refined side by side (default 16)")  # fmt: skip
-    th.add_argument("--method", choices=list(THROW_METHODS), default="auto",
-                    help="closed-loop refinement on the simulated miss: gauss-newton (predictor Jacobian), "
-                         "aim-off (NLP re-aim), cmaes (CMA-ES over rollouts), auto (gauss-newton, then "
-                         "cmaes if no clean lane is within 1 mm); default auto")  # fmt: skip
-    th.add_argument("--refine", type=_positive_int("--refine", 0, 100), default=12, help="closed-loop iterations (CMA-ES: generations; default 12)")
-    th.add_argument("--stall", type=_positive_int("--stall", 0, 100), default=3,
-                    help="stop the Gauss-Newton loop when its best accepted lane gains < 10 %% in this many "
-                         "iterations (0: off; default 3)")  # fmt: skip
-    th.add_argument("--seed", type=_positive_int("--seed", 0, 2**31 - 1), default=0)
+    _add_search_options(th, "the search's key is PRNGKey(seed)")
     th.add_argument("--reference-step", type=_bounded_float("--reference-step", 1e-5, 1e-3), default=None,
                     help="after the search, check the plan in plain C MuJoCo float64 at this finer step, s (as "
                          "`simulate --reference-step`; summary.json's `reference`)")  # fmt: skip
@@ -733,16 +782,7 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--y", nargs="+", default=[-0.6, 0.0, 3], metavar="V", help="board centre y, m (default -0.6 0.0 3)")
     sw.add_argument("--z", nargs="+", default=[1.5], metavar="V", help="board centre z, m (default 1.5)")
     sw.add_argument("--boards", default=None, help="JSON file with a list of [x, y, z] board centres, m (instead of the grid)")
-    sw.add_argument("--preset", default="paper", help="limits preset (as throw; default paper)")
-    sw.add_argument("--speed-limit", type=_bounded_float("--speed-limit", 0.1, 20.0), default=6.5, help="as throw")
-    sw.add_argument("--kind", choices=list(_plan_io.TRAJECTORY_KINDS), default="trapezoid", help="as throw")
-    sw.add_argument("--starts", type=_positive_int("--starts", 1, 1_000_000), default=512, help="as throw")
-    sw.add_argument("--candidates", type=_positive_int("--candidates", 1, 4096), default=16, help="as throw")
-    sw.add_argument("--method", choices=list(THROW_METHODS), default="auto", help="as throw")
-    sw.add_argument("--refine", type=_positive_int("--refine", 0, 100), default=12, help="as throw")
-    sw.add_argument("--stall", type=_positive_int("--stall", 0, 100), default=3, help="as throw")
-    sw.add_argument("--seed", type=_positive_int("--seed", 0, 2**31 - 1), default=0,
-                    help="board i's key is fold_in(PRNGKey(seed), i), whatever shard solves it")  # fmt: skip
+    _add_search_options(sw, "board i's key is fold_in(PRNGKey(seed), i), whatever shard solves it")
     _add_check_options(sw, "every board's plan")
     _add_robust_options(sw, "every board's throw")
     sw.add_argument("--workers", type=_positive_int("--workers", 1, 64), default=1,

@@ -166,6 +166,37 @@ class SearchOptions:
     check_lanes: int = 4
     verbose: bool = False
 
+    def __post_init__(self):
+        def bad(name, allowed):
+            raise ValueError(f"SearchOptions.{name}: {getattr(self, name)!r}, allowed {allowed}")
+
+        for name, lo in (("n_starts", 1), ("candidates", 1), ("refine_iterations", 0), ("lanes_within_tol", 1),
+                         ("stall_iterations", 0), ("check_lanes", 0)):  # fmt: skip
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < lo:
+                bad(name, f"an integer >= {lo}")
+        if not isinstance(self.physics_substeps, int) or not 1 <= self.physics_substeps <= 256:
+            bad("physics_substeps", "an integer 1 .. 256")
+        if self.cma_generations is not None and (not isinstance(self.cma_generations, int) or self.cma_generations < 1):
+            bad("cma_generations", "None or an integer >= 1")
+        if self.kind not in trajectory.KINDS:
+            bad("kind", ", ".join(trajectory.KINDS))
+        if self.method not in METHODS:
+            bad("method", ", ".join(METHODS))
+        for name in ("tol", "warm_accept", "accel_margin"):
+            if not float(getattr(self, name)) > 0.0:
+                bad(name, "a number > 0")
+        for name in ("speed_limit", "ramp_torque", "unload_torque"):
+            v = getattr(self, name)
+            if v is not None and not float(v) > 0.0:
+                bad(name, "None or a number > 0")
+        if self.t_coast is not None and not float(self.t_coast) >= 0.0:
+            bad("t_coast", "None or a number >= 0 (s)")
+        for name in ("bb_min", "bb_max"):
+            v = getattr(self, name)
+            if v is not None and len(tuple(v)) != 3:
+                bad(name, "None or 3 numbers (m)")
+
     def generations(self) -> int:
         """CMA-ES generations in use."""
         return int(self.refine_iterations if self.cma_generations is None else self.cma_generations)
@@ -399,7 +430,6 @@ def _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board
         use_k = jnp.asarray(np.where(near[:, None], best_use, 0.0), Z.dtype)
         Zn = jax.block_until_ready(gn_step(Z, board_j, drag, miss, scale, jnp.asarray(v_max, Z.dtype), use_k))
         trial = best_p.replace(q_release=Zn[:, :7], v_release=Zn[:, 7:])
-        t_sim = time.perf_counter()
         res = sim(_healthy_batch(trial, alive), boards)
         stats["rollouts"] += len(best_err)
         err = np.asarray(res.error)

@@ -204,11 +204,13 @@ def run_shard(centres: np.ndarray, out: str | os.PathLike, solve_board: SolveBoa
         journal.append(journal_path(out, shard, shards), rec)
         solved[i] = rec
         new.append(rec)
-        err = rec.get("error_mm")
+        err, cerr = rec.get("error_mm"), rec.get("converged_error_mm")
+        verdict = "" if rec.get("converged") is None else (", converged" if rec["converged"] else ", UNCONVERGED")
+        conv = "" if cerr is None and not verdict else f"; converged physics {'miss' if cerr is None else f'{cerr:.1f} mm'}{verdict}"
         progress(f"{tag}: board {n + 1}/{len(todo)} #{i} ({', '.join(f'{v:g}' for v in centres[i])}) m: "
-                 f"{'miss' if err is None else f'{err:.1f} mm'}, {rec.get('score', '')}"
+                 f"{'miss' if err is None else f'{err:.1f} mm'} at the search's step{conv}"
                  f"{'' if rec.get('clean', True) else ' (flagged)'}; warm from "
-                 f"{'none' if src is None else f'#{src}'} ({rec.get('warm_start')}); {rec['wall_s']:.0f} s")  # fmt: skip
+                 f"{'none' if src is None else f'#{src}'}; {rec['wall_s']:.0f} s")  # fmt: skip
     return new
 
 

@@ -16,3 +16,22 @@ def test_ci_runs_readme_test_command():
     test_cmds = [b for b in _code_blocks(readme) if "pytest" in b]
     assert len(test_cmds) == 1, "README must give exactly one test command"
     assert test_cmds[0] in ci.splitlines(), ".ci/run must run README's test command verbatim"
+
+
+def test_the_python_example_runs(tmp_path):
+    """README's Python example, verbatim, in a fresh process (its own small budget: 64 starts, 4
+    candidates): it plans, writes plan.json, checks it and re-simulates it; the re-simulation
+    reproduces the search's hit (CPU: the same compiled program)."""
+    import subprocess
+    import sys
+
+    readme = (ROOT / "README.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", readme, flags=re.S)
+    assert len(blocks) == 1, "README must give exactly one Python example"
+    code = blocks[0] + "\nassert abs(float(again.error) - float(result.error)) < 1e-6, (again.error, result.error)\n"
+    code += "assert check['plan_substeps'] == 8 and set(check) >= {'converged', 'converged_error_m'}\n"
+    r = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=1500, check=False)
+    assert r.returncode == 0, (r.stdout[-3000:], r.stderr[-3000:])
+    assert "search:" in r.stdout and "converged:" in r.stdout and "re-simulated:" in r.stdout
+    assert (tmp_path / "plan.json").is_file()
+    assert len([line for line in readme.splitlines()]) <= 200 and len(readme.encode()) <= 20_000

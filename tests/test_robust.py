@@ -359,17 +359,22 @@ def test_robust_throws_search_for_lanes_to_screen_unless_told_not_to():
     --robust-no-screen, and a throw without hardening, search as before (1)."""
     from mjxdart import cli, search
 
-    parse = lambda *a: cli.build_parser().parse_args(["throw", *a])  # noqa: E731
+    def settings(*a):
+        args = cli.build_parser().parse_args(["throw", *a])
+        args._argv = ["throw", *a]
+        _, options, _, ropts = cli._settings(args)
+        return options, ropts
+
     for argv, screen, lanes in ((["--robust-timing", "0.001"], True, search.ROBUST_LANES),
                                 (["--robust-timing", "0.001", "--robust-no-screen"], False, 1), ([], None, 1)):  # fmt: skip
-        args = parse(*argv)
-        _, ropts = cli._robust_settings(args)
+        options, ropts = settings(*argv)
         assert (None if ropts is None else ropts.screen_lanes) == screen
-        assert cli._lanes_within_tol(args, ropts) == lanes
-    _, ropts = cli._robust_settings(parse("--robust-timing", "0.001"))
+        assert options.lanes_within_tol == lanes
+    _, ropts = settings("--robust-timing", "0.001")
     assert ropts.screen_nodes == robust.RobustOptions().screen_nodes == 32
-    _, ropts = cli._robust_settings(parse("--robust-timing", "0.001", "--robust-screen-nodes", "0"))
+    _, ropts = settings("--robust-timing", "0.001", "--robust-screen-nodes", "0")
     assert ropts.screen_nodes == 0
+    parse = lambda *a: cli.build_parser().parse_args(["throw", *a])  # noqa: E731
     with pytest.raises(SystemExit):
         parse("--robust-screen-nodes", "-1")
 
