@@ -643,7 +643,8 @@ def _add_search_options(p: argparse.ArgumentParser, seed_help: str) -> None:
     p.add_argument("--seed", type=_positive_int("--seed", 0, 2**31 - 1), default=0, help=seed_help)
 
 
-# command-line flag dest -> (config table, field, value transform): what a flag sets when given
+# command-line flag dest -> (config table, field, value transform): what a flag sets when given (the board
+# stays text here: validate_board checks it and names --board)
 SEARCH_FLAGS = {
     "starts": ("search", "n_starts", None), "candidates": ("search", "candidates", None),
     "refine": ("search", "refine_iterations", None), "stall": ("search", "stall_iterations", None),
@@ -652,7 +653,7 @@ SEARCH_FLAGS = {
     "robust_samples": ("robust", "samples", None), "robust_generations": ("robust", "generations", None),
     "robust_no_screen": ("robust", "screen_lanes", lambda v: not v), "robust_screen_nodes": ("robust", "screen_nodes", None),
     "robust_node_rule": ("robust", "node_rule", None),
-    "board": ("run", "board", lambda v: [float(x) for x in v]), "preset": ("run", "preset", None), "seed": ("run", "seed", None),
+    "board": ("run", "board", list), "preset": ("run", "preset", None), "seed": ("run", "seed", None),
     "robust_timing": ("run", "robust_timing", None), "robust_velocity": ("run", "robust_velocity", None),
 }  # fmt: skip
 
