@@ -65,7 +65,7 @@ def scene_variant(directory: str | pathlib.Path, dt: float, pad_time_constant: f
     tag += ("" if friction_scale is None else f"_mu{friction_scale:g}") + ("" if cone is None else f"_{cone}")
     path = pathlib.Path(directory) / f"scene_dt{dt:g}_tc{pad_time_constant}{tag}.xml"
     path.write_text(spec.to_xml())
-    return scene_mod.load_scene(str(path))
+    return scene_mod.read_scene(str(path))  # uncached: see scene.load_scene
 
 
 def command_series(scene: scene_mod.Scene, params: trajectory.ThrowParams, kind: str, duration: float,

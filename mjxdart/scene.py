@@ -264,7 +264,15 @@ def _validate_scene(m: mujoco.MjModel, index: SceneIndex) -> None:
 
 @functools.lru_cache(maxsize=4)
 def load_scene(path: str | None = None) -> Scene:
-    """Loads the throw scene (default scenes/iiwa14_wsg50_dart.xml) and its derived models."""
+    """The throw scene (default scenes/iiwa14_wsg50_dart.xml) and its derived models, one object per
+    path in a process: compiled programs are keyed by the scene object (rollout.shared_throw_program),
+    so a new object means new compiles. Scenes written on the fly (c_reference.scene_variant) are read
+    with read_scene and never enter this cache, where they would evict the scene the search runs."""
+    return read_scene(path)
+
+
+def read_scene(path: str | None = None) -> Scene:
+    """A new Scene object read from `path` (default scenes/iiwa14_wsg50_dart.xml), not cached."""
     p = pathlib.Path(path) if path else SCENE_DIR / DEFAULT_SCENE
     if not p.exists():
         raise FileNotFoundError(f"scene file {str(p)!r} does not exist")
@@ -403,7 +411,7 @@ REFERENCE_ARM_Q = np.array([0.0, 0.6, 0.0, -1.4, 0.0, 0.9, 0.0])  # rad, a neutr
 
 @functools.lru_cache(maxsize=4)
 def _grasp_reference_cached(path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    scene = load_scene(path)
+    scene = read_scene(path)  # not load_scene: a variant's path must not evict the search's scene
     m, ix = scene.mj_model, scene.index
     d = mujoco.MjData(m)
     d.qpos[:] = settled_grasp(scene, REFERENCE_ARM_Q)

@@ -215,3 +215,16 @@ def test_solver_options_copy_changes_both_models_and_refuses_bad_fields(scene):
     for bad in (-1e-3, 2.0, "1e-4"):
         with pytest.raises(ValueError, match=r"tolerance: .*allowed a number 0 \.\. 1"):
             scene_mod.with_solver_options(scene, tolerance=bad)
+
+
+def test_scene_variants_do_not_evict_the_searchs_scene(tmp_path):
+    """The converged check writes scene variants (other steps, contact options) on the fly: reading
+    them must leave load_scene's object in place, or every sweep board after a check compiled its
+    throw program again and a 24-board CPU sweep ran out of memory maps in LLVM (2026-12-24)."""
+    from mjxdart import c_reference
+
+    main = scene_mod.load_scene()
+    for i in range(6):
+        v = c_reference.scene_variant(tmp_path, 0.001 / (i + 1))
+        scene_mod.grasp_reference(v)
+    assert scene_mod.load_scene() is main
