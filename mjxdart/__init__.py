@@ -5,7 +5,8 @@ The public face (``__all__``): plan a throw (``solve_throw`` with ``SearchOption
 timing (``harden_plan``), read and write plan.json, and the board and joint-limit helpers. The
 modules behind it are listed in README.md's layout.
 
-Importing mjxdart changes no process-wide state: not ``jax.config``, not ``XLA_FLAGS``. The entry
+Importing mjxdart changes no process-wide state: not ``jax.config``, not ``XLA_FLAGS``, and it
+imports neither jax nor mujoco until a public name is first used. The entry
 points above run with float32 matmuls at full precision in scope (``precise``; GPUs default them to
 TF32, too coarse for the release NLP and MJX contact). On a CPU with jax 0.7.1-0.10.x, MJX needs an
 XLA:CPU flag set before jax starts a backend: call ``configure_xla_flags()`` first (the ``mjxdart``
@@ -33,17 +34,37 @@ def _import_mjx_quietly() -> None:
             print(line)
 
 
-_import_mjx_quietly()
+from mjxdart._xla_env import configure_xla_flags  # noqa: E402  (light: no jax, no mujoco)
 
-from mjxdart._xla_env import configure_xla_flags  # noqa: E402
-from mjxdart.board import BoardPose, board_at, default_board  # noqa: E402
-from mjxdart.convergence import check_plan  # noqa: E402
-from mjxdart.limits import PRESETS, JointLimits, get_limits  # noqa: E402
-from mjxdart.plan_io import read_plan, write_plan  # noqa: E402
-from mjxdart.precision import precise  # noqa: E402
-from mjxdart.robust import RobustOptions, harden_plan  # noqa: E402
-from mjxdart.rollout import ThrowNoise, ThrowResult, simulate_plan  # noqa: E402
-from mjxdart.search import SearchOptions, ThrowPlan, solve_throw  # noqa: E402
+# The public names and the module that defines each. They load on first use (PEP 562), so that
+# `import mjxdart` imports neither jax nor mujoco: mujoco picks its GL backend (MUJOCO_GL) at its
+# first import, which `mjxdart render` must get to first.
+_API = {
+    "BoardPose": "mjxdart.board", "board_at": "mjxdart.board", "default_board": "mjxdart.board",
+    "check_plan": "mjxdart.convergence",
+    "PRESETS": "mjxdart.limits", "JointLimits": "mjxdart.limits", "get_limits": "mjxdart.limits",
+    "read_plan": "mjxdart.plan_io", "write_plan": "mjxdart.plan_io",
+    "precise": "mjxdart.precision",
+    "RobustOptions": "mjxdart.robust", "harden_plan": "mjxdart.robust",
+    "ThrowNoise": "mjxdart.rollout", "ThrowResult": "mjxdart.rollout", "simulate_plan": "mjxdart.rollout",
+    "SearchOptions": "mjxdart.search", "ThrowPlan": "mjxdart.search", "solve_throw": "mjxdart.search",
+}  # fmt: skip
+
+
+def __getattr__(name: str):
+    if name not in _API:
+        raise AttributeError(f"module 'mjxdart' has no attribute {name!r}")
+    import importlib
+
+    _import_mjx_quietly()
+    value = getattr(importlib.import_module(_API[name]), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_API))
+
 
 __all__ = [
     "BoardPose",

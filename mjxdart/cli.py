@@ -477,8 +477,7 @@ def _cmd_render(args: argparse.Namespace) -> int:
     import os
     import pathlib
 
-    # Headless GL before mujoco is first imported (it reads MUJOCO_GL then); a user's choice is kept.
-    os.environ.setdefault("MUJOCO_GL", "egl")
+    os.environ.setdefault("MUJOCO_GL", "egl")  # main() set it before mujoco's import; here for direct callers
     from mjxdart import plan_io
 
     out = pathlib.Path(args.output)
@@ -873,6 +872,13 @@ def main(argv: list[str] | None = None) -> int:
     from mjxdart.process import configure_process
 
     configure_process()  # the XLA:CPU flag and full matmul precision, for this process (not on import)
+    if args.command == "render":  # headless GL, before mujoco's first import reads MUJOCO_GL; a user's choice is kept
+        import os
+
+        os.environ.setdefault("MUJOCO_GL", "egl")
+    from mjxdart import _import_mjx_quietly
+
+    _import_mjx_quietly()  # without Warp, mujoco.mjx's two "Failed to import warp" lines are dropped
     if args.command in ("throw", "sweep", "simulate", "render"):
         from mjxdart import compile_cache
 

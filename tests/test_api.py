@@ -25,6 +25,9 @@ def test_import_leaves_jax_config_and_xla_flags_as_they_were():
         "after = (os.environ.get('XLA_FLAGS'), jax.config.jax_default_matmul_precision)\n"
         "assert before == after == (None, None), (before, after)\n"
         "assert not xla_bridge._backends, 'import started a jax backend'\n"
+        "import sys\n"
+        "assert 'mujoco' not in sys.modules, 'import loaded mujoco (it fixes MUJOCO_GL at its import)'\n"
+        "assert mjxdart.SearchOptions().kind == 'unloaded' and 'mujoco.mjx' in sys.modules\n"
         "print('ok')\n"
     )
     assert r.returncode == 0, r.stderr[-2000:]
