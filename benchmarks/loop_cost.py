@@ -29,7 +29,7 @@ configure_process()  # the XLA:CPU flag and full matmul precision for this scrip
 out = os.environ.get("OUT", str(pathlib.Path(__file__).resolve().parent))
 W = np.load(sys.argv[1]) if len(sys.argv) > 1 else None
 k = 32
-opts = dataclasses.replace(search.SearchOptions(), candidates=k, n_starts=4096)
+opts = dataclasses.replace(search.SearchOptions(kind="trapezoid", physics_substeps=1), candidates=k, n_starts=4096)
 t0 = time.perf_counter()
 c = search.first_rollout(
     jax.random.PRNGKey(2),

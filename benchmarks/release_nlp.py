@@ -43,7 +43,7 @@ RESULTS = pathlib.Path(__file__).resolve().parent / "release_nlp.csv"
 
 def _problem(name: str, scene, lim):
     if name == "search":  # the main job's problem: ramp-room rows, the search's speed bound and box
-        return search.release_problem(scene, lim, search.SearchOptions())
+        return search.release_problem(scene, lim, search.SearchOptions(kind="trapezoid"))  # the NLP without unloading rows
     return release.ReleaseProblem.from_limits(lim, v_max=np.full(7, 5.5))
 
 

@@ -46,7 +46,7 @@ def main() -> None:
     ap.add_argument("--candidates", type=int, default=None)
     ap.add_argument("--out", default=str(RESULTS))
     ap.add_argument("--margins", default="1.2", help="comma-separated accel_margin values")
-    ap.add_argument("--kind", default="trapezoid")
+    ap.add_argument("--kind", default=search.SearchOptions().kind)
     ap.add_argument("--ramp-torque", type=float, default=search.SearchOptions().ramp_torque,
                     help="SearchOptions.ramp_torque (share of the torque limits after gravity)")
     ap.add_argument("--refine", type=int, default=12, help="closed-loop iterations (SearchOptions.refine_iterations)")

@@ -52,7 +52,7 @@ def main(argv=None):
     scene = scene_mod.load_scene()
     chain, body = kinematics.chain_from_scene(scene), flight.dart_body_from_scene(scene)
     limits = get_limits("paper")
-    opt = search.SearchOptions()
+    opt = search.SearchOptions(kind="trapezoid", physics_substeps=1)  # the 1 ms search this study measured
     board = board_mod.default_board()
     bj = jax.tree.map(jnp.asarray, board)
     base = dict(v_max=np.full(7, float(opt.speed_limit)), bb_min=np.asarray(opt.bb_min), bb_max=np.asarray(opt.bb_max),

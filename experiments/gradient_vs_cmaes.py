@@ -147,7 +147,7 @@ def gradient_checks(c: search.Candidates, body) -> dict:
 
 def run_board(centre, key, args, limits, drag, scene) -> dict:
     options = search.SearchOptions(n_starts=args.starts, candidates=args.candidates, refine_iterations=args.generations,
-                                   tol=args.tol)  # fmt: skip
+                                   tol=args.tol, kind="trapezoid", physics_substeps=1)  # the 1 ms search; fmt: skip
     t = time.perf_counter()
     c = search.first_rollout(key, board_mod.board_at(centre), limits, options, drag, scene, lambda s: None)
     row = dict(board=list(centre), device=jax.devices()[0].device_kind, candidates=options.candidates,

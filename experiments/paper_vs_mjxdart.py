@@ -113,7 +113,7 @@ def main(argv=None):
     done = {tuple(r["board"]) for r in journal.read(rows_path)}
     scene = scene_mod.load_scene()
     paper = PaperPipeline(scene, args.starts)
-    options = search.SearchOptions(n_starts=args.starts)
+    options = search.SearchOptions(n_starts=args.starts, kind="trapezoid", physics_substeps=1)  # the 1 ms search
     limits = get_limits("paper")
     for i, centre in enumerate(boards(args.boards)):
         if tuple(centre) in done:

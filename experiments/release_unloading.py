@@ -36,6 +36,8 @@ from mjxdart.process import configure_process
 configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results" / "release_unloading_cpu.json"
+# the NLP of the joint-space coast (no unloading rows): the feasible states whose pad load this study measures
+JOINT_COAST = search.SearchOptions(kind="trapezoid")
 
 
 def _report(chain, res, tol=1e-5):
@@ -61,7 +63,7 @@ def main() -> None:
     sc = scene_mod.load_scene()
     chain, body = kinematics.chain_from_scene(sc), flight.dart_body_from_scene(sc)
     lim = get_limits("paper")
-    base = search.release_problem(sc, lim, search.SearchOptions())
+    base = search.release_problem(sc, lim, JOINT_COAST)
     target = release.ReleaseTarget(board_mod.as_device(board_mod.default_board()), jnp.zeros(2))
     solver = release.make_solver(chain, body, release.SolverOptions())
     z0 = release.starts(jax.random.PRNGKey(0), jax.tree.map(jnp.asarray, base), chain, target, args.starts)
@@ -92,7 +94,7 @@ def envelope(args) -> None:
     chain, body = kinematics.chain_from_scene(sc), flight.dart_body_from_scene(sc)
     lim = get_limits("paper")
     tau_max = np.asarray(lim.torque, float)
-    prob = jax.tree.map(jnp.asarray, search.release_problem(sc, lim, search.SearchOptions()))
+    prob = jax.tree.map(jnp.asarray, search.release_problem(sc, lim, JOINT_COAST))
     solver = release.make_solver(chain, body, release.SolverOptions())
     unload = jax.jit(jax.vmap(lambda z: unloading.unloading_torque(chain, z[:7], z[7:], tau_max)[0]))
     load = jax.jit(jax.vmap(lambda z: jnp.linalg.norm(unloading.pad_load(chain, z[:7], z[7:])[0])))

@@ -81,7 +81,8 @@ def main(argv=None) -> int:
     log = lambda s: print(f"[{time.strftime('%H:%M:%S')}] {s}", flush=True)  # noqa: E731
     scene, drag = scene_mod.load_scene(), drag_mod.WeathervaneDrag()
     board = board_mod.board_at(tuple(args.board))
-    options = search.SearchOptions(n_starts=args.starts, candidates=args.candidates, lanes_within_tol=args.lanes_within_tol)
+    options = search.SearchOptions(n_starts=args.starts, candidates=args.candidates, lanes_within_tol=args.lanes_within_tol,
+                                   kind="trapezoid", physics_substeps=1)  # the 1 ms search this study measured
     key = jax.random.PRNGKey(args.seed)
     plan, result, st = search.solve_throw(key, board, get_limits(args.preset), options, drag, scene, log)
     lanes = st.get("lanes")

@@ -47,7 +47,7 @@ FOLLOW_CAP = 0.3  # m of tool travel in the paper_linear follow-through
 BOARDS = [(1.6, 0.0, 1.5), (2.0, -0.3, 1.5), (2.4, 0.3, 1.6)]
 DT = 1e-3
 SAMPLES = 1600  # 1.6 s at 1 ms covers every plan here
-OPTIONS = search.SearchOptions()  # the default search's NLP and trapezoid ramp planning
+OPTIONS = search.SearchOptions(kind="trapezoid", physics_substeps=1)  # the 1 ms search's NLP and trapezoid ramps
 
 
 def release_states(scene, chain, body, limits, n_starts, n_states, key):

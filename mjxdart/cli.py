@@ -157,7 +157,7 @@ def _cmd_throw(args: argparse.Namespace) -> int:
         print(
             f"target {centre} m | hit ({summary['hit_board_m'][0] * 1e3:+.1f}, {summary['hit_board_m'][1] * 1e3:+.1f}) mm"
             f" | error {summary['error_mm']:.1f} mm at the search's {scene.timestep / options.physics_substeps * 1e3:g} ms physics step"
-            f" | {summary['score']} | NLP {summary['release_nlp']}"
+            f" | {summary['score']} | NLP: {plan.release.feasible_fraction:.0%} of starts feasible"
             f" | {stats['rollouts']} rollouts, {stats['wall_s']:.0f} s on {stats['device']}"
         )
         if check is not None:
@@ -167,6 +167,8 @@ def _cmd_throw(args: argparse.Namespace) -> int:
         bad = [k for k, v in summary["flags"].items() if v] + summary["limits_violated"]
         if bad:
             print(f"flags: {', '.join(bad)}")
+        if plan.release.feasible_fraction == 0:  # no NLP start feasible (release_nlp is the kept lane's)
+            print(NO_RELEASE_HINT.format(kind=options.kind, preset=args.preset))
         ref = summary.get("reference")
         if ref is not None:
             h = ref["reference_hit_board_m"]
@@ -625,8 +627,8 @@ def _add_search_options(p: argparse.ArgumentParser, seed_help: str) -> None:
     p.add_argument("--preset", default="paper", help="limits preset: paper, paper_strict, iiwa14, iiwa7 (default paper)")
     p.add_argument("--speed-limit", type=_bounded_float("--speed-limit", 0.1, 20.0), default=6.5,
                    help="joint-speed bound of the release NLP, rad/s (default 6.5: the paper's 5 is infeasible)")  # fmt: skip
-    p.add_argument("--kind", choices=list(_plan_io.TRAJECTORY_KINDS), default="trapezoid",
-                   help="ramp kind (mjxdart.trajectory; default trapezoid)")  # fmt: skip
+    p.add_argument("--kind", choices=list(_plan_io.TRAJECTORY_KINDS), default="unloaded",
+                   help="ramp kind (mjxdart.trajectory; default unloaded: the pads carry no load while they open)")  # fmt: skip
     p.add_argument("--starts", type=_positive_int("--starts", 1, 1_000_000), default=512,
                    help="NLP multi-starts (default 512: search.SearchOptions.n_starts)")  # fmt: skip
     p.add_argument("--candidates", type=_positive_int("--candidates", 1, 4096), default=16,
@@ -641,6 +643,13 @@ def _add_search_options(p: argparse.ArgumentParser, seed_help: str) -> None:
                         "iterations (0: off; default 3)")  # fmt: skip
     p.add_argument("--seed", type=_positive_int("--seed", 0, 2**31 - 1), default=0, help=seed_help)
 
+
+NO_RELEASE_HINT = (
+    "no NLP start met Eq. (2) and the '{kind}' kind's rows within the '{preset}' limits on this board, so the "
+    "throw above comes from the least violating ones. With kind 'unloaded' (the pads unloaded while they open, the "
+    "release that converges) boards up to ~1.6 m out are in reach; the seed paper's board (2, -0.3, 1.5) m is "
+    "not: its releases need more torque than the servos have (docs/converged-physics.md)"
+)
 
 # command-line flag dest -> (config table, field, value transform): what a flag sets when given (the board
 # stays text here: validate_board checks it and names --board)
@@ -715,9 +724,9 @@ def _add_check_options(p: argparse.ArgumentParser, what: str, search: bool = Tru
     if search:
         p.add_argument("--verbose", action="store_true",
                        help="progress lines carry every lane's error array (default: the best lane and how many are within the goal)")  # fmt: skip
-        p.add_argument("--physics-substeps", type=_positive_int("--physics-substeps", 1, 256), default=1,
+        p.add_argument("--physics-substeps", type=_positive_int("--physics-substeps", 1, 256), default=8,
                        help="physics steps per 1 ms control period in the search's rollouts (each command held "
-                            "over them; default 1)")  # fmt: skip
+                            "over them; default 8: 1/8 ms, where unloaded plans pass the converged check)")  # fmt: skip
     p.add_argument("--check-substeps", type=_positive_int("--check-substeps", 2, 256), default=16,
                    help=f"converged-physics check of {what} (mjxdart.convergence: the stored commands held per control "
                         "period in C MuJoCo float64 at the plan's step, half of it and 1/N of the period): N "

@@ -102,7 +102,8 @@ class SearchOptions:
       warm_needs_clean: ... and so is one whose throw is flagged or over a limit (is_clean). A sweep
         (2-core CPU, 9 boards) warm-started two boards at 2.4 m from a torque-saturated neighbour and
         kept their 5.0 / 4.8 mm throws, saturated, before this was on.
-      kind: trajectory kind (mjxdart.trajectory.KINDS; 'ballistic' releases without finger recontact).
+      kind: trajectory kind (mjxdart.trajectory.KINDS; 'unloaded', the default, moves the dart point as a
+        free dart while the pads open; 'ballistic' releases without finger recontact).
       method: refinement method (METHODS; see the module docstring).
       cma_generations: CMA-ES generations ('cmaes'; 'auto' after its Gauss-Newton iterations); None:
         refine_iterations. Each generation is one batched rollout of `candidates` throws.
@@ -125,9 +126,10 @@ class SearchOptions:
         the kind); the NLP's ramp-room rows and the ramps use the same value.
       physics_substeps: physics steps per control period in every rollout of the search
         (rollout.RolloutConfig.physics_substeps): the command series keeps the scene's 1 ms control
-        period and each row is held over this many steps of 1 ms / physics_substeps. 1 searches the
-        1 ms model, whose loaded release the converged physics does not share (mjxdart.convergence
-        checks every plan); the cost of a rollout grows with it.
+        period and each row is held over this many steps of 1 ms / physics_substeps. The default, 8
+        (1/8 ms) with the 'unloaded' kind, is the search whose plans pass mjxdart.convergence's check
+        inside the arm's envelope; 1 searches the 1 ms model, whose loaded release the converged
+        physics does not share. The cost of a rollout grows with it.
       check_lanes: after the closed loop, the converged-physics check (mjxdart.convergence, C MuJoCo
         float64, ~1-3 s a lane) runs on up to this many of the clean lanes within ACCEPT_ERROR, most
         accurate first, and the first that passes it is kept (0: off; the kept lane is then the most
@@ -151,7 +153,7 @@ class SearchOptions:
     stall_iterations: int = 3
     warm_accept: float = 5e-3
     warm_needs_clean: bool = True
-    kind: str = "trapezoid"
+    kind: str = "unloaded"
     method: str = "auto"
     speed_limit: float | None = 6.5
     accel_margin: float = 1.2
@@ -161,7 +163,7 @@ class SearchOptions:
     t_coast: float | None = None
     shape: bool = False
     cma_generations: int | None = None
-    physics_substeps: int = 1
+    physics_substeps: int = 8
     unload_torque: float | None = 0.9
     check_lanes: int = 4
     verbose: bool = False

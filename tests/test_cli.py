@@ -57,8 +57,8 @@ def test_cli_lists_match_the_library():
     assert tuple(plan_io.TRAJECTORY_KINDS) == trajectory.KINDS
     args = cli.build_parser().parse_args(["throw"])
     o = search.SearchOptions()
-    assert (args.refine, args.stall, args.candidates, args.starts, args.method) == (
-        o.refine_iterations, o.stall_iterations, o.candidates, o.n_starts, o.method)  # fmt: skip
+    assert (args.refine, args.stall, args.candidates, args.starts, args.method, args.kind, args.physics_substeps) == (
+        o.refine_iterations, o.stall_iterations, o.candidates, o.n_starts, o.method, o.kind, o.physics_substeps)  # fmt: skip
 
 
 @pytest.mark.parametrize(("args", "field"), BAD_THROW_ARGS)

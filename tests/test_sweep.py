@@ -247,8 +247,8 @@ def test_sweep_defaults_are_the_search_defaults():
 
     args = cli.build_parser().parse_args(["sweep"])
     o = search.SearchOptions()
-    assert (args.refine, args.stall, args.candidates, args.starts, args.method, args.kind, args.speed_limit) == (
-        o.refine_iterations, o.stall_iterations, o.candidates, o.n_starts, o.method, o.kind, o.speed_limit)  # fmt: skip
+    assert (args.refine, args.stall, args.candidates, args.starts, args.method, args.kind, args.speed_limit, args.physics_substeps) == (
+        o.refine_iterations, o.stall_iterations, o.candidates, o.n_starts, o.method, o.kind, o.speed_limit, o.physics_substeps)  # fmt: skip
     assert len(sweep.grid(args.x, args.y, args.z)) == 9
 
 
