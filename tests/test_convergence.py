@@ -3,8 +3,8 @@
 Independent of MJX: the same continuous-time throw, its commands derived on each grid. The
 reference release state thrown with the `ballistic` coast (the gripper follows the free dart while
 the WSG opens, so the pads carry no load) converges; with the joint-space `smooth` coast (the pads
-push the dart sideways while they let go) it does not, which is README's first finding, kept here as
-a strict xfail so that a fix shows up as an unexpected pass.
+push the dart sideways while they let go) it does not: the finding behind the `unloaded` kind, whose
+plans tests/test_physics_substeps.py checks at converged steps.
 """
 
 import numpy as np
@@ -41,12 +41,15 @@ def test_an_unloaded_release_converges_at_the_scene_step(reference, tmp_path):
     assert shift < TOL
 
 
-@pytest.mark.xfail(strict=True, reason="README finding: a loaded opening (joint-space coast) is not converged at 1 ms")
-def test_a_loaded_release_converges_at_the_scene_step(reference, tmp_path):
+def test_a_loaded_release_is_not_resolved_at_the_scene_step(reference, tmp_path):
+    """The finding the `unloaded` kind answers: with the joint-space `smooth` coast the pads push the
+    dart while they open, and the 1 ms step does not resolve that release (the hit moves by more than
+    the accuracy bar at a 4x finer step). Fails if the scene or MuJoCo starts to resolve it, and then
+    the loaded kinds deserve another look."""
     coarse, fine = _hits(reference, "smooth", tmp_path)
     shift = float(np.linalg.norm(coarse - fine))
     print(f"smooth reference throw: 1 ms vs {FINE * 1e3:g} ms: {shift * 1e3:.2f} mm")
-    assert shift < TOL
+    assert shift > TOL
 
 
 def test_scene_variant_rejects_bad_steps(tmp_path):
