@@ -35,3 +35,22 @@ def test_the_python_example_runs(tmp_path):
     assert "search:" in r.stdout and "converged:" in r.stdout and "re-simulated:" in r.stdout
     assert (tmp_path / "plan.json").is_file()
     assert len([line for line in readme.splitlines()]) <= 200 and len(readme.encode()) <= 20_000
+
+
+def test_the_quickstart_commands_parse():
+    """Every `mjxdart ...` line of README's quickstart is a command the CLI accepts as written (flags,
+    choices, ranges): parsing only, the commands themselves take minutes (the Python example above
+    runs whole)."""
+    import shlex
+
+    from mjxdart import cli
+
+    readme = (ROOT / "README.md").read_text()
+    (block,) = re.findall(r"```text\n(.*?)```", readme, flags=re.S)
+    lines = [line.split("#")[0].strip() for line in block.splitlines() if line.startswith("mjxdart ")]
+    assert len(lines) >= 5
+    parser = cli.build_parser()
+    for line in lines:
+        argv = shlex.split(line)[1:]
+        args = parser.parse_args(argv)
+        assert args.func is not None, line
