@@ -181,6 +181,15 @@ def warm_source(index: int, centres: np.ndarray, solved: dict[int, dict]) -> int
 SolveBoard = Callable[[int, np.ndarray, "np.ndarray | None", pathlib.Path], dict]
 
 
+def remaining_seconds(walls: Sequence[float], boards_left: int) -> float | None:
+    """A guess of the seconds the shard still needs: boards_left times the median wall time of its
+    finished boards after the first (which compiles), or of the first alone. None when none is left."""
+    if boards_left <= 0 or not walls:
+        return None
+    typical = float(np.median(walls[1:] if len(walls) > 1 else walls))
+    return boards_left * typical
+
+
 def run_shard(centres: np.ndarray, out: str | os.PathLike, solve_board: SolveBoard, shard: int = 0, shards: int = 1,
               progress: Callable[[str], None] = print) -> list[dict]:  # fmt: skip
     """Solves this shard's boards that no journal of OUT holds yet, in chain order, appending one
@@ -207,10 +216,12 @@ def run_shard(centres: np.ndarray, out: str | os.PathLike, solve_board: SolveBoa
         err, cerr = rec.get("error_mm"), rec.get("converged_error_mm")
         verdict = "" if rec.get("converged") is None else (", converged" if rec["converged"] else ", UNCONVERGED")
         conv = "" if cerr is None and not verdict else f"; converged physics {'miss' if cerr is None else f'{cerr:.1f} mm'}{verdict}"
+        left = remaining_seconds([r["wall_s"] for r in new], len(todo) - n - 1)
         progress(f"{tag}: board {n + 1}/{len(todo)} #{i} ({', '.join(f'{v:g}' for v in centres[i])}) m: "
                  f"{'miss' if err is None else f'{err:.1f} mm'} at the search's step{conv}"
                  f"{'' if rec.get('clean', True) else ' (flagged)'}; warm from "
-                 f"{'none' if src is None else f'#{src}'}; {rec['wall_s']:.0f} s")  # fmt: skip
+                 f"{'none' if src is None else f'#{src}'}; {rec['wall_s']:.0f} s"
+                 f"{'' if left is None else f'; ~{left:.0f} s left'}")  # fmt: skip
     return new
 
 

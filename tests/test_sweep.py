@@ -330,3 +330,10 @@ def test_sweep_robust_options_are_checked_and_part_of_the_spec(tmp_path, capsys)
     sweep.write_spec(tmp_path, spec)
     with pytest.raises(sweep.SweepError, match="another sweep"):  # hardening settings are part of the sweep
         sweep.write_spec(tmp_path, dict(spec, robust={"noise": {"release_timing": 0.001}}))
+
+
+def test_remaining_seconds_leaves_out_the_compiling_first_board():
+    assert sweep.remaining_seconds([100.0, 4.0, 6.0], 10) == 50.0
+    assert sweep.remaining_seconds([80.0], 3) == 240.0
+    assert sweep.remaining_seconds([80.0, 5.0], 0) is None
+    assert sweep.remaining_seconds([], 4) is None
