@@ -22,6 +22,17 @@ DEFAULT_JSON = ROOT / "results" / "converged_sweep_cpu" / "steps.json"
 DEFAULT_FIGURE = ROOT / "figures" / "converged_sweep_steps.png"
 
 
+def _mm(metres) -> float | None:
+    """metres as mm (3 decimals); None for a missing or non-finite value (a miss)."""
+    if metres is None or not np.isfinite(float(metres)):
+        return None
+    return round(1e3 * float(metres), 3)
+
+
+def _cell(mm: float | None) -> str:
+    return "miss" if mm is None else f"{mm:.2f}"
+
+
 def board_rows(out: pathlib.Path) -> list[dict]:
     """One dict per board that has a checked plan: centre (3,) m, recorded error mm, {substeps: error
     mm} of the check, halving shift mm, converged flag."""
@@ -39,9 +50,9 @@ def board_rows(out: pathlib.Path) -> list[dict]:
         rows.append({
             "index": i,
             "centre_m": [round(float(x), 3) for x in centre],
-            "recorded_mm": None if recorded is None else round(1e3 * float(recorded), 3),
-            "steps_mm": {int(h["substeps"]): round(1e3 * float(h["error_m"]), 3) for h in c["hits"]},
-            "halving_shift_mm": round(1e3 * float(c["halving_shift_m"]), 3),
+            "recorded_mm": _mm(recorded),
+            "steps_mm": {int(h["substeps"]): _mm(h["error_m"]) for h in c["hits"]},  # None: no board crossing
+            "halving_shift_mm": _mm(c["halving_shift_m"]),
             "converged": bool(c["converged"]),
             "control_period_s": float(c["control_period_s"]),
         })  # fmt: skip
@@ -53,10 +64,10 @@ def markdown(rows: list[dict]) -> str:
     head = "| board (m) | recorded | " + " | ".join(f"1/{s} ms" for s in steps) + " | halving | verdict |"
     lines = [head, "|" + "---|" * (len(steps) + 4)]
     for r in rows:
-        cells = " | ".join(f"{r['steps_mm'].get(s, float('nan')):.2f}" for s in steps)
+        cells = " | ".join(_cell(r["steps_mm"].get(s)) for s in steps)
         verdict = "converged" if r["converged"] else "UNCONVERGED"
-        lines.append(f"| ({', '.join(f'{x:g}' for x in r['centre_m'])}) | {r['recorded_mm']:.2f} | {cells} | "
-                     f"{r['halving_shift_mm']:.2f} | {verdict} |")  # fmt: skip
+        lines.append(f"| ({', '.join(f'{x:g}' for x in r['centre_m'])}) | {_cell(r['recorded_mm'])} | {cells} | "
+                     f"{_cell(r['halving_shift_mm'])} | {verdict} |")  # fmt: skip
     return "\n".join(lines)
 
 
@@ -68,7 +79,7 @@ def figure(rows: list[dict], path: pathlib.Path) -> None:
 
     fig, ax = plt.subplots(figsize=(6, 4))
     for r in rows:
-        steps = sorted(r["steps_mm"])
+        steps = [s for s in sorted(r["steps_mm"]) if r["steps_mm"][s] is not None]
         dt_ms = [1e3 * r["control_period_s"] / s for s in steps]
         ax.plot(dt_ms, [r["steps_mm"][s] for s in steps], "o-", lw=0.8, ms=3, alpha=0.7,
                 color="tab:blue" if r["converged"] else "tab:red")  # fmt: skip
@@ -99,7 +110,8 @@ def main() -> None:
     if not rows:
         raise SystemExit(f"{args.out}: no board with a converged check (sweep.json and boards/*/plan.json)")
     print(markdown(rows))
-    conv = np.array([r["steps_mm"][max(r["steps_mm"])] for r in rows])
+    finest = [r["steps_mm"][max(r["steps_mm"])] for r in rows]
+    conv = np.array([np.inf if v is None else v for v in finest])
     print(f"\n{sum(r['converged'] for r in rows)} of {len(rows)} converged; finest step: median {np.median(conv):.2f} mm, "
           f"max {conv.max():.2f} mm")  # fmt: skip
     args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -647,7 +647,7 @@ def _add_search_options(p: argparse.ArgumentParser, seed_help: str) -> None:
 NO_RELEASE_HINT = (
     "no NLP start met Eq. (2) and the '{kind}' kind's rows within the '{preset}' limits on this board, so the "
     "throw above comes from the least violating ones. With kind 'unloaded' (the pads unloaded while they open, the "
-    "release that converges) boards up to 1.8 m out at 1.0-1.2 m high were in reach; the seed paper's board (2, -0.3, 1.5) m is "
+    "release that converges) boards up to 1.8 m out at 1.0-1.2 m high, and 2 m out at 1.0 m high, were in reach; the seed paper's board (2, -0.3, 1.5) m is "
     "not: its releases need more torque than the servos have (docs/converged-physics.md)"
 )
 
