@@ -74,18 +74,14 @@ class SearchOptions:
     """Settings of `solve_throw` (host, static).
 
     Attributes:
-      n_starts: release-NLP multi-starts. 512: the main job's search, seeds 0-3 in one process (2-core
-        CPU, 2026-12-17), landed 0.35 / 0.19 / 0.20 / 0.38 mm, every one clean, in 288 / 64 / 64 / 160
-        rollouts; with 256 starts 2.08 mm over the torque limit / 0.78 / 0.45 / 0.49 mm in 400 / 368 /
-        160 / 80 rollouts. The solve is ~2x longer: the main job's NLP took 101 s with 512 starts on
-        that CPU, ~43 s of it tracing and compiling (256 starts solve in 34-40 s, release_nlp.csv).
+      n_starts: release-NLP multi-starts. More starts find more feasible release states (fewer
+        searches end on a saturated or violating lane) for a proportionally longer NLP solve
+        (benchmarks/release_nlp.csv).
       candidates: lanes: the cheapest feasible release states (then the least violating starts)
-        carried through aim-off, ramps, one batched rollout and the closed loop side by side. 16:
-        on the 2-core CPU only 1-5 of the 256 starts come out feasible, and which ones changes with
-        the machine's float rounding; the closed loop turns some of the least violating starts into
-        clean throws too (CPU, same NLP starts, boards (2.0, -0.3, 1.5), (2.0, 0.0, 1.6),
-        (2.2, -0.5, 1.4): 8 lanes 22.2 / 7.6 / 2.4 mm, 16 lanes 0.87 / 20.1 / 4.3 mm, all clean)
-        for ~10 s more per solve. The GPU benchmarks use 32.
+        carried through aim-off, ramps, one batched rollout and the closed loop side by side. Which
+        starts come out feasible changes with the machine's float rounding, and the closed loop can
+        turn a least violating start into a clean throw, so more lanes make a search less fragile;
+        each costs one more throw per rollout.
       refine_iterations: closed-loop corrections against the full simulation.
       tol: stop when the simulated radial error is below this, m.
       lanes_within_tol: ... of this many clean lanes (at most `candidates`; 1: the best lane; the Gauss-Newton loop's stall
@@ -95,21 +91,18 @@ class SearchOptions:
         its first clean lane within tol leaves it one or two to compare.
       stall_iterations: the Gauss-Newton loop also stops once its best accepted lane (clean, within
         ACCEPT_ERROR: what solve_throw would keep) has not gained STALL_GAIN in this many iterations
-        (0: off). Such a lane creeps (H100, a warm target: 4.0 -> 3.7 mm over the last 9 of its 12
-        iterations, ~1 s each) while the lanes that do converge are the ones the pick rejects.
+        (0: off): such a lane creeps while the lanes that do converge are the ones the pick rejects.
       warm_accept: a warm-started solve (solve_throw's warm_states) whose best simulated error is above
         this, m, is thrown away and the target solved again from the multi-start NLP.
-      warm_needs_clean: ... and so is one whose throw is flagged or over a limit (is_clean). A sweep
-        (2-core CPU, 9 boards) warm-started two boards at 2.4 m from a torque-saturated neighbour and
-        kept their 5.0 / 4.8 mm throws, saturated, before this was on.
+      warm_needs_clean: ... and so is one whose throw is flagged or over a limit (is_clean), so that a
+        board warm-started from a saturated neighbour does not keep a saturated throw.
       kind: trajectory kind (mjxdart.trajectory.KINDS; 'unloaded', the default, moves the dart point as a
         free dart while the pads open; 'ballistic' releases without finger recontact).
       method: refinement method (METHODS; see the module docstring).
       cma_generations: CMA-ES generations ('cmaes'; 'auto' after its Gauss-Newton iterations); None:
         refine_iterations. Each generation is one batched rollout of `candidates` throws.
       speed_limit: overrides the preset's joint-speed bound for the NLP (rad/s; None keeps it). The
-        paper's Eq. (2) is infeasible at its 5 rad/s (H100, 4096 starts: smallest violation 0.34) and
-        first feasible at 5.19 rad/s; with the ramp-room rows 6.5 rad/s converges 3 % of starts.
+        paper's Eq. (2) is infeasible at its 5 rad/s for this arm (limits.PRESETS, docs/).
       accel_margin: ramp-room accelerations = margin * torque / M_ii (see torque_limited_acceleration).
       bb_min, bb_max: release box, m (None: the paper's [0.125, -1.5, 0.4]..[0.5, 0, 0.875]). The
         default is open (the whole front workspace): the paper's box plus ramp room is feasible too,
@@ -118,10 +111,8 @@ class SearchOptions:
         spend after gravity (ReleaseProblem.ramp_torque: per-configuration accelerations, torque left
         after gravity at the release configuration and both ramp ends, over the link inertia plus
         the integrator's implicit servo damping, kinematics.ArmChain.inertia_diag); None uses the
-        constant accelerations of accel_margin. 0.95: the servo feed-forward now carries that
-        damping (trajectory.servo_torque), so the PD terms add < 0.3 % of a limit where 0.9 had left
-        10 % for them; the rest is for the coupling terms the rows ignore (on the 2-core CPU's 256
-        starts: 0.9 -> no feasible start, 0.95 -> 1).
+        constant accelerations of accel_margin. The servo feed-forward carries that damping
+        (trajectory.servo_torque), so the share left over is for the coupling terms the rows ignore.
       t_coast: constant-velocity segment around the release, s (None: trajectory.DEFAULT_T_COAST of
         the kind); the NLP's ramp-room rows and the ramps use the same value.
       physics_substeps: physics steps per control period in every rollout of the search
@@ -133,8 +124,8 @@ class SearchOptions:
       check_lanes: after the closed loop, the converged-physics check (mjxdart.convergence, C MuJoCo
         float64, ~1-3 s a lane) runs on up to this many of the clean lanes within ACCEPT_ERROR, most
         accurate first, and the first that passes it is kept (0: off; the kept lane is then the most
-        accurate clean one, as the check after the search may flag). On a 24-board sweep a lane that
-        was clean at the search's step landed 59 mm off in the converged physics.
+        accurate clean one, as the check after the search may flag): a lane clean at the search's
+        step can still land far off in the converged physics.
       verbose: progress lines carry every lane's error (and limit excess) array; without it one
         line per stage gives the best lane and how many lanes are within ACCEPT_ERROR and clean.
       unload_torque: ('unloaded' kind) the share of the torque limits the release NLP lets the unloaded
