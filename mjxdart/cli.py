@@ -324,10 +324,6 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     if args.reference_step is not None and noise is not None:
         raise UserError("--reference-step: runs the plan as saved, not with --noise-timing or --noise-velocity")
     _check_reference_step(args.reference_step, scene)
-    # The same vmap width as the rollout that recorded the result (1: a batch of one): the same compiled
-    # program, so a replay is exact even for a chaotic (slipping, saturated) throw, where programs of
-    # other widths round differently and the contact amplifies it to ~0.1 mm or more.
-    width = int(d["trajectory"].get("sim_batch", 1))
     horizon = rollout.plan_horizon(d)  # None: a static scan of the plan's steps
     du = rollout.stored_commands_error(d, scene, chain, cfg, params)
     if du > rollout.COMMANDS_TOL:
@@ -343,10 +339,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     if noise is not None:
         one = lambda p, b, n=None: rollout.simulate_throw(scene, chain, cfg, p, b, drag, key, noise, n_steps=n)  # noqa: E731
         r = jax.jit(one)(params, board, *extra)
-    else:  # the search's own program at its width (shared: in one process it is compiled once)
-        program = rollout.shared_throw_program(scene, chain, cfg, dynamic_horizon=horizon is not None)
-        out = program(rollout.widen(params, width), rollout.widen(board, width), drag, *extra)
-        r = jax.tree.map(lambda x: x[0], out)
+    else:  # the search's own program at the recorded vmap width: a replay is exact even for a chaotic
+        r = rollout.simulate_plan(d, scene, drag)  # (slipping, saturated) throw that other widths round apart
     out = {
         "hit_board_m": [float(v) for v in r.hit_board],
         "error_mm": float(r.error) * 1e3,
