@@ -1,8 +1,15 @@
 """Time to solution: board pose -> verified plan, for the default board (compile included) and then
 for new targets in the same process (compiled functions reused).
 
-Run: python benchmarks/time_to_solution.py [--starts N] [--candidates K] [--refine R] [--kind K]
-[--margins 1.2,0.9] [--warm]; appends (row by row) to time_to_solution.csv (--out) and every timed
+Each target's time includes the converged-physics check of its plan (mjxdart.convergence: C
+MuJoCo float64, the stored commands held over their control period, at the plan's step, half of it
+and the reference step), as `mjxdart throw` runs it; the row records the check's verdict, its hit and
+its own seconds (check_s). The default targets lie inside the envelope where the unloaded release is
+in reach of the iiwa's torques (docs/converged-physics.md): the seed paper's board (2.0, -0.3, 1.5)
+has no feasible release state there, and timing a search that cannot succeed says nothing.
+
+Run: python benchmarks/time_to_solution.py [--targets X,Y,Z ...] [--starts N] [--candidates K]
+[--refine R] [--kind K] [--margins 1.2,0.9] [--warm]; appends (row by row) to time_to_solution.csv (--out) and every timed
 progress line of the search to time_to_solution.log beside it: the breakdown of each target. With
 several --margins (the ramp-room acceleration margin of the release NLP, SearchOptions.accel_margin)
 the default board is solved once per margin first (the first solve compiles; the margin is a pytree
@@ -22,7 +29,9 @@ import jax
 import numpy as np
 
 from mjxdart import board as board_mod
-from mjxdart import search
+from mjxdart import convergence, plan_io, search
+from mjxdart import drag as drag_mod
+from mjxdart import scene as scene_mod
 from mjxdart.limits import get_limits
 from mjxdart.process import configure_process
 from mjxdart.results_file import append_rows, git_commit
@@ -30,7 +39,7 @@ from mjxdart.results_file import append_rows, git_commit
 configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "time_to_solution.csv"
-TARGETS = [(2.0, -0.3, 1.5), (2.0, 0.0, 1.6), (2.2, -0.5, 1.4)]
+TARGETS = [(1.25, -0.3, 1.2), (1.45, -0.15, 1.05), (1.05, 0.05, 1.2), (1.65, -0.35, 1.0), (1.3, -0.45, 1.15)]
 
 
 def _log(path: pathlib.Path, line: str) -> None:
@@ -42,6 +51,8 @@ def _log(path: pathlib.Path, line: str) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--targets", nargs="+", default=None, metavar="X,Y,Z",
+                    help="board centres, m (default: five boards inside the unloaded release's envelope)")
     ap.add_argument("--starts", type=int, default=None)
     ap.add_argument("--candidates", type=int, default=None)
     ap.add_argument("--out", default=str(RESULTS))
@@ -54,6 +65,7 @@ def main() -> None:
                     help="new targets start from the previous target's feasible release states (solve_throw's "
                          "warm_states; the NLP runs only if none stays feasible)")
     args = ap.parse_args()
+    targets = [tuple(float(x) for x in t.split(",")) for t in args.targets] if args.targets else TARGETS
     gpu = jax.devices()[0].platform == "gpu"
     margins = [float(m) for m in args.margins.split(",")]
     base = search.SearchOptions(
@@ -63,13 +75,13 @@ def main() -> None:
         candidates=args.candidates or (32 if gpu else search.SearchOptions().candidates), kind=args.kind,
         refine_iterations=args.refine, ramp_torque=args.ramp_torque,
     )
-    runs = [(0, TARGETS[0], m) for m in margins] + [(i, c, margins[-1]) for i, c in enumerate(TARGETS) if i > 0]
+    runs = [(0, targets[0], m) for m in margins] + [(i, c, margins[-1]) for i, c in enumerate(targets) if i > 0]
     rows, warm = [], None
     log_path = pathlib.Path(args.out).with_suffix(".log")  # the timed progress lines, beside the CSV
     log_path.parent.mkdir(parents=True, exist_ok=True)
     for n, (i, centre, margin) in enumerate(runs):
         opts = dataclasses.replace(base, accel_margin=margin)
-        board = board_mod.board_at(centre)  # TARGETS[0] is the default board
+        board = board_mod.board_at(centre)
         t = time.perf_counter()
         # the search's progress lines with the time since this target's start: the breakdown of a target
         log = lambda s, t=t: _log(log_path, f"  [{time.perf_counter() - t:7.2f} s] {s}")  # noqa: E731
@@ -78,17 +90,24 @@ def main() -> None:
                                                  warm_states=warm if args.warm and n > 0 else None)  # fmt: skip
         if len(stats["release_states"]):
             warm = stats["release_states"]
+        t_check = time.perf_counter()
+        check = convergence.check_plan(plan_io.plan_to_dict(plan, result, scene_mod.load_scene(), drag_mod.WeathervaneDrag()))
+        check_s = time.perf_counter() - t_check
         wall = time.perf_counter() - t
+        log(convergence.describe(check))
         row = dict(date=datetime.date.today().isoformat(), commit=git_commit(), device=jax.devices()[0].device_kind, target=str(centre),
                    first=(n == 0), accel_margin=margin, kind=opts.kind, method=opts.method, refine=opts.refine_iterations, ramp_torque=opts.ramp_torque, starts=opts.n_starts, candidates=opts.candidates, wall_s=round(wall, 2),
                    error_mm=round(float(result.error) * 1e3, 2), rollouts=stats["rollouts"], warm_start=stats["warm_start"],
                    flags=",".join(k for k in ("torque_saturated", "saturated_before_release", "contact_after_release", "missed_board")
                                   if bool(getattr(result, k))),
-                   limits_violated=",".join(plan.limit_report.violated))  # fmt: skip
+                   limits_violated=",".join(plan.limit_report.violated), physics_step_s=plan.dt / plan.physics_substeps,
+                   converged=check["converged"], converged_error_mm=round(check["converged_error_m"] * 1e3, 2),
+                   converged_step_s=check["reference_step_s"], check_s=round(check_s, 2))  # fmt: skip
         rows.append(row)
         print(row, flush=True)
         append_rows(pathlib.Path(args.out), [row])  # each row as it comes: a killed run keeps what it has
-    print("median error over targets (mm):", np.median([r["error_mm"] for r in rows]))
+    print("median error over targets (mm, recorded):", np.median([r["error_mm"] for r in rows]))
+    print("median converged error over targets (mm):", np.median([r["converged_error_mm"] for r in rows]))
 
 
 if __name__ == "__main__":
