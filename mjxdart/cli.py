@@ -20,6 +20,23 @@ class UserError(ValueError):
     """Bad user input: printed as one line, exit code 2."""
 
 
+def _output_dir(path, flag: str = "--out") -> pathlib.Path:
+    """The output directory `path`, made now (before any long work) and checked writable; else
+    UserError naming the flag."""
+    import tempfile
+
+    out = pathlib.Path(path)
+    if out.exists() and not out.is_dir():
+        raise UserError(f"{flag}: {str(out)!r} exists and is not a directory")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=out, prefix=".mjxdart-write-test-"):
+            pass
+    except OSError as e:
+        raise UserError(f"{flag}: {str(out)!r} cannot be created or written ({e.strerror or e})") from None
+    return out
+
+
 def _finite_floats(values, name: str, n: int) -> list[float]:
     if values is None or len(values) != n:
         raise UserError(f"{name}: expected {n} numbers")
@@ -99,9 +116,7 @@ def _cmd_throw(args: argparse.Namespace) -> int:
         limits = limits_mod.get_limits(args.preset)
     except ValueError as e:
         raise UserError(f"--preset: {e}") from None
-    out = pathlib.Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise UserError(f"--out: {str(out)!r} exists and is not a directory")
+    out = _output_dir(args.out)  # now, not after a search of minutes
     import jax
 
     from mjxdart import nlp_processes, release
@@ -220,9 +235,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     shard, shards = _parse_shard(args.shard)
     if args.workers > 1 and args.shard is not None:
         raise UserError("--workers: give --workers N or --shard I/N, not both")
-    out = pathlib.Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise UserError(f"--out: {str(out)!r} exists and is not a directory")
+    out = _output_dir(args.out)
 
     run, options, noise, ropts = _settings(args)
     spec = {"centres": centres.tolist(), "preset": args.preset, "seed": args.seed, "options": {k: v for k, v in dataclasses.asdict(options).items() if k != "verbose"}}
@@ -302,20 +315,19 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         d = plan_io.read_plan(args.plan)
     except plan_io.PlanError as e:
         raise UserError(str(e)) from None
-    if args.out is not None and pathlib.Path(args.out).exists() and not pathlib.Path(args.out).is_dir():
-        raise UserError(f"--out: {args.out!r} exists and is not a directory")
+    if args.out is not None:
+        _output_dir(args.out)
     import jax
     import numpy as np
 
     from mjxdart import board as board_mod
     from mjxdart import drag as drag_mod
     from mjxdart import kinematics, rollout
-    from mjxdart import scene as scene_mod
 
-    scene = scene_mod.load_scene()
+    scene = _plan_scene(d)
     chain = kinematics.chain_from_scene(scene)
     params, cfg, board = rollout.throw_from_plan(d)
-    drag = drag_mod.WeathervaneDrag()
+    drag = drag_mod.from_plan(d)  # the plan's own drag model and parameters (validated by read_plan)
     noise = None
     key = None
     if args.noise_timing or args.noise_velocity:
@@ -327,9 +339,10 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     horizon = rollout.plan_horizon(d)  # None: a static scan of the plan's steps
     du = rollout.stored_commands_error(d, scene, chain, cfg, params)
     if du > rollout.COMMANDS_TOL:
-        print(f"simulate: note: the plan's stored command series differs from the one this mjxdart derives from "
-              f"its parameters (max {du:.2g} rad): it was written by another version; this re-simulation runs "
-              f"this version's commands (`mjxdart render` replays the stored ones in C MuJoCo)", file=sys.stderr)  # fmt: skip
+        print(f"simulate: note: the plan's stored commands or initial state differ from the ones this mjxdart derives "
+              f"from its parameters (max {du:.2g}): another version wrote it, or it was edited; this re-simulation "
+              f"runs this version's commands, so it does not reproduce the recorded throw (the converged check and "
+              f"`mjxdart render` replay the stored ones in C MuJoCo)", file=sys.stderr)  # fmt: skip
     if args.samples > 1:
         if noise is None:
             raise UserError("--samples: more than 1 needs --noise-timing or --noise-velocity (without noise every "
@@ -349,8 +362,10 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     }
     out["commands_match_plan"] = bool(du <= rollout.COMMANDS_TOL)
     rec = out["recorded_hit_board_m"]
-    if rec is not None and noise is None:
-        out["reproduces_recorded_hit"] = bool(np.allclose(out["hit_board_m"], rec, atol=1e-4))
+    if rec is not None and noise is None:  # a plan whose commands are not the ones its parameters give is not
+        #   the throw that was recorded, whatever its hit: it does not reproduce
+        same_hit = bool(np.allclose(out["hit_board_m"], rec, atol=1e-4))
+        out["reproduces_recorded_hit"] = same_hit and out["commands_match_plan"]
     if args.reference_step is not None:
         out.update(_reference_hits(args.plan, scene, args.reference_step, quiet=args.json))
     if noise is None and not args.no_check:  # the plan exactly as recorded, at finer physics steps
@@ -369,7 +384,26 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             hits, labels = hits + [out["reference_hit_board_m"]], labels + [f"C float64 at {out['reference_step_s']:g} s"]
         out["files"] = _write_simulate_files(args.out, out, np.asarray(hits, float), labels, f"{pathlib.Path(args.plan).name}")
     print(json.dumps(out) if args.json else "\n".join(f"{k}: {v}" for k, v in out.items()))
+    if args.strict and (not out.get("reproduces_recorded_hit", noise is not None) or not out.get("converged", True)):
+        print("mjxdart simulate: --strict: the plan does not reproduce its recorded hit"
+              if not out.get("reproduces_recorded_hit", noise is not None) else
+              "mjxdart simulate: --strict: the plan's hit is not converged", file=sys.stderr)  # fmt: skip
+        return 1
     return 0
+
+
+def _plan_scene(d: dict):
+    """The bundled scene a validated plan names (plan_io.read_plan checked scene.file), checked
+    against the plan's actuators and state sizes (plan_io.check_scene); UserError if they differ."""
+    from mjxdart import scene as scene_mod
+
+    name = d["scene"]["file"]
+    scene = scene_mod.load_scene(None if name == scene_mod.DEFAULT_SCENE else str(scene_mod.SCENE_DIR / name))
+    try:
+        _plan_io.check_scene(d, scene)
+    except _plan_io.PlanError as e:
+        raise UserError(str(e)) from None
+    return scene
 
 
 def _write_simulate_files(out_dir, report: dict, hits, labels, title: str, arrays: dict | None = None) -> list[str]:
@@ -482,9 +516,7 @@ def _cmd_render(args: argparse.Namespace) -> int:
     if args.out is not None:  # the contract's --out DIR: the -o file name inside it
         if out.name != args.output:
             raise UserError(f"--out: with --out DIR, -o/--output is a file name inside it, not {args.output!r}")
-        if pathlib.Path(args.out).exists() and not pathlib.Path(args.out).is_dir():
-            raise UserError(f"--out: {args.out!r} exists and is not a directory")
-        out = pathlib.Path(args.out) / out.name
+        out = _output_dir(args.out) / out.name
     elif not out.parent.exists():
         raise UserError(f"-o/--output: directory {str(out.parent)!r} does not exist")
     try:
@@ -492,9 +524,8 @@ def _cmd_render(args: argparse.Namespace) -> int:
     except plan_io.PlanError as e:
         raise UserError(str(e)) from None
     from mjxdart import render
-    from mjxdart import scene as scene_mod
 
-    scene = scene_mod.load_scene()
+    scene = _plan_scene(d)
     log = lambda msg: print(f"[render] {msg}", file=sys.stderr)  # noqa: E731
     out.parent.mkdir(parents=True, exist_ok=True)
     try:
@@ -532,9 +563,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             plan_d = plan_io.read_plan(args.plan)
         except plan_io.PlanError as e:
             raise UserError(str(e)) from None
-    out = pathlib.Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise UserError(f"--out: {str(out)!r} exists and is not a directory")
+    out = _output_dir(args.out)
     import jax
 
     from mjxdart import bench
@@ -764,6 +793,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="mjxdart", description="GPU-batched dart throwing with an iiwa 14 in MJX.",
                 epilog="Compiled programs are kept in $MJXDART_CACHE_DIR (default ~/.cache/mjxdart/xla; "
                        "MJXDART_CACHE_DIR=off turns it off), so a second run skips most compiles.")  # fmt: skip
+    p.add_argument("--debug", action="store_true",
+                   help="show the Python traceback of an unexpected error (otherwise one line, exit 1)")
     sub = p.add_subparsers(dest="command", required=True)
 
     th = sub.add_parser("throw", help="find a throw that hits the board (the main job)")
@@ -813,6 +844,9 @@ def build_parser() -> argparse.ArgumentParser:
     si.add_argument("--out", default=None,
                     help="also write simulate.json, hits.png (the hits on the board) and, with --samples, "
                          "samples.npz (every draw's hit, error, score and flags) to this directory")  # fmt: skip
+    si.add_argument("--strict", action="store_true",
+                    help="exit 1 unless the plan reproduces its recorded hit (its stored commands are the ones its "
+                         "parameters give, the hit the same) and, with the check, its hit is converged")  # fmt: skip
     si.add_argument("--json", action="store_true")
     si.set_defaults(func=_cmd_simulate)
 
@@ -856,6 +890,8 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--scene", default=None, help="MJCF file (default: the bundled scene)")
     sc.add_argument("--json", action="store_true", help="print JSON")
     sc.set_defaults(func=_cmd_scene)
+    for command in sub.choices.values():  # --debug also after the command; SUPPRESS keeps one given before it
+        command.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
     return p
 
 
@@ -894,6 +930,14 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"mjxdart {args.command}: interrupted; files already written are complete", file=sys.stderr)
         return 130
+    except Exception as e:  # the last resort: no traceback reaches a user who did not ask for one
+        if args.debug:
+            raise
+        msg = " ".join(str(e).split())[:300] or "(no message)"
+        print(f"mjxdart {args.command}: unexpected error: {type(e).__name__}: {msg} (this is a bug in mjxdart or "
+              f"an input it does not check; rerun as `mjxdart --debug {args.command} ...` for the traceback)",
+              file=sys.stderr)  # fmt: skip
+        return 1
 
 
 if __name__ == "__main__":

@@ -240,9 +240,14 @@ def from_plan(d: dict) -> DragModel:
         raise ValueError(f"drag.parameters: unknown {unknown} for {name}, allowed {sorted(fields)}")
     out = {}
     for k, v in params.items():
-        a = np.asarray(v, np.float64)
         shape = (3,) if k == "wind" else (6, 6) if k == "matrix" else ()
-        if a.shape != shape or not np.all(np.isfinite(a)):
+        try:
+            a = np.asarray(v)
+            numeric = a.dtype.kind in "iuf"
+            a = a.astype(np.float64) if numeric else a
+        except (TypeError, ValueError):
+            numeric = False
+        if not numeric or a.shape != shape or not np.all(np.isfinite(a)):
             raise ValueError(f"drag.parameters.{k}: {v!r}, allowed finite numbers of shape {shape}")
         if name == "WeathervaneDrag" and k != "wind" and not (a > 0 if k != "cp_offset" else a >= 0):
             raise ValueError(f"drag.parameters.{k}: {v!r}, allowed a positive number")

@@ -638,16 +638,22 @@ def shared_commands(scene, chain, traj: trajectory.TrajectoryConfig):
 
 
 def stored_commands_error(d: dict, scene, chain, cfg: RolloutConfig, params: trajectory.ThrowParams) -> float:
-    """Largest |u_stored - u_derived| (rad of servo command) between a validated plan dict's command
-    series and the one this mjxdart derives from its parameters on cfg's grid (throw_from_plan's).
-    Above COMMANDS_TOL the plan was written by another version (e.g. before the servo feed-forward
-    carried the integrator's implicit damping): a re-simulation then runs this version's commands."""
+    """Largest difference between what a validated plan dict stores and what this mjxdart derives from
+    its parameters on cfg's grid (throw_from_plan's): |u_stored - u_derived| over the command series
+    (rad of servo command) and |qpos_stored - qpos_derived| over the initial state (rad, m). Above
+    COMMANDS_TOL the plan is not the throw its parameters give: written by another version (e.g.
+    before the servo feed-forward carried the integrator's implicit damping) or edited. A
+    re-simulation then runs this version's commands, so it cannot reproduce the recorded hit."""
     stored = np.asarray(d["actuator_commands"]["ctrl"], np.float64)
-    derived = np.asarray(shared_commands(scene, chain, cfg.trajectory)(params)[1], np.float64)
+    _, derived, qpos0 = shared_commands(scene, chain, cfg.trajectory)(params)
+    derived = np.asarray(derived, np.float64)
     n = min(len(stored), len(derived))
     if n == 0 or stored.shape[1] != derived.shape[1]:
         return float("inf")
-    return float(np.max(np.abs(stored[:n] - derived[:n])))
+    q_stored = np.asarray(d["initial_state"]["qpos"], np.float64)
+    q_derived = np.asarray(qpos0, np.float64)
+    dq = float(np.max(np.abs(q_stored - q_derived))) if q_stored.shape == q_derived.shape else float("inf")
+    return max(float(np.max(np.abs(stored[:n] - derived[:n]))), dq)
 
 
 def throw_program(scene, chain, cfg: RolloutConfig, dynamic_horizon: bool = False):

@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import event, given, settings
 from hypothesis import strategies as st
 
 from mjxdart import cli, plan_io
@@ -111,20 +111,34 @@ def test_out_that_is_a_file_is_rejected(tmp_path, capsys):
     assert "--out" in capsys.readouterr().err
 
 
+ACTUATORS = [f"act_joint_{i}" for i in range(1, 8)] + ["act_left_finger", "act_right_finger"]
+
+
 def _valid_plan() -> dict:
+    """A plan that read_plan accepts: every required field, the bundled scene's actuators and sizes."""
     return {
         "schema_version": 1,
-        "scene": {"file": "iiwa14_wsg50_dart.xml", "timestep": 0.001},
+        "scene": {"file": "iiwa14_wsg50_dart.xml", "timestep": 0.001, "physics_substeps": 1},
         "board": {"centre": [2.0, -0.3, 1.5], "rot": np.column_stack([[0, -1, 0], [0, 0, 1], [-1, 0, 0]]).tolist()},
         "trajectory": {
             "kind": "smooth",
-            "steps": 500,
+            "steps": 5,
+            "grid_steps": None,
+            "sim_batch": 1,
+            "position_limit": None,
             "params": {"q_release": [0.0] * 7, "v_release": [0.0] * 7, "t_up": 0.3, "t_coast": 0.08,
                        "t_down": 0.3, "open_lead": 0.073},
         },
         "release_state": {"q": [0.0] * 7, "v": [0.0] * 7},
-        "actuator_commands": {"actuators": [], "ctrl": []},
+        "initial_state": {"qpos": [0.0] * 16, "qvel": [0.0] * 15},
+        "actuator_commands": {"actuators": list(ACTUATORS), "period": 0.001, "ctrl": [[0.0] * 9] * 5},
+        "drag": {"model": "WeathervaneDrag", "parameters": {}},
+        "simulated": {"hit_board": [0.003, -0.004], "error": 0.005},
     }  # fmt: skip
+
+
+def test_the_valid_plan_is_valid():
+    plan_io.validate_plan(_valid_plan())
 
 
 BAD_PLANS = [
@@ -146,7 +160,7 @@ BAD_PLANS = [
     (lambda d: d["trajectory"].update(kind="rrt"), "trajectory.kind"),
     (lambda d: d["trajectory"].update(steps=0), "trajectory.steps"),
     (lambda d: d["trajectory"].update(steps=1.5), "trajectory.steps"),
-    (lambda d: d["trajectory"].update(grid_steps=10), "trajectory.grid_steps"),  # shorter than steps
+    (lambda d: d["trajectory"].update(grid_steps=3), "trajectory.grid_steps"),  # shorter than steps
     (lambda d: d["scene"].update(timestep=1.0), "scene.timestep"),
     (lambda d: d["trajectory"].pop("params"), "trajectory.params"),
     (lambda d: d.update(scene=[]), "scene"),
@@ -155,6 +169,30 @@ BAD_PLANS = [
     (lambda d: d["board"].update(centre=[30.0, 0.0, 1.5]), "board.centre"),  # beyond any throw
     (lambda d: d["board"].update(centre=[2.0, 0.0, -0.5]), "board.centre"),  # underground
     (lambda d: d["board"].update(rot=np.column_stack([[0, 1, 0], [0, 0, 1], [1, 0, 0]]).tolist()), "board.rot"),  # away
+    (lambda d: d["trajectory"]["params"].update(t_up=True), "t_up"),  # JSON true is not a number
+    (lambda d: d["trajectory"]["params"].update(q_release=[40.0] * 7), "q_release"),
+    (lambda d: d["trajectory"].pop("sim_batch"), "trajectory.sim_batch"),  # a dropped field is not its default
+    (lambda d: d["scene"].pop("physics_substeps"), "scene.physics_substeps"),
+    (lambda d: d["actuator_commands"].pop("period"), "actuator_commands.period"),
+    (lambda d: d["scene"].update(file="../../elsewhere/scene.xml"), "scene.file"),  # a plan names no paths
+    (lambda d: d["scene"].update(file="other.xml"), "scene.file"),
+    (lambda d: d["actuator_commands"].update(ctrl=[[0.0] * 9] * 3), "actuator_commands.ctrl"),  # cut to 3 rows
+    (lambda d: d["actuator_commands"]["ctrl"].__setitem__(2, [0.0] * 8), "actuator_commands.ctrl"),  # ragged
+    (lambda d: d["actuator_commands"].update(ctrl=[[float("nan")] * 9] * 5), "actuator_commands.ctrl"),
+    (lambda d: d["actuator_commands"].update(actuators=ACTUATORS[:8] + [7]), "actuator_commands.actuators"),
+    (lambda d: d["initial_state"].update(qpos=["x"] * 16), "initial_state.qpos"),
+    (lambda d: d.pop("initial_state"), "initial_state"),
+    (lambda d: d["release_state"].update(v=[1e3] * 7), "release_state.v"),
+    (lambda d: d["drag"].update(model="Stokes"), "drag.model"),
+    (lambda d: d["drag"].update(parameters={"air_density": -1.2}), "drag.parameters.air_density"),
+    (lambda d: d["drag"].update(parameters={"air_density": "thick"}), "drag.parameters.air_density"),
+    (lambda d: d["drag"].update(parameters={"viscosity": 1.0}), "drag.parameters"),
+    (lambda d: d.update(limits_preset="fast"), "limits_preset"),
+    (lambda d: d["simulated"].update(error=0.001), "simulated.error"),  # not |hit_board|: an edited record
+    (lambda d: d["simulated"].update(hit_board=[0.0, "x"]), "simulated.hit_board"),
+    (lambda d: d["simulated"].update(valid="yes"), "simulated.valid"),
+    (lambda d: d.update(limit_report={"torque": -1.0}), "limit_report.torque"),
+    (lambda d: d.update(release_problem={"omega_max": "fast"}), "release_problem.omega_max"),
 ]
 
 
@@ -165,6 +203,16 @@ def test_plan_loader_names_the_field(tmp_path, mutate, field):
     p = tmp_path / "plan.json"
     p.write_text(json.dumps(d))
     with pytest.raises(plan_io.PlanError, match=field.replace(".", r"\.")):
+        plan_io.read_plan(p)
+
+
+def test_plan_loader_rejects_files_that_are_not_utf8_json(tmp_path):
+    p = tmp_path / "plan.json"
+    p.write_bytes(json.dumps(_valid_plan()).replace('"smooth"', '"sm\u00f6oth"').encode("utf-16"))
+    with pytest.raises(plan_io.PlanError, match="not UTF-8"):
+        plan_io.read_plan(p)
+    p.write_text("[" * 200_000 + "]" * 200_000)  # deeper than Python's json recursion
+    with pytest.raises(plan_io.PlanError, match="nested too deeply"):
         plan_io.read_plan(p)
 
 
@@ -236,8 +284,10 @@ def test_atomic_write_gives_the_permissions_of_a_plain_write(tmp_path):
     assert mode("plan.json") == mode("plain.json") == 0o644
 
 
-def test_saved_plan_resimulates_to_its_recorded_hit(scene, tmp_path, capsys):
-    """simulate reads plan.json and reproduces the hit recorded in it (reference throw, no NLP)."""
+@pytest.fixture(scope="module")
+def reference_plan(scene, tmp_path_factory):
+    """(plan.json path, the shared program that recorded it, its horizon): the reference throw (no NLP)
+    written as the search writes a plan."""
     from mjxdart import drag as drag_mod
     from mjxdart import kinematics, release, rollout, search, trajectory
     from mjxdart.limits import get_limits
@@ -265,8 +315,17 @@ def test_saved_plan_resimulates_to_its_recorded_hit(scene, tmp_path, capsys):
                           limit_report=rollout.ramp_limit_report(scene, params, lim), ctrl=np.asarray(ctrl),
                           qpos0=np.asarray(qpos0), aim=np.zeros(2),
                           grid_steps=cfg.trajectory.steps, sim_batch=width)  # fmt: skip
-    path = tmp_path / "plan.json"
+    path = tmp_path_factory.mktemp("reference_plan") / "plan.json"
     plan_io.write_plan(path, tp, result, scene, drag)
+    return path, program, steps
+
+
+def test_saved_plan_resimulates_to_its_recorded_hit(scene, reference_plan, tmp_path, capsys):
+    """simulate reads plan.json and reproduces the hit recorded in it (reference throw, no NLP)."""
+    from mjxdart import kinematics, rollout
+
+    chain = kinematics.chain_from_scene(scene)
+    path, program, steps = reference_plan
     d = plan_io.read_plan(path)
     assert len(d["actuator_commands"]["ctrl"]) == steps
     assert cli.main(["simulate", str(path), "--json", "--out", str(tmp_path / "sim")]) == 0
@@ -302,3 +361,142 @@ def test_saved_plan_resimulates_to_its_recorded_hit(scene, tmp_path, capsys):
     assert np.linalg.norm(np.subtract(ref["c_float64_hit_board_m"], ref["hit_board_m"])) < 5e-3  # C vs MJX, same step
     assert ref["step_shift_mm"] < 5.0
     assert ref["reference_error_mm"] == pytest.approx(np.linalg.norm(ref["reference_hit_board_m"]) * 1e3)
+
+
+def _run_cli(argv: list[str]) -> tuple[int, str, str]:
+    """cli.main in this process, its exit code, stdout and stderr (hypothesis examples cannot use capsys)."""
+    import contextlib
+    import io
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        rc = cli.main(argv)
+    return rc, out.getvalue(), err.getvalue()
+
+
+def _plan_paths(d, prefix=()):
+    """Every key path into a plan dict: objects' keys, the items of short arrays, and the command
+    series' first, middle and last rows (its 5,000 numbers would drown every other field)."""
+    for k, v in (d.items() if isinstance(d, dict) else enumerate(d)):
+        path = (*prefix, k)
+        yield path
+        if isinstance(v, dict):
+            yield from _plan_paths(v, path)
+        elif isinstance(v, list) and path == ("actuator_commands", "ctrl"):
+            for i in (0, len(v) // 2, len(v) - 1):
+                yield (*path, i)
+                yield from _plan_paths(v[i], (*path, i))
+        elif isinstance(v, list) and len(v) <= 16:
+            yield from _plan_paths(v, path)
+
+
+def _mutate(d, path, op: str, new_type):
+    """d with the value at `path` mutated by `op` (in place)."""
+    parent = d
+    for k in path[:-1]:
+        parent = parent[k]
+    k, v = path[-1], parent[path[-1]]
+    if op == "drop":
+        parent.pop(k)
+    elif op == "retype":
+        parent[k] = new_type
+    elif op == "nan":
+        parent[k] = [float("nan")] + v[1:] if isinstance(v, list) and v else float("nan")
+    elif op == "resize":
+        parent[k] = (v[:-1] if len(v) % 2 else v + v[-1:]) if isinstance(v, list) and v else [v, v]
+    elif op == "out_of_range":
+        if isinstance(v, bool):
+            parent[k] = not v
+        elif isinstance(v, (int, float)):
+            parent[k] = -1e6 * (abs(v) + 1.0) if v >= 0 else 1e6 * (abs(v) + 1.0)
+        elif isinstance(v, str):
+            parent[k] = v + "/../x"
+        elif isinstance(v, list) and v and isinstance(v[0], (int, float)) and not isinstance(v[0], bool):
+            parent[k] = [1e6 * (abs(x) + 1.0) for x in v]
+        else:
+            parent[k] = -1
+    return d
+
+
+@settings(max_examples=40, deadline=None, derandomize=True)
+@given(data=st.data())
+def test_simulate_on_a_mutated_plan_runs_as_recorded_or_names_the_field(reference_plan, tmp_path_factory, data):
+    """Issue 50's property: any mutation of a valid plan file (a field dropped, retyped, NaN, resized,
+    out of range, or the file in another encoding), run through `mjxdart simulate` end to end, either
+    exits 0 with the recorded result (reported as reproduced only where the hit is the recorded one)
+    or exits 2 with one line naming what is wrong; never a traceback, never exit 1 (the last-resort
+    handler), never a changed hit reported as reproduced."""
+    path, _, _ = reference_plan
+    text = path.read_text()
+    d = json.loads(text)
+    recorded = d["simulated"]["hit_board"]
+    op = data.draw(st.sampled_from(["drop", "retype", "nan", "resize", "out_of_range", "encoding"]), label="op")
+    out_path = tmp_path_factory.mktemp("mutated") / "plan.json"
+    if op == "encoding":
+        codec = data.draw(st.sampled_from(["utf-16", "latin-1", "cp1252"]), label="codec")
+        out_path.write_bytes(text.replace('"mjxdart"', '"mjxd\u00e4rt"').encode(codec))
+    else:
+        where = data.draw(st.sampled_from(list(_plan_paths(d))), label="path")
+        new_type = data.draw(st.sampled_from(["x", True, [], {}, [1, "a"]]), label="retype as")
+        out_path.write_text(json.dumps(_mutate(d, where, op, new_type), allow_nan=True))
+    rc, out, err = _run_cli(["simulate", str(out_path), "--json", "--no-check"])
+    event(f"{op}: exit {rc}")  # pytest --hypothesis-show-statistics: how the examples ended
+    assert "Traceback" not in err + out
+    assert rc in (0, 2), err
+    if rc == 2:
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("mjxdart simulate: error: "), err
+        return
+    report = json.loads(out.strip().splitlines()[-1])
+    if report.get("reproduces_recorded_hit"):
+        assert report["commands_match_plan"] is True
+        assert np.allclose(report["hit_board_m"], recorded, atol=1e-4)
+        assert np.allclose(report["recorded_hit_board_m"], recorded, atol=1e-4)
+
+
+def test_an_edited_plan_is_not_reported_as_reproduced(reference_plan, tmp_path):
+    """simulate re-simulates with the plan's own drag: an edited air density changes the hit, and the
+    run says the plan does not reproduce its record (exit 1 with --strict); so does an edited command."""
+    path, _, _ = reference_plan
+    d = json.loads(path.read_text())
+    rc, out, _ = _run_cli(["simulate", str(path), "--json", "--no-check", "--strict"])
+    assert rc == 0 and json.loads(out.strip().splitlines()[-1])["reproduces_recorded_hit"] is True
+    thick = json.loads(json.dumps(d))
+    thick["drag"]["parameters"]["air_density"] = 4 * d["drag"]["parameters"]["air_density"]
+    (tmp_path / "thick.json").write_text(json.dumps(thick))
+    rc, out, err = _run_cli(["simulate", str(tmp_path / "thick.json"), "--json", "--no-check", "--strict"])
+    report = json.loads(out.strip().splitlines()[-1])
+    assert rc == 1 and report["reproduces_recorded_hit"] is False and "--strict" in err
+    assert np.linalg.norm(np.subtract(report["hit_board_m"], d["simulated"]["hit_board"])) > 1e-3  # the drag was used
+    edited = json.loads(json.dumps(d))
+    edited["actuator_commands"]["ctrl"][len(edited["actuator_commands"]["ctrl"]) // 2][3] += 0.01
+    (tmp_path / "edited.json").write_text(json.dumps(edited))
+    rc, out, err = _run_cli(["simulate", str(tmp_path / "edited.json"), "--json", "--no-check"])
+    report = json.loads(out.strip().splitlines()[-1])
+    assert rc == 0 and report["commands_match_plan"] is False and report["reproduces_recorded_hit"] is False
+    assert "edited" in err
+
+
+def test_an_unexpected_error_is_one_line_unless_debug(monkeypatch, capsys):
+    """The last-resort handler: an exception no check foresaw is one line and exit 1, with a pointer to
+    --debug; with --debug the traceback comes through."""
+
+    def boom(args):
+        raise RuntimeError("an internal inconsistency\nover two lines")
+
+    monkeypatch.setattr(cli, "_cmd_scene", boom)
+    assert cli.main(["scene"]) == 1
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "RuntimeError" in err and "--debug" in err
+    with pytest.raises(RuntimeError):
+        cli.main(["--debug", "scene"])
+    with pytest.raises(RuntimeError):
+        cli.main(["scene", "--debug"])
+
+
+def test_an_output_folder_that_cannot_be_made_is_one_line(tmp_path, capsys):
+    (tmp_path / "file").write_text("x")
+    for argv in (["throw", "--board", "1.25", "-0.3", "1.2"], ["sweep", "--x", "1", "1.2", "2"], ["bench"]):
+        assert cli.main([*argv, "--out", str(tmp_path / "file" / "sub")]) == 2
+        err = capsys.readouterr().err
+        assert "--out" in err and "cannot be created" in err and len(err.strip().splitlines()) == 1
