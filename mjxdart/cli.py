@@ -667,6 +667,8 @@ def _add_search_options(p: argparse.ArgumentParser, seed_help: str) -> None:
     p.add_argument("--seed", type=_positive_int("--seed", 0, 2**31 - 1), default=0, help=seed_help)
 
 
+DEFAULT_THROW_BOARD = (1.25, -0.3, 1.2)  # m: `mjxdart throw`'s board, where the converged release is in reach
+#   (0.65 mm at 1/32 ms, docs/converged-physics.md); mjxdart.board.DEFAULT_CENTRE stays the seed paper's board
 NO_RELEASE_HINT = (
     "no NLP start met Eq. (2) and the '{kind}' kind's rows within the '{preset}' limits on this board, so the "
     "throw above comes from the least violating ones. With kind 'unloaded' (the pads unloaded while they open, the "
@@ -798,8 +800,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     th = sub.add_parser("throw", help="find a throw that hits the board (the main job)")
-    th.add_argument("--board", nargs=3, default=[2.0, -0.3, 1.5], metavar=("X", "Y", "Z"),
-                    help="board face centre, m (default: the seed paper's 2.0 -0.3 1.5)")  # fmt: skip
+    th.add_argument("--board", nargs=3, default=list(DEFAULT_THROW_BOARD), metavar=("X", "Y", "Z"),
+                    help="board face centre, m (default 1.25 -0.3 1.2, inside the envelope the converged release "
+                         "reaches; the seed paper's 2 -0.3 1.5 is beyond the iiwa's torques: docs/converged-physics.md)")  # fmt: skip
     _add_search_options(th, "the search's key is PRNGKey(seed)")
     th.add_argument("--reference-step", type=_bounded_float("--reference-step", 1e-5, 1e-3), default=None,
                     help="after the search, check the plan in plain C MuJoCo float64 at this finer step, s (as "
@@ -811,10 +814,11 @@ def build_parser() -> argparse.ArgumentParser:
     th.set_defaults(func=_cmd_throw)
 
     sw = sub.add_parser("sweep", help="the throw search for many board centres, over workers/GPUs, resumable")
-    sw.add_argument("--x", nargs="+", default=[1.6, 2.4, 3], metavar="V",
-                    help="board centre x, m: START or START STOP COUNT (default 1.6 2.4 3)")  # fmt: skip
-    sw.add_argument("--y", nargs="+", default=[-0.6, 0.0, 3], metavar="V", help="board centre y, m (default -0.6 0.0 3)")
-    sw.add_argument("--z", nargs="+", default=[1.5], metavar="V", help="board centre z, m (default 1.5)")
+    sw.add_argument("--x", nargs="+", default=[1.0, 1.4, 3], metavar="V",
+                    help="board centre x, m: START or START STOP COUNT (default 1.0 1.4 3: inside the converged "
+                         "envelope, docs/converged-physics.md)")  # fmt: skip
+    sw.add_argument("--y", nargs="+", default=[-0.5, 0.1, 3], metavar="V", help="board centre y, m (default -0.5 0.1 3)")
+    sw.add_argument("--z", nargs="+", default=[1.2], metavar="V", help="board centre z, m (default 1.2)")
     sw.add_argument("--boards", default=None, help="JSON file with a list of [x, y, z] board centres, m (instead of the grid)")
     _add_search_options(sw, "board i's key is fold_in(PRNGKey(seed), i), whatever shard solves it")
     _add_check_options(sw, "every board's plan")

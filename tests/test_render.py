@@ -31,12 +31,15 @@ def _reference_plan(scene) -> dict:
     tp = {k: np.asarray(v).tolist() for k, v in vars(params).items()}
     return {
         "schema_version": 1,
-        "scene": {"file": scene.path.name, "timestep": scene.timestep},
+        "scene": {"file": scene.path.name, "timestep": scene.timestep, "physics_substeps": 1},
         "board": {"centre": np.asarray(board.centre).tolist(), "rot": np.asarray(board.rot).tolist()},
-        "trajectory": {"kind": "smooth", "steps": steps, "params": tp},
+        "trajectory": {"kind": "smooth", "steps": steps, "grid_steps": None, "sim_batch": 1, "position_limit": None,
+                       "params": tp},
         "release_state": {"q": tp["q_release"], "v": tp["v_release"]},
         "initial_state": {"qpos": np.asarray(qpos0).tolist()},
-        "actuator_commands": {"ctrl": np.asarray(ctrl).tolist()},
+        "actuator_commands": {"actuators": [scene.mj_model.actuator(i).name for i in range(scene.mj_model.nu)],
+                              "period": scene.timestep, "ctrl": np.asarray(ctrl).tolist()},
+        "drag": {"model": "WeathervaneDrag", "parameters": {}},
         "simulated": {"error": 0.0, "score": "test"},
     }
 
