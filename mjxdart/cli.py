@@ -235,6 +235,16 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     shard, shards = _parse_shard(args.shard)
     if args.workers > 1 and args.shard is not None:
         raise UserError("--workers: give --workers N or --shard I/N, not both")
+    if args.engine != "ray" and (args.address is not None or args.deterministic):
+        raise UserError(f"{'--address' if args.address is not None else '--deterministic'}: only with --engine ray")
+    if args.engine == "ray" and args.shard is not None:
+        raise UserError("--shard: the Ray engine hands boards out itself; give --workers N, not --shard")
+    if args.slurm is not None:  # a dry run: the job-array script, nothing solved or written
+        from mjxdart import ray_engine
+
+        argv = _without_option(_without_option(_without_option(args._argv, "--slurm"), "--out"), "--workers")
+        print("\n".join(ray_engine.slurm_commands(argv, args.slurm, args.out)))
+        return 0
     out = _output_dir(args.out)
 
     run, options, noise, ropts = _settings(args)
@@ -249,7 +259,21 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         raise UserError(str(e)) from None
     log = _logger(args, sys.stderr, quiet=False)
     quiet = (lambda s: None) if args.json else log
-    if args.workers > 1:
+    if args.engine == "ray":
+        from mjxdart import ray_engine
+
+        solver = sweep.SearchSolver(args.preset, options, args.seed, noise=noise, robust_options=ropts,
+                                    check_substeps=None if args.no_check else args.check_substeps)  # fmt: skip
+        try:
+            info = ray_engine.run_sweep(centres, out, solver, workers=max(args.workers, 1), address=args.address,
+                                        deterministic=args.deterministic, progress=quiet)  # fmt: skip
+        except sweep.SweepError as e:
+            raise UserError(str(e)) from None
+        for w in info["workers"]:
+            quiet(f"ray worker {w['number']}: {w['boards']} boards, busy {w['busy_s']:.0f} of {w['alive_s']:.0f} s "
+                  f"(idle {w['idle_share'] * 100:.0f} %)")  # fmt: skip
+        rc = 0
+    elif args.workers > 1:
         rc = sweep.spawn_workers(_without_option(args._argv, "--workers"), args.workers, quiet)
         if rc != 0:
             print(f"mjxdart sweep: a worker failed (exit {rc}); finished boards are kept, rerun to resume", file=sys.stderr)
@@ -708,7 +732,7 @@ def _settings(args: argparse.Namespace):
         try:
             tables = config.read(args.config)
         except config.ConfigError as e:
-            raise UserError(f"--config {args.config}: {e}") from None
+            raise UserError(str(e) if str(e).startswith("--config") else f"--config {args.config}: {e}") from None
     for dest, (table, field, fn) in SEARCH_FLAGS.items():
         if not hasattr(args, dest):
             continue
@@ -827,6 +851,16 @@ def build_parser() -> argparse.ArgumentParser:
                     help="worker processes, worker I on GPU I (CUDA_VISIBLE_DEVICES); default 1")  # fmt: skip
     sw.add_argument("--shard", default=None, metavar="I/N",
                     help="solve only piece I of N of the boards (one per host; the journals merge in --out)")  # fmt: skip
+    sw.add_argument("--engine", choices=("process", "ray"), default="process",
+                    help="process: --workers processes on this machine (default); ray: one Ray actor per worker, "
+                         "boards handed out as workers free up (needs .[ray]; mjxdart.ray_engine)")  # fmt: skip
+    sw.add_argument("--address", default=None,
+                    help="with --engine ray: a running cluster's address (default: start a local one)")
+    sw.add_argument("--deterministic", action="store_true",
+                    help="with --engine ray: fixed shards instead of load balancing, so every board gets the warm "
+                         "start, and the result, it gets from --engine process with the same --workers")  # fmt: skip
+    sw.add_argument("--slurm", type=_positive_int("--slurm", 1, 4096), default=None, metavar="TASKS",
+                    help="print the Slurm job-array script that runs this sweep as TASKS shards, and exit (dry run)")
     sw.add_argument("--out", default="sweep", help="output directory; a rerun resumes it (default ./sweep)")
     sw.add_argument("--json", action="store_true", help="no progress; print one JSON summary line")
     sw.set_defaults(func=_cmd_sweep)

@@ -52,8 +52,9 @@ def coerce(field: str, value, annotation: str):
     if isinstance(value, str) and value.lower() == NONE:
         if nullable:
             return None
-        raise ConfigError(f"{field}: {value!r}, allowed a {kind} (this field cannot be none)")
-    allowed = f"a {kind}" + (f" or {NONE!r}" if nullable else "")
+        raise ConfigError(f"{field}: {value!r}, allowed {kind} values only (this field cannot be none)")
+    noun = {"int": "an integer", "float": "a number", "bool": "true or false", "str": "a string", "tuple": "a list"}[kind]
+    allowed = noun + (f" or {NONE!r}" if nullable else "")
     if kind == "bool":
         if isinstance(value, bool):
             return value

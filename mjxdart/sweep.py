@@ -111,7 +111,7 @@ def read_boards_file(path: str | os.PathLike) -> np.ndarray:
     except (TypeError, ValueError) as e:
         if isinstance(e, SweepError):
             raise
-        raise SweepError(f"--boards: expected a list of [x, y, z] numbers ({e})") from None
+        raise SweepError(f"--boards: {str(path)!r}: expected a list of [x, y, z] numbers, m (each board three numbers)") from None
 
 
 def chain_order(centres: np.ndarray) -> list[int]:
