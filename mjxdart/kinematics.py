@@ -169,7 +169,7 @@ def _mv(A: jax.Array, v: jax.Array) -> jax.Array:
     inverse_dynamics uses these: under the throw setup's vmap each 3x3 matmul was a batched dot of
     its own; written out, the Newton-Euler passes are elementwise work. The setup ran 177 -> 85 ms
     (2-core CPU, 128 throws) and 96 -> 73 ms on an H100 (32768 throws; the whole throw program
-    +1.5 %), benchmarks/README.md. A jnp.sum(A * v) form was 4x slower on the CPU. `forward` keeps
+    +1.5 %), docs/history-benchmarks-1ms.md. A jnp.sum(A * v) form was 4x slower on the CPU. `forward` keeps
     its matmuls: written out, the release NLP that runs it took 65 s instead of 46 in the main job on
     the same CPU. Only `_axis_angle`'s K @ K, which both use, is `_mm`: against K @ K it moved the
     NLP's feasible starts by float32 rounding alone (149 vs 163 of 4608, 1.6 +- 1.3 a key)."""
@@ -218,7 +218,7 @@ def forward(chain: ArmChain, q: jax.Array) -> ArmPose:
     A scan over the links on a CPU, so its body compiles once rather than seven times (as in
     inverse_dynamics; accelerators unroll it, _link_unroll): the release NLP, whose every row and
     derivative runs it, traced in 9.8 s instead of 22.1 and compiled in 17.9 s instead of 44.3
-    (256 starts, 2-core CPU, benchmarks/README.md)."""
+    (256 starts, 2-core CPU, docs/history-benchmarks-1ms.md)."""
     dt = q.dtype
     links = tuple(jnp.asarray(x, dt) for x in (chain.link_pos, chain.link_rot, chain.axis, chain.link_com))
 

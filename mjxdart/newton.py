@@ -13,13 +13,13 @@ alone, which is all the stopping test reads. The iterates, the warm start, the s
 `opt.iterations` are MJX's, so the results are MJX's. The same operations are fused differently,
 so they can differ in float rounding, and the default plan's release amplifies rounding: on the
 GPU two runs of one MJX executable already put 28 % of its perturbed throws more than 1 mm apart
-(benchmarks/README.md).
+(docs/history-benchmarks-1ms.md).
 
 The warm start also builds one constraint context fewer: MJX builds the contexts at qacc_warmstart
 and qacc_smooth, compares their costs and builds a third at the cheaper one's qacc; `solve` keeps
 the cheaper one (the same values: a context is a function of qacc here).
 
-Measured against `mjx.step` (default plan, 32768 lanes, benchmarks/README.md): whole throws +10 %
+Measured against `mjx.step` (default plan, 32768 lanes, docs/history-benchmarks-1ms.md): whole throws +10 %
 on an H200 (2026-12-21, a probe: 17,316 / 17,432 against 15,731 / 15,872 throws/s), +12 % with the
 warm-start context kept (2026-12-22, 17,718 against 15,815; the context alone +1.7 %, interleaved).
 A 100-step held-dart scan runs +12-14 % (9.40 / 9.49 against 8.25 / 8.45 M steps/s).

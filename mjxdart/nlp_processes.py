@@ -2,7 +2,7 @@
 
 Why: one call of the vmapped solver (release.make_solver) keeps only ~1.2 of 2 cores busy (its
 L-BFGS loops run outside the vmap over starts, on small arrays), so on the 2-core CPU the main job's
-512-start solve took ~216 s of its 331 s (benchmarks/README.md). Concurrent calls from threads of one
+512-start solve took ~216 s of its 331 s (docs/history-benchmarks-1ms.md). Concurrent calls from threads of one
 process halved the solve, but two of them deadlocked in the slow suite (2026-12-18: both parts'
 threads idle in block_until_ready for 50 minutes): executions of one XLA:CPU client share its thread
 pools. Processes share nothing: the parent solves the first chunk of the starts itself while

@@ -591,7 +591,7 @@ def cpu_parts(n: int, cores: int | None = None) -> int:
     """How many processes mjxdart.nlp_processes.solve_in_processes should split n starts over: on the
     CPU backend one per core (cores: default cpu_cores.available_cores(), a sweep worker's share), at most 4, that
     divides n, since one call of the vmapped solver keeps only ~1.2 of 2 cores busy
-    (benchmarks/README.md); 1 on an accelerator, where one call fills the device."""
+    (docs/history-benchmarks-1ms.md); 1 on an accelerator, where one call fills the device."""
     if jax.default_backend() != "cpu":
         return 1
     if cores is None:

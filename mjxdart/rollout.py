@@ -84,7 +84,7 @@ class RolloutConfig:
         drag applied before each. The release bookkeeping (release, handoff, stop) reads the state at
         the end of each control period; a pad touch or a saturated servo at any physics step counts.
         Neither the command series nor the carried state grows with it: a lane's device memory is the
-        same at any count (500,903-501,037 bytes at 1, 4 and 16 on the CPU, benchmarks/README.md).
+        same at any count (XLA's bytes per throw, benchmarks/results.csv rows at 1 and 1/8 ms).
     """
 
     trajectory: trajectory.TrajectoryConfig = trajectory.TrajectoryConfig()
@@ -661,7 +661,7 @@ def throw_program(scene, chain, cfg: RolloutConfig, dynamic_horizon: bool = Fals
     the one program that both the search and `mjxdart simulate` run, so that a replay at the same
     batch width is bit-identical (a constant-folded drag, or another width, rounds differently) on a
     CPU. On a GPU two runs of one executable differ: 28 % of 32768 perturbed default-plan throws moved
-    more than 1 mm, median 0.011 mm (H200, 2026-12-21, benchmarks/README.md). The run-to-run
+    more than 1 mm, median 0.011 mm (H200, 2026-12-21, docs/history-benchmarks-1ms.md). The run-to-run
     difference is not there with XLA_FLAGS=--xla_gpu_deterministic_ops=true, which runs 32 % slower.
     With `dynamic_horizon` it takes a 4th unbatched argument, the full-scene steps n_steps <=
     cfg.trajectory.steps (simulate_throw's), so one compile serves every horizon up to the grid's."""
@@ -711,7 +711,7 @@ def simulate_plan(d: dict, scene=None, drag=None) -> ThrowResult:
     return jax.tree.map(lambda x: x[0], out)
 
 
-BYTES_PER_THROW = 1.6e6  # device memory per throw at batch >= 8192 (H100, benchmarks/README.md: 1.45-1.54 MB)
+BYTES_PER_THROW = 1.6e6  # device memory per throw at batch >= 8192 (H100, docs/history-benchmarks-1ms.md: 1.45-1.54 MB)
 
 
 def chunked_throws(scene, chain, cfg: RolloutConfig, drag: drag_mod.DragModel, chunk: int | None = None, progress=None):

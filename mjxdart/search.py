@@ -61,7 +61,7 @@ CLOSED_LOOP_METHODS = ("gauss-newton", "cmaes", "auto")  # batched over all cand
 GRID_BUCKET = 1.0  # s: the rollout program's static time grid is a multiple of this; the horizon each
 #   target needs is a traced argument (rollout.simulate_throw's n_steps), so new targets reuse the
 #   compiled program. (With static horizons rounded to 0.2 s, an H200 run's second target spent
-#   ~29 s compiling a new bucket: benchmarks/README.md.)
+#   ~29 s compiling a new bucket: docs/history-benchmarks-1ms.md.)
 CMA_POPSIZE = 8  # population of each CMA-ES lane (rollouts per lane and generation)
 CMA_OPEN_LEAD_UNIT = 0.01  # s of gripper-open time per CMA-ES search unit (velocities: 1 rad/s per unit)
 ROBUST_LANES = 4  # SearchOptions.lanes_within_tol of a search whose throw is hardened afterwards
