@@ -478,6 +478,21 @@ def _reference_hits(plan_path, scene, step: float, quiet: bool) -> dict:
     }
 
 
+def progress_bar(label: str, width: int = 24, stream=None):
+    """A progress callback (done, total) that prints one bar line per call: label, the bar, done/total,
+    the share and the time left at the rate so far (the first call's share includes compiling)."""
+    t0 = time.perf_counter()
+
+    def show(done: int, total: int) -> None:
+        frac = done / total if total else 1.0
+        bar = "#" * int(round(frac * width)) + "." * (width - int(round(frac * width)))
+        el = time.perf_counter() - t0
+        left = "" if done in (0, total) else f", ~{el / done * (total - done):.0f} s left"
+        print(f"{label} [{bar}] {done}/{total} ({frac * 100:.0f} %), {el:.0f} s{left}", file=stream or sys.stdout, flush=True)
+
+    return show
+
+
 def _simulate_samples(args, d, scene, chain, cfg, params, board, drag, noise, horizon) -> int:
     """`simulate --samples N`: N noise draws of one plan (keys split from --seed), batched, in chunks
     that fit the device; prints the error distribution and the score counts."""
@@ -502,7 +517,7 @@ def _simulate_samples(args, d, scene, chain, cfg, params, board, drag, noise, ho
     # program sat mostly idle without progress for minutes on the 2-core dev machine; 64 runs in ~20 s).
     cap = 64 if jax.devices()[0].platform == "cpu" else 4096
     chunk = int(min(n, cap, chunking.chunk_size(n, rollout.BYTES_PER_THROW)))
-    progress = None if args.json else (lambda done, total: print(f"simulated {done}/{total}", flush=True))
+    progress = None if args.json else progress_bar("noise draws")
     r = chunking.map_in_chunks(many, chunk, keys, progress=progress)
     err = np.asarray(r.error, np.float64) * 1e3
     finite = lambda x: float(x) if np.isfinite(x) else None  # noqa: E731 (a miss or a diverged draw: inf)

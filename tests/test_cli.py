@@ -500,3 +500,12 @@ def test_an_output_folder_that_cannot_be_made_is_one_line(tmp_path, capsys):
         assert cli.main([*argv, "--out", str(tmp_path / "file" / "sub")]) == 2
         err = capsys.readouterr().err
         assert "--out" in err and "cannot be created" in err and len(err.strip().splitlines()) == 1
+
+
+def test_progress_bar_shows_share_and_time_left(capsys):
+    show = cli.progress_bar("noise draws", width=10)
+    show(64, 256)
+    show(256, 256)
+    first, last = capsys.readouterr().out.strip().splitlines()
+    assert first.startswith("noise draws [##........] 64/256 (25 %)") and "s left" in first
+    assert last.startswith("noise draws [##########] 256/256 (100 %)") and "left" not in last

@@ -34,7 +34,8 @@ class SleepySolver:
         (board_dir / "plan.json").write_text(json.dumps({"index": index, "pid": os.getpid()}))
         warm_of = None if warm is None else float(np.asarray(warm)[0, 0])
         return {"error_mm": 1.0 + index, "score": "x", "clean": True, "warm_start": warm is not None, "rollouts": 1,
-                "device": "fake", "release_states": np.full((2, 14), float(index)), "warm_of": warm_of}  # fmt: skip
+                "device": "fake", "release_states": np.full((2, 14), float(index)), "warm_of": warm_of,
+                "cuda_visible": os.environ.get("CUDA_VISIBLE_DEVICES")}  # fmt: skip
 
 
 CENTRES = sweep.grid([1.0, 1.3, 2], [-0.4, -0.1, 2], [1.2])  # 4 boards, 0.3 m apart
@@ -42,10 +43,16 @@ CENTRES = sweep.grid([1.0, 1.3, 2], [-0.4, -0.1, 2], [1.2])  # 4 boards, 0.3 m a
 
 @pytest.fixture(scope="module")
 def cluster():
-    """One local Ray cluster (2 CPUs) for the module; the engine finds it initialised and keeps it."""
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False, namespace="mjxdart-tests")
+    """One local Ray cluster for the module (2 CPUs, and 2 GPUs declared as resources so that the GPU
+    actor path runs: Ray gives each GPU actor its own CUDA_VISIBLE_DEVICES; no GPU is used); the
+    engine finds it initialised and keeps it."""
+    ray.init(num_cpus=2, num_gpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False,
+             namespace="mjxdart-tests")  # fmt: skip
     yield
     ray.shutdown()
+
+
+CPU_ACTORS = {"num_cpus": 1}  # the CPU worker path, on the module's cluster that also declares GPUs
 
 
 def _journal(out):
@@ -53,7 +60,8 @@ def _journal(out):
 
 
 def test_every_board_is_solved_once_and_only_the_driver_writes(cluster, tmp_path):
-    info = ray_engine.run_sweep(CENTRES, tmp_path, SleepySolver(), workers=2, progress=lambda s: None)
+    info = ray_engine.run_sweep(CENTRES, tmp_path, SleepySolver(), workers=2, progress=lambda s: None,
+                                actor_options=CPU_ACTORS)
     recs = _journal(tmp_path)
     assert sorted(r["index"] for r in recs) == [0, 1, 2, 3]  # each once
     assert len({r["worker_pid"] for r in recs}) == 2  # both workers took boards
@@ -75,7 +83,8 @@ def test_a_killed_worker_loses_no_board_and_solves_none_twice(cluster, tmp_path)
             killed.append(index)
             ray.kill(handle, no_restart=True)
 
-    info = ray_engine.run_sweep(CENTRES, tmp_path, SleepySolver(1.0), workers=2, progress=lambda s: None, on_submit=kill_once)
+    info = ray_engine.run_sweep(CENTRES, tmp_path, SleepySolver(1.0), workers=2, progress=lambda s: None, on_submit=kill_once,
+                                actor_options=CPU_ACTORS)
     recs = _journal(tmp_path)
     assert killed and info["restarts"] == 1
     assert sorted(r["index"] for r in recs) == [0, 1, 2, 3]  # the killed board once, by the new worker
@@ -91,16 +100,18 @@ def test_a_stopped_driver_resumes_from_the_journal(cluster, tmp_path):
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        ray_engine.run_sweep(CENTRES, tmp_path, SleepySolver(), workers=2, progress=lambda s: None, on_submit=stop_after_two)
+        ray_engine.run_sweep(CENTRES, tmp_path, SleepySolver(), workers=2, progress=lambda s: None, on_submit=stop_after_two,
+                             actor_options=CPU_ACTORS)
     first = {r["index"] for r in _journal(tmp_path)}
     assert len(first) < 4
-    again = ray_engine.run_sweep(CENTRES, tmp_path, SleepySolver(), workers=2, progress=lambda s: None)
+    again = ray_engine.run_sweep(CENTRES, tmp_path, SleepySolver(), workers=2, progress=lambda s: None, actor_options=CPU_ACTORS)
     assert {r["index"] for r in again["new"]} == {0, 1, 2, 3} - first  # only what was missing
     assert sorted(r["index"] for r in _journal(tmp_path)) == [0, 1, 2, 3]
 
 
 def test_deterministic_gives_the_process_backends_assignment_and_warm_starts(cluster, tmp_path):
-    ray_engine.run_sweep(CENTRES, tmp_path / "ray", SleepySolver(0.0), workers=2, deterministic=True, progress=lambda s: None)
+    ray_engine.run_sweep(CENTRES, tmp_path / "ray", SleepySolver(0.0), workers=2, deterministic=True, progress=lambda s: None,
+                         actor_options=CPU_ACTORS)
     by_proc = {}
     for k in (0, 1):  # the process backend, --workers 2: shard k of 2, both starting on an empty journal
         sweep.run_shard(CENTRES, tmp_path / f"proc{k}", SleepySolver(0.0), k, 2, progress=lambda s: None)
@@ -111,6 +122,13 @@ def test_deterministic_gives_the_process_backends_assignment_and_warm_starts(clu
         assert by_ray[i]["warm_from"] == by_proc[i]["warm_from"] and by_ray[i]["warm_of"] == by_proc[i]["warm_of"]
         k = int(by_proc[i]["shard"].split("/")[0])
         assert by_ray[i]["shard"] == f"ray worker {k}/2"
+
+
+def test_on_a_cluster_with_gpus_each_worker_gets_its_own_gpu(cluster, tmp_path):
+    """The default actor options on a cluster with GPUs: one GPU per worker, a different one each."""
+    ray_engine.run_sweep(CENTRES, tmp_path, SleepySolver(), workers=2, progress=lambda s: None)
+    by_pid = {r["worker_pid"]: r["cuda_visible"] for r in _journal(tmp_path)}
+    assert len(by_pid) == 2 and sorted(by_pid.values()) == ["0", "1"]
 
 
 def test_sweep_cli_checks_the_engine_options(tmp_path, capsys):
