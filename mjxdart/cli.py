@@ -240,10 +240,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     if args.engine == "ray" and args.shard is not None:
         raise UserError("--shard: the Ray engine hands boards out itself; give --workers N, not --shard")
     if args.slurm is not None:  # a dry run: the job-array script, nothing solved or written
-        from mjxdart import ray_engine
-
         argv = _without_option(_without_option(_without_option(args._argv, "--slurm"), "--out"), "--workers")
-        print("\n".join(ray_engine.slurm_commands(argv, args.slurm, args.out)))
+        print("\n".join(sweep.slurm_commands(argv, args.slurm, args.out)))
         return 0
     out = _output_dir(args.out)
 

@@ -35,7 +35,7 @@ import os
 import pathlib
 import tempfile
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 
 import numpy as np
 
@@ -223,19 +223,3 @@ def _run(ray, centres, out, solver, workers, deterministic, progress, actor_opti
     info = {"workers": stats, "restarts": restarts, "wall_s": round(end - t_start, 1), "deterministic": deterministic}
     plan_io.atomic_write_text(out / WORKERS_FILE, json.dumps(info, indent=1))
     return {"new": new, **info}
-
-
-def slurm_commands(argv: Sequence[str], tasks: int, out: str) -> list[str]:
-    """The shell lines of a Slurm batch script that runs `mjxdart sweep ARGV` as a job array of `tasks`
-    tasks, task I solving shard I/N into the shared folder `out` (the process backend's --shard), and
-    the line that writes the summary once every task is done. Printed by `mjxdart sweep --slurm N`."""
-    args = " ".join(a for a in argv)
-    return [
-        "#!/bin/bash",
-        f"#SBATCH --array=1-{tasks}",
-        "#SBATCH --gpus-per-task=1",
-        "#SBATCH --job-name=mjxdart-sweep",
-        f"mjxdart sweep {args} --out {out} --shard ${{SLURM_ARRAY_TASK_ID}}/{tasks}",
-        f"# after the array: mjxdart sweep {args} --out {out}   (every board is in the journals: it only "
-        "writes sweep_summary.json and the figures)",
-    ]

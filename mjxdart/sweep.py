@@ -33,6 +33,7 @@ import dataclasses
 import json
 import os
 import pathlib
+import shlex
 import subprocess
 import sys
 import time
@@ -443,3 +444,19 @@ def spawn_workers(argv: Sequence[str], workers: int, progress: Callable[[str], N
         raise
     bad = [c for c in codes if c != 0]
     return bad[0] if bad else 0
+
+
+def slurm_commands(argv: Sequence[str], tasks: int, out: str) -> list[str]:
+    """The shell lines of a Slurm batch script that runs `mjxdart sweep ARGV` as a job array of `tasks`
+    tasks, task I solving shard I/N into the shared folder `out` (the process backend's --shard), and
+    the line that writes the summary once every task is done. Printed by `mjxdart sweep --slurm N` (docs/sweeps.md)."""
+    args = shlex.join(argv)
+    return [
+        "#!/bin/bash",
+        f"#SBATCH --array=1-{tasks}",
+        "#SBATCH --gpus-per-task=1",
+        "#SBATCH --job-name=mjxdart-sweep",
+        f"mjxdart sweep {args} --out {out} --shard ${{SLURM_ARRAY_TASK_ID}}/{tasks}",
+        f"# after the array: mjxdart sweep {args} --out {out}   (every board is in the journals: it only "
+        "writes sweep_summary.json and the figures)",
+    ]
