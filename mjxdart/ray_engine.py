@@ -85,7 +85,7 @@ class BoardWorker:
             t0 = time.perf_counter()
             rec = self.solver(index, np.asarray(centre, float), None if warm_states is None else np.asarray(warm_states, float), board_dir)
             rec.setdefault("wall_s", round(time.perf_counter() - t0, 1))
-            rec["release_states"] = np.asarray(rec.get("release_states", np.zeros((0, 14))), float).tolist()
+            rec["release_states"] = np.asarray(rec.get("release_states", np.zeros((0, 14))), float).tolist()  # picklable
             rec["worker_pid"] = os.getpid()
             return rec, (board_dir / "plan.json").read_text()
 
@@ -196,22 +196,15 @@ def _run(ray, centres, out, solver, workers, deterministic, progress, actor_opti
         a.busy_s += time.perf_counter() - t_sub
         board_dir = out / "boards" / f"{i:04d}"
         plan_io.atomic_write_text(board_dir / "plan.json", plan_text)
-        rec = dict(index=i, centre=[float(v) for v in centres[i]], shard=f"ray worker {a.number + 1}/{len(actors)}",
-                   warm_from=src, **outcome)  # fmt: skip
-        rec["release_states"] = [[float(v) for v in s] for s in np.asarray(rec["release_states"], float).reshape(-1, 14)[: sweep_mod.MAX_WARM_STATES]]
+        rec = sweep_mod.board_record(i, centres, outcome, f"ray worker {a.number + 1}/{len(actors)}", src)
         journal.append(out / JOURNAL, rec)
         solved[i] = rec
         if deterministic:
             own[a.number][i] = rec
         done_by[a.number] = done_by.get(a.number, 0) + 1
         new.append(rec)
-        err, cerr = rec.get("error_mm"), rec.get("converged_error_mm")
-        verdict = "" if rec.get("converged") is None else (", converged" if rec["converged"] else ", UNCONVERGED")
         left = sweep_mod.remaining_seconds([r["wall_s"] for r in new], todo_n - len(new))
-        progress(f"ray: board {len(new)}/{todo_n} #{i} ({', '.join(f'{v:g}' for v in centres[i])}) m on worker {a.number + 1}: "
-                 f"{'miss' if err is None else f'{err:.1f} mm'} at the search's step"
-                 f"{'' if cerr is None else f'; converged physics {cerr:.1f} mm'}{verdict}; warm from "
-                 f"{'none' if src is None else f'#{src}'}; {rec['wall_s']:.0f} s"
+        progress(f"ray: board {len(new)}/{todo_n} on worker {a.number + 1}: {sweep_mod.board_line(rec, centres)}"
                  f"{'' if left is None else f'; ~{left / max(len(actors), 1):.0f} s left'}")  # fmt: skip
         submit(a)
     end = time.perf_counter()

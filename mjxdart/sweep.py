@@ -207,23 +207,35 @@ def run_shard(centres: np.ndarray, out: str | os.PathLike, solve_board: SolveBoa
         warm = None if src is None else np.asarray(solved[src]["release_states"], float)
         t0 = time.perf_counter()
         outcome = solve_board(i, np.asarray(centres[i]), warm, out / "boards" / f"{i:04d}")
-        rec = dict(index=i, centre=[float(v) for v in centres[i]], shard=f"{shard + 1}/{shards}", warm_from=src,
-                   **outcome)  # fmt: skip
+        rec = board_record(i, centres, outcome, f"{shard + 1}/{shards}", src)
         rec.setdefault("wall_s", round(time.perf_counter() - t0, 1))
-        rec["release_states"] = [[float(v) for v in s] for s in np.asarray(rec.get("release_states", []), float)[:MAX_WARM_STATES]]
         journal.append(journal_path(out, shard, shards), rec)
         solved[i] = rec
         new.append(rec)
-        err, cerr = rec.get("error_mm"), rec.get("converged_error_mm")
-        verdict = "" if rec.get("converged") is None else (", converged" if rec["converged"] else ", UNCONVERGED")
-        conv = "" if cerr is None and not verdict else f"; converged physics {'miss' if cerr is None else f'{cerr:.1f} mm'}{verdict}"
         left = remaining_seconds([r["wall_s"] for r in new], len(todo) - n - 1)
-        progress(f"{tag}: board {n + 1}/{len(todo)} #{i} ({', '.join(f'{v:g}' for v in centres[i])}) m: "
-                 f"{'miss' if err is None else f'{err:.1f} mm'} at the search's step{conv}"
-                 f"{'' if rec.get('clean', True) else ' (flagged)'}; warm from "
-                 f"{'none' if src is None else f'#{src}'}; {rec['wall_s']:.0f} s"
-                 f"{'' if left is None else f'; ~{left:.0f} s left'}")  # fmt: skip
+        progress(f"{tag}: board {n + 1}/{len(todo)} {board_line(rec, centres)}{'' if left is None else f'; ~{left:.0f} s left'}")
     return new
+
+
+def board_record(index: int, centres: np.ndarray, outcome: dict, shard: str, warm_from: int | None) -> dict:
+    """The journal line of a solved board: its index, centre (m), who solved it (`shard`), its warm
+    source and the solver's outcome, with at most MAX_WARM_STATES release states as plain lists."""
+    rec = dict(index=index, centre=[float(v) for v in centres[index]], shard=shard, warm_from=warm_from, **outcome)
+    states = np.asarray(rec.get("release_states", []), float).reshape(-1, 14)[:MAX_WARM_STATES]
+    rec["release_states"] = [[float(v) for v in s] for s in states]
+    return rec
+
+
+def board_line(rec: dict, centres: np.ndarray) -> str:
+    """One progress line's worth of a journal record: the board, its error at the search's step, the
+    converged verdict, flags, warm source and wall time."""
+    i, src = rec["index"], rec.get("warm_from")
+    err, cerr = rec.get("error_mm"), rec.get("converged_error_mm")
+    verdict = "" if rec.get("converged") is None else (", converged" if rec["converged"] else ", UNCONVERGED")
+    conv = "" if cerr is None and not verdict else f"; converged physics {'miss' if cerr is None else f'{cerr:.1f} mm'}{verdict}"
+    return (f"#{i} ({', '.join(f'{v:g}' for v in centres[i])}) m: {'miss' if err is None else f'{err:.1f} mm'} at the "
+            f"search's step{conv}{'' if rec.get('clean', True) else ' (flagged)'}; warm from "
+            f"{'none' if src is None else f'#{src}'}; {rec.get('wall_s', 0.0):.0f} s")  # fmt: skip
 
 
 def summarise(centres: np.ndarray, out: str | os.PathLike, recs: dict[int, dict] | None = None) -> dict:
