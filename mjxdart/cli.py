@@ -406,10 +406,10 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             hits, labels = hits + [out["reference_hit_board_m"]], labels + [f"C float64 at {out['reference_step_s']:g} s"]
         out["files"] = _write_simulate_files(args.out, out, np.asarray(hits, float), labels, f"{pathlib.Path(args.plan).name}")
     print(json.dumps(out) if args.json else "\n".join(f"{k}: {v}" for k, v in out.items()))
-    if args.strict and (not out.get("reproduces_recorded_hit", noise is not None) or not out.get("converged", True)):
-        print("mjxdart simulate: --strict: the plan does not reproduce its recorded hit"
-              if not out.get("reproduces_recorded_hit", noise is not None) else
-              "mjxdart simulate: --strict: the plan's hit is not converged", file=sys.stderr)  # fmt: skip
+    reproduced = out.get("reproduces_recorded_hit", noise is not None)  # noise draws: nothing to reproduce
+    if args.strict and (not reproduced or not out.get("converged", True)):
+        why = "does not reproduce its recorded hit" if not reproduced else "has an unconverged hit"
+        print(f"mjxdart simulate: --strict: the plan {why}", file=sys.stderr)
         return 1
     return 0
 

@@ -234,7 +234,7 @@ def validate_plan(d) -> dict:
         for k in keys:  # written by every plan; a dropped one would re-simulate another program, not this plan
             if k not in sec:
                 raise PlanError(f"{where}.{k}: missing")
-    sb = d["trajectory"].get("sim_batch", 1)
+    sb = d["trajectory"]["sim_batch"]
     if not isinstance(sb, int) or isinstance(sb, bool) or not 1 <= sb <= 65536:
         raise PlanError(f"trajectory.sim_batch: {sb!r}, allowed integer 1 .. 65536")
     steps = d["trajectory"].get("steps")
@@ -246,10 +246,10 @@ def validate_plan(d) -> dict:
     ts = d["scene"].get("timestep")
     if not isinstance(ts, (int, float)) or isinstance(ts, bool) or not 1e-5 <= ts <= 0.01:
         raise PlanError(f"scene.timestep: {ts!r}, allowed 1e-5 .. 0.01 s")
-    ns = d["scene"].get("physics_substeps", 1)
+    ns = d["scene"]["physics_substeps"]
     if not isinstance(ns, int) or isinstance(ns, bool) or not 1 <= ns <= 256:
         raise PlanError(f"scene.physics_substeps: {ns!r}, allowed an integer 1 .. 256")
-    period = d["actuator_commands"].get("period", ts)
+    period = d["actuator_commands"]["period"]
     if not isinstance(period, (int, float)) or isinstance(period, bool) or not np.isclose(period, ts, rtol=1e-9, atol=0.0):
         raise PlanError(f"actuator_commands.period: {period!r}, allowed the scene's timestep {ts!r} s (one command row per step)")
     _check_scene_file(d["scene"].get("file"))
@@ -301,19 +301,15 @@ SIMULATED_FLAGS = ("crossed", "missed_board", "contact_after_release", "not_rele
 def _check_records(d: dict) -> None:
     """The sections the search writes as a record (release_problem, limit_report, predicted,
     simulated): their types and shapes, and the recorded error consistent with the recorded hit."""
-    def number_or_array(v, where, allow_none=True):
-        if v is None and allow_none:
-            return
-        if isinstance(v, list):
-            array_field({where.rsplit(".", 1)[1]: v}, where.rsplit(".", 1)[1], (None,) * np.asarray(v, dtype=object).ndim, where.rsplit(".", 1)[0])
-        elif not _number(v):
-            raise PlanError(f"{where}: {v!r}, allowed a finite number{', a list of them or null' if allow_none else ''}")
-
     for section in ("release_problem", "limit_report", "predicted", "simulated"):
         if section in d and not isinstance(d[section], dict):
             raise PlanError(f"{section}: not an object")
-    for k, v in (d.get("release_problem") or {}).items():
-        number_or_array(v, f"release_problem.{k}")
+    rp = d.get("release_problem") or {}
+    for k, v in rp.items():  # numbers, arrays of them, or null (a row the problem does not have)
+        if isinstance(v, list):
+            array_field(rp, k, (None,) * np.asarray(v, dtype=object).ndim, "release_problem")
+        elif v is not None and not _number(v):
+            raise PlanError(f"release_problem.{k}: {v!r}, allowed a finite number, a list of them or null")
     lr = d.get("limit_report") or {}
     for k, v in lr.items():
         if k == "violated":

@@ -144,12 +144,13 @@ def _run(ray, centres, out, solver, workers, deterministic, progress, actor_opti
     remote = ray.remote(max_restarts=0, max_task_retries=0)(BoardWorker).options(**actor_options)
     solved = sweep_mod.records(out)  # the journal at the start: every board found there is done
     at_start = dict(solved)
-    order = sweep_mod.chain_order(centres)
-    if deterministic:
+    if deterministic:  # one queue and one warm-start pool per worker, as the process backend's shards
         queues = [[i for i in sweep_mod.shard_indices(centres, k, workers) if i not in solved] for k in range(workers)]
-        own = [dict(at_start) for _ in range(workers)]  # what each shard's warm starts may come from
-    else:
-        queues = [[i for i in order if i not in solved]]
+        pools = [dict(at_start) for _ in range(workers)]
+    else:  # one queue in chain order and one pool, every finished board, for all
+        queues, pools = [[i for i in sweep_mod.chain_order(centres) if i not in solved]], [solved]
+    queue_of = lambda a: queues[a.number if deterministic else 0]  # noqa: E731
+    pool_of = lambda a: pools[a.number if deterministic else 0]  # noqa: E731
     todo_n = sum(len(q) for q in queues)
     progress(f"ray: {len(centres)} boards, {len(centres) - todo_n} already in the journals, {todo_n} to solve on "
              f"{workers} {'GPU' if actor_options.get('num_gpus') else 'CPU'} workers"
@@ -160,11 +161,10 @@ def _run(ray, centres, out, solver, workers, deterministic, progress, actor_opti
     new, restarts, done_by = [], 0, {}
 
     def submit(a: _Actor) -> bool:
-        q = queues[a.number] if deterministic else queues[0]
+        q, pool = queue_of(a), pool_of(a)
         if not q:
             return False
         i = q.pop(0)
-        pool = own[a.number] if deterministic else solved
         src = sweep_mod.warm_source(i, centres, pool)
         warm = None if src is None else np.asarray(pool[src]["release_states"], float)
         tries[i] = tries.get(i, 0) + 1
@@ -188,9 +188,8 @@ def _run(ray, centres, out, solver, workers, deterministic, progress, actor_opti
                 raise sweep_mod.SweepError(f"board #{i}: its worker died {tries[i]} times ({type(e).__name__}); the "
                                            "boards finished so far are in the journal, rerun to resume") from None  # fmt: skip
             progress(f"ray: worker {a.number + 1} died on board #{i} ({type(e).__name__}); a new worker takes it again")
-            (queues[a.number] if deterministic else queues[0]).insert(0, i)
-            a.handle = remote.remote(solver, cores)
-            a.started = time.perf_counter()
+            queue_of(a).insert(0, i)
+            a.handle = remote.remote(solver, cores)  # the same worker slot: its busy and alive time go on
             submit(a)
             continue
         a.busy_s += time.perf_counter() - t_sub
@@ -199,8 +198,7 @@ def _run(ray, centres, out, solver, workers, deterministic, progress, actor_opti
         rec = sweep_mod.board_record(i, centres, outcome, f"ray worker {a.number + 1}/{len(actors)}", src)
         journal.append(out / JOURNAL, rec)
         solved[i] = rec
-        if deterministic:
-            own[a.number][i] = rec
+        pool_of(a)[i] = rec  # (the same dict as `solved` when balanced)
         done_by[a.number] = done_by.get(a.number, 0) + 1
         new.append(rec)
         left = sweep_mod.remaining_seconds([r["wall_s"] for r in new], todo_n - len(new))
