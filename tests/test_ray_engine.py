@@ -68,8 +68,11 @@ def test_every_board_is_solved_once_and_only_the_driver_writes(cluster, tmp_path
     for r in recs:  # the driver wrote each worker's plan file where the process backend puts it
         plan = json.loads((tmp_path / "boards" / f"{r['index']:04d}" / "plan.json").read_text())
         assert plan == {"index": r["index"], "pid": r["worker_pid"]}
-    assert [r["warm_from"] for r in recs][0] is None  # the first board starts cold, later ones warm
-    assert all(r["warm_from"] is not None and r["warm_of"] == float(r["warm_from"]) for r in recs[2:])
+    # the two boards handed out first (one per worker, nothing solved yet) start cold, every later one warm
+    # from a finished board; which two finish last depends on the workers' start-up, so count, not order
+    cold = [r for r in recs if r["warm_from"] is None]
+    assert recs[0]["warm_from"] is None and len(cold) == 2
+    assert all(r["warm_of"] == float(r["warm_from"]) for r in recs if r["warm_from"] is not None)
     assert [w["boards"] for w in info["workers"]] and sum(w["boards"] for w in info["workers"]) == 4
     assert all(0.0 <= w["idle_share"] < 1.0 for w in info["workers"]) and info["restarts"] == 0
     assert sweep.summarise(CENTRES, tmp_path)["done"] == 4
