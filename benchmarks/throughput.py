@@ -22,12 +22,14 @@ rows say which (solver_iterations, ls_iterations columns). With --tolerance T [U
 the solver's stopping tolerance (the scene has 1e-4 since f88d270, MuJoCo's default is 1e-8; solver_tolerance column).
 With --newton mjx lazy the program steps with mjx.step, then with mjxdart.newton.step (the default:
 one Hessian factorization fewer per step, the same iterates; newton column), in one process.
+With --plan PLAN.json the work is that plan's throw, at --physics-substeps N physics steps per control
+period (default: the plan's own), e.g. the converged 1.25 m plan at 1/8 ms.
 With --flight-loop scan stop the program's dart-only flight runs its whole horizon, then ends at the
 board crossing (the default; flight_loop column), in one process (with --newton: every pair).
 
 Run: python benchmarks/throughput.py [--batches 256 1024 ...] [--repeats 3] [--variants stop no-stop]
 [--throw reference|default-plan] [--ls-iterations 8 3] [--tolerance 1e-8 1e-4] [--newton mjx lazy]
-[--flight-loop scan stop]
+[--flight-loop scan stop] [--plan PLAN.json] [--physics-substeps N]
 Appends one row per batch and variant to benchmarks/results.csv (date, commit, device kind, ...).
 """
 
@@ -62,6 +64,9 @@ def main() -> None:
     ap.add_argument("--throw", choices=("reference", "default-plan"), default="reference",
                     help="reference: rollout.reference_throw (460 steps); default-plan: the main job's plan "
                          "(experiments/results/default_plan_cpu.json, 584 steps)")  # fmt: skip
+    ap.add_argument("--plan", default=None, help="benchmark this plan.json's throw instead of --throw's")
+    ap.add_argument("--physics-substeps", type=int, default=None,
+                    help="physics steps per control period (default: the plan's own; 1 for the reference throw)")
     ap.add_argument("--ls-iterations", type=int, nargs="+", default=None,
                     help="the constraint solver's line-search caps to run (default: the scene's own)")
     ap.add_argument("--tolerance", type=float, nargs="+", default=None,
@@ -85,10 +90,13 @@ def main() -> None:
     for scene in scenes:
         for variant in args.variants:
             stop = variant != "no-stop"
-            if args.throw == "reference":
-                work = bench.reference_work(scene, chain, stop)
+            if args.plan is not None:
+                work = bench.plan_work(scene, chain, plan_io.read_plan(args.plan), args.plan, stop, args.physics_substeps)
+            elif args.throw == "reference":
+                work = bench.reference_work(scene, chain, stop, args.physics_substeps or 1)
             else:
-                work = bench.plan_work(scene, chain, plan_io.read_plan(DEFAULT_PLAN), "default-plan", stop)
+                work = bench.plan_work(scene, chain, plan_io.read_plan(DEFAULT_PLAN), "default-plan", stop,
+                                       args.physics_substeps)
             for newton, loop in [(n, f) for n in args.newton for f in args.flight_loop]:
                 cfg = dataclasses.replace(work.cfg, lazy_newton=newton == "lazy", flight_stop_at_crossing=loop == "stop")
                 w = dataclasses.replace(work, cfg=cfg)

@@ -24,16 +24,19 @@ on an H200 (2026-12-21, a probe: 17,316 / 17,432 against 15,731 / 15,872 throws/
 warm-start context kept (2026-12-22, 17,718 against 15,815; the context alone +1.7 %, interleaved).
 A 100-step held-dart scan runs +12-14 % (9.40 / 9.49 against 8.25 / 8.45 M steps/s).
 
-What it needs of MJX: the JAX implementation, the Newton solver, and no sensors; the integrator
-must be Euler or implicitfast. It also uses the solver module's internals (`Context`,
-`_update_constraint`, `_update_gradient`, `_linesearch`, `_rescale`), those of mujoco-mjx 3.17.0.
-That is the only version checked: tests/test_newton.py holds `step` to `mjx.step` in float64 on the
-installed one. `step` falls back to `mjx.step`, with one warning naming the reason, where a name is
-missing or the model is not covered, so such a model or MJX version still steps as MJX does.
+What it needs of MJX: the JAX implementation, the Newton solver, no sensors and no capstan tendons
+(mujoco-mjx 4.2 refreshes their reference tension before the solve, which this one does not); the
+integrator must be Euler or implicitfast. It also uses the solver module's internals (`Context`,
+`_update_constraint`, `_update_gradient`, `_linesearch`, `_rescale`), so it runs only on the
+mujoco-mjx versions in CHECKED_MJX_VERSIONS, where tests/test_newton.py held `step` to `mjx.step` in
+float64. `step` falls back to `mjx.step`, with one warning naming the reason, on any other version,
+where a name is missing or where the model is not covered, so such a model or MJX version still
+steps as MJX does.
 """
 
 from __future__ import annotations
 
+import importlib.metadata
 import warnings
 
 import jax
@@ -41,12 +44,24 @@ import jax.numpy as jnp
 from mujoco import mjx
 from mujoco.mjx._src import solver as _mjx_solver
 
+CHECKED_MJX_VERSIONS = ("3.17.0", "4.2.0")  # where tests/test_newton.py held `step` to `mjx.step`
 _INTERNALS = ("Context", "_update_constraint", "_update_gradient", "_linesearch", "_rescale")
 _warned: set[str] = set()
 
 
-def unsupported_reason(m: mjx.Model) -> str | None:
-    """Why `step` must fall back to `mjx.step` for model m, or None when it need not."""
+def _installed_mjx_version() -> str:
+    try:
+        return importlib.metadata.version("mujoco-mjx")
+    except importlib.metadata.PackageNotFoundError:
+        return "unknown"
+
+
+def unsupported_reason(m: mjx.Model, mjx_version: str | None = None) -> str | None:
+    """Why `step` must fall back to `mjx.step` for model m, or None when it need not. mjx_version:
+    the mujoco-mjx version to judge (default: the installed one)."""
+    version = mjx_version or _installed_mjx_version()
+    if version not in CHECKED_MJX_VERSIONS:
+        return f"mujoco-mjx {version} is not one this solver was checked on ({', '.join(CHECKED_MJX_VERSIONS)})"
     missing = [n for n in _INTERNALS if not hasattr(_mjx_solver, n)]
     if missing:
         return f"this mujoco-mjx lacks the solver internals {missing}"
@@ -58,6 +73,9 @@ def unsupported_reason(m: mjx.Model) -> str | None:
         return f"opt.integrator is {m.opt.integrator!r}, not Euler or implicitfast"
     if m.nsensor:
         return f"the model has {m.nsensor} sensors (this forward pass computes none)"
+    ncap = int(getattr(getattr(m, "_impl", None), "ncap", 0) or 0)
+    if ncap:
+        return f"the model has {ncap} capstan tendon bends (their reference tension is refreshed in mjx.solve only)"
     return None
 
 

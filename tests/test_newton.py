@@ -121,3 +121,22 @@ def test_solve_refuses_a_cg_model(scene):
     mx = mjx.put_model(m)
     with pytest.raises(ValueError, match="only Newton is covered"):
         newton.solve(mx, mjx.make_data(mx))
+
+
+def test_an_unchecked_mjx_version_falls_back_to_mjx_step(scene, monkeypatch):
+    mx = mjx.put_model(scene.mj_model)
+    assert newton.unsupported_reason(mx) is None  # the installed pair is one this solver was checked on
+    assert "not one this solver was checked on" in newton.unsupported_reason(mx, mjx_version="4.3.0")
+    monkeypatch.setattr(newton, "_warned", set())
+    monkeypatch.setattr(newton, "_installed_mjx_version", lambda: "9.9.9")
+    with pytest.warns(UserWarning, match="falls back to mjx.step: mujoco-mjx 9.9.9"):
+        got = jax.make_jaxpr(newton.step)(mx, mjx.make_data(mx))
+    assert len(got.jaxpr.eqns) == len(jax.make_jaxpr(mjx.step)(mx, mjx.make_data(mx)).jaxpr.eqns)
+
+
+def test_a_model_with_capstan_bends_falls_back_to_mjx_step(scene):
+    mx = mjx.put_model(scene.mj_model)
+    if not hasattr(mx._impl, "ncap"):
+        pytest.fail("this mujoco-mjx has no capstan tendons; the check reads Model._impl.ncap (mujoco-mjx 4.2)")
+    with_bends = mx.tree_replace({"_impl.ncap": 2})
+    assert "capstan" in newton.unsupported_reason(with_bends)
