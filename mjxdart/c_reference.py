@@ -92,11 +92,12 @@ _DRAG_ROW = jax.jit(drag_mod.xfrc_applied_world)
 
 
 def c_mujoco_hit(scene, ctrl: np.ndarray, qpos0: np.ndarray, board: board_mod.BoardPose, drag, t_max: float = 2.0,
-                 trace: list | None = None, trace_every: float = 0.01, hold: int = 1):  # fmt: skip
+                 trace: list | None = None, trace_every: float = 0.01, hold: int = 1,
+                 qvel0: np.ndarray | None = None):  # fmt: skip
     """Float64 C MuJoCo run of a command series (N, nu), each row held for `hold` steps of the scene's
     timestep (zero-order hold: a command series of control period hold x timestep; the last row held
     after the end), the drag (mjxdart.drag, evaluated in float64) on the dart every step, until the
-    dart tip crosses the board face or t_max (s).
+    dart tip crosses the board face or t_max (s), from qpos0 (nq,) and qvel0 (nv,) (default: at rest).
 
     Returns (hit (2,) m in board coordinates or NaN, time of the crossing s, last pad contact s).
     With `trace` (a list), appends every trace_every s a tuple (t s, arm q (7,) rad, arm qdot (7,)
@@ -105,6 +106,8 @@ def c_mujoco_hit(scene, ctrl: np.ndarray, qpos0: np.ndarray, board: board_mod.Bo
     dt = m.opt.timestep
     d = mujoco.MjData(m)
     d.qpos[:] = qpos0
+    if qvel0 is not None:
+        d.qvel[:] = qvel0
     centre, rot = np.asarray(board.centre, np.float64), np.asarray(board.rot, np.float64)
     d.mocap_pos[ix.board_mocap] = centre
     d.mocap_quat[ix.board_mocap] = board_mod.board_quat(board)
