@@ -13,6 +13,7 @@ import pathlib
 import sys
 import time
 
+from mjxdart import modes as _modes
 from mjxdart import plan_io as _plan_io
 
 
@@ -674,7 +675,7 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-THROW_METHODS = ("gauss-newton", "aim-off", "cmaes", "auto")  # = mjxdart.search.METHODS (kept jax-free here; tests check it)
+THROW_METHODS = _modes.METHODS  # jax-free: the parser is built before jax starts
 
 
 def _add_search_options(p: argparse.ArgumentParser, seed_help: str) -> None:
@@ -687,7 +688,7 @@ def _add_search_options(p: argparse.ArgumentParser, seed_help: str) -> None:
     p.add_argument("--preset", default="paper", help="limits preset: paper, paper_strict, iiwa14, iiwa7 (default paper)")
     p.add_argument("--speed-limit", type=_bounded_float("--speed-limit", 0.1, 20.0), default=6.5,
                    help="joint-speed bound of the release NLP, rad/s (default 6.5: the paper's 5 is infeasible)")  # fmt: skip
-    p.add_argument("--kind", choices=list(_plan_io.TRAJECTORY_KINDS), default="unloaded",
+    p.add_argument("--kind", choices=list(_modes.KINDS), default="unloaded",
                    help="ramp kind (mjxdart.trajectory; default unloaded: the pads carry no load while they open)")  # fmt: skip
     p.add_argument("--starts", type=_positive_int("--starts", 1, 1_000_000), default=512,
                    help="NLP multi-starts (default 512: search.SearchOptions.n_starts)")  # fmt: skip

@@ -22,8 +22,12 @@ import pathlib
 import tomllib
 import typing
 
+from mjxdart import modes
+
 RUN_KEYS = {"board": "list", "preset": "str", "seed": "int", "robust_timing": "float", "robust_velocity": "float"}
 NONE = "none"  # how a None field is written
+# the string modes' Literal types (mjxdart.modes): written and read as strings, checked by the dataclass
+_MODE_TYPES = {n for n in dir(modes) if typing.get_origin(getattr(modes, n)) is typing.Literal}
 
 
 class ConfigError(ValueError):
@@ -40,7 +44,7 @@ def _kind_of(annotation: str) -> tuple[str, bool]:
     """('int' | 'float' | 'bool' | 'str' | 'tuple', allows None) of a dataclass field annotation string."""
     parts = [p.strip() for p in str(annotation).split("|")]
     nullable = "None" in parts
-    base = [p for p in parts if p != "None"]
+    base = ["str" if p in _MODE_TYPES else p for p in parts if p != "None"]
     if len(base) != 1 or base[0] not in ("int", "float", "bool", "str", "tuple"):
         raise TypeError(f"unsupported field annotation {annotation!r}")
     return base[0], nullable

@@ -18,9 +18,10 @@ import tempfile
 
 import numpy as np
 
+from mjxdart.modes import KINDS
+
 SCHEMA_VERSION = 1
-# = mjxdart.trajectory.KINDS, repeated here so that validating a plan needs no jax (tests check it).
-TRAJECTORY_KINDS = ("ballistic", "smooth", "trapezoid", "unloaded", "paper_linear", "task_linear")
+TRAJECTORY_KINDS = KINDS  # mjxdart.modes (jax-free, so validating a plan needs no jax)
 
 
 class PlanError(ValueError):

@@ -43,6 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjxdart import chunking, cmaes, rollout
+from mjxdart.modes import NODE_RULES, OBJECTIVES, NodeRule, RobustObjective
 from mjxdart.precision import precise
 
 # m per unit of penalised share (and per limit excess). 20x the search's CMA_PENALTY (0.05 m) on
@@ -53,8 +54,6 @@ PENALTY = 1.0
 # harden_plan keeps a finalist only if its noise-free replay in the recording program lands within this
 # quantile of its validation draws' errors (verify_by_replay)
 REPLAY_QUANTILE = 0.9
-OBJECTIVES = ("mean", "cvar")
-NODE_RULES = ("gauss-hermite", "equal-mass")  # the generations' timing nodes (RobustOptions.node_rule)
 # RobustOptions fields added after sweep specs recorded the options, with the value such a spec implies
 IMPLIED_BEFORE = {"node_rule": "gauss-hermite"}
 
@@ -96,7 +95,7 @@ class RobustOptions:
     popsize: int = 8
     generations: int = 10
     validation: int = 64
-    objective: str = "mean"
+    objective: RobustObjective = "mean"
     alpha: float = 0.75
     sigma_q: float = 2e-3
     sigma_v: float = 2e-2
@@ -104,7 +103,7 @@ class RobustOptions:
     timing_quadrature: bool = True
     screen_lanes: bool = True
     screen_nodes: int = 32
-    node_rule: str = "gauss-hermite"
+    node_rule: NodeRule = "gauss-hermite"
 
     def __post_init__(self):
         for name, lo in (("samples", 1), ("popsize", 2), ("generations", 0), ("validation", 1), ("screen_nodes", 0)):
@@ -138,7 +137,7 @@ class RobustOptions:
         return np.concatenate([np.full(7, self.sigma_q), np.full(7, self.sigma_v), [self.sigma_lead]])
 
 
-def risk(errors, objective: str = "mean", alpha: float = 0.75, weights=None) -> np.ndarray:
+def risk(errors, objective: RobustObjective = "mean", alpha: float = 0.75, weights=None) -> np.ndarray:
     """(P, S) radial errors, m -> (P,) risk: the mean over the S draws, or the CVaR_alpha (the mean of
     the ceil((1 - alpha) S) largest). A non-finite draw makes its row inf. weights: None (the draws
     are samples) or (S,) probabilities of quadrature nodes (summing to 1): the weighted mean, or the

@@ -54,10 +54,9 @@ from mjxdart import cmaes, flight, kinematics, nlp_processes, release, rollout, 
 from mjxdart import drag as drag_mod
 from mjxdart import scene as scene_mod
 from mjxdart.limits import JointLimits
+from mjxdart.modes import CLOSED_LOOP_METHODS, METHODS, Method, TrajectoryKind
 from mjxdart.precision import precise
 
-METHODS = ("gauss-newton", "aim-off", "cmaes", "auto")
-CLOSED_LOOP_METHODS = ("gauss-newton", "cmaes", "auto")  # batched over all candidate lanes
 GRID_BUCKET = 1.0  # s: the rollout program's static time grid is a multiple of this; the horizon each
 #   target needs is a traced argument (rollout.simulate_throw's n_steps), so new targets reuse the
 #   compiled program. (With static horizons rounded to 0.2 s, an H200 run's second target spent
@@ -144,8 +143,8 @@ class SearchOptions:
     stall_iterations: int = 3
     warm_accept: float = 5e-3
     warm_needs_clean: bool = True
-    kind: str = "unloaded"
-    method: str = "auto"
+    kind: TrajectoryKind = "unloaded"
+    method: Method = "auto"
     speed_limit: float | None = 6.5
     accel_margin: float = 1.2
     bb_min: tuple | None = (-0.5, -1.5, 0.3)
@@ -374,8 +373,29 @@ def _nth(n: int) -> str:
     return "best " if n == 1 else f"{n}-th best "
 
 
-def _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board_j, drag, v_max, stats, progress,
-                         joint_use=None):  # fmt: skip
+@dataclasses.dataclass(frozen=True)
+class LoopSetup:
+    """What a closed loop (_refine_gauss_newton, _refine_cmaes) holds fixed over its iterations.
+
+    options: the SearchOptions in force; boards: the k lanes' boards as `sim` takes them (or None);
+    sim: (params_k, boards) -> rollout results of k lanes (hit_board (k, 2) m, error (k,) m, valid,
+    torque_saturated, ...); gn_step: make_gauss_newton_step's step (Z, board, drag, miss, scale,
+    v_max, use) -> Z'; board_j, drag: the board pose and drag model the step linearises; v_max (7,)
+    rad/s: the release speed bound; stats: counters the loop adds to ("rollouts"); progress: a
+    callable taking one line."""
+
+    options: SearchOptions
+    boards: object
+    sim: object
+    gn_step: object
+    board_j: object
+    drag: object
+    v_max: object
+    stats: dict
+    progress: object = print
+
+
+def _refine_gauss_newton(setup: LoopSetup, params_k, results, joint_use=None):
     """Closed loop on the full simulation for all k lanes at once: each lane takes a Gauss-Newton step
     on its simulated miss (make_gauss_newton_step), all lanes are re-simulated in one batch, a lane that
     got worse goes back to its best and halves its step, a lane whose trial does not reach the board
@@ -389,6 +409,8 @@ def _refine_gauss_newton(options, params_k, results, boards, sim, gn_step, board
     the joints over a limit (moving their share of the hit to joints with room), "worse" means a
     larger error + LIMIT_MERIT x the summed limit excess, and the loop stops only at a lane that is
     also within every limit. Returns the best (params_k, results, error (k,))."""
+    options, sim, gn_step, board_j, drag = setup.options, setup.sim, setup.gn_step, setup.board_j, setup.drag
+    boards, v_max, stats, progress = setup.boards, setup.v_max, setup.stats, setup.progress
     best_p, best_r = params_k, results
     best_err = np.asarray(results.error)
     k = best_err.shape[0]
@@ -468,8 +490,7 @@ def _cma_program(popsize: int):
     return cfg, ask, tell
 
 
-def _refine_cmaes(options, key, params_k, results, boards, sim, gn_step, board_j, drag, v_max, stats, progress,
-                  limit_excess=None):  # fmt: skip
+def _refine_cmaes(setup: LoopSetup, key, params_k, results, limit_excess=None):
     """CMA-ES over full rollouts for the best m = k // P lanes (P = min(CMA_POPSIZE, k)), each its own
     search over x = (v_release (7,) rad/s, (open_lead - open_lead_0) / CMA_OPEN_LEAD_UNIT), all m
     populations simulated in one batch of width k (the compiled rollout of the candidates). The initial
@@ -480,6 +501,8 @@ def _refine_cmaes(options, key, params_k, results, boards, sim, gn_step, board_j
     limit_excess: None, or params_k -> (k,) excess of the planned ramps over the limits (penalised in
     the fitness: rollout.batched_limit_excess). Returns (params_k, results, error (k,)) like
     _refine_gauss_newton."""
+    options, sim, gn_step, board_j, drag = setup.options, setup.sim, setup.gn_step, setup.board_j, setup.drag
+    boards, v_max, stats, progress = setup.boards, setup.v_max, setup.stats, setup.progress
     k = int(np.asarray(results.error).shape[0])
     P = min(CMA_POPSIZE, k)
     m = k // P
@@ -768,18 +791,17 @@ def refine(c: Candidates, progress=print, method: str | None = None):
         raise ValueError(f"method {method!r}: closed-loop methods are {', '.join(CLOSED_LOOP_METHODS)}")
     o = c.options
     params_k, results, err = c.params_k, c.results, np.asarray(c.results.error)
-    args = (c.boards, c.sim, c.gn_step, c.board_j, c.drag, c.problem_j.v_max, c.stats, progress)
+    setup = LoopSetup(o, c.boards, c.sim, c.gn_step, c.board_j, c.drag, c.problem_j.v_max, c.stats, progress)
     plan_key = (str(c.scene.path), o.kind, c.position_limit, c.plan_limits.name, tuple(np.asarray(c.plan_limits.velocity).tolist()))
     plan_args = (c.scene, c.plan_limits, o.kind, c.position_limit)
     excess = _cached(("excess",) + plan_key, lambda: rollout.batched_limit_excess(*plan_args))
     if method in ("gauss-newton", "auto"):
         use = _cached(("use",) + plan_key, lambda: rollout.batched_joint_use(*plan_args))
-        params_k, results, err = _refine_gauss_newton(o, params_k, results, *args, joint_use=use)
+        params_k, results, err = _refine_gauss_newton(setup, params_k, results, joint_use=use)
     # 'auto' goes on with CMA-ES unless o.lanes_within_tol lanes are clean (no saturation, recontact or plan limit) within tol
     fit = _fitness(results, excess(params_k))
     if method == "cmaes" or (method == "auto" and np.sum(fit < o.tol) < min(o.lanes_within_tol, len(fit))):
-        params_k, results, err = _refine_cmaes(o, jax.random.fold_in(c.key, 1), params_k, results, *args,
-                                               limit_excess=excess)  # fmt: skip
+        params_k, results, err = _refine_cmaes(setup, jax.random.fold_in(c.key, 1), params_k, results, limit_excess=excess)
     reps = rollout.batched_limit_reports(c.scene, params_k, c.plan_limits, o.kind, c.position_limit)
     return params_k, results, err, reps
 

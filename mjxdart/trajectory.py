@@ -69,14 +69,11 @@ import numpy as np
 
 from mjxdart import kinematics, task_space
 from mjxdart import scene as scene_mod
+from mjxdart.modes import COAST_KINDS, FIT_KINDS, KINDS, TRAPEZOID_KINDS, TrajectoryKind  # noqa: F401 (re-exported)
 
 WSG_REL_SPEED = 0.42  # m/s between the fingers
 WSG_REL_ACCEL = 5.0  # m/s^2 between the fingers
-KINDS = ("ballistic", "smooth", "trapezoid", "unloaded", "paper_linear", "task_linear")
 NEEDS_CHAIN = ("ballistic", "task_linear", "unloaded")
-COAST_KINDS = ("smooth", "trapezoid", "ballistic", "unloaded")  # kinds with a coast of duration t_coast around the release
-FIT_KINDS = ("smooth", "trapezoid", "unloaded")  # kinds whose ramps fit inside a TrajectoryConfig.position_limit
-TRAPEZOID_KINDS = ("trapezoid", "unloaded")  # kinds whose ramps are trapezoid_ramp's
 DEFAULT_T_COAST = {"smooth": 0.08, "ballistic": 0.08, "trapezoid": 0.04, "unloaded": 0.06}  # s, the search's coast per kind
 TRAPEZOID_JERK_FRACTION = 0.2  # each jerk phase of a trapezoid ramp, as a fraction of the ramp time
 # Ramp time from rest to v at peak acceleration a is RAMP_TIME_FACTOR[kind] * v / a.

@@ -49,12 +49,10 @@ BAD_THROW_ARGS = [
 ]
 
 
-def test_cli_lists_match_the_library():
-    """The CLI keeps jax-free copies of the kind and method names: they must be the library's."""
-    from mjxdart import plan_io, search, trajectory
+def test_cli_defaults_match_the_library():
+    """The throw parser's defaults are SearchOptions' defaults."""
+    from mjxdart import search
 
-    assert tuple(cli.THROW_METHODS) == search.METHODS
-    assert tuple(plan_io.TRAJECTORY_KINDS) == trajectory.KINDS
     args = cli.build_parser().parse_args(["throw"])
     o = search.SearchOptions()
     assert (args.refine, args.stall, args.candidates, args.starts, args.method, args.kind, args.physics_substeps) == (

@@ -105,8 +105,7 @@ def test_closed_loop_converges_on_a_biased_simulation_and_keeps_each_lanes_best(
     options = search.SearchOptions(refine_iterations=6, tol=1e-3)
     stats = dict(rollouts=0)
     start = np.asarray(sim(params_k, None).error)
-    best_p, best_r, err = search._refine_gauss_newton(options, params_k, sim(params_k, None), None, sim, step, board,
-                                                      drag, jnp.full(7, 10.0), stats, lambda s: None)  # fmt: skip
+    best_p, best_r, err = search._refine_gauss_newton(search.LoopSetup(options, None, sim, step, board, drag, jnp.full(7, 10.0), stats, lambda s: None), params_k, sim(params_k, None))  # fmt: skip
     assert min(err[0], err[1]) < 1e-3 and err[0] < 0.1 * start[0] and err[1] < 0.1 * start[1]
     assert np.isinf(err[2])
     np.testing.assert_array_equal(np.asarray(best_p.v_release[2]), np.asarray(params_k.v_release[2]))
@@ -137,8 +136,7 @@ def test_a_lane_whose_trial_diverges_is_retired_and_simulated_as_a_live_lanes_co
     start = sim(params_k, None)
     calls.clear()
     options = search.SearchOptions(refine_iterations=6, tol=1e-3)
-    best_p, best_r, err = search._refine_gauss_newton(options, params_k, start, None, sim, step, board, drag,
-                                                      jnp.full(7, 10.0), dict(rollouts=0), lambda s: None)  # fmt: skip
+    best_p, best_r, err = search._refine_gauss_newton(search.LoopSetup(options, None, sim, step, board, drag, jnp.full(7, 10.0), dict(rollouts=0), lambda s: None), params_k, start)  # fmt: skip
     assert len(calls) >= 2
     assert np.max(np.abs(calls[0][1] - np.asarray(v1))) > 1e-6  # its first trial moved (and diverged)
     for v in calls[1:]:
@@ -168,8 +166,7 @@ def test_loop_stops_once_its_best_accepted_lane_stalls(setup):
         start = sim(params_k, None)
         calls.clear()
         lines = []
-        _, _, err = search._refine_gauss_newton(options, params_k, start, None, sim, step, board, drag,
-                                                jnp.full(7, 10.0), dict(rollouts=0), lines.append)  # fmt: skip
+        _, _, err = search._refine_gauss_newton(search.LoopSetup(options, None, sim, step, board, drag, jnp.full(7, 10.0), dict(rollouts=0), lines.append), params_k, start)  # fmt: skip
         assert len(calls) == want, (stall, lines)
         assert err[0] == pytest.approx(0.003) and err[1] < 0.01  # lane 1 did converge meanwhile
         assert any("stalled" in s for s in lines) == (stall > 0)
@@ -187,8 +184,7 @@ def test_loop_goes_on_until_lanes_within_tol_lanes_are_within_tol(setup):
         options = search.SearchOptions(refine_iterations=12, tol=1e-3, lanes_within_tol=n)
         lines = []
         stats = dict(rollouts=0)
-        _, _, err = search._refine_gauss_newton(options, params_k, sim(params_k, None), None, sim, step, board, drag,
-                                                jnp.full(7, 10.0), stats, lines.append)  # fmt: skip
+        _, _, err = search._refine_gauss_newton(search.LoopSetup(options, None, sim, step, board, drag, jnp.full(7, 10.0), stats, lines.append), params_k, sim(params_k, None))  # fmt: skip
         results[n] = (stats["rollouts"], np.sort(err))
         assert np.sum(err < 1e-3) >= n, (n, err, lines)
     assert results[3][0] > results[1][0]  # more iterations for more lanes
@@ -196,8 +192,7 @@ def test_loop_goes_on_until_lanes_within_tol_lanes_are_within_tol(setup):
     # more lanes asked for than there are (throw --candidates 2 --robust-*): all of them, no error
     options = search.SearchOptions(refine_iterations=12, tol=1e-3, lanes_within_tol=10)
     stats = dict(rollouts=0)
-    _, _, err = search._refine_gauss_newton(options, params_k, sim(params_k, None), None, sim, step, board, drag,
-                                            jnp.full(7, 10.0), stats, lambda s: None)  # fmt: skip
+    _, _, err = search._refine_gauss_newton(search.LoopSetup(options, None, sim, step, board, drag, jnp.full(7, 10.0), stats, lambda s: None), params_k, sim(params_k, None))  # fmt: skip
     assert np.all(err < 1e-3) and stats["rollouts"] < 12 * 4  # stopped once all four were within tol
 
 
@@ -213,8 +208,7 @@ def test_limit_aware_loop_ends_within_the_limits_where_the_plain_loop_does_not(s
     cap[5] = 0.97 * abs(float(params_k.v_release[0, 5]))
     use = lambda p: jnp.abs(p.v_release) / jnp.asarray(cap, jnp.float32)  # noqa: E731
     options = search.SearchOptions(refine_iterations=12, tol=1e-3)
-    run = lambda ju: search._refine_gauss_newton(options, params_k, sim(params_k, None), None, sim, step, board, drag,  # noqa: E731
-                                                 jnp.full(7, 10.0), dict(rollouts=0), lambda s: None, joint_use=ju)  # fmt: skip
+    run = lambda ju: search._refine_gauss_newton(search.LoopSetup(options, None, sim, step, board, drag, jnp.full(7, 10.0), dict(rollouts=0), lambda s: None), params_k, sim(params_k, None), joint_use=ju)  # fmt: skip
     plain_p, _, plain_err = run(None)
     aware_p, _, aware_err = run(use)
     assert plain_err.min() < 1e-3 and np.max(np.asarray(use(plain_p))[np.argmin(plain_err)]) > 1.0
@@ -258,8 +252,7 @@ def test_cmaes_closes_the_loop_without_derivatives(setup):
     out = []
     for _ in range(2):
         stats = dict(rollouts=0)
-        best_p, best_r, err = search._refine_cmaes(options, jax.random.PRNGKey(3), params_k, start, None, sim, step,
-                                                   board, drag, jnp.full(7, 10.0), stats, lambda s: None)  # fmt: skip
+        best_p, best_r, err = search._refine_cmaes(search.LoopSetup(options, None, sim, step, board, drag, jnp.full(7, 10.0), stats, lambda s: None), jax.random.PRNGKey(3), params_k, start)  # fmt: skip
         out.append(err)
     assert np.min(np.asarray(start.error)) > 0.02
     assert np.min(err) < 2e-3, np.min(err)
@@ -282,9 +275,7 @@ def test_cmaes_keeps_the_batch_width_when_k_is_not_a_multiple_of_the_population(
     k = 11
     params_k = _lanes(params, k, np.linspace(0.99, 1.01, k))
     start = sim(params_k, None)
-    _, _, err = search._refine_cmaes(search.SearchOptions(refine_iterations=5, tol=1e-6), jax.random.PRNGKey(1),
-                                     params_k, start, None, sim, step, board, drag, jnp.full(7, 10.0),
-                                     dict(rollouts=0), lambda s: None)  # fmt: skip
+    _, _, err = search._refine_cmaes(search.LoopSetup(search.SearchOptions(refine_iterations=5, tol=1e-6), None, sim, step, board, drag, jnp.full(7, 10.0), dict(rollouts=0), lambda s: None), jax.random.PRNGKey(1), params_k, start)  # fmt: skip
     assert set(widths) == {k} and len(widths) == 6
     assert err.shape == (k,) and np.all(err <= np.asarray(start.error) + 1e-9)
 
@@ -302,12 +293,10 @@ def test_cmaes_avoids_a_penalised_region_the_gradient_step_walks_into(setup):
     start = sim(params_k, None)
     assert not np.any(np.asarray(start.torque_saturated))
     options = search.SearchOptions(refine_iterations=40, tol=3e-3)
-    _, best_r, err = search._refine_cmaes(options, jax.random.PRNGKey(0), params_k, start, None, sim, step, board,
-                                          drag, jnp.full(7, 10.0), dict(rollouts=0), lambda s: None)  # fmt: skip
+    _, best_r, err = search._refine_cmaes(search.LoopSetup(options, None, sim, step, board, drag, jnp.full(7, 10.0), dict(rollouts=0), lambda s: None), jax.random.PRNGKey(0), params_k, start)  # fmt: skip
     clean = ~np.asarray(best_r.torque_saturated)
     assert np.min(np.where(clean, err, np.inf)) < 3e-3
-    _, gn_r, gn_err = search._refine_gauss_newton(options, params_k, start, None, sim, step, board, drag,
-                                                  jnp.full(7, 10.0), dict(rollouts=0), lambda s: None)  # fmt: skip
+    _, gn_r, gn_err = search._refine_gauss_newton(search.LoopSetup(options, None, sim, step, board, drag, jnp.full(7, 10.0), dict(rollouts=0), lambda s: None), params_k, start)  # fmt: skip
     assert np.min(gn_err) < 1e-3 and np.all(np.asarray(gn_r.torque_saturated))
 
 

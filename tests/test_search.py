@@ -284,8 +284,7 @@ def test_closed_loop_keeps_invalid_lanes_out_of_the_rollout_batch():
     step = lambda Z, board, dm, miss, scale, v_max, use=None: Z + 0.5  # noqa: E731
     opts = search.SearchOptions(refine_iterations=1, tol=1e-6)
     stats = {"rollouts": 0}
-    best_p, best_r, err = search._refine_gauss_newton(opts, params, first, None, sim, step, None, None, np.full(7, 9.0),
-                                                      stats, lambda s: None)  # fmt: skip
+    best_p, best_r, err = search._refine_gauss_newton(search.LoopSetup(opts, None, sim, step, None, None, np.full(7, 9.0), stats, lambda s: None), params, first)  # fmt: skip
     (p,) = seen
     for a, b in zip(jax.tree.leaves(p), jax.tree.leaves(params), strict=True):
         a, b = np.asarray(a), np.asarray(b)
