@@ -20,13 +20,15 @@ import time
 import jax
 import jax.numpy as jnp
 
-from mjxdart import drag as drag_mod
-from mjxdart import kinematics, rollout, search, trajectory
-from mjxdart import scene as scene_mod
-from mjxdart.process import configure_process
-from mjxdart.results_file import append_rows, git_commit
+from mjxdart.io.results_file import append_rows, git_commit
+from mjxdart.optim import search
+from mjxdart.physics import drag as drag_mod
+from mjxdart.physics import kinematics, rollout
+from mjxdart.physics import scene as scene_mod
+from mjxdart.planning import trajectory
+from mjxdart.runtime.process import configure_process
 
-configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.runtime.process)
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "diverged_lane.csv"
 

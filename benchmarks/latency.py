@@ -1,6 +1,6 @@
 """Latency of one batched throw at the search's small batch widths, under the XLA flags in effect.
 
-The closed-loop search (mjxdart.search) re-simulates its `candidates` lanes (32 on the GPU) once per
+The closed-loop search (mjxdart.optim.search) re-simulates its `candidates` lanes (32 on the GPU) once per
 refinement iteration, so a new target's time is dominated by how long ONE small batch of full
 throws takes, not by throughput. This times `rollout.throw_program` on the reference throw with the
 search's horizon at each batch width (compile separately, then the median call) and records the
@@ -22,13 +22,14 @@ import time
 import jax
 import jax.numpy as jnp
 
-from mjxdart import drag as drag_mod
-from mjxdart import kinematics, rollout, trajectory
-from mjxdart import scene as scene_mod
-from mjxdart.process import configure_process
-from mjxdart.results_file import append_rows, git_commit
+from mjxdart.io.results_file import append_rows, git_commit
+from mjxdart.physics import drag as drag_mod
+from mjxdart.physics import kinematics, rollout
+from mjxdart.physics import scene as scene_mod
+from mjxdart.planning import trajectory
+from mjxdart.runtime.process import configure_process
 
-configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.runtime.process)
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "latency.csv"
 

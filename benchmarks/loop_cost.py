@@ -18,13 +18,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjxdart import board as board_mod
-from mjxdart import search
-from mjxdart.limits import get_limits
-from mjxdart.process import configure_process
-from mjxdart.results_file import git_commit
+from mjxdart.io.results_file import git_commit
+from mjxdart.optim import search
+from mjxdart.physics import board as board_mod
+from mjxdart.planning.limits import get_limits
+from mjxdart.runtime.process import configure_process
 
-configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.runtime.process)
 
 out = os.environ.get("OUT", str(pathlib.Path(__file__).resolve().parent))
 W = np.load(sys.argv[1]) if len(sys.argv) > 1 else None

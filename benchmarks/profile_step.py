@@ -7,12 +7,12 @@ the ramp, four pad contacts active; small velocity perturbations per lane):
   identity function's time, the cost of a call with a whole Data in and out, is subtracted as net):
   mjx.kinematics, com_pos + crb + factor_m (mass matrix), collision, make_constraint, fwd_velocity,
   fwd_actuation, fwd_acceleration, solve (the constraint solver), and the whole mjx.step; plus the
-  dart drag (mjxdart.drag.apply_to_data). The stages do not add up to the step exactly (fusion,
+  dart drag (mjxdart.physics.drag.apply_to_data). The stages do not add up to the step exactly (fusion,
   the integrator); they show which part dominates.
 * variants: a 100-step lax.scan of mjx.step under model changes (solver iterations 10 / 4 / 1,
   line-search iterations 8 (the scene had 8 until 2026-12-18, now 3), the CG solver, joint limits off, contacts off,
-  all constraints off), the scene stepped by mjxdart.newton.step instead (the throw program's step
-  since it came: MJX's Newton solver with one Hessian factorization fewer), the throw program itself (mjxdart.rollout.throw_program,
+  all constraints off), the scene stepped by mjxdart.physics.newton.step instead (the throw program's step
+  since it came: MJX's Newton solver with one Hessian factorization fewer), the throw program itself (mjxdart.physics.rollout.throw_program,
   per full-scene step: control lookup, drag, grasp bookkeeping, flight and scoring on top), and its
   setup stage alone (rollout._throw_setup: plan, commands, start state), per full-scene step too;
   and the same throws bare: the setup, then a lax.scan of the program's step (newton.step) over each throw's own commands
@@ -42,12 +42,15 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from mjxdart import bench, newton, plan_io, rollout, trajectory
-from mjxdart import drag as drag_mod
-from mjxdart.process import configure_process
-from mjxdart.results_file import append_rows, git_commit
+from mjxdart.io import plan_io
+from mjxdart.io.results_file import append_rows, git_commit
+from mjxdart.physics import drag as drag_mod
+from mjxdart.physics import newton, rollout
+from mjxdart.planning import trajectory
+from mjxdart.runs import bench
+from mjxdart.runtime.process import configure_process
 
-configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.runtime.process)
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "profile.csv"
 DEFAULT_PLAN = pathlib.Path(__file__).resolve().parent.parent / "experiments" / "results" / "default_plan_cpu.json"

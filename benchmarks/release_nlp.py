@@ -9,7 +9,7 @@ the same problem with the same constraint functions (jitted, float64), timed per
 search's speed bound and release box), `--linesearch` picks the L-BFGS line search, `--keys` repeats
 the solve for other start keys (one row each, with the feasible count and the best |v|^2: the solver's
 quality, not only its speed), `--parts` splits the starts over processes as the main job does on a
-CPU (mjxdart.nlp_processes; compile_s is this process's compile of the chunk's width; the untimed
+CPU (mjxdart.planning.nlp_processes; compile_s is this process's compile of the chunk's width; the untimed
 first call starts the worker processes and compiles theirs, and they serve the timed calls: run_s is
 what a later target of one process pays, a first target pays the workers' imports and compile too).
 
@@ -29,14 +29,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjxdart import board as board_mod
-from mjxdart import flight, kinematics, nlp_processes, release, search
-from mjxdart import scene as scene_mod
-from mjxdart.limits import get_limits
-from mjxdart.process import configure_process
-from mjxdart.results_file import append_rows, git_commit
+from mjxdart.io.results_file import append_rows, git_commit
+from mjxdart.optim import search
+from mjxdart.physics import board as board_mod
+from mjxdart.physics import flight, kinematics
+from mjxdart.physics import scene as scene_mod
+from mjxdart.planning import nlp_processes, release
+from mjxdart.planning.limits import get_limits
+from mjxdart.runtime.process import configure_process
 
-configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.runtime.process)
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "release_nlp.csv"
 
@@ -55,7 +57,7 @@ def main() -> None:
     ap.add_argument("--problem", choices=("paper", "search"), default="paper")
     ap.add_argument("--linesearch", choices=("backtracking", "zoom"), default=release.SolverOptions().linesearch)
     ap.add_argument("--keys", type=int, nargs="+", default=[0], help="PRNG keys of the starts, one row each")
-    ap.add_argument("--parts", default="1", help="processes the starts are split over (mjxdart.nlp_processes): "
+    ap.add_argument("--parts", default="1", help="processes the starts are split over (mjxdart.planning.nlp_processes): "
                     "an integer dividing --starts, or 'auto' (release.cpu_parts: one per CPU core, 1 on a GPU)")
     ap.add_argument("--out", default=str(RESULTS))
     args = ap.parse_args()

@@ -1,6 +1,6 @@
 """Full-throw throughput: MJX batched rollouts against C MuJoCo `mujoco.rollout` on all CPU cores.
 
-The work: `mjxdart.rollout.reference_throw` (a fixed, limit-respecting throw: 0.3 s ramp, WSG
+The work: `mjxdart.physics.rollout.reference_throw` (a fixed, limit-respecting throw: 0.3 s ramp, WSG
 release, up to 0.46 s of full scene, then the dart-only RK4 flight to the board). MJX runs whole
 throws (full scene + flight + scoring); the baseline runs the SAME command series for the SAME number
 of full-scene steps in `mujoco.rollout` (threads = all cores), without drag (rollout has no per-step
@@ -10,7 +10,7 @@ anything flattering to the baseline. "The same number": the steps MJX ran, i.e. 
 rollout.WATCH_DISTANCE clear after its handoff, RolloutConfig.stop_after_handoff), or the full 460
 with --no-stop (the program before that change: both in one command with --variants stop no-stop).
 Compile time is reported separately; runs are timed after `block_until_ready`, median of repeats.
-The measuring is mjxdart.bench's (as `mjxdart bench`); this script keeps the repo's results file.
+The measuring is mjxdart.runs.bench's (as `mjxdart bench`); this script keeps the repo's results file.
 
 With --throw default-plan the work is the main job's default throw instead
 (experiments/results/default_plan_cpu.json: trapezoid ramp, 584 full-scene steps at most, the
@@ -20,7 +20,7 @@ With --ls-iterations N [M ...] the scene's constraint-solver line search is capp
 (scene.with_solver_options; the scene has 3, 8 until 2026-12-18): MJX and the C baseline run the capped model, and the
 rows say which (solver_iterations, ls_iterations columns). With --tolerance T [U ...] likewise for
 the solver's stopping tolerance (the scene has 1e-4 since f88d270, MuJoCo's default is 1e-8; solver_tolerance column).
-With --newton mjx lazy the program steps with mjx.step, then with mjxdart.newton.step (the default:
+With --newton mjx lazy the program steps with mjx.step, then with mjxdart.physics.newton.step (the default:
 one Hessian factorization fewer per step, the same iterates; newton column), in one process.
 With --plan PLAN.json the work is that plan's throw, at --physics-substeps N physics steps per control
 period (default: the plan's own), e.g. the converged 1.25 m plan at 1/8 ms.
@@ -41,12 +41,13 @@ import pathlib
 
 import jax
 
-from mjxdart import bench, plan_io
-from mjxdart import scene as scene_mod
-from mjxdart.process import configure_process
-from mjxdart.results_file import append_rows, git_commit
+from mjxdart.io import plan_io
+from mjxdart.io.results_file import append_rows, git_commit
+from mjxdart.physics import scene as scene_mod
+from mjxdart.runs import bench
+from mjxdart.runtime.process import configure_process
 
-configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.runtime.process)
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results.csv"
 DEFAULT_PLAN = pathlib.Path(__file__).resolve().parent.parent / "experiments" / "results" / "default_plan_cpu.json"
@@ -72,7 +73,7 @@ def main() -> None:
     ap.add_argument("--tolerance", type=float, nargs="+", default=None,
                     help="the constraint solver's stopping tolerances to run (default: the scene's own)")
     ap.add_argument("--newton", nargs="+", choices=("lazy", "mjx"), default=["lazy"],
-                    help="the full-scene step: lazy (mjxdart.newton.step, the default) and/or mjx (mjx.step)")
+                    help="the full-scene step: lazy (mjxdart.physics.newton.step, the default) and/or mjx (mjx.step)")
     ap.add_argument("--flight-loop", nargs="+", choices=("stop", "scan"), default=["stop"],
                     help="the dart-only flight: stop at the board crossing (the default) and/or scan its whole horizon")
     args = ap.parse_args()

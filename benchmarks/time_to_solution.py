@@ -1,7 +1,7 @@
 """Time to solution: board pose -> verified plan, for the default board (compile included) and then
 for new targets in the same process (compiled functions reused).
 
-Each target's time includes the converged-physics check of its plan (mjxdart.convergence: C
+Each target's time includes the converged-physics check of its plan (mjxdart.reference.convergence: C
 MuJoCo float64, the stored commands held over their control period, at the plan's step, half of it
 and the reference step), as `mjxdart throw` runs it; the row records the check's verdict, its hit and
 its own seconds (check_s). The default targets lie inside the envelope where the unloaded release is
@@ -28,15 +28,17 @@ import time
 import jax
 import numpy as np
 
-from mjxdart import board as board_mod
-from mjxdart import convergence, plan_io, search
-from mjxdart import drag as drag_mod
-from mjxdart import scene as scene_mod
-from mjxdart.limits import get_limits
-from mjxdart.process import configure_process
-from mjxdart.results_file import append_rows, git_commit
+from mjxdart.io import plan_io
+from mjxdart.io.results_file import append_rows, git_commit
+from mjxdart.optim import search
+from mjxdart.physics import board as board_mod
+from mjxdart.physics import drag as drag_mod
+from mjxdart.physics import scene as scene_mod
+from mjxdart.planning.limits import get_limits
+from mjxdart.reference import convergence
+from mjxdart.runtime.process import configure_process
 
-configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.runtime.process)
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "time_to_solution.csv"
 TARGETS = [(1.25, -0.3, 1.2), (1.45, -0.15, 1.05), (1.05, 0.05, 1.2), (1.65, -0.35, 1.0), (1.3, -0.45, 1.15)]

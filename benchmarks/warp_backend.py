@@ -1,12 +1,12 @@
 """MJX's Warp backend (`impl='warp'`) against its JAX backend on the full throw scene: speed and agreement.
 
-The work is benchmarks/throughput.py's: the reference throw (`mjxdart.rollout.reference_throw`), B
+The work is benchmarks/throughput.py's: the reference throw (`mjxdart.physics.rollout.reference_throw`), B
 lanes with 1 % random release-velocity perturbations, each lane's own command series, STEPS
 full-scene steps from the held-dart start (grasp, WSG opening, the dart leaving the pads by
 contact). Both backends run the same `lax.scan` of `vmap(mjx.step)` with the same commands; no drag
 (the Warp step is an FFI call, mjxdart's JAX drag would sit between calls), so this compares the
 physics step only. C MuJoCo `mujoco.rollout` on all cores runs the same command series in the same
-command (mjxdart.bench.c_mujoco_seconds), for the ratio.
+command (mjxdart.runs.bench.c_mujoco_seconds), for the ratio.
 
 Agreement: the dart's state at the horizon (it is in free flight by then) goes through mjxdart's
 dart-only flight (RK4, weathervane drag) to the reference board; the hit of each lane under Warp is
@@ -31,13 +31,15 @@ import numpy as np
 from mujoco import mjx
 from mujoco import rollout as mj_rollout
 
-from mjxdart import bench, flight, kinematics, rollout, trajectory
-from mjxdart import drag as drag_mod
-from mjxdart import scene as scene_mod
-from mjxdart.process import configure_process
-from mjxdart.results_file import append_rows, git_commit
+from mjxdart.io.results_file import append_rows, git_commit
+from mjxdart.physics import drag as drag_mod
+from mjxdart.physics import flight, kinematics, rollout
+from mjxdart.physics import scene as scene_mod
+from mjxdart.planning import trajectory
+from mjxdart.runs import bench
+from mjxdart.runtime.process import configure_process
 
-configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.runtime.process)
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "warp_backend.csv"
 CONTACTS_PER_LANE = 8  # four sphere-capsule pad pairs give one contact each; room to spare
@@ -105,7 +107,7 @@ def c_mujoco_states(scene, qpos0: np.ndarray, ctrl: np.ndarray):
 
 
 def timed(fn, args, repeats: int):
-    """(outputs, compile_s, median run_s): mjxdart.bench.compile_and_time."""
+    """(outputs, compile_s, median run_s): mjxdart.runs.bench.compile_and_time."""
     _, compile_s, out, run_s = bench.compile_and_time(fn, tuple(args), repeats)
     return out, compile_s, run_s
 

@@ -1,7 +1,7 @@
 """The converged-physics check of saved plans, and their model sensitivity (C MuJoCo float64).
 
 For each plan file: its stored command series, each row held over its 1 ms control period, replayed
-at physics steps of 1 ms / n for n in --substeps (mjxdart.c_reference.held_hits); then, at the
+at physics steps of 1 ms / n for n in --substeps (mjxdart.reference.c_reference.held_hits); then, at the
 reference step (1/16 ms), the same replay with the pad contact's solref time constant 2 -> 4 ms, the
 pad friction x0.8 and x1.2, and the elliptic friction cone (the issue's sensitivity table), each
 variant also at 2x and 4x the reference's substeps: its shift is meaningful only where the variant
@@ -21,10 +21,11 @@ import time
 
 import numpy as np
 
-from mjxdart import c_reference, plan_io
-from mjxdart.process import configure_process
+from mjxdart.io import plan_io
+from mjxdart.reference import c_reference
+from mjxdart.runtime.process import configure_process
 
-configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.runtime.process)
 
 VARIANT_REFINEMENT = (1, 2, 4)  # each variant also at 2x and 4x the reference's substeps: a variant model may
 #   need a finer step than the scene's (the elliptic cone on this grasp: docs/sharp-bits.md)

@@ -1,7 +1,7 @@
 """Drag validation: pitch (yaw-plane angle of attack) against distance flown for both drag models.
 
 Launches the dart at 10 deg angle of attack at 4, 6 and 8 m/s, integrates 1.5 s of free flight
-(mjxdart.flight, RK4, 1 ms), plots the angle of attack against distance for the weathervane model
+(mjxdart.physics.flight, RK4, 1 ms), plots the angle of attack against distance for the weathervane model
 and for the seed paper's Eq. (1) with the matrix matched at 10 deg, and prints the measured
 wavelength and damping ratio. Also prints the range loss of a straight 6 m/s throw over 2.37 m.
 
@@ -20,11 +20,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from mjxdart import board as board_mod  # noqa: E402
-from mjxdart import drag, flight  # noqa: E402
-from mjxdart.process import configure_process
+from mjxdart.physics import board as board_mod  # noqa: E402
+from mjxdart.physics import drag, flight  # noqa: E402
+from mjxdart.runtime.process import configure_process
 
-configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.runtime.process)
 
 DT, STEPS = 1e-3, 1500
 OUT = pathlib.Path(__file__).resolve().parent / "figures" / "drag_validation.png"

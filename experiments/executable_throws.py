@@ -5,7 +5,7 @@ For the default board:
      constant, gravity-free accelerations (`a_max`, the search default) and from the torque left after
      gravity at the release configuration and both ramp ends (`ReleaseProblem.ramp_torque`);
   2. the cheapest `--candidates` feasible (or least-violating) states of the default variant are
-     shaped (mjxdart.shaping: release state and ramp durations moved until the planned smooth ramp keeps
+     shaped (mjxdart.planning.shaping: release state and ramp durations moved until the planned smooth ramp keeps
      the joint range, the speeds and 0.9 of the inverse-dynamics torque limits, hit on the aim);
   3. every shaped throw is simulated in full MJX (grasp, WSG release, drag, board crossing).
 Reports feasible counts, smallest violations, the shaping residuals and the simulated errors/flags.
@@ -24,14 +24,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjxdart import board as board_mod
-from mjxdart import drag as drag_mod
-from mjxdart import flight, kinematics, release, rollout, search, shaping, trajectory
-from mjxdart import scene as scene_mod
-from mjxdart.limits import get_limits
-from mjxdart.process import configure_process
+from mjxdart.optim import search
+from mjxdart.physics import board as board_mod
+from mjxdart.physics import drag as drag_mod
+from mjxdart.physics import flight, kinematics, rollout
+from mjxdart.physics import scene as scene_mod
+from mjxdart.planning import release, shaping, trajectory
+from mjxdart.planning.limits import get_limits
+from mjxdart.runtime.process import configure_process
 
-configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.runtime.process)
 
 
 def main(argv=None):

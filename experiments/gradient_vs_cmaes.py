@@ -19,7 +19,7 @@ differences of the same predictor in float64; (b) against central differences of
 at several steps (what the contact release and the servos make of it); (c) the hit's sensitivity to the
 gripper-open time, which the predictor cannot see.
 
-One JSON line per board in experiments/results/gradient_vs_cmaes_<device>.jsonl (mjxdart.journal: a
+One JSON line per board in experiments/results/gradient_vs_cmaes_<device>.jsonl (mjxdart.io.journal: a
 rerun skips finished boards), then the figure experiments/figures/gradient_vs_cmaes_<device>.png.
 
     python experiments/gradient_vs_cmaes.py [--boards 4] [--generations 16] [--starts 256] [--candidates 8]
@@ -36,13 +36,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjxdart import board as board_mod
-from mjxdart import drag as drag_mod
-from mjxdart import flight, journal, rollout, search
-from mjxdart.limits import get_limits
-from mjxdart.process import configure_process
+from mjxdart.io import journal
+from mjxdart.optim import search
+from mjxdart.physics import board as board_mod
+from mjxdart.physics import drag as drag_mod
+from mjxdart.physics import flight, rollout
+from mjxdart.planning.limits import get_limits
+from mjxdart.runtime.process import configure_process
 
-configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.runtime.process)
 
 GRID = [(2.0, -0.3), (1.8, -0.1), (2.2, -0.5), (2.4, 0.1), (1.8, 0.3), (2.2, 0.1), (2.0, 0.3), (2.4, -0.3)]
 FD_STEPS = (0.003, 0.01, 0.03)  # rad/s, central differences of the full rollout
@@ -181,7 +183,7 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="experiments/results")
     args = ap.parse_args(argv)
-    from mjxdart import scene as scene_mod
+    from mjxdart.physics import scene as scene_mod
 
     out = pathlib.Path(args.out)
     tag = "gpu" if jax.default_backend() == "gpu" else "cpu"
@@ -204,7 +206,7 @@ def figure(rows, png: pathlib.Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from mjxdart import plots
+    from mjxdart.figures import plots
 
     colours = {"gauss-newton": "tab:blue", "cmaes": "tab:orange", "random": "tab:grey"}
     with plt.rc_context(plots.STYLE):

@@ -22,10 +22,11 @@ import jax
 import mujoco
 import numpy as np
 
-from mjxdart import board as board_mod
-from mjxdart import c_reference, plan_io
-from mjxdart import drag as drag_mod
-from mjxdart.process import configure_process
+from mjxdart.io import plan_io
+from mjxdart.physics import board as board_mod
+from mjxdart.physics import drag as drag_mod
+from mjxdart.reference import c_reference
+from mjxdart.runtime.process import configure_process
 
 configure_process()
 

@@ -20,10 +20,11 @@ import tempfile
 import jax
 import numpy as np
 
-from mjxdart import board as board_mod
-from mjxdart import c_reference, convergence, search
-from mjxdart.limits import get_limits
-from mjxdart.process import configure_process
+from mjxdart.optim import search
+from mjxdart.physics import board as board_mod
+from mjxdart.planning.limits import get_limits
+from mjxdart.reference import c_reference, convergence
+from mjxdart.runtime.process import configure_process
 
 configure_process()
 

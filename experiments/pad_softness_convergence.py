@@ -7,7 +7,7 @@ whether 5 ms is a better model or a lucky draw, because the loaded release makes
 function of the throw. This experiment asks the same question of a population: the default plan and
 N - 1 throws around it (each release joint angle moved by a normal draw of SIGMA_Q rad, each release
 joint speed scaled by 1 + a normal draw of SIGMA_V; explicit seed), every throw in C MuJoCo float64
-(mjxdart.c_reference) at the scene's 1 ms step and at FINE (1/16 ms: within ~3 mm of 1/32 ms on the
+(mjxdart.reference.c_reference) at the scene's 1 ms step and at FINE (1/16 ms: within ~3 mm of 1/32 ms on the
 default plan), for each pad solref time constant of TIME_CONSTANTS. Per time constant it reports
 the shift of the 1 ms hit from the same throw's fine hit (median, 90th percentile, max, how many
 within 5 mm), the shift's mean vector and its scatter about it (a common bias could be aimed off;
@@ -37,11 +37,13 @@ import jax.numpy as jnp  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from mjxdart import c_reference, plan_io, rollout  # noqa: E402
-from mjxdart import drag as drag_mod  # noqa: E402
-from mjxdart.process import configure_process  # noqa: E402
+from mjxdart.io import plan_io  # noqa: E402
+from mjxdart.physics import drag as drag_mod  # noqa: E402
+from mjxdart.physics import rollout  # noqa: E402
+from mjxdart.reference import c_reference  # noqa: E402
+from mjxdart.runtime.process import configure_process  # noqa: E402
 
-configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.runtime.process)
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 DEFAULT_PLAN = RESULTS / "default_plan_cpu.json"

@@ -3,7 +3,7 @@
 Fig. 5: distance between the predicted (rigid release at the planned state, drag-integrated) and the
 simulated dart path after release. Fig. 6: angle between the dart and the gripper (link 7) frames
 during the ramp. Fig. 7: translation of the dart relative to its grasp during the ramp. Drawn by
-mjxdart.plots.plot_paper_diagnostics.
+mjxdart.figures.plots.plot_paper_diagnostics.
 
 Run: python experiments/paper_figures.py [plan.json] [-o experiments/figures/paper_figures.png]
 """
@@ -17,12 +17,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjxdart import drag as drag_mod
-from mjxdart import flight, kinematics, plan_io, plots, rollout, trajectory
-from mjxdart import scene as scene_mod
-from mjxdart.process import configure_process
+from mjxdart.figures import plots
+from mjxdart.io import plan_io
+from mjxdart.physics import drag as drag_mod
+from mjxdart.physics import flight, kinematics, rollout
+from mjxdart.physics import scene as scene_mod
+from mjxdart.planning import trajectory
+from mjxdart.runtime.process import configure_process
 
-configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.runtime.process)
 
 OUT = pathlib.Path(__file__).resolve().parent / "figures" / "paper_figures.png"
 

@@ -27,14 +27,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjxdart import board as board_mod
-from mjxdart import collision, flight, journal, kinematics, release, rollout, search, trajectory
-from mjxdart import drag as drag_mod
-from mjxdart import scene as scene_mod
-from mjxdart.limits import get_limits
-from mjxdart.process import configure_process
+from mjxdart.io import journal
+from mjxdart.optim import search
+from mjxdart.physics import board as board_mod
+from mjxdart.physics import collision, flight, kinematics, rollout
+from mjxdart.physics import drag as drag_mod
+from mjxdart.physics import scene as scene_mod
+from mjxdart.planning import release, trajectory
+from mjxdart.planning.limits import get_limits
+from mjxdart.runtime.process import configure_process
 
-configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.runtime.process)
 
 FOLLOW_CAP = 0.3  # m of tool travel after the release (the paper's proposed cap)
 GRID = list(itertools.product((2.0, 1.8, 2.2, 2.4), (-0.3, -0.5, -0.1, 0.1, 0.3)))
@@ -136,7 +139,7 @@ def figure(rows_path: pathlib.Path, png: pathlib.Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from mjxdart import plots
+    from mjxdart.figures import plots
 
     rows = journal.read(rows_path)
     err = lambda r, name: np.inf if r[name]["error_mm"] is None else r[name]["error_mm"]  # noqa: E731

@@ -20,18 +20,20 @@ import time
 
 import jax
 
-jax.config.update("jax_enable_x64", True)  # the commands derived in float64, as mjxdart.c_reference's check
+jax.config.update("jax_enable_x64", True)  # the commands derived in float64, as mjxdart.reference.c_reference's check
 
 import jax.numpy as jnp  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from mjxdart import board as board_mod  # noqa: E402
-from mjxdart import c_reference, plan_io, rollout  # noqa: E402
-from mjxdart import drag as drag_mod  # noqa: E402
-from mjxdart.process import configure_process  # noqa: E402
+from mjxdart.io import plan_io  # noqa: E402
+from mjxdart.physics import board as board_mod  # noqa: E402
+from mjxdart.physics import drag as drag_mod  # noqa: E402
+from mjxdart.physics import rollout  # noqa: E402
+from mjxdart.reference import c_reference  # noqa: E402
+from mjxdart.runtime.process import configure_process  # noqa: E402
 
-configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.runtime.process)
 
 ROOT = pathlib.Path(__file__).resolve().parent
 FINE, COARSE = 1 / 32000, 1e-3

@@ -4,7 +4,7 @@ experiments/timestep_convergence.py finds the default plan's hit not converged a
 step, and names the load on the pads while the WSG opens as the cause. This experiment measures
 what a user could change about that release, each on the same continuous-time throw (a saved
 plan's ThrowParams, its ramps inside the plan's position limit), C MuJoCo float64 on grids of 1,
-0.5, 0.25 and 0.125 ms (mjxdart.c_reference), shift of each hit from the 0.125 ms grid's:
+0.5, 0.25 and 0.125 ms (mjxdart.reference.c_reference), shift of each hit from the 0.125 ms grid's:
 
 * `plan as saved`: the plan itself.
 * `rolled grasp`: joint 7 at release turned (about the dart's own axis, which moves neither the
@@ -43,11 +43,14 @@ import jax.numpy as jnp  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from mjxdart import c_reference, kinematics, plan_io, rollout, trajectory  # noqa: E402
-from mjxdart import scene as scene_mod  # noqa: E402
-from mjxdart.process import configure_process  # noqa: E402
+from mjxdart.io import plan_io  # noqa: E402
+from mjxdart.physics import kinematics, rollout  # noqa: E402
+from mjxdart.physics import scene as scene_mod  # noqa: E402
+from mjxdart.planning import trajectory  # noqa: E402
+from mjxdart.reference import c_reference  # noqa: E402
+from mjxdart.runtime.process import configure_process  # noqa: E402
 
-configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.runtime.process)
 
 GRIDS = (0.001, 0.0005, 0.00025, 0.000125)  # s
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"

@@ -15,12 +15,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjxdart import board as board_mod
-from mjxdart import flight, kinematics, release, rollout, scene
-from mjxdart.limits import get_limits
-from mjxdart.process import configure_process
+from mjxdart.physics import board as board_mod
+from mjxdart.physics import flight, kinematics, rollout, scene
+from mjxdart.planning import release
+from mjxdart.planning.limits import get_limits
+from mjxdart.runtime.process import configure_process
 
-configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.runtime.process)
 
 OPEN_BOX = dict(bb_min=np.array([-0.5, -1.5, 0.3]), bb_max=np.array([1.2, 0.8, 2.0]))
 

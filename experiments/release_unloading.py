@@ -27,13 +27,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjxdart import board as board_mod
-from mjxdart import flight, kinematics, release, search, task_space, unloading
-from mjxdart import scene as scene_mod
-from mjxdart.limits import get_limits
-from mjxdart.process import configure_process
+from mjxdart.optim import search
+from mjxdart.physics import board as board_mod
+from mjxdart.physics import flight, kinematics, unloading
+from mjxdart.physics import scene as scene_mod
+from mjxdart.planning import release, task_space
+from mjxdart.planning.limits import get_limits
+from mjxdart.runtime.process import configure_process
 
-configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.runtime.process)
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results" / "release_unloading_cpu.json"
 # the NLP of the joint-space coast (no unloading rows): the feasible states whose pad load this study measures

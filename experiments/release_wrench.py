@@ -1,6 +1,6 @@
 """What the pads carry while they open: the contact wrench on the dart through a plan's release.
 
-For each plan: its stored command series held over the control period (as mjxdart.convergence's
+For each plan: its stored command series held over the control period (as mjxdart.reference.convergence's
 check) in C MuJoCo float64 at 1/--substeps of the control period, the scene's pads and then with
 their solref time constant 2 -> 4 ms. Every physics step from the gripper's open command to the
 last pad contact: the total contact force on the dart (world, N) and the contact torque about the
@@ -34,10 +34,11 @@ import jax
 import mujoco
 import numpy as np
 
-from mjxdart import board as board_mod
-from mjxdart import c_reference, plan_io
-from mjxdart import drag as drag_mod
-from mjxdart.process import configure_process
+from mjxdart.io import plan_io
+from mjxdart.physics import board as board_mod
+from mjxdart.physics import drag as drag_mod
+from mjxdart.reference import c_reference
+from mjxdart.runtime.process import configure_process
 
 configure_process()
 

@@ -37,14 +37,17 @@ import time
 import jax
 import numpy as np
 
-from mjxdart import board as board_mod
-from mjxdart import compile_cache, journal, robust, rollout, search
-from mjxdart import drag as drag_mod
-from mjxdart import scene as scene_mod
-from mjxdart.limits import get_limits
-from mjxdart.process import configure_process
+from mjxdart.io import journal
+from mjxdart.optim import robust, search
+from mjxdart.physics import board as board_mod
+from mjxdart.physics import drag as drag_mod
+from mjxdart.physics import rollout
+from mjxdart.physics import scene as scene_mod
+from mjxdart.planning.limits import get_limits
+from mjxdart.runtime import compile_cache
+from mjxdart.runtime.process import configure_process
 
-configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.runtime.process)
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 

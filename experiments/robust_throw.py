@@ -1,4 +1,4 @@
-"""Hardening a throw against execution noise: robust CMA-ES (mjxdart.robust) on a saved plan, judged
+"""Hardening a throw against execution noise: robust CMA-ES (mjxdart.optim.robust) on a saved plan, judged
 on noise draws that neither the search nor the pick saw.
 
 The nominal plan (default: the `mjxdart throw` main job's plan of 3ddcfcc, 0.35 mm from the bull in
@@ -27,13 +27,16 @@ import time
 import jax
 import numpy as np
 
-from mjxdart import compile_cache, journal, kinematics, plan_io, robust, rollout, search
-from mjxdart import drag as drag_mod
-from mjxdart import scene as scene_mod
-from mjxdart.limits import get_limits
-from mjxdart.process import configure_process
+from mjxdart.io import journal, plan_io
+from mjxdart.optim import robust, search
+from mjxdart.physics import drag as drag_mod
+from mjxdart.physics import kinematics, rollout
+from mjxdart.physics import scene as scene_mod
+from mjxdart.planning.limits import get_limits
+from mjxdart.runtime import compile_cache
+from mjxdart.runtime.process import configure_process
 
-configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.runtime.process)
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 

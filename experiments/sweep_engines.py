@@ -22,7 +22,8 @@ import sys
 import tempfile
 import time
 
-from mjxdart import journal, sweep
+from mjxdart.io import journal
+from mjxdart.runs import sweep
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 

@@ -42,12 +42,15 @@ import jax.numpy as jnp  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from mjxdart import c_reference, kinematics, plan_io, rollout, trajectory  # noqa: E402
-from mjxdart import drag as drag_mod  # noqa: E402
-from mjxdart import scene as scene_mod  # noqa: E402
-from mjxdart.process import configure_process  # noqa: E402
+from mjxdart.io import plan_io  # noqa: E402
+from mjxdart.physics import drag as drag_mod  # noqa: E402
+from mjxdart.physics import kinematics, rollout  # noqa: E402
+from mjxdart.physics import scene as scene_mod  # noqa: E402
+from mjxdart.planning import trajectory  # noqa: E402
+from mjxdart.reference import c_reference  # noqa: E402
+from mjxdart.runtime.process import configure_process  # noqa: E402
 
-configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.runtime.process)
 
 GRIDS = (0.002, 0.001, 0.0005, 0.00025, 0.000125)  # s
 STATES_UNTIL = 0.6  # s: the state differences are kept up to here (ramp, release, early flight)

@@ -35,13 +35,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjxdart import board as board_mod
-from mjxdart import collision, flight, kinematics, release, rollout, rrt, search, task_space, trajectory
-from mjxdart import scene as scene_mod
-from mjxdart.limits import get_limits
-from mjxdart.process import configure_process
+from mjxdart.optim import search
+from mjxdart.physics import board as board_mod
+from mjxdart.physics import collision, flight, kinematics, rollout
+from mjxdart.physics import scene as scene_mod
+from mjxdart.planning import release, rrt, task_space, trajectory
+from mjxdart.planning.limits import get_limits
+from mjxdart.runtime.process import configure_process
 
-configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.process)
+configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.runtime.process)
 
 FOLLOW_CAP = 0.3  # m of tool travel in the paper_linear follow-through
 BOARDS = [(1.6, 0.0, 1.5), (2.0, -0.3, 1.5), (2.4, 0.3, 1.6)]
@@ -243,7 +245,7 @@ def figure(result: dict, path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from mjxdart import plots
+    from mjxdart.figures import plots
 
     with plt.rc_context(plots.STYLE):  # the style of every mjxdart figure
         _draw(plt, rows, summary, n, result["device"], path)

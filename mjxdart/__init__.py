@@ -40,14 +40,14 @@ from mjxdart._xla_env import configure_xla_flags  # noqa: E402  (light: no jax, 
 # `import mjxdart` imports neither jax nor mujoco: mujoco picks its GL backend (MUJOCO_GL) at its
 # first import, which `mjxdart render` must get to first.
 _API = {
-    "BoardPose": "mjxdart.board", "board_at": "mjxdart.board", "default_board": "mjxdart.board",
-    "check_plan": "mjxdart.convergence",
-    "PRESETS": "mjxdart.limits", "JointLimits": "mjxdart.limits", "get_limits": "mjxdart.limits",
-    "read_plan": "mjxdart.plan_io", "write_plan": "mjxdart.plan_io",
-    "precise": "mjxdart.precision",
-    "RobustOptions": "mjxdart.robust", "harden_plan": "mjxdart.robust",
-    "ThrowNoise": "mjxdart.rollout", "ThrowResult": "mjxdart.rollout", "simulate_plan": "mjxdart.rollout",
-    "SearchOptions": "mjxdart.search", "ThrowPlan": "mjxdart.search", "solve_throw": "mjxdart.search",
+    "BoardPose": "mjxdart.physics.board", "board_at": "mjxdart.physics.board", "default_board": "mjxdart.physics.board",
+    "check_plan": "mjxdart.reference.convergence",
+    "PRESETS": "mjxdart.planning.limits", "JointLimits": "mjxdart.planning.limits", "get_limits": "mjxdart.planning.limits",
+    "read_plan": "mjxdart.io.plan_io", "write_plan": "mjxdart.io.plan_io",
+    "precise": "mjxdart.runtime.precision",
+    "RobustOptions": "mjxdart.optim.robust", "harden_plan": "mjxdart.optim.robust",
+    "ThrowNoise": "mjxdart.physics.rollout", "ThrowResult": "mjxdart.physics.rollout", "simulate_plan": "mjxdart.physics.rollout",
+    "SearchOptions": "mjxdart.optim.search", "ThrowPlan": "mjxdart.optim.search", "solve_throw": "mjxdart.optim.search",
 }  # fmt: skip
 
 

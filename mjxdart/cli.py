@@ -14,7 +14,7 @@ import sys
 import time
 
 from mjxdart import modes as _modes
-from mjxdart import plan_io as _plan_io
+from mjxdart.io import plan_io as _plan_io
 
 
 class UserError(ValueError):
@@ -88,8 +88,8 @@ def _bounded_float(name: str, lo: float, hi: float):
 
 
 def _summary(plan, result, stats, board_centre) -> dict:
-    from mjxdart import board as board_mod
-    from mjxdart import rollout
+    from mjxdart.physics import board as board_mod
+    from mjxdart.physics import rollout
 
     hit = [float(v) for v in result.hit_board]
     return {
@@ -111,7 +111,7 @@ def _summary(plan, result, stats, board_centre) -> dict:
 def _cmd_throw(args: argparse.Namespace) -> int:
     run, options, noise, ropts = _settings(args)
     centre = validate_board(args.board)
-    from mjxdart import limits as limits_mod
+    from mjxdart.planning import limits as limits_mod
 
     try:
         limits = limits_mod.get_limits(args.preset)
@@ -120,15 +120,16 @@ def _cmd_throw(args: argparse.Namespace) -> int:
     out = _output_dir(args.out)  # now, not after a search of minutes
     import jax
 
-    from mjxdart import nlp_processes, release
+    from mjxdart.planning import nlp_processes, release
 
     # On a CPU the release NLP is split over processes: its workers start now, so their imports overlap
     # this process's tracing instead of delaying the NLP (none on an accelerator: cpu_parts is 1).
     nlp_processes.warm_up(release.cpu_parts(options.n_starts) - 1)
-    from mjxdart import board as board_mod
-    from mjxdart import drag as drag_mod
-    from mjxdart import plan_io, search
-    from mjxdart import scene as scene_mod
+    from mjxdart.io import plan_io
+    from mjxdart.optim import search
+    from mjxdart.physics import board as board_mod
+    from mjxdart.physics import drag as drag_mod
+    from mjxdart.physics import scene as scene_mod
 
     log = _logger(args)
     board = board_mod.board_at(centre)
@@ -138,7 +139,7 @@ def _cmd_throw(args: argparse.Namespace) -> int:
     plan, result, stats = search.solve_throw(jax.random.PRNGKey(args.seed), board, limits, options, drag, scene, log)
     robust_info = None
     if noise is not None:  # harden the found throw against execution noise
-        from mjxdart import robust
+        from mjxdart.optim import robust
 
         log(f"hardening the throw against noise (timing std {args.robust_timing:g} s, velocity {args.robust_velocity:g})")
         nominal = float(result.error)
@@ -156,7 +157,7 @@ def _cmd_throw(args: argparse.Namespace) -> int:
         summary["robust"] = robust_info
     check = _convergence(out / "plan.json", args, log)
     if check is not None:
-        from mjxdart import convergence
+        from mjxdart.reference import convergence
 
         summary["convergence"] = convergence.finite_json(check)
         summary["flags"]["unconverged"] = not check["converged"]
@@ -177,7 +178,7 @@ def _cmd_throw(args: argparse.Namespace) -> int:
             f" | {stats['rollouts']} rollouts, {stats['wall_s']:.0f} s on {stats['device']}"
         )
         if check is not None:
-            from mjxdart import convergence
+            from mjxdart.reference import convergence
 
             print(convergence.describe(check))
         bad = [k for k, v in summary["flags"].items() if v] + summary["limits_violated"]
@@ -205,7 +206,9 @@ def _throw_figures(out, plan, result, scene, limits) -> list[str]:
     """hit.png (the hit on a drawn board) and joints.png (the whole ramp against the limits)."""
     import numpy as np
 
-    from mjxdart import kinematics, plots, trajectory
+    from mjxdart.figures import plots
+    from mjxdart.physics import kinematics
+    from mjxdart.planning import trajectory
 
     steps = int(np.ceil((0.04 + float(trajectory.duration(plan.params, plan.kind))) / plan.dt))
     cfg = trajectory.TrajectoryConfig(kind=plan.kind, dt=plan.dt, steps=steps, position_limit=plan.position_limit)
@@ -220,11 +223,11 @@ def _throw_figures(out, plan, result, scene, limits) -> list[str]:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    """`mjxdart sweep`: the throw search for a grid (or a file) of board centres (mjxdart.sweep)."""
+    """`mjxdart sweep`: the throw search for a grid (or a file) of board centres (mjxdart.runs.sweep)."""
     import dataclasses
 
-    from mjxdart import limits as limits_mod
-    from mjxdart import sweep
+    from mjxdart.planning import limits as limits_mod
+    from mjxdart.runs import sweep
 
     try:
         centres = sweep.read_boards_file(args.boards) if args.boards else sweep.grid(args.x, args.y, args.z)
@@ -259,7 +262,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     log = _logger(args, sys.stderr, quiet=False)
     quiet = (lambda s: None) if args.json else log
     if args.engine == "ray":
-        from mjxdart import ray_engine
+        from mjxdart.runs import ray_engine
 
         solver = sweep.SearchSolver(args.preset, options, args.seed, noise=noise, robust_options=ropts,
                                     check_substeps=None if args.no_check else args.check_substeps)  # fmt: skip
@@ -332,7 +335,7 @@ def _without_option(argv: list[str], name: str) -> list[str]:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from mjxdart import plan_io
+    from mjxdart.io import plan_io
 
     try:
         d = plan_io.read_plan(args.plan)
@@ -343,9 +346,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     import jax
     import numpy as np
 
-    from mjxdart import board as board_mod
-    from mjxdart import drag as drag_mod
-    from mjxdart import kinematics, rollout
+    from mjxdart.physics import board as board_mod
+    from mjxdart.physics import drag as drag_mod
+    from mjxdart.physics import kinematics, rollout
 
     scene = _plan_scene(d)
     chain = kinematics.chain_from_scene(scene)
@@ -392,7 +395,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     if args.reference_step is not None:
         out.update(_reference_hits(args.plan, scene, args.reference_step, quiet=args.json))
     if noise is None and not args.no_check:  # the plan exactly as recorded, at finer physics steps
-        from mjxdart import convergence
+        from mjxdart.reference import convergence
 
         log = (lambda s: None) if args.json else (lambda s: print(f"simulate: {s}", file=sys.stderr, flush=True))
         check = convergence.check_plan(d, args.check_substeps, progress=log)
@@ -418,7 +421,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 def _plan_scene(d: dict):
     """The bundled scene a validated plan names (plan_io.read_plan checked scene.file), checked
     against the plan's actuators and state sizes (plan_io.check_scene); UserError if they differ."""
-    from mjxdart import scene as scene_mod
+    from mjxdart.physics import scene as scene_mod
 
     name = d["scene"]["file"]
     scene = scene_mod.load_scene(None if name == scene_mod.DEFAULT_SCENE else str(scene_mod.SCENE_DIR / name))
@@ -432,7 +435,8 @@ def _plan_scene(d: dict):
 def _write_simulate_files(out_dir, report: dict, hits, labels, title: str, arrays: dict | None = None) -> list[str]:
     """`simulate --out DIR`: simulate.json (the printed report), hits.png (the hits on the board) and,
     for noise draws, samples.npz (`arrays`: one row per draw). Returns the files written."""
-    from mjxdart import plan_io, plots
+    from mjxdart.figures import plots
+    from mjxdart.io import plan_io
 
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -459,8 +463,8 @@ def _reference_hits(plan_path, scene, step: float, quiet: bool) -> dict:
     """`--reference-step`: the plan file in C MuJoCo float64 at the scene's step and at `step` (s)."""
     import numpy as np
 
-    from mjxdart import board as board_mod
-    from mjxdart import c_reference
+    from mjxdart.physics import board as board_mod
+    from mjxdart.reference import c_reference
 
     log = (lambda msg: None) if quiet else (lambda msg: print(f"[simulate] {msg}", file=sys.stderr, flush=True))
     try:
@@ -500,8 +504,9 @@ def _simulate_samples(args, d, scene, chain, cfg, params, board, drag, noise, ho
     import jax
     import numpy as np
 
-    from mjxdart import board as board_mod
-    from mjxdart import chunking, rollout
+    from mjxdart.physics import board as board_mod
+    from mjxdart.physics import rollout
+    from mjxdart.runtime import chunking
 
     n = args.samples
     keys = jax.random.split(jax.random.PRNGKey(args.seed), n)
@@ -546,7 +551,7 @@ def _cmd_render(args: argparse.Namespace) -> int:
     import pathlib
 
     os.environ.setdefault("MUJOCO_GL", "egl")  # main() set it before mujoco's import; here for direct callers
-    from mjxdart import plan_io
+    from mjxdart.io import plan_io
 
     out = pathlib.Path(args.output)
     if out.suffix.lower() not in (".mp4", ".gif", ".html"):
@@ -561,7 +566,7 @@ def _cmd_render(args: argparse.Namespace) -> int:
         d = plan_io.read_plan(args.plan)
     except plan_io.PlanError as e:
         raise UserError(str(e)) from None
-    from mjxdart import render
+    from mjxdart.figures import render
 
     scene = _plan_scene(d)
     log = lambda msg: print(f"[render] {msg}", file=sys.stderr)  # noqa: E731
@@ -577,7 +582,7 @@ def _cmd_render(args: argparse.Namespace) -> int:
         f"plan error {'n/a' if err is None else f'{float(err) * 1e3:.1f} mm'} | {sim.get('score', 'n/a')}"
     )
     if out.suffix.lower() == ".html":  # the browser replay: no GL needed
-        from mjxdart import html_replay
+        from mjxdart.figures import html_replay
 
         html_replay.write_html(out, html_replay.replay_data(scene, rep, d, caption, args.fps))
         n_frames = len(rep.t)
@@ -595,7 +600,7 @@ def _cmd_render(args: argparse.Namespace) -> int:
 def _cmd_bench(args: argparse.Namespace) -> int:
     plan_d = None
     if args.plan is not None:
-        from mjxdart import plan_io
+        from mjxdart.io import plan_io
 
         try:
             plan_d = plan_io.read_plan(args.plan)
@@ -604,8 +609,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     out = _output_dir(args.out)
     import jax
 
-    from mjxdart import bench
-    from mjxdart.results_file import append_rows, git_commit
+    from mjxdart.io.results_file import append_rows, git_commit
+    from mjxdart.runs import bench
 
     log = _logger(args)
     device = jax.devices()[0]
@@ -648,7 +653,7 @@ def _cmd_scene(args: argparse.Namespace) -> int:
     import mujoco
     import numpy as np
 
-    from mjxdart import scene as scene_mod
+    from mjxdart.physics import scene as scene_mod
 
     try:
         s = scene_mod.load_scene(args.scene)
@@ -684,12 +689,12 @@ def _add_search_options(p: argparse.ArgumentParser, seed_help: str) -> None:
     p.add_argument("--config", default=None, metavar="FILE.toml",
                    help="run configuration: [run], [search] (every SearchOptions field), [robust] (every RobustOptions "
                         "field); flags given on the command line override it. Each run writes its resolved "
-                        "config.toml, which repeats the run (mjxdart.config)")  # fmt: skip
+                        "config.toml, which repeats the run (mjxdart.io.config)")  # fmt: skip
     p.add_argument("--preset", default="paper", help="limits preset: paper, paper_strict, iiwa14, iiwa7 (default paper)")
     p.add_argument("--speed-limit", type=_bounded_float("--speed-limit", 0.1, 20.0), default=6.5,
                    help="joint-speed bound of the release NLP, rad/s (default 6.5: the paper's 5 is infeasible)")  # fmt: skip
     p.add_argument("--kind", choices=list(_modes.KINDS), default="unloaded",
-                   help="ramp kind (mjxdart.trajectory; default unloaded: the pads carry no load while they open)")  # fmt: skip
+                   help="ramp kind (mjxdart.planning.trajectory; default unloaded: the pads carry no load while they open)")  # fmt: skip
     p.add_argument("--starts", type=_positive_int("--starts", 1, 1_000_000), default=512,
                    help="NLP multi-starts (default 512: search.SearchOptions.n_starts)")  # fmt: skip
     p.add_argument("--candidates", type=_positive_int("--candidates", 1, 4096), default=16,
@@ -706,7 +711,7 @@ def _add_search_options(p: argparse.ArgumentParser, seed_help: str) -> None:
 
 
 DEFAULT_THROW_BOARD = (1.25, -0.3, 1.2)  # m: `mjxdart throw`'s board, where the converged release is in reach
-#   (0.65 mm at 1/32 ms, docs/converged-physics.md); mjxdart.board.DEFAULT_CENTRE stays the seed paper's board
+#   (0.65 mm at 1/32 ms, docs/converged-physics.md); mjxdart.physics.board.DEFAULT_CENTRE stays the seed paper's board
 NO_RELEASE_HINT = (
     "no NLP start met Eq. (2) and the '{kind}' kind's rows within the '{preset}' limits on this board, so the "
     "throw above comes from the least violating ones. With kind 'unloaded' (the pads unloaded while they open, the "
@@ -739,7 +744,9 @@ def _settings(args: argparse.Namespace):
     """(run dict, SearchOptions, ThrowNoise | None, RobustOptions | None) of a throw or sweep: the
     --config file's tables (if any), the flags given on the command line over them, and the flags'
     defaults for the rest. args' run fields (board, preset, seed, robust_*) are set to the result."""
-    from mjxdart import config, rollout, search
+    from mjxdart.io import config
+    from mjxdart.optim import search
+    from mjxdart.physics import rollout
 
     tables = {"run": {}, "search": {}, "robust": {}}
     if args.config is not None:
@@ -775,7 +782,7 @@ def _settings(args: argparse.Namespace):
 
 def _write_config(out: pathlib.Path, command: str, run: dict, options, ropts) -> pathlib.Path:
     """out/config.toml: the run's resolved configuration (`--config` it to repeat the run)."""
-    from mjxdart import config
+    from mjxdart.io import config
 
     path = out / "config.toml"
     config.write(path, run, options, ropts, header=f"mjxdart {command}: the resolved configuration of this run "
@@ -791,7 +798,7 @@ def _add_check_options(p: argparse.ArgumentParser, what: str, search: bool = Tru
                        help="physics steps per 1 ms control period in the search's rollouts (each command held "
                             "over them; default 8: 1/8 ms, where unloaded plans pass the converged check)")  # fmt: skip
     p.add_argument("--check-substeps", type=_positive_int("--check-substeps", 2, 256), default=16,
-                   help=f"converged-physics check of {what} (mjxdart.convergence: the stored commands held per control "
+                   help=f"converged-physics check of {what} (mjxdart.reference.convergence: the stored commands held per control "
                         "period in C MuJoCo float64 at the plan's step, half of it and 1/N of the period): N "
                         "(default 16)")  # fmt: skip
     p.add_argument("--no-check", action="store_true", help=f"skip the converged-physics check of {what}")
@@ -802,7 +809,8 @@ def _convergence(plan_path, args, log) -> dict | None:
     with the check in `simulated.convergence` and the flag `simulated.unconverged`."""
     if args.no_check:
         return None
-    from mjxdart import convergence, plan_io
+    from mjxdart.io import plan_io
+    from mjxdart.reference import convergence
 
     log("converged-physics check: the stored commands in C MuJoCo float64 at finer physics steps")
     return convergence.check_plan_file(plan_path, plan_io.read_plan(plan_path), args.check_substeps, progress=log)
@@ -811,7 +819,7 @@ def _convergence(plan_path, args, log) -> dict | None:
 def _add_robust_options(p: argparse.ArgumentParser, what: str) -> None:
     """--robust-timing/-velocity/-generations/-samples (throw: the throw; sweep: every board's throw)."""
     p.add_argument("--robust-timing", type=_bounded_float("--robust-timing", 0.0, 0.01), default=0.0,
-                   help=f"after the search, harden {what} (mjxdart.robust: CMA-ES on its mean error over noise "
+                   help=f"after the search, harden {what} (mjxdart.optim.robust: CMA-ES on its mean error over noise "
                         "draws) against this gripper-timing noise std, s (default 0: off)")  # fmt: skip
     p.add_argument("--robust-velocity", type=_bounded_float("--robust-velocity", 0.0, 0.1), default=0.0,
                    help="... and this relative joint-velocity noise std (default 0)")  # fmt: skip
@@ -867,7 +875,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="solve only piece I of N of the boards (one per host; the journals merge in --out)")  # fmt: skip
     sw.add_argument("--engine", choices=("process", "ray"), default="process",
                     help="process: --workers processes on this machine (default); ray: one Ray actor per worker, "
-                         "boards handed out as workers free up (needs .[ray]; mjxdart.ray_engine)")  # fmt: skip
+                         "boards handed out as workers free up (needs .[ray]; mjxdart.runs.ray_engine)")  # fmt: skip
     sw.add_argument("--address", default=None,
                     help="with --engine ray: a running cluster's address (default: start a local one)")
     sw.add_argument("--deterministic", action="store_true",
@@ -960,7 +968,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)  # argparse errors exit 2 with a one-line message
     args._argv = list(sys.argv[1:] if argv is None else argv)
-    from mjxdart.process import configure_process
+    from mjxdart.runtime.process import configure_process
 
     configure_process()  # the XLA:CPU flag and full matmul precision, for this process (not on import)
     if args.command == "render":  # headless GL, before mujoco's first import reads MUJOCO_GL; a user's choice is kept
@@ -971,7 +979,7 @@ def main(argv: list[str] | None = None) -> int:
 
     _import_mjx_quietly()  # without Warp, mujoco.mjx's two "Failed to import warp" lines are dropped
     if args.command in ("throw", "sweep", "simulate", "render"):
-        from mjxdart import compile_cache
+        from mjxdart.runtime import compile_cache
 
         compile_cache.enable(compile_cache.cache_dir())
     try:

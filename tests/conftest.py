@@ -1,9 +1,9 @@
 """Shared test setup: the XLA:CPU flag before jax loads, x64 off by default, one scene per session."""
 
-from mjxdart.process import configure_process
+from mjxdart.runtime.process import configure_process
 
 # The XLA:CPU flag before jax starts a backend, and the precision the entry points set in scope for
-# the whole session: the tests call the library's internals too (mjxdart.process).
+# the whole session: the tests call the library's internals too (mjxdart.runtime.process).
 configure_process()
 
 import atexit  # noqa: E402
@@ -12,9 +12,9 @@ import pathlib  # noqa: E402
 import shutil  # noqa: E402
 import tempfile  # noqa: E402
 
-from mjxdart import compile_cache, cpu_cores  # noqa: E402
+from mjxdart.runtime import compile_cache, cpu_cores  # noqa: E402
 
-# One compilation cache for this session alone (mjxdart.compile_cache), empty at the start and
+# One compilation cache for this session alone (mjxdart.runtime.compile_cache), empty at the start and
 # deleted at the end, never the user's: the CLI run in-process and in subprocesses uses it too.
 # _drop_compiled_programs (below) drops jax's in-memory programs after every module, so without it a
 # program that several modules run (the search's shared throw program, the release NLP's solver) is
@@ -32,7 +32,7 @@ os.environ[compile_cache.ENV] = str(_SESSION_CACHE)
 compile_cache.enable(_SESSION_CACHE)
 
 # Each pytest-xdist worker's share of the cores, as `mjxdart sweep --workers` gives its workers
-# (mjxdart.cpu_cores): a search's release NLP splits over that many processes (release.cpu_parts), so
+# (mjxdart.runtime.cpu_cores): a search's release NLP splits over that many processes (release.cpu_parts), so
 # two workers on 2 cores do not each start a child. tests/test_nlp_processes.py splits explicitly.
 if os.environ.get("PYTEST_XDIST_WORKER_COUNT", "").isdigit():
     os.environ.setdefault(cpu_cores.CORES_ENV, str(cpu_cores.worker_share(int(os.environ["PYTEST_XDIST_WORKER_COUNT"]))))
@@ -42,7 +42,7 @@ import pytest  # noqa: E402
 
 @pytest.fixture(scope="session")
 def scene():
-    from mjxdart.scene import load_scene
+    from mjxdart.physics.scene import load_scene
 
     return load_scene()
 

@@ -1,4 +1,4 @@
-"""mjxdart.bench and `mjxdart bench`: the baseline does the throw's work, batches stop where memory ends,
+"""mjxdart.runs.bench and `mjxdart bench`: the baseline does the throw's work, batches stop where memory ends,
 bad options name the field. The full MJX measurement compiles a throw program (~35 s on the CPU): slow."""
 
 from __future__ import annotations
@@ -13,8 +13,11 @@ import numpy as np
 import pytest
 from mujoco import rollout as mj_rollout
 
-from mjxdart import bench, cli, kinematics, trajectory
-from mjxdart import scene as scene_mod
+from mjxdart import cli
+from mjxdart.physics import kinematics
+from mjxdart.physics import scene as scene_mod
+from mjxdart.planning import trajectory
+from mjxdart.runs import bench
 
 
 @pytest.fixture(scope="module")

@@ -1,6 +1,6 @@
 """The benchmark and experiment scripts (benchmarks/*.py, experiments/*.py) are not run by the suite
 (they take minutes to hours), so a rename in the package can break them unseen, as moving
-throughput.py's baseline into mjxdart.bench once broke warp_backend.py's import. Every name a
+throughput.py's baseline into mjxdart.runs.bench once broke warp_backend.py's import. Every name a
 script imports at its top level must exist."""
 
 from __future__ import annotations

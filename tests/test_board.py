@@ -4,7 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjxdart import board
+from mjxdart.physics import board
 
 
 def _at(r, deg_clockwise_from_top):

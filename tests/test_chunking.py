@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjxdart import chunking
+from mjxdart.runtime import chunking
 
 
 def test_chunked_equals_whole_and_compiles_once():

@@ -11,7 +11,8 @@ import pytest
 from hypothesis import event, given, settings
 from hypothesis import strategies as st
 
-from mjxdart import cli, plan_io
+from mjxdart import cli
+from mjxdart.io import plan_io
 
 BAD_THROW_ARGS = [
     (["--reference-step", "0.002"], "--reference-step"),
@@ -51,7 +52,7 @@ BAD_THROW_ARGS = [
 
 def test_cli_defaults_match_the_library():
     """The throw parser's defaults are SearchOptions' defaults."""
-    from mjxdart import search
+    from mjxdart.optim import search
 
     args = cli.build_parser().parse_args(["throw"])
     o = search.SearchOptions()
@@ -286,9 +287,11 @@ def test_atomic_write_gives_the_permissions_of_a_plain_write(tmp_path):
 def reference_plan(scene, tmp_path_factory):
     """(plan.json path, the shared program that recorded it, its horizon): the reference throw (no NLP)
     written as the search writes a plan."""
-    from mjxdart import drag as drag_mod
-    from mjxdart import kinematics, release, rollout, search, trajectory
-    from mjxdart.limits import get_limits
+    from mjxdart.optim import search
+    from mjxdart.physics import drag as drag_mod
+    from mjxdart.physics import kinematics, rollout
+    from mjxdart.planning import release, trajectory
+    from mjxdart.planning.limits import get_limits
 
     chain = kinematics.chain_from_scene(scene)
     params, board = rollout.reference_throw(scene, chain)
@@ -320,7 +323,7 @@ def reference_plan(scene, tmp_path_factory):
 
 def test_saved_plan_resimulates_to_its_recorded_hit(scene, reference_plan, tmp_path, capsys):
     """simulate reads plan.json and reproduces the hit recorded in it (reference throw, no NLP)."""
-    from mjxdart import kinematics, rollout
+    from mjxdart.physics import kinematics, rollout
 
     chain = kinematics.chain_from_scene(scene)
     path, program, steps = reference_plan

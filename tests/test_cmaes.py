@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjxdart import cmaes
+from mjxdart.optim import cmaes
 
 
 def sphere(x):

@@ -6,8 +6,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjxdart import collision
-from mjxdart import scene as scene_mod
+from mjxdart.physics import collision
+from mjxdart.physics import scene as scene_mod
 
 
 @pytest.fixture(scope="module")
@@ -63,7 +63,7 @@ def test_batched_equals_single(checker):
 
 def test_held_dart_touches_the_pads(scene, checker):
     """In the settled grasp the pads touch the barrel: clearance ~0 (the squeeze is microns)."""
-    from mjxdart import kinematics
+    from mjxdart.physics import kinematics
 
     chain = kinematics.chain_from_scene(scene)
     q = jnp.asarray(scene_mod.REFERENCE_ARM_Q, jnp.float32)

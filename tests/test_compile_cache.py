@@ -1,15 +1,15 @@
-"""mjxdart.compile_cache: where the CLI keeps compiled programs, and that a second run reuses them."""
+"""mjxdart.runtime.compile_cache: where the CLI keeps compiled programs, and that a second run reuses them."""
 
 import os
 import pathlib
 import subprocess
 import sys
 
-from mjxdart import compile_cache
+from mjxdart.runtime import compile_cache
 
 _PROGRAM = """
 import sys
-from mjxdart import compile_cache
+from mjxdart.runtime import compile_cache
 compile_cache.enable(__import__("pathlib").Path(sys.argv[1]), min_compile_s=0.0)
 import jax, jax.numpy as jnp
 print(float(jax.jit(lambda x: jnp.sin(x) @ jnp.cos(x).T + 1.0)(jnp.ones((4, 4)))[0, 0]))

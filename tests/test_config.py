@@ -1,11 +1,13 @@
-"""Run configuration files (mjxdart.config, `--config FILE.toml`): fields named as in the dataclasses,
+"""Run configuration files (mjxdart.io.config, `--config FILE.toml`): fields named as in the dataclasses,
 bad input named, and the written resolved configuration repeats the run."""
 
 import json
 
 import pytest
 
-from mjxdart import cli, config, robust, search
+from mjxdart import cli
+from mjxdart.io import config
+from mjxdart.optim import robust, search
 
 
 def _settings(*argv):

@@ -1,4 +1,4 @@
-"""The scene's 1 ms step against a 4x finer one, in plain C MuJoCo float64 (mjxdart.c_reference).
+"""The scene's 1 ms step against a 4x finer one, in plain C MuJoCo float64 (mjxdart.reference.c_reference).
 
 Independent of MJX: the same continuous-time throw, its commands derived on each grid. The
 reference release state thrown with the `ballistic` coast (the gripper follows the free dart while
@@ -10,8 +10,9 @@ plans tests/test_physics_substeps.py checks at converged steps.
 import numpy as np
 import pytest
 
-from mjxdart import c_reference, kinematics, rollout
-from mjxdart import drag as drag_mod
+from mjxdart.physics import drag as drag_mod
+from mjxdart.physics import kinematics, rollout
+from mjxdart.reference import c_reference
 
 FINE = 0.00025  # s
 TOL = 5e-3  # m: the search's accuracy bar

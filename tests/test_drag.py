@@ -9,9 +9,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mjxdart import board as board_mod
-from mjxdart import drag, flight
-from mjxdart import scene as scene_mod
+from mjxdart.physics import board as board_mod
+from mjxdart.physics import drag, flight
+from mjxdart.physics import scene as scene_mod
 
 
 def _random_rotation(rng):

@@ -1,5 +1,5 @@
 """Interrupted writers never leave a corrupt file: a child process rewrites an output as fast as it can
-(plan.json and summary.json through plan_io.atomic_write_text, figures through mjxdart.plots, the
+(plan.json and summary.json through plan_io.atomic_write_text, figures through mjxdart.figures.plots, the
 benchmark CSVs through mjxdart/results_file.append_rows, videos through render.write_video) and is
 SIGKILLed at random moments; every file left behind is complete. (Journals of the resumable experiments: tests/test_journal.py.)"""
 
@@ -31,7 +31,7 @@ def _kill_at_random_moments(code: str, path: pathlib.Path, check) -> None:
 def test_killed_plan_writer_leaves_an_old_or_a_new_plan(tmp_path):
     code = (
         "import sys, json\n"
-        "from mjxdart import plan_io\n"
+        "from mjxdart.io import plan_io\n"
         "texts = [json.dumps({'schema_version': 1, 'ctrl': [[i * 0.001] * 8 for _ in range(20000)]}) for i in (1, 2)]\n"
         "print('ready', flush=True)\n"
         "i = 0\n"
@@ -52,7 +52,7 @@ def test_killed_plan_writer_leaves_an_old_or_a_new_plan(tmp_path):
 def test_killed_figure_writer_leaves_a_readable_png(tmp_path):
     code = (
         "import sys, numpy as np\n"
-        "from mjxdart import plots\n"
+        "from mjxdart.figures import plots\n"
         "print('ready', flush=True)\n"
         "while True:\n"
         "    plots.plot_hits(sys.argv[1], np.random.default_rng(0).normal(0, 0.05, (50, 2)), title='kill me')\n"
@@ -70,7 +70,7 @@ def test_killed_figure_writer_leaves_a_readable_png(tmp_path):
 def test_killed_benchmark_appender_leaves_whole_rows(tmp_path):
     code = (
         "import sys\n"
-        "from mjxdart.results_file import append_rows\n"
+        "from mjxdart.io.results_file import append_rows\n"
         "print('ready', flush=True)\n"
         "i = 0\n"
         "while True:\n"
@@ -94,7 +94,7 @@ def test_killed_video_writer_leaves_a_whole_video(tmp_path, suffix):
     """`mjxdart render`'s writer (render.write_video: temporary file, then rename)."""
     code = (
         "import sys, numpy as np\n"
-        "from mjxdart import render\n"
+        "from mjxdart.figures import render\n"
         "frames = np.random.default_rng(0).integers(0, 255, (24, 64, 96, 3), dtype=np.uint8)\n"
         "print('ready', flush=True)\n"
         "while True:\n"

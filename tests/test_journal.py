@@ -1,4 +1,4 @@
-"""Resumable JSON-lines journals (mjxdart.journal): a torn last line is never read and is cut off by the
+"""Resumable JSON-lines journals (mjxdart.io.journal): a torn last line is never read and is cut off by the
 next append; a killed writer process leaves only complete records."""
 
 import json
@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from mjxdart import journal
+from mjxdart.io import journal
 
 
 def test_append_then_read(tmp_path):
@@ -44,7 +44,7 @@ def test_killed_writer_leaves_only_complete_records(tmp_path):
     """A process appending big records as fast as it can is SIGKILLed at several moments; every
     record read back is complete, and appending goes on cleanly after each kill."""
     p = tmp_path / "j.jsonl"
-    code = ("import sys; from mjxdart import journal\n"
+    code = ("import sys; from mjxdart.io import journal\n"
             "i = 0\n"
             "while True:\n"
             "    journal.append(sys.argv[1], {'i': i, 'pad': 'x' * 200000}); i += 1\n")  # fmt: skip

@@ -6,7 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjxdart import kinematics
+from mjxdart.physics import kinematics
 
 
 @pytest.mark.parametrize("unroll", [1, 7], ids=["scan (CPU)", "unrolled (accelerators)"])
@@ -61,7 +61,7 @@ def test_release_state_velocity_is_fk_derivative(scene):
 def test_chain_dart_pose_equals_the_settled_grasp(scene):
     """The welded dart of the kinematic chain (all rigid-release predictions) sits where the contact
     grasp of the full scene holds it: 0.1 mm, 0.1 deg (the settled squeeze moves it by microns)."""
-    from mjxdart import scene as scene_mod
+    from mjxdart.physics import scene as scene_mod
 
     chain = kinematics.chain_from_scene(scene)
     rel_pos, rel_rot, _ = scene_mod.grasp_reference(scene)

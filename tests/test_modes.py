@@ -28,7 +28,7 @@ def test_cli_choices_are_the_modes():
 
 
 def test_library_validates_against_the_modes():
-    from mjxdart import robust, search
+    from mjxdart.optim import robust, search
 
     for kind in modes.KINDS:
         assert search.SearchOptions(kind=kind).kind == kind
@@ -43,6 +43,6 @@ def test_library_validates_against_the_modes():
 
 
 def test_modes_import_no_jax():
-    code = "import sys, mjxdart.modes, mjxdart.plan_io; print('jax' in sys.modules)"
+    code = "import sys, mjxdart.modes, mjxdart.io.plan_io; print('jax' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"

@@ -1,4 +1,4 @@
-"""mjxdart.newton: MJX's Newton solver with the direction formed lazily, against mjx.step itself."""
+"""mjxdart.physics.newton: MJX's Newton solver with the direction formed lazily, against mjx.step itself."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from mjxdart import newton
-from mjxdart import scene as scene_mod
+from mjxdart.physics import newton
+from mjxdart.physics import scene as scene_mod
 
 
 def _opening_throw(scene, steps: int):
@@ -130,7 +130,9 @@ def test_an_unchecked_mjx_version_falls_back_to_mjx_step(scene, monkeypatch):
     monkeypatch.setattr(newton, "_warned", set())
     monkeypatch.setattr(newton, "_installed_mjx_version", lambda: "9.9.9")
     with pytest.warns(UserWarning, match="falls back to mjx.step: mujoco-mjx 9.9.9"):
-        got = jax.make_jaxpr(newton.step)(mx, mjx.make_data(mx))
+        # a fresh function: make_jaxpr caches traces by function and shapes, so newton.step itself, traced
+        # by an earlier test on this model, would not run its Python (and its version check) again
+        got = jax.make_jaxpr(lambda m, d: newton.step(m, d))(mx, mjx.make_data(mx))
     assert len(got.jaxpr.eqns) == len(jax.make_jaxpr(mjx.step)(mx, mjx.make_data(mx)).jaxpr.eqns)
 
 

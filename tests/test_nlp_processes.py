@@ -1,4 +1,4 @@
-"""The release NLP split over processes (mjxdart.nlp_processes): a chunk solved by a worker process is
+"""The release NLP split over processes (mjxdart.planning.nlp_processes): a chunk solved by a worker process is
 bit for bit the chunk solved in this process, rows stay in their places, a worker serves later solves
 (started ahead by warm_up or kept from the last solve) and ends with this process, a failed worker
 costs only time, and bad splits are refused naming the field."""
@@ -14,9 +14,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjxdart import board as board_mod
-from mjxdart import flight, kinematics, nlp_processes, release
-from mjxdart.limits import get_limits
+from mjxdart.physics import board as board_mod
+from mjxdart.physics import flight, kinematics
+from mjxdart.planning import nlp_processes, release
+from mjxdart.planning.limits import get_limits
 
 
 @pytest.fixture(scope="module")
@@ -89,7 +90,7 @@ def test_a_split_that_does_not_divide_the_starts_is_refused(nlp):
 def test_a_child_whose_parent_was_killed_ends_itself():
     """A SIGKILLed `mjxdart throw` cannot kill its NLP children: each watches its parent and exits."""
     child = (
-        "import os, sys, time; from mjxdart import nlp_processes as n; "
+        "import os, sys, time; from mjxdart.planning import nlp_processes as n; "
         "n._exit_when_orphaned(os.getppid(), 0.05); print('ready', flush=True); time.sleep(60)"
     )
     parent = (

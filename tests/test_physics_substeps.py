@@ -1,6 +1,6 @@
 """Commands held over finer physics steps: MJX (RolloutConfig.physics_substeps) against plain C MuJoCo
 float64 (c_reference.held_hits / c_mujoco_hit with `hold`), and the converged-physics check's verdict
-(mjxdart.convergence).
+(mjxdart.reference.convergence).
 
 The throw is rollout.reference_throw with the `ballistic` coast: the pads carry no load while they
 open, so its release is one the physics resolves and two simulators of the same held commands must
@@ -12,8 +12,10 @@ import pathlib
 import numpy as np
 import pytest
 
-from mjxdart import c_reference, convergence, kinematics, rollout, trajectory
-from mjxdart import drag as drag_mod
+from mjxdart.physics import drag as drag_mod
+from mjxdart.physics import kinematics, rollout
+from mjxdart.planning import trajectory
+from mjxdart.reference import c_reference, convergence
 
 SUBSTEPS = 4
 STEPS = 500  # 0.5 s of commands at 1 ms
@@ -109,7 +111,7 @@ def test_a_saved_loaded_release_plan_is_flagged_unconverged(tmp_path):
     own commands held at 1 ms and 0.5 ms land more than 1 mm apart, so the check must not pass it."""
     import pathlib
 
-    from mjxdart import plan_io
+    from mjxdart.io import plan_io
 
     d = plan_io.read_plan(pathlib.Path(__file__).resolve().parent.parent / "experiments" / "results" / "default_plan_cpu.json")
     check = convergence.check_plan(d, reference_substeps=4)
@@ -126,7 +128,7 @@ def test_a_converged_plan_holds_in_this_mjx_and_in_c_mujoco(scene):
     check passes on it (C MuJoCo float64, its stored commands held at 1 ms, at 1/8, 1/16 and 1/32 ms),
     its converged hit is within 5 mm of the bull, and this version's MJX re-simulation of its
     parameters at its step lands within 2 mm of that converged hit: fails if either simulator drifts."""
-    from mjxdart import plan_io
+    from mjxdart.io import plan_io
 
     d = plan_io.read_plan(CONVERGED_PLAN)
     check = convergence.check_plan(d)

@@ -1,9 +1,10 @@
-"""Figures (mjxdart.plots): the drawn board puts each sector where board.score says it is."""
+"""Figures (mjxdart.figures.plots): the drawn board puts each sector where board.score says it is."""
 
 import numpy as np
 from PIL import Image
 
-from mjxdart import board, plots
+from mjxdart.figures import plots
+from mjxdart.physics import board
 
 
 def _pixel_colour_at(path, xy_mm):

@@ -1,4 +1,4 @@
-"""`mjxdart sweep --engine ray` (mjxdart.ray_engine) on a local Ray cluster of 2 CPU workers: every
+"""`mjxdart sweep --engine ray` (mjxdart.runs.ray_engine) on a local Ray cluster of 2 CPU workers: every
 board once, the driver alone writing; a killed worker loses no board and solves none twice; a stopped
 driver resumes; --deterministic gives the process backend's boards and warm starts; the Slurm dry run.
 
@@ -16,7 +16,9 @@ import numpy as np
 import pytest
 import ray  # in the [test] extra: these tests fail, not skip, without it
 
-from mjxdart import cli, journal, ray_engine, sweep
+from mjxdart import cli
+from mjxdart.io import journal
+from mjxdart.runs import ray_engine, sweep
 
 ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the workers cannot import this test module
 

@@ -1,4 +1,4 @@
-"""The closed loop's Gauss-Newton step on the simulated miss (mjxdart.search): checked against the drag
+"""The closed loop's Gauss-Newton step on the simulated miss (mjxdart.optim.search): checked against the drag
 flight predictor it linearises, and the batched loop against a stand-in 'simulation' with a bias."""
 
 import dataclasses
@@ -8,8 +8,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjxdart import drag as drag_mod
-from mjxdart import flight, kinematics, rollout, search, trajectory
+from mjxdart.optim import search
+from mjxdart.physics import drag as drag_mod
+from mjxdart.physics import flight, kinematics, rollout
+from mjxdart.planning import trajectory
 
 
 @pytest.fixture(scope="module")
@@ -304,7 +306,7 @@ def test_batched_limit_excess_matches_the_host_limit_report(scene):
     """rollout.batched_limit_excess (the CMA-ES fitness term) and batched_joint_use against
     ramp_limit_report lane by lane: a gentle throw within every limit (0) and the same throw at 3x
     speed (beyond several)."""
-    from mjxdart.limits import get_limits
+    from mjxdart.planning.limits import get_limits
 
     chain = kinematics.chain_from_scene(scene)
     params, _ = rollout.reference_throw(scene, chain)
@@ -341,7 +343,7 @@ def test_batched_ramp_planner_picks_what_the_one_lane_search_picks(scene, at_onc
     max(0.1, 1.1 min_ramp_time), lengthen by 1.25 until a ramp keeps every limit, else keep the least
     violating. Three lanes: within the limits at once, torque-limited (a_max 3x too high: two
     lengthenings), and too fast for any length (the fallback); the batched reports match too."""
-    from mjxdart.limits import get_limits
+    from mjxdart.planning.limits import get_limits
 
     chain = kinematics.chain_from_scene(scene)
     params, _ = rollout.reference_throw(scene, chain)

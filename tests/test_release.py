@@ -6,10 +6,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjxdart import board as board_mod
-from mjxdart import drag as drag_mod
-from mjxdart import flight, kinematics, release, unloading
-from mjxdart.limits import get_limits
+from mjxdart.physics import board as board_mod
+from mjxdart.physics import drag as drag_mod
+from mjxdart.physics import flight, kinematics, unloading
+from mjxdart.planning import release
+from mjxdart.planning.limits import get_limits
 
 
 @pytest.fixture(scope="module")

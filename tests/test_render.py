@@ -1,4 +1,4 @@
-"""Headless rendering of a throw (mjxdart.render, `mjxdart render`): the dart reaches the board in the
+"""Headless rendering of a throw (mjxdart.figures.render, `mjxdart render`): the dart reaches the board in the
 C MuJoCo replay, the frames are not blank, and they change as the dart flies.
 
 Rendering runs in a subprocess: mujoco picks its GL backend (MUJOCO_GL=egl) at its first import, and
@@ -13,7 +13,11 @@ import sys
 import numpy as np
 import pytest
 
-from mjxdart import cli, kinematics, plan_io, render, rollout, trajectory
+from mjxdart import cli
+from mjxdart.figures import render
+from mjxdart.io import plan_io
+from mjxdart.physics import kinematics, rollout
+from mjxdart.planning import trajectory
 
 FPS = 40.0
 

@@ -1,8 +1,8 @@
-"""Benchmark rows name the tree that ran (mjxdart.results_file.git_commit)."""
+"""Benchmark rows name the tree that ran (mjxdart.io.results_file.git_commit)."""
 
 import subprocess
 
-from mjxdart import results_file
+from mjxdart.io import results_file
 
 
 def _git(repo, *args):

@@ -1,4 +1,4 @@
-"""The robust objective (mjxdart.robust): risk measures against direct computation, the fitness
+"""The robust objective (mjxdart.optim.robust): risk measures against direct computation, the fitness
 layout and penalties, option checks, and CMA-ES with common random numbers on a toy throw whose
 robust optimum differs from its nominal one; one slow test runs it on a real throw in MJX."""
 
@@ -12,7 +12,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjxdart import robust, trajectory
+from mjxdart.optim import robust
+from mjxdart.planning import trajectory
 
 
 def test_risk_is_the_mean_or_the_tail_mean_and_inf_for_a_lost_draw():
@@ -223,8 +224,10 @@ def test_noisy_program_with_zero_noise_is_the_nominal_throw_and_harden_runs_in_m
     with noise the draws differ, and a batch wider than the lane cap (chunking.lane_cap, forced to 4:
     chunks of 4 and 2 + padding) with a traced horizon gives every key its own draw; a two-member,
     one-generation harden runs end to end and returns finite validation fitness."""
-    from mjxdart import chunking, kinematics, rollout, search
-    from mjxdart import drag as drag_mod
+    from mjxdart.optim import search
+    from mjxdart.physics import drag as drag_mod
+    from mjxdart.physics import kinematics, rollout
+    from mjxdart.runtime import chunking
 
     chain = kinematics.chain_from_scene(scene)
     params, board = rollout.reference_throw(scene, chain)
@@ -271,7 +274,8 @@ def test_throw_with_robust_timing_writes_a_plan_that_resimulates(tmp_path, capsy
     `simulate` reproduces its recorded noise-free hit."""
     import json
 
-    from mjxdart import cli, plan_io
+    from mjxdart import cli
+    from mjxdart.io import plan_io
 
     out = tmp_path / "out"
     assert cli.main(["throw", "--out", str(out), "--starts", "64", "--refine", "1", "--robust-timing", "0.001",
@@ -357,7 +361,8 @@ def test_timing_nodes_integrate_the_gaussian_and_evaluate_uses_them():
 def test_robust_throws_search_for_lanes_to_screen_unless_told_not_to():
     """`throw --robust-*` searches until search.ROBUST_LANES lanes are within tol (the screen's lanes);
     --robust-no-screen, and a throw without hardening, search as before (1)."""
-    from mjxdart import cli, search
+    from mjxdart import cli
+    from mjxdart.optim import search
 
     def settings(*a):
         args = cli.build_parser().parse_args(["throw", *a])

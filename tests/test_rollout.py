@@ -12,9 +12,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjxdart import board as board_mod
-from mjxdart import drag as drag_mod
-from mjxdart import flight, kinematics, release, rollout, trajectory
+from mjxdart.physics import board as board_mod
+from mjxdart.physics import drag as drag_mod
+from mjxdart.physics import flight, kinematics, rollout
+from mjxdart.planning import release, trajectory
 
 DT = 1e-3
 
@@ -24,7 +25,7 @@ def throw_setup(scene):
     chain = kinematics.chain_from_scene(scene)
     body = flight.dart_body_from_scene(scene)
     params, board = rollout.reference_throw(scene, chain)
-    from mjxdart import search
+    from mjxdart.optim import search
 
     cfg = search.rollout_config(trajectory.release_clear_time(params, "ballistic"), "ballistic", DT, record=True)
     drag = drag_mod.WeathervaneDrag()
@@ -88,7 +89,7 @@ def test_ideal_release_in_vacuum_lands_at_the_rigid_prediction(throw_setup):
     dart, always a little high, down by ~1 mm). This is the contact release's own effect, not the
     flight machinery's (0.34 mm from the simulated release state, the test above): ~3 mm/s
     release-velocity error, a pitch rate the opening pads give the dart, the servos' 2.6 mrad
-    tracking error. The closed loop of mjxdart.search corrects it."""
+    tracking error. The closed loop of mjxdart.optim.search corrects it."""
     s = throw_setup
     board = jax.tree.map(jnp.asarray, s["board"])
     r = s["one"](s["params"], board, drag_mod.no_drag())
@@ -113,7 +114,7 @@ def test_dynamic_horizon_shares_one_compile_and_matches_the_static_scan(scene, t
     throw's hit moved 0.86 mm at 0c375a9 (float rounding amplified by the contact release; the slow
     static-scan test that compared a 150-step longer scan with the short one at 0.1 mm was removed
     for that reason)."""
-    from mjxdart import search
+    from mjxdart.optim import search
 
     s = throw_setup
     _, batch, boards, static_cfg, out = batched_static
@@ -287,7 +288,7 @@ def test_fast_dart_is_never_missed_by_hit_detection():
 
 def test_release_solver_handles_unreachable_board(scene):
     chain, body = kinematics.chain_from_scene(scene), flight.dart_body_from_scene(scene)
-    from mjxdart.limits import get_limits
+    from mjxdart.planning.limits import get_limits
 
     problem = release.ReleaseProblem.from_limits(get_limits("iiwa14"))
     opts = release.SolverOptions(outer_iterations=2, inner_iterations=5, phase1_iterations=5, descent_iterations=2)
@@ -327,7 +328,7 @@ def test_a_batch_wider_than_the_lane_cap_runs_in_chunks_inside_the_program(scene
     gets its own throw (the later opening releases later than the reference), the NaN lane stays
     diverged and isolated, and the hits match the one-chunk program's up to the float rounding of
     another program width (1.5 mm, as between the vmapped and the unbatched programs)."""
-    from mjxdart import chunking
+    from mjxdart.runtime import chunking
 
     s = throw_setup
     _, batch, boards, cfg, out = batched_static

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from mjxdart import rrt
+from mjxdart.planning import rrt
 
 
 def _wall(gap: bool):

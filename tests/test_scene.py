@@ -5,8 +5,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjxdart import scene as scene_mod
-from mjxdart.limits import PRESETS, get_limits
+from mjxdart.physics import scene as scene_mod
+from mjxdart.planning.limits import PRESETS, get_limits
 
 # Drake iiwa14 URDF joint table: (xyz, rpy) of each joint origin in its parent link frame.
 URDF_JOINTS = [
@@ -221,7 +221,7 @@ def test_scene_variants_do_not_evict_the_searchs_scene(tmp_path):
     """The converged check writes scene variants (other steps, contact options) on the fly: reading
     them must leave load_scene's object in place, or every sweep board after a check compiled its
     throw program again and a 24-board CPU sweep ran out of memory maps in LLVM (2026-12-24)."""
-    from mjxdart import c_reference
+    from mjxdart.reference import c_reference
 
     main = scene_mod.load_scene()
     for i in range(6):

@@ -4,7 +4,8 @@ import json
 
 import pytest
 
-from mjxdart import cli, plan_io
+from mjxdart import cli
+from mjxdart.io import plan_io
 
 
 @pytest.mark.slow
@@ -81,7 +82,7 @@ def test_killed_throw_leaves_no_corrupt_output(tmp_path):
         proc.wait()
         check()
     # Killed while its release NLP runs over two processes (as on a 2-core machine): the worker
-    # process sees its parent gone and ends too (mjxdart.nlp_processes), leaving nothing running.
+    # process sees its parent gone and ends too (mjxdart.planning.nlp_processes), leaving nothing running.
     # The worker starts at the job's top; it is solving while its job file (in1-*) exists.
     jobs = tmp_path / "tmp"
     jobs.mkdir()
@@ -95,7 +96,7 @@ def test_killed_throw_leaves_no_corrupt_output(tmp_path):
                 argv = open(f"/proc/{d}/cmdline", "rb").read().split(b"\0")
             except OSError:
                 continue
-            if b"mjxdart.nlp_processes" in argv and argv[-2:-1] == [str(proc.pid).encode()]:
+            if b"mjxdart.planning.nlp_processes" in argv and argv[-2:-1] == [str(proc.pid).encode()]:
                 found.append(int(d))
         return found
 
@@ -125,9 +126,9 @@ def test_warm_start_skips_the_nlp_for_a_nearby_target():
     import jax
     import numpy as np
 
-    from mjxdart import board as board_mod
-    from mjxdart import search
-    from mjxdart.limits import get_limits
+    from mjxdart.optim import search
+    from mjxdart.physics import board as board_mod
+    from mjxdart.planning.limits import get_limits
 
     quiet = lambda s: None  # noqa: E731
     lim = get_limits("paper")
@@ -175,7 +176,7 @@ def test_a_rejected_warm_start_keeps_the_better_of_the_two_throws(monkeypatch, w
     is solved again from the NLP, and the better one (clean first, then the error) is returned."""
     import numpy as np
 
-    from mjxdart import search
+    from mjxdart.optim import search
 
     calls = []
 
@@ -200,9 +201,9 @@ def test_warm_states_of_the_wrong_shape_are_refused_before_any_work():
     import jax
     import numpy as np
 
-    from mjxdart import board as board_mod
-    from mjxdart import search
-    from mjxdart.limits import get_limits
+    from mjxdart.optim import search
+    from mjxdart.physics import board as board_mod
+    from mjxdart.planning.limits import get_limits
 
     with pytest.raises(ValueError, match=r"warm_states: shape \(3, 5\)"):
         search.first_rollout(jax.random.PRNGKey(0), board_mod.board_at((2.0, -0.3, 1.5)), get_limits("paper"),
@@ -218,7 +219,8 @@ def test_best_lane_prefers_clean_then_no_recontact_then_error():
 
     import numpy as np
 
-    from mjxdart import search, trajectory
+    from mjxdart.optim import search
+    from mjxdart.planning import trajectory
 
     def pick(err, violated, saturated, touch, recontact=True, worst=None):
         worst = [1.2 if v else 0.9 for v in violated] if worst is None else worst
@@ -262,7 +264,8 @@ def test_closed_loop_keeps_invalid_lanes_out_of_the_rollout_batch():
     import jax.numpy as jnp
     import numpy as np
 
-    from mjxdart import search, trajectory
+    from mjxdart.optim import search
+    from mjxdart.planning import trajectory
 
     R = collections.namedtuple("R", "error valid hit_board torque_saturated contact_after_release")
     k = 3

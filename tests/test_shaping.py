@@ -1,11 +1,12 @@
-"""Throw shaping (mjxdart.shaping): a ramp that overloads the arm is made executable, hit kept on the aim."""
+"""Throw shaping (mjxdart.planning.shaping): a ramp that overloads the arm is made executable, hit kept on the aim."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjxdart import flight, kinematics, limits, release, rollout, shaping, trajectory
+from mjxdart.physics import flight, kinematics, rollout
+from mjxdart.planning import limits, release, shaping, trajectory
 
 CFG = shaping.ShapingConfig(kind="smooth", samples=32, iterations=25)
 

@@ -1,4 +1,4 @@
-"""Board sweeps (mjxdart.sweep, `mjxdart sweep`): grid and input checks, the shard split, resuming an
+"""Board sweeps (mjxdart.runs.sweep, `mjxdart sweep`): grid and input checks, the shard split, resuming an
 interrupted sweep, warm starts from the nearest solved board; one slow test runs the real search on
 two boards in two worker processes and resumes a third solve warm."""
 
@@ -9,7 +9,9 @@ import json
 import numpy as np
 import pytest
 
-from mjxdart import cli, journal, sweep
+from mjxdart import cli
+from mjxdart.io import journal
+from mjxdart.runs import sweep
 
 
 def test_grid_is_every_combination_x_slowest():
@@ -176,7 +178,8 @@ def test_worker_command_lines_drop_only_the_workers_option():
 def test_workers_are_told_their_share_of_the_cores(monkeypatch):
     """On a CPU machine N workers share the cores: each gets cores // N (at least 1) in $MJXDART_CORES,
     which the release NLP's split then uses instead of every core of the machine."""
-    from mjxdart import cpu_cores, release
+    from mjxdart.planning import release
+    from mjxdart.runtime import cpu_cores
 
     started = []
 
@@ -243,7 +246,7 @@ def test_two_workers_solve_a_sweep_and_a_rerun_resumes_warm(tmp_path):
 
 def test_sweep_defaults_are_the_search_defaults():
     """sweep repeats throw's search options: their defaults must be SearchOptions' (as throw's are)."""
-    from mjxdart import search
+    from mjxdart.optim import search
 
     args = cli.build_parser().parse_args(["sweep"])
     o = search.SearchOptions()
@@ -260,8 +263,10 @@ def test_searchsolver_hardens_each_board_with_its_own_key(tmp_path, monkeypatch)
 
     import jax
 
-    from mjxdart import board as board_mod
-    from mjxdart import plan_io, robust, rollout, search
+    from mjxdart.io import plan_io
+    from mjxdart.optim import robust, search
+    from mjxdart.physics import board as board_mod
+    from mjxdart.physics import rollout
 
     def result(err):
         flags = {f: False for f in rollout.FLAGS}

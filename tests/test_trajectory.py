@@ -9,8 +9,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjxdart import kinematics, trajectory
-from mjxdart.limits import get_limits
+from mjxdart.physics import kinematics
+from mjxdart.planning import trajectory
+from mjxdart.planning.limits import get_limits
 
 Q_R = np.array([0.3, 0.7, -0.2, -1.2, 0.4, 0.9, -0.3])
 V_R = np.array([1.5, -2.0, 0.5, 2.5, -1.0, 3.0, 0.8])
@@ -47,7 +48,7 @@ def _reference_params(scene, chain, kind):
     """The reference throw's release state. A task-space line is short (0.12 s, 0.18 m each way): the
     0.3 s line of the other kinds runs into a singularity (joint speeds > 200 rad/s), the seed
     paper's reason for abandoning the method."""
-    from mjxdart import rollout
+    from mjxdart.physics import rollout
 
     p, _ = rollout.reference_throw(scene, chain, tool_speed=3.0)
     p = jax.tree.map(lambda x: jnp.asarray(x, jnp.float64), p)
@@ -219,7 +220,7 @@ def test_servo_feed_forward_is_the_force_the_c_mujoco_step_applies(scene, chain)
     all through the reference throw's ramp up: within 1 % of each torque limit. The bare inverse
     dynamics is 6.6 % of J6's limit off here (the implicit servo damping's dt kv qdd), which the
     forcerange clamp cut on fast throws."""
-    from mjxdart import rollout
+    from mjxdart.physics import rollout
 
     ix, m = scene.index, scene.mj_model
     params, _ = rollout.reference_throw(scene, chain)
@@ -285,7 +286,7 @@ def test_release_ramp_room_rows_describe_the_ramp_kind(kind):
     """The release NLP's ramp-room rows (ramp time and travel for ReleaseProblem.ramp_factor) agree with
     the sampled ramp of that kind: the ramp of duration release.ramp_time stays within a_max on every
     joint, and its rest end lies release.ramp_excursion before the release configuration."""
-    from mjxdart import release
+    from mjxdart.planning import release
 
     a_max = np.array([9.0, 7.0, 12.0, 10.0, 15.0, 14.0, 20.0])
     with jax.enable_x64(True):

@@ -1,4 +1,4 @@
-"""The unloaded release (mjxdart.unloading, the `unloaded` trajectory kind): through its coast the held
+"""The unloaded release (mjxdart.physics.unloading, the `unloaded` trajectory kind): through its coast the held
 dart's point moves as a free dart would, so the pads carry nothing while they open."""
 
 import jax
@@ -6,7 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjxdart import kinematics, trajectory, unloading
+from mjxdart.physics import kinematics, unloading
+from mjxdart.planning import trajectory
 
 # A feasible release state of the search's release NLP for the board at (1.25, -0.3, 1.2) m (rad,
 # rad/s; key 0, 256 starts, the one of least unloading torque: 0.33 of the limits).

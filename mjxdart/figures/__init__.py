@@ -1,0 +1,1 @@
+"""What a person looks at: matplotlib figures (plots), videos (render) and the HTML replay."""

@@ -1,0 +1,252 @@
+"""Plain C MuJoCo in float64 as an independent reference for a throw, on any grid step.
+
+The search, `mjxdart simulate` and the tests' replays run the scene at its own 1 ms step. This module
+runs the same continuous-time throw (trajectory.ThrowParams) on another grid: the scene with another
+timestep (and optionally another pad-contact time constant), the command series derived on that
+grid, stepped in C MuJoCo with the dart's drag applied every step in float64. What it answers: how
+far a hit of the 1 ms model is from the continuous-time model (experiments/timestep_convergence.py,
+tests/test_convergence.py).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import subprocess
+import sys
+import tempfile
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from mjxdart.physics import board as board_mod
+from mjxdart.physics import drag as drag_mod
+from mjxdart.physics import kinematics, rollout
+from mjxdart.physics import scene as scene_mod
+from mjxdart.planning import trajectory
+
+
+def scene_variant(directory: str | pathlib.Path, dt: float, pad_time_constant: float | None = None,
+                  pad_solimp: tuple | None = None, friction_scale: float | None = None,
+                  cone: str | None = None) -> scene_mod.Scene:  # fmt: skip
+    """The bundled throw scene with timestep `dt` (s) and, if given, every pad pair's solref time
+    constant (s), solimp (3 or 5 numbers: dmin, dmax, width m[, midpoint, power]) and friction
+    (scaled by friction_scale), and the friction cone ('pyramidal' or 'elliptic'), written as an MJCF
+    file into `directory` and loaded from there."""
+    if not 1e-6 <= dt <= 0.01:
+        raise ValueError(f"dt: {dt!r}, allowed 1e-6 .. 0.01 s")
+    if pad_time_constant is not None and not 0.0 < pad_time_constant <= 1.0:
+        raise ValueError(f"pad_time_constant: {pad_time_constant!r}, allowed 0 < value <= 1 s")
+    if pad_solimp is not None:
+        ok = len(pad_solimp) in (3, 5) and all(0.0 < x < 1.0 for x in pad_solimp[:2]) and pad_solimp[2] > 0.0
+        if not ok:
+            raise ValueError(f"pad_solimp: {pad_solimp!r}, allowed (dmin, dmax, width[, midpoint, power]) with "
+                             "0 < dmin, dmax < 1 and width > 0 m")  # fmt: skip
+    if friction_scale is not None and not 0.0 < friction_scale <= 10.0:
+        raise ValueError(f"friction_scale: {friction_scale!r}, allowed 0 < value <= 10")
+    cones = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL, "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC}
+    if cone is not None and cone not in cones:
+        raise ValueError(f"cone: {cone!r}, allowed {', '.join(cones)}")
+    spec = mujoco.MjSpec.from_file(str(scene_mod.SCENE_DIR / scene_mod.DEFAULT_SCENE))
+    spec.option.timestep = dt
+    if cone is not None:
+        spec.option.cone = cones[cone]
+    for pair in spec.pairs:
+        if friction_scale is not None:
+            pair.friction = [float(x) * friction_scale for x in pair.friction]
+        if pad_time_constant is not None:
+            pair.solref = [pad_time_constant, pair.solref[1]]
+        if pad_solimp is not None:
+            pair.solimp = list(pad_solimp) + list(pair.solimp[len(pad_solimp) :])
+    tag = "" if pad_solimp is None else "_si" + "_".join(f"{x:g}" for x in pad_solimp)
+    tag += ("" if friction_scale is None else f"_mu{friction_scale:g}") + ("" if cone is None else f"_{cone}")
+    path = pathlib.Path(directory) / f"scene_dt{dt:g}_tc{pad_time_constant}{tag}.xml"
+    path.write_text(spec.to_xml())
+    return scene_mod.read_scene(str(path))  # uncached: see scene.load_scene
+
+
+def command_series(scene: scene_mod.Scene, params: trajectory.ThrowParams, kind: str, duration: float,
+                   position_limit: tuple | None = None):  # fmt: skip
+    """(ctrl (N, nu) float64, qpos0 (nq,) float64): the throw's servo and finger commands on the
+    scene's own grid (N = ceil(duration / timestep)) and the settled grasp it starts from.
+
+    position_limit: (7,) rad or None, as TrajectoryConfig.position_limit (a saved plan's
+    `trajectory.position_limit`): the ramps' rest ends pulled inside it. A plan made with one must be
+    re-derived with it, or its ramps run past the joint range."""
+    dt = scene.timestep
+    chain = kinematics.chain_from_scene(scene)
+    cfg = trajectory.TrajectoryConfig(kind=kind, dt=dt, steps=int(np.ceil(duration / dt)), position_limit=position_limit)
+    _, ctrl, qpos0 = rollout.shared_commands(scene, chain, cfg)(params)
+    ctrl, qpos0 = np.array(ctrl, np.float64), np.array(qpos0, np.float64)
+    return ctrl, qpos0
+
+
+# The drag wrench of one step, one compiled program per process (the drag model is an argument, not a
+# constant: a jit per call compiled a new program for every replay, and a sweep's converged-physics
+# checks ran one process out of memory maps). Called with numpy rows: jnp.asarray of three rows a step
+# was 18 of the 25 s of a 1/32 ms run.
+_DRAG_ROW = jax.jit(drag_mod.xfrc_applied_world)
+
+
+def c_mujoco_hit(scene, ctrl: np.ndarray, qpos0: np.ndarray, board: board_mod.BoardPose, drag, t_max: float = 2.0,
+                 trace: list | None = None, trace_every: float = 0.01, hold: int = 1,
+                 qvel0: np.ndarray | None = None):  # fmt: skip
+    """Float64 C MuJoCo run of a command series (N, nu), each row held for `hold` steps of the scene's
+    timestep (zero-order hold: a command series of control period hold x timestep; the last row held
+    after the end), the drag (mjxdart.physics.drag, evaluated in float64) on the dart every step, until the
+    dart tip crosses the board face or t_max (s), from qpos0 (nq,) and qvel0 (nv,) (default: at rest).
+
+    Returns (hit (2,) m in board coordinates or NaN, time of the crossing s, last pad contact s).
+    With `trace` (a list), appends every trace_every s a tuple (t s, arm q (7,) rad, arm qdot (7,)
+    rad/s, dart [v; omega] (6,) world m/s and rad/s, number of contacts)."""
+    m, ix = scene.mj_model, scene.index
+    dt = m.opt.timestep
+    d = mujoco.MjData(m)
+    d.qpos[:] = qpos0
+    if qvel0 is not None:
+        d.qvel[:] = qvel0
+    centre, rot = np.asarray(board.centre, np.float64), np.asarray(board.rot, np.float64)
+    d.mocap_pos[ix.board_mocap] = centre
+    d.mocap_quat[ix.board_mocap] = board_mod.board_quat(board)
+    mujoco.mj_forward(m, d)
+    va = ix.dart_dof
+    side_prev, last_contact = float(rot[:, 2] @ (d.site_xpos[ix.tip_site] - centre)), np.nan
+    every = max(1, int(round(trace_every / dt)))
+    with jax.enable_x64(True):
+        drag64 = jax.tree.map(lambda x: np.asarray(x, np.float64), drag)
+        drag_row = lambda R, v, w: _DRAG_ROW(drag64, R, v, w)  # noqa: E731
+        for k in range(int(np.ceil(t_max / dt))):
+            if trace is not None and k % every == 0:
+                # d.ncon is of the state before the last step; the position stage gives this state's
+                mujoco.mj_fwdPosition(m, d)
+                trace.append((k * dt, d.qpos[:7].copy(), d.qvel[:7].copy(), d.qvel[va : va + 6].copy(), int(d.ncon)))
+            d.ctrl[:] = ctrl[min(k // hold, len(ctrl) - 1)]
+            R = d.xmat[ix.dart_body].reshape(3, 3)
+            d.xfrc_applied[ix.dart_body] = np.asarray(drag_row(R, d.qvel[va : va + 3], d.qvel[va + 3 : va + 6]))
+            tip_prev = d.site_xpos[ix.tip_site].copy()
+            mujoco.mj_step(m, d)  # its collision stage saw the state at k dt
+            if d.ncon:
+                last_contact = k * dt
+            mujoco.mj_kinematics(m, d)  # mj_step leaves the poses of the state before it
+            tip = d.site_xpos[ix.tip_site]
+            side = float(rot[:, 2] @ (tip - centre))
+            if side_prev > 0.0 >= side:
+                p = tip_prev + (tip - tip_prev) * side_prev / (side_prev - side)
+                return (rot.T @ (p - centre))[:2], (k + 1) * dt, last_contact
+            side_prev = side
+    return np.full(2, np.nan), np.nan, last_contact
+
+
+def throw_hits(params: trajectory.ThrowParams, cfg: trajectory.TrajectoryConfig, board: board_mod.BoardPose, steps,
+               directory: str | pathlib.Path, pad_time_constant: float | None = None, pad_solimp: tuple | None = None,
+               progress=None) -> list[dict]:  # fmt: skip
+    """A throw in C MuJoCo float64 on each grid step of `steps` (s): the kind, horizon (cfg.steps x
+    cfg.dt) and position_limit of `cfg`, commands derived on each grid (as `command_series`), the pads
+    as the scene has them unless pad_time_constant / pad_solimp are given (as `scene_variant`).
+    The commands are derived in the precision jax runs in (float32 unless x64 is on, as in the
+    experiments); the stepping and the drag are float64. On a loaded release the derivation's
+    precision matters at fine steps (see plan_hits_float64), so check plans with x64 on.
+    `directory` holds the scene variants; progress(msg) is called before each grid. Returns per step
+    {"step_s", "hit_board_m" (2,) or NaN, "error_m", "points", "sector", "ring", "t_hit_s",
+    "last_pad_contact_s"}."""
+    f = jnp.result_type(float)  # float64 under x64, else float32
+    params = params.replace(q_release=jnp.asarray(np.asarray(params.q_release), f), v_release=jnp.asarray(np.asarray(params.v_release), f))
+    out = []
+    for dt in steps:
+        if progress is not None:
+            progress(f"C MuJoCo float64 at a {dt:g} s step ({int(round(cfg.steps * cfg.dt / dt))} command rows)")
+        scene = scene_variant(directory, dt, pad_time_constant, pad_solimp)
+        ctrl, qpos0 = command_series(scene, params, cfg.kind, cfg.steps * cfg.dt, cfg.position_limit)
+        out.append({"step_s": dt, **_hit_row(*c_mujoco_hit(scene, ctrl, qpos0, board, drag_mod.WeathervaneDrag()))})
+    return out
+
+
+def _hit_row(hit: np.ndarray, t_hit: float, t_contact: float) -> dict:
+    """The JSON row of one c_mujoco_hit result: the hit (2,) m or NaN, its error, score and times."""
+    points, sector, ring = (int(x) for x in board_mod.score(jnp.asarray(np.nan_to_num(hit, nan=1.0))))
+    return {"hit_board_m": hit.tolist(), "error_m": float(np.linalg.norm(hit)), "points": points, "sector": sector,
+            "ring": ring, "t_hit_s": t_hit, "last_pad_contact_s": t_contact}  # fmt: skip
+
+
+def held_hits(d: dict, substeps, directory: str | pathlib.Path, progress=None, drag=None, **variant) -> list[dict]:
+    """A saved plan's own command series (a validated plan dict, plan_io.read_plan: its stored
+    `actuator_commands.ctrl`, one row per control period, and `initial_state.qpos`) replayed in C
+    MuJoCo float64 as a fixed-rate controller executes it: each row held (zero-order hold) over n
+    physics steps of control_period / n, for each n of `substeps`. Nothing is re-derived, so this is
+    the plan as a robot would run it. drag: the model (default: the plan's, mjxdart.physics.drag.from_plan);
+    variant: scene_variant's contact options (pad_time_constant, pad_solimp, friction_scale, cone), a
+    sensitivity check of the contact model rather than of the step.
+    Returns per n {"substeps", "step_s", "hit_board_m" (2,) or NaN, "error_m", "points", "sector",
+    "ring", "t_hit_s", "last_pad_contact_s"}."""
+    ctrl = np.asarray(d["actuator_commands"]["ctrl"], np.float64)
+    qpos0 = np.asarray(d["initial_state"]["qpos"], np.float64)
+    period = float(d["actuator_commands"].get("period", d["scene"]["timestep"]))
+    board = board_mod.BoardPose(centre=np.asarray(d["board"]["centre"], np.float64), rot=np.asarray(d["board"]["rot"], np.float64))
+    drag = drag if drag is not None else drag_mod.from_plan(d)
+    out = []
+    for n in substeps:
+        dt = period / int(n)
+        if progress is not None:
+            progress(f"C MuJoCo float64, commands held {period * 1e3:g} ms, physics step {dt * 1e3:g} ms")
+        scene = scene_variant(directory, dt, **variant)
+        out.append({"substeps": int(n), "step_s": dt, **_hit_row(*c_mujoco_hit(scene, ctrl, qpos0, board, drag, hold=int(n)))})
+    return out
+
+
+def plan_hits(d: dict, steps, directory: str | pathlib.Path, progress=None) -> list[dict]:
+    """`throw_hits` of a saved plan (a validated plan dict, plan_io.read_plan): its ThrowParams, kind,
+    grid horizon and position_limit, its board; the scene's pads as they are."""
+    params, cfg, board = rollout.throw_from_plan(d)
+    return throw_hits(params, cfg.trajectory, board, steps, directory, progress=progress)
+
+
+def plan_hits_float64(plan_path: str | pathlib.Path, steps, progress=None) -> list[dict]:
+    """`plan_hits` of a plan file with the commands derived in float64 too, in a fresh interpreter
+    with JAX_ENABLE_X64 (x64 is process-wide in jax; the caller's programs stay float32). The
+    derivation's precision matters at the converged step: the default plan lands 166 mm from the
+    bull at 1/32 ms with float64 commands, 174 mm with float32 ones. progress(msg) gets the child's
+    progress lines. Raises RuntimeError with the child's last error line if it fails."""
+    cmd = [sys.executable, "-m", "mjxdart.reference.c_reference", str(plan_path), "--steps", ",".join(repr(float(x)) for x in steps)]
+    env = {**os.environ, "JAX_ENABLE_X64": "1"}
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    lines = []
+    for line in proc.stderr:
+        line = line.rstrip("\n")
+        if line.startswith("[c_reference] "):
+            if progress is not None:
+                progress(line[len("[c_reference] ") :])
+        elif line.strip():
+            lines.append(line)
+    out = proc.stdout.read()
+    if proc.wait() != 0:
+        raise RuntimeError(f"C MuJoCo reference run failed: {lines[-1] if lines else 'exit ' + str(proc.returncode)}")
+    return json.loads(out.strip().splitlines()[-1])  # the last line (MJX may print import notes before)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m mjxdart.reference.c_reference PLAN --steps 0.001,3.125e-5`: plan_hits as JSON on stdout."""
+    from mjxdart.io import plan_io
+
+    ap = argparse.ArgumentParser(description=main.__doc__)
+    ap.add_argument("plan")
+    ap.add_argument("--steps", required=True, help="comma-separated grid steps, s")
+    args = ap.parse_args(argv)
+    steps = [float(x) for x in args.steps.split(",")]
+    if not all(1e-6 <= x <= 0.01 for x in steps):
+        ap.error(f"--steps: {args.steps!r}, allowed 1e-6 .. 0.01 s each")
+    from mjxdart.runtime import compile_cache
+
+    compile_cache.enable(compile_cache.cache_dir())  # the command derivation's programs (as the CLI's)
+    d = plan_io.read_plan(args.plan)
+    with tempfile.TemporaryDirectory() as tmp:
+        rows = plan_hits(d, steps, tmp, progress=lambda m: print(f"[c_reference] {m}", file=sys.stderr, flush=True))
+    print(json.dumps(rows))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

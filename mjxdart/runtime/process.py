@@ -1,0 +1,19 @@
+"""Process-wide settings for programs built on mjxdart: the `mjxdart` command, the benchmark and
+experiment scripts, the tests. The library itself never sets them on import (mjxdart.runtime.precision sets
+the matmul precision in scope at its entry points); a program that owns its process calls
+``configure_process()`` first, before any jax work starts a backend."""
+
+from __future__ import annotations
+
+from mjxdart._xla_env import configure_xla_flags
+from mjxdart.runtime import precision
+
+
+def configure_process() -> None:
+    """Sets XLA_FLAGS for the installed jax (the XLA:CPU fusion-emitter flag, mjxdart._xla_env) and
+    jax's default matmul precision to full float32 (precision.MATMUL_PRECISION) for the whole
+    process. Idempotent. The flag only takes effect if no jax backend has started yet."""
+    configure_xla_flags()
+    import jax
+
+    jax.config.update("jax_default_matmul_precision", precision.MATMUL_PRECISION)
