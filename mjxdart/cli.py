@@ -15,6 +15,7 @@ import time
 
 from mjxdart import modes as _modes
 from mjxdart.io import plan_io as _plan_io
+from mjxdart.runtime.progress import progress_bar
 
 
 class UserError(ValueError):
@@ -479,21 +480,6 @@ def _reference_hits(plan_path, scene, step: float, quiet: bool) -> dict:
         "reference_score": board_mod.describe(fine["points"], fine["sector"], fine["ring"]),
         "step_shift_mm": float(np.linalg.norm(np.subtract(fine["hit_board_m"], coarse["hit_board_m"]))) * 1e3,
     }
-
-
-def progress_bar(label: str, width: int = 24, stream=None):
-    """A progress callback (done, total) that prints one bar line per call: label, the bar, done/total,
-    the share and the time left at the rate so far (the first call's share includes compiling)."""
-    t0 = time.perf_counter()
-
-    def show(done: int, total: int) -> None:
-        frac = done / total if total else 1.0
-        bar = "#" * int(round(frac * width)) + "." * (width - int(round(frac * width)))
-        el = time.perf_counter() - t0
-        left = "" if done in (0, total) else f", ~{el / done * (total - done):.0f} s left"
-        print(f"{label} [{bar}] {done}/{total} ({frac * 100:.0f} %), {el:.0f} s{left}", file=stream or sys.stdout, flush=True)
-
-    return show
 
 
 def _simulate_samples(args, d, scene, chain, cfg, params, board, drag, noise, horizon) -> int:

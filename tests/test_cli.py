@@ -510,3 +510,29 @@ def test_progress_bar_shows_share_and_time_left(capsys):
     first, last = capsys.readouterr().out.strip().splitlines()
     assert first.startswith("noise draws [##........] 64/256 (25 %)") and "s left" in first
     assert last.startswith("noise draws [##########] 256/256 (100 %)") and "left" not in last
+
+
+def test_sweep_and_bench_progress_lines_carry_a_bar(tmp_path):
+    """Work of known length shows how much is done: each finished sweep board and bench batch."""
+    import numpy as np
+
+    from mjxdart.runs import bench, sweep
+
+    lines = []
+    centres = np.array([[1.2, -0.3, 1.2], [1.3, -0.3, 1.2]])
+    solve = lambda i, c, warm, d: {"error_mm": 0.5, "converged": True, "converged_error_mm": 0.7, "clean": True}  # noqa: E731
+    sweep.run_shard(centres, tmp_path / "sw", solve, progress=lines.append)
+    boards = [ln for ln in lines if "#0 (" in ln or "#1 (" in ln]
+    assert "[######......] 1/2 (50 %)" in boards[0] and "[############] 2/2 (100 %)" in boards[1]
+
+    class FakeBench:
+        def measure(self, b, key, repeats, baseline_batch, threads, commit):
+            return {"full_scene_steps": 10, "throws_per_s": 1.0, "c_mujoco_throws_per_s": 1.0, "c_mujoco_threads": 1,
+                    "ratio_vs_c_mujoco": 1.0}  # fmt: skip
+
+    lines.clear()
+    import jax
+
+    bench.run(FakeBench(), [64, 16], jax.random.PRNGKey(0), log=lines.append)
+    assert [ln.split(" batch")[0] for ln in lines] == [
+        "[............] 0/2 (0 %)", "[######......] 1/2 (50 %)", "[######......] 1/2 (50 %)", "[############] 2/2 (100 %)"]  # fmt: skip

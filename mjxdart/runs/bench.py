@@ -47,6 +47,7 @@ from mjxdart.physics import flight, kinematics, rollout
 from mjxdart.physics import scene as scene_mod
 from mjxdart.planning import trajectory
 from mjxdart.runtime import chunking
+from mjxdart.runtime.progress import bar
 
 REFERENCE_STEPS = 460  # the reference throw's time grid: 0.3 s ramp up, coast, ramp down at 1 ms
 VELOCITY_SPREAD = 0.01  # relative std of the per-lane release-velocity perturbation
@@ -358,8 +359,9 @@ def run(bench: Bench | FlightBench, batches: list[int], key: jax.Array, repeats:
     Stops at the first batch that does not fit in device memory (logged): the largest that fits is
     the last row. Returns the rows."""
     rows = []
-    for b in sorted(set(batches)):
-        log(f"batch {b}: compiling and timing the jax program ({repeats} runs), then C MuJoCo on the same steps")
+    ordered = sorted(set(batches))
+    for n, b in enumerate(ordered):
+        log(f"{bar(n, len(ordered), 12)} batch {b}: compiling and timing the jax program ({repeats} runs), then C MuJoCo on the same steps")
         try:
             row = bench.measure(b, jax.random.fold_in(key, b), repeats, baseline_batch, threads, commit)
         except Exception as e:  # noqa: BLE001 - XlaRuntimeError is not importable by one stable name
@@ -368,7 +370,7 @@ def run(bench: Bench | FlightBench, batches: list[int], key: jax.Array, repeats:
             log(f"batch {b} does not fit in device memory; stopping here ({str(e).splitlines()[0][:160]})")
             break
         steps = f"{row['full_scene_steps']} full-scene steps" if "full_scene_steps" in row else f"{row['flight_steps']} RK4 steps"
-        log(f"batch {b}: {row['throws_per_s']:,.0f} throws/s ({steps}), "
+        log(f"{bar(n + 1, len(ordered), 12)} batch {b}: {row['throws_per_s']:,.0f} throws/s ({steps}), "
             f"C MuJoCo {row['c_mujoco_throws_per_s']:,.0f} on {row['c_mujoco_threads']} threads: {row['ratio_vs_c_mujoco']:.2f}x"
             + (f" ({row['ratio_vs_best_c_mujoco']:.2f}x against its fastest run)" if "ratio_vs_best_c_mujoco" in row else "")
             + (f"; C on one thread {row['c_mujoco_1thread_throws_per_s']:,.0f}" if "c_mujoco_1thread_throws_per_s" in row else ""))  # fmt: skip

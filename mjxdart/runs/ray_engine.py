@@ -42,6 +42,7 @@ import numpy as np
 from mjxdart.io import journal, plan_io
 from mjxdart.runs import sweep as sweep_mod
 from mjxdart.runtime import cpu_cores
+from mjxdart.runtime.progress import bar
 
 JOURNAL = "sweep-ray-of-1.jsonl"  # matches sweep.records' glob, beside any --shard journals
 WORKERS_FILE = "ray_workers.json"  # the last run's per-worker boards, busy time and idle share
@@ -204,7 +205,7 @@ def _run(ray, centres, out, solver, workers, deterministic, progress, actor_opti
         done_by[a.number] = done_by.get(a.number, 0) + 1
         new.append(rec)
         left = sweep_mod.remaining_seconds([r["wall_s"] for r in new], todo_n - len(new))
-        progress(f"ray: board {len(new)}/{todo_n} on worker {a.number + 1}: {sweep_mod.board_line(rec, centres)}"
+        progress(f"ray: {bar(len(new), todo_n, 12)} worker {a.number + 1}: {sweep_mod.board_line(rec, centres)}"
                  f"{'' if left is None else f'; ~{left / max(len(actors), 1):.0f} s left'}")  # fmt: skip
         submit(a)
     end = time.perf_counter()

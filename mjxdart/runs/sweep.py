@@ -43,6 +43,7 @@ import numpy as np
 
 from mjxdart.io import journal, plan_io
 from mjxdart.runtime import cpu_cores
+from mjxdart.runtime.progress import bar
 
 SPEC_FILE = "sweep.json"
 SUMMARY_FILE = "sweep_summary.json"
@@ -214,7 +215,7 @@ def run_shard(centres: np.ndarray, out: str | os.PathLike, solve_board: SolveBoa
         solved[i] = rec
         new.append(rec)
         left = remaining_seconds([r["wall_s"] for r in new], len(todo) - n - 1)
-        progress(f"{tag}: board {n + 1}/{len(todo)} {board_line(rec, centres)}{'' if left is None else f'; ~{left:.0f} s left'}")
+        progress(f"{tag}: {bar(n + 1, len(todo), 12)} {board_line(rec, centres)}{'' if left is None else f'; ~{left:.0f} s left'}")
     return new
 
 
