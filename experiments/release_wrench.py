@@ -17,7 +17,9 @@ The answer is then taken apart at the hit: both variants are run to one control-
 after the last pad contact of either, and the nominal run is continued (C float64, drag on, commands
 held) from its own state with the 4 ms variant's dart translation (position, linear velocity) or
 rotation (orientation, angular velocity) swapped in. The two shifts say which part of the dart's
-free state the softer pads move the hit through.
+free state the softer pads move the hit through. Last, whether shedding the grip's squeeze before
+the open command (the fingers commanded to the barrel's contact width 10, 20, 40 ms before it)
+makes the hit depend less on the pads.
 
 Run: python experiments/release_wrench.py PLAN.json [PLAN2.json ...] [--substeps 32]
 Writes experiments/results/release_wrench_cpu.json and prints one line per plan and pad variant.
@@ -163,6 +165,33 @@ def decompose(d: dict, substeps: int, tmp: str) -> dict:
             "dangle_mrad": float(1e3 * 2 * np.arccos(min(1.0, abs(float(a["qpos"][quat] @ b["qpos"][quat])))))}  # fmt: skip
 
 
+def relax_study(d: dict, substeps: int, tmp: str, leads_ms=(10, 20, 40)) -> list[dict]:
+    """Does shedding the squeeze first make the release pad-independent? The plan's finger commands
+    for lead_ms control periods before its open command set to the barrel's contact width (no
+    squeeze: scene.finger_commands' closed command plus GRASP_FORCE / FINGER_KP), everything else as
+    stored; the C float64 hit (mm) at 1/substeps with the scene's pads and with 4 ms pads, and the
+    distance between them (the pad sensitivity), for lead 0 (the plan as stored) and each lead."""
+    import copy
+
+    from mjxdart.physics import scene as scene_mod
+
+    fa = scene_mod.load_scene().index.finger_actuators
+    ctrl = np.asarray(d["actuator_commands"]["ctrl"], np.float64)
+    k_open = int(np.argmax(np.any(np.abs(ctrl[:, fa] - ctrl[0, fa]) > 1e-9, axis=1)))
+    contact = np.array([-scene_mod.BARREL_RADIUS, scene_mod.BARREL_RADIUS])
+    out = []
+    for lead in (0, *leads_ms):
+        c = ctrl.copy()
+        c[k_open - lead : k_open, fa] = contact
+        dv = copy.deepcopy(d)
+        dv["actuator_commands"]["ctrl"] = c.tolist()
+        nominal, soft = (1e3 * np.asarray(c_reference.held_hits(dv, [substeps], tmp, pad_time_constant=tc)[0]["hit_board_m"])
+                         for tc in (None, 0.004))  # fmt: skip
+        out.append({"relax_lead_ms": lead, "hit_mm": nominal.tolist(), "hit_4ms_pads_mm": soft.tolist(),
+                    "pad_sensitivity_mm": float(np.linalg.norm(soft - nominal))})  # fmt: skip
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("plans", nargs="+")
@@ -190,6 +219,10 @@ def main() -> None:
                   f"{dec['shift_translation_only_mm']:.2f} mm, rotation only {dec['shift_rotation_only_mm']:.2f} mm "
                   f"(|dv| {dec['dv_lin_m_s'] * 1e3:.1f} mm/s, |dpos| {dec['dpos_mm']:.2f} mm, |domega| {dec['domega_rad_s']:.3f} rad/s, "
                   f"dangle {dec['dangle_mrad']:.2f} mrad)", flush=True)
+            row["relax_before_open"] = rel = relax_study(d, args.substeps, tmp)
+            print("  squeeze shed before the open command: " + "; ".join(
+                f"{r['relax_lead_ms']} ms: hit {np.linalg.norm(r['hit_mm']):.2f} mm, pad sensitivity {r['pad_sensitivity_mm']:.2f} mm"
+                for r in rel), flush=True)  # fmt: skip
             out.append(row)
     pathlib.Path(args.out).write_text(json.dumps(out, indent=1))
     print(f"wrote {args.out}")

@@ -21,13 +21,13 @@ is not the optimiser's own noise: an out-of-sample estimate of the robust object
 
 `screen` comes first when the search's lanes are at hand (harden_plan's `lanes`): the search keeps
 the lane with the smallest noise-free error, but its lanes turn a timing error into a miss very
-differently (default board, 1 ms timing noise, seed 0: 13-30 mm of mean error over 256 test draws
-between lanes all within 5 mm noise-free, the kept one among the worst; experiments/robust_lanes.py),
+differently (lanes all within 5 mm noise-free can differ severalfold in their mean error under 1 ms
+timing noise, the kept one not the best; experiments/robust_lanes.py),
 so every accurate clean lane is ranked on one generation's draws, and where the best is not the
 kept lane it is hardened too, with the same key, and the better of the two runs on their common
 validation draws is kept (better_of). On 8 timing nodes the screen does not see the rare
-saturating or recontacting draws that random draws find (default board, seed 1: no flagged node,
-4-5 % of 256 test draws flagged), so it ranks on the error alone where those are rare.
+saturating or recontacting draws that random draws find (a few % of the draws, none of the nodes;
+experiments/robust_lanes.py --screens), so it ranks on the error alone where those are rare.
 """
 
 from __future__ import annotations

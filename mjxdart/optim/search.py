@@ -20,11 +20,9 @@
        The steps are limit-aware: a joint whose planned ramp is over a torque or range limit is
        slowed (a trapezoid ramp's torque and travel both grow with its speed) and joints near a
        limit are kept out of the correction, the hit carried by the joints with room (the weighted
-       least-change step of make_gauss_newton_step); "worse" counts the limit excess too. Before it
-       the loop converged on throws over a limit (the default board's kept throw: 100.04 % of J6's
-       torque, 0.5 % beyond the range, saturating in C MuJoCo); with it that board ends within every
-       limit (CPU run at 0cae8c8: 0.7 mm, J6 at 86 % of its torque; lanes farther than
-       LIMIT_AWARE_WITHIN take the plain step).
+       least-change step of make_gauss_newton_step); "worse" counts the limit excess too. Without
+       it the loop converges on throws just over a limit, which saturate in C MuJoCo. Lanes farther
+       than LIMIT_AWARE_WITHIN take the plain step.
      * 'aim-off': the best candidate alone; the NLP's aim point is moved by the simulated miss and the
        NLP re-solved warm (a fixed-point iteration; slower and it stops when the NLP cannot follow).
      * 'cmaes': CMA-ES (mjxdart.optim.cmaes) over full MJX rollouts, no derivatives at all: the best
@@ -35,9 +33,9 @@
        the Gauss-Newton step sees only the last, through the plan, not what the rollout does).
      * 'auto' (default): Gauss-Newton first (fast where the predictor's Jacobian is right), then
        CMA-ES from its lanes when no lane without saturation, recontact or a planned ramp beyond a
-       limit reached tol. (The default since the Gauss-Newton loop alone kept a torque-saturating
-       3.7 mm throw on the default board, CPU, 99435b3, where auto went on to a clean 2.9 mm one in
-       28 s more: which of the two a board gets is decided by float rounding, README.)
+       limit reached tol. (The Gauss-Newton loop alone can end on a torque-saturating throw that
+       CMA-ES then turns into a clean one; which of the two a board gets can be decided by float
+       rounding.)
 """
 
 from __future__ import annotations
@@ -333,9 +331,9 @@ def _healthy_batch(params_k, valid: np.ndarray):
     or a trial that did not reach the board) replaced by the first lane in it. Such lanes take no step
     in the closed loop and their re-simulation is discarded, so a live lane's copy costs what a live
     lane costs. (Written for NaN lanes, which kept MJX's vmapped solver at its iteration caps for the
-    whole batch: one made an 8-lane call 3.3x slower on the CPU, 0.17 -> 0.56 s. Since 3c507a7 the
-    rollout restarts a diverged lane itself, rollout.RolloutConfig.restart_diverged; the copy still
-    spares the batch a retired lane's finite but far-off trial.)"""
+    whole batch: one made an 8-lane call 3.3x slower on the CPU. The rollout now restarts a diverged
+    lane itself, rollout.RolloutConfig.restart_diverged; the copy still spares the batch a retired
+    lane's finite but far-off trial.)"""
     if valid.all() or not valid.any():
         return params_k
     j = int(np.argmax(valid))
