@@ -86,14 +86,24 @@ def _plan(recorded):
     ],
 )
 def test_the_check_flags_what_the_step_decides(monkeypatch, hits, recorded, converged):
-    def fake(d, substeps, directory, progress=None, drag=None):
-        assert list(substeps) == [1, 2, 16]
-        return [{"substeps": n, "step_s": 0.001 / n, "hit_board_m": list(hits[n]), "error_m": float(np.linalg.norm(hits[n])),
-                 "points": 0, "sector": 0, "ring": 0, "t_hit_s": 0.5, "last_pad_contact_s": 0.3} for n in substeps]
+    soft_pads = (0.003, 0.004)  # m added to the hit by the sensitivity replay: 5 mm
+
+    def fake(d, substeps, directory, progress=None, drag=None, pad_time_constant=None):
+        if pad_time_constant is not None:  # the sensitivity replay: the halved step, twice the scene's 2 ms
+            assert list(substeps) == [2] and pad_time_constant == convergence.SOFT_PAD_TIME_CONSTANT_S == 0.004
+        else:
+            assert list(substeps) == [1, 2, 16]
+        shift = np.asarray(soft_pads if pad_time_constant else (0.0, 0.0))
+        return [{"substeps": n, "step_s": 0.001 / n, "hit_board_m": list(np.asarray(hits[n]) + shift),
+                 "error_m": float(np.linalg.norm(hits[n])), "points": 0, "sector": 0, "ring": 0, "t_hit_s": 0.5,
+                 "last_pad_contact_s": 0.3} for n in substeps]  # fmt: skip
 
     monkeypatch.setattr(c_reference, "held_hits", fake)
     check = convergence.check_plan(_plan(list(recorded)))
     assert check["converged"] is converged
+    pads = check["pad_sensitivity"]
+    assert pads["substeps"] == 2 and pads["shift_m"] == (pytest.approx(5e-3) if np.isfinite(hits[2]).all() else np.inf)
+    assert convergence.check_plan(_plan(list(recorded)), pad_sensitivity=False)["pad_sensitivity"] is None
     d = convergence.annotate(_plan(list(recorded)), check)
     assert d["simulated"]["unconverged"] is (not converged)
     assert "UNCONVERGED" in convergence.describe(check) or converged
@@ -134,6 +144,8 @@ def test_a_converged_plan_holds_in_this_mjx_and_in_c_mujoco(scene):
     check = convergence.check_plan(d)
     print(convergence.describe(check))
     assert check["converged"] and check["plan_substeps"] == 8
+    # twice as soft pads move this plan's hit 1.4 mm at 1/16 ms (docs/converged-physics.md): inside the inner bull
+    assert check["pad_sensitivity"]["shift_m"] < 6.35e-3
     ref = np.asarray(check["converged_hit_board_m"])
     assert float(np.linalg.norm(ref)) <= 5e-3
     chain = kinematics.chain_from_scene(scene)

@@ -910,7 +910,8 @@ def _converged_lane(c: Candidates, params_k, results, order, j: int, stats: dict
     tried = 0
     for i in [int(x) for x in order[: c.options.check_lanes]]:
         tried += 1
-        check = convergence.check_plan(lane_plan_dict(c, _lane(params_k, i), np.asarray(results.hit_board[i])))
+        d = lane_plan_dict(c, _lane(params_k, i), np.asarray(results.hit_board[i]))
+        check = convergence.check_plan(d, pad_sensitivity=False)  # the kept plan's own check reports it
         progress(f"lane #{i}: {convergence.describe(check)}")
         if check["converged"]:
             stats["converged_pick"] = {"tried": tried, "lane": i, "converged": True}

@@ -16,6 +16,12 @@ Otherwise it is flagged `unconverged`, and no command reports it as within the g
 are a property of the step, not of the throw. The check costs seconds on one CPU core (C MuJoCo, one
 throw per step count), so `mjxdart throw`, every board of `mjxdart sweep` and `mjxdart simulate` run
 it by default.
+
+Beside the verdict it reports the plan's pad sensitivity: how far the hit at 2 n moves when the pad
+contacts are twice as soft (solref time constant SOFT_PAD_TIME_CONSTANT_S against the scene's 2 ms).
+A real gripper's pad stiffness is not known to that precision, so a throw whose hit moves more than
+the inner bull's radius with it is one a real gripper need not reproduce (docs/converged-physics.md).
+It is reported, not part of the verdict.
 """
 
 from __future__ import annotations
@@ -27,6 +33,7 @@ import numpy as np
 HALVING_TOL_M = 1e-3  # m: the hit may move at most this much when the physics step halves
 RECORDED_TOL_M = 2e-3  # m: the reference step's hit may lie at most this far from the recorded hit
 REFERENCE_SUBSTEPS = 16  # physics steps per control period of the reference (1/16 ms at 1 kHz)
+SOFT_PAD_TIME_CONSTANT_S = 0.004  # s: the pad contacts' solref time constant of the sensitivity replay (scene: 0.002)
 
 
 def step_counts(plan_substeps: int, reference_substeps: int = REFERENCE_SUBSTEPS) -> tuple[int, int, int]:
@@ -38,7 +45,7 @@ def step_counts(plan_substeps: int, reference_substeps: int = REFERENCE_SUBSTEPS
     return n, 2 * n, max(int(reference_substeps), 4 * n)
 
 
-def check_plan(d: dict, reference_substeps: int = REFERENCE_SUBSTEPS, progress=None) -> dict:
+def check_plan(d: dict, reference_substeps: int = REFERENCE_SUBSTEPS, progress=None, pad_sensitivity: bool = True) -> dict:
     """The check of a validated plan dict (mjxdart.io.plan_io.read_plan). Returns a JSON-ready dict:
 
       model: what ran.  control_period_s: s.  plan_substeps, plan_step_s: the plan's physics step.
@@ -49,6 +56,8 @@ def check_plan(d: dict, reference_substeps: int = REFERENCE_SUBSTEPS, progress=N
         converged_score: the reference step's hit, m.
       recorded_shift_m: |reference hit - recorded hit|, m (None: the plan records none).
       converged: bool (module docstring).
+      pad_sensitivity (with pad_sensitivity; else None): {"substeps": 2 n, "pad_time_constant_s",
+        "hit_board_m" (2,) or NaN, "shift_m": |that hit - hit(2 n)| (inf where either missed)}.
     """
     from mjxdart.physics import board as board_mod
     from mjxdart.reference import c_reference
@@ -57,6 +66,11 @@ def check_plan(d: dict, reference_substeps: int = REFERENCE_SUBSTEPS, progress=N
     n, n2, nr = step_counts(int(d["scene"].get("physics_substeps", 1)), reference_substeps)
     with tempfile.TemporaryDirectory() as tmp:
         rows = c_reference.held_hits(d, [n, n2, nr], tmp, progress=progress)
+        soft = None
+        if pad_sensitivity:
+            if progress is not None:
+                progress(f"pad sensitivity: the same at 1/{n2} of the period, pad contacts {SOFT_PAD_TIME_CONSTANT_S * 1e3:g} ms")
+            soft = c_reference.held_hits(d, [n2], tmp, pad_time_constant=SOFT_PAD_TIME_CONSTANT_S)[0]
     hit = {r["substeps"]: np.asarray(r["hit_board_m"], float) for r in rows}
 
     def dist(a, b):
@@ -68,6 +82,9 @@ def check_plan(d: dict, reference_substeps: int = REFERENCE_SUBSTEPS, progress=N
     halving = dist(hit[n2], hit[n])
     ref = next(r for r in rows if r["substeps"] == nr)
     converged = halving <= HALVING_TOL_M and rec_shift is not None and rec_shift <= RECORDED_TOL_M
+    pads = None if soft is None else {
+        "substeps": n2, "pad_time_constant_s": SOFT_PAD_TIME_CONSTANT_S, "hit_board_m": soft["hit_board_m"],
+        "shift_m": dist(np.asarray(soft["hit_board_m"], float), hit[n2])}  # fmt: skip
     return {
         "model": "C MuJoCo float64, the stored commands held over each control period",
         "control_period_s": period,
@@ -83,6 +100,7 @@ def check_plan(d: dict, reference_substeps: int = REFERENCE_SUBSTEPS, progress=N
         "recorded_shift_m": rec_shift,
         "converged": bool(converged),
         "tolerances_m": {"halving": HALVING_TOL_M, "recorded": RECORDED_TOL_M},
+        "pad_sensitivity": pads,
     }
 
 
@@ -108,15 +126,21 @@ def check_plan_file(path, d: dict, reference_substeps: int = REFERENCE_SUBSTEPS,
 
 
 def describe(check: dict) -> str:
-    """One line for a person: the converged hit and the verdict."""
+    """One line for a person (at most ~140 characters): the converged hit, the verdict and what moves it."""
     e = check["converged_error_m"]
-    err = "no board crossing" if not np.isfinite(e) else f"{e * 1e3:.1f} mm from the bull ({check['converged_score']})"
+    err = "no board crossing" if not np.isfinite(e) else f"{e * 1e3:.1f} mm, {check['converged_score']},"
     verdict = "converged" if check["converged"] else "UNCONVERGED"
-    half = check["halving_shift_m"]
+    period = f"{check['control_period_s'] * 1e3:g}"
     rec = check["recorded_shift_m"]
-    step = f"{check['control_period_s'] * 1e3:g}/{check['reference_substeps']} ms"
-    return (f"{verdict}: {err} at {step} (C float64, commands held {check['control_period_s'] * 1e3:g} ms); halving "
-            f"the step moves it {half * 1e3:.1f} mm; {'-' if rec is None else f'{rec * 1e3:.1f} mm'} from the recorded hit")  # fmt: skip
+    pads = check.get("pad_sensitivity")
+    return (f"{verdict}: {err} at {period}/{check['reference_substeps']} ms (C float64, {period} ms hold); "
+            f"step halved {_mm(check['halving_shift_m'])}, recorded hit {'-' if rec is None else _mm(rec)}"
+            + ("" if not pads else f", 2x softer pads {_mm(pads['shift_m'])}"))  # fmt: skip
+
+
+def _mm(x) -> str:
+    """A hit's shift, m, as 'x.x mm' ('off the board' where a replay missed it)."""
+    return "off the board" if x is None or not np.isfinite(x) else f"{x * 1e3:.1f} mm"
 
 
 def finite_json(x):

@@ -262,6 +262,7 @@ def summarise(centres: np.ndarray, out: str | os.PathLike, recs: dict[int, dict]
         "converged_error_mm_median": None if not np.isfinite(cerr).any() else round(float(np.median(cerr[np.isfinite(cerr)])), 3),
         "converged_error_mm_p90": None if not np.isfinite(cerr).any() else round(float(np.percentile(cerr[np.isfinite(cerr)], 90)), 3),
         "goal_mm": GOAL_MM,
+        **_pad_summary(recs),
         "error_mm_median": pct(50),
         "error_mm_p90": pct(90),
         "error_mm_max": None if len(finite) == 0 else round(float(finite.max()), 3),
@@ -430,7 +431,27 @@ def converged_record(check: dict) -> dict:
         "recorded_shift_mm": None if check["recorded_shift_m"] is None or not np.isfinite(check["recorded_shift_m"])
         else round(check["recorded_shift_m"] * 1e3, 4),
         "check_substeps": [int(r["substeps"]) for r in check["hits"]],
+        "pad_sensitivity_mm": _pad_mm(check),
     }
+
+
+def _pad_summary(recs: dict) -> dict:
+    """Summary fields of the boards' pad sensitivity (mm, converged boards only): median, largest, and
+    how many boards' hits move less than GOAL_MM with twice as soft pads."""
+    pads = np.array([r["pad_sensitivity_mm"] for r in recs.values()
+                     if r.get("converged") and r.get("pad_sensitivity_mm") is not None], float)  # fmt: skip
+    if len(pads) == 0:
+        return {"pad_sensitivity_mm_median": None, "pad_sensitivity_mm_max": None, "pad_insensitive": 0}
+    return {"pad_sensitivity_mm_median": round(float(np.median(pads)), 3), "pad_sensitivity_mm_max": round(float(pads.max()), 3),
+            "pad_insensitive": int(np.sum(pads <= GOAL_MM))}  # fmt: skip
+
+
+def _pad_mm(check: dict) -> float | None:
+    """The check's pad sensitivity, mm (None: not run, or a replay missed the board)."""
+    pads = check.get("pad_sensitivity")
+    if not pads or pads["shift_m"] is None or not np.isfinite(pads["shift_m"]):
+        return None
+    return round(pads["shift_m"] * 1e3, 4)
 
 
 def spawn_workers(argv: Sequence[str], workers: int, progress: Callable[[str], None] = print) -> int:
