@@ -299,6 +299,9 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
               + ("" if summary["converged_error_mm_median"] is None else
                  f"; converged hit median {summary['converged_error_mm_median']:.1f} mm, p90 {summary['converged_error_mm_p90']:.1f}")
               + ")"
+              + ("" if summary.get("pad_sensitivity_mm_median") is None else
+                 f"; 2x softer pads move the hits {summary['pad_sensitivity_mm_median']:.1f} mm (median), "
+                 f"{summary['pad_insensitive']} of {summary['converged']} under {summary['goal_mm']:g} mm")
               + ("" if med is None else f"; at the search's step median {med:.1f} mm, p90 {summary['error_mm_p90']:.1f}, "
                  f"max {summary['error_mm_max']:.1f}")
               + f"; {summary['rollouts_total']} rollouts, {summary['wall_s_total']:.0f} s of solves on {', '.join(summary['devices'])}")  # fmt: skip

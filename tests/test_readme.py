@@ -3,6 +3,8 @@
 import pathlib
 import re
 
+import pytest
+
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 
 
@@ -54,3 +56,24 @@ def test_the_quickstart_commands_parse():
         argv = shlex.split(line)[1:]
         args = parser.parse_args(argv)
         assert args.func is not None, line
+
+
+@pytest.mark.slow
+def test_the_main_job_prints_short_lines_for_a_person(tmp_path):
+    """`mjxdart throw` as README gives it, on a small budget (64 starts, 4 candidates; ~5 min on a
+    2-core CPU, compiles included): it finishes, and what a person reads has no line over 160
+    characters, no per-lane arrays (those need --verbose) and no Warp import messages."""
+    import subprocess
+    import sys
+
+    argv = [sys.executable, "-m", "mjxdart", "throw", "--board", "1.25", "-0.3", "1.2", "--starts", "64",
+            "--candidates", "4", "--out", str(tmp_path / "out")]  # fmt: skip
+    r = subprocess.run(argv, cwd=tmp_path, capture_output=True, text=True, timeout=1500, check=False)
+    assert r.returncode == 0, (r.stdout[-3000:], r.stderr[-3000:])
+    lines = (r.stdout + r.stderr).splitlines()
+    assert any(line.startswith(("converged:", "UNCONVERGED:")) for line in lines), lines[-5:]
+    assert max(len(line) for line in lines) <= 160, max(lines, key=len)
+    arrays = [line for line in lines if re.search(r"\[\s*-?\d+\.\d+(e[-+]\d+)?\s+-?\d+\.\d+", line)]
+    assert not arrays, arrays[:3]
+    assert not [line for line in lines if "Failed to import" in line]
+    assert (tmp_path / "out" / "plan.json").is_file()

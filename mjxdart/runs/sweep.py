@@ -230,13 +230,14 @@ def board_record(index: int, centres: np.ndarray, outcome: dict, shard: str, war
 
 def board_line(rec: dict, centres: np.ndarray) -> str:
     """One progress line's worth of a journal record: the board, its error at the search's step, the
-    converged verdict, flags, warm source and wall time."""
+    converged verdict and hit, the pad sensitivity (2x softer pads), flags, warm source and wall time."""
     i, src = rec["index"], rec.get("warm_from")
-    err, cerr = rec.get("error_mm"), rec.get("converged_error_mm")
-    verdict = "" if rec.get("converged") is None else (", converged" if rec["converged"] else ", UNCONVERGED")
-    conv = "" if cerr is None and not verdict else f"; converged physics {'miss' if cerr is None else f'{cerr:.1f} mm'}{verdict}"
-    return (f"#{i} ({', '.join(f'{v:g}' for v in centres[i])}) m: {'miss' if err is None else f'{err:.1f} mm'} at the "
-            f"search's step{conv}{'' if rec.get('clean', True) else ' (flagged)'}; warm from "
+    err, cerr, pads = rec.get("error_mm"), rec.get("converged_error_mm"), rec.get("pad_sensitivity_mm")
+    verdict = "" if rec.get("converged") is None else ("converged" if rec["converged"] else "UNCONVERGED")
+    conv = "" if cerr is None and not verdict else f"; {verdict} {'miss' if cerr is None else f'{cerr:.1f} mm'}"
+    soft = "" if pads is None else f", soft pads {pads:.1f} mm"
+    return (f"#{i} ({', '.join(f'{v:g}' for v in centres[i])}) m: search {'miss' if err is None else f'{err:.1f} mm'}"
+            f"{conv}{soft}{'' if rec.get('clean', True) else ' (flagged)'}; warm "
             f"{'none' if src is None else f'#{src}'}; {rec.get('wall_s', 0.0):.0f} s")  # fmt: skip
 
 
