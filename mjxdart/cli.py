@@ -11,6 +11,7 @@ import json
 import math
 import pathlib
 import sys
+import textwrap
 import time
 
 from mjxdart import modes as _modes
@@ -177,9 +178,10 @@ def _cmd_throw(args: argparse.Namespace) -> int:
     else:
         print(
             f"target {centre} m | hit ({summary['hit_board_m'][0] * 1e3:+.1f}, {summary['hit_board_m'][1] * 1e3:+.1f}) mm"
-            f" | error {summary['error_mm']:.1f} mm at the search's {scene.timestep / options.physics_substeps * 1e3:g} ms physics step"
-            f" | {summary['score']} | NLP: {plan.release.feasible_fraction:.0%} of starts feasible"
-            f" | {stats['rollouts']} rollouts, {stats['wall_s']:.0f} s on {stats['device']}"
+            f" | error {summary['error_mm']:.1f} mm at the search's {scene.timestep / options.physics_substeps * 1e3:g} ms"
+            f" physics step | {summary['score']}\n"
+            f"NLP: {plan.release.feasible_fraction:.0%} of starts feasible | {stats['rollouts']} rollouts, "
+            f"{stats['wall_s']:.0f} s on {stats['device']}"
         )
         if check is not None:
             from mjxdart.reference import convergence
@@ -189,7 +191,7 @@ def _cmd_throw(args: argparse.Namespace) -> int:
         if bad:
             print(f"flags: {', '.join(bad)}")
         if plan.release.feasible_fraction == 0:  # no NLP start feasible (release_nlp is the kept lane's)
-            print(NO_RELEASE_HINT.format(kind=options.kind, preset=args.preset))
+            print(textwrap.fill(NO_RELEASE_HINT.format(kind=options.kind, preset=args.preset), width=120))
         ref = summary.get("reference")
         if ref is not None:
             h = ref["reference_hit_board_m"]
