@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -386,13 +387,13 @@ class LoopSetup:
 
     options: SearchOptions
     boards: object
-    sim: object
-    gn_step: object
+    sim: Callable
+    gn_step: Callable
     board_j: object
     drag: object
-    v_max: object
+    v_max: jax.Array | np.ndarray
     stats: dict
-    progress: object = print
+    progress: Callable[[str], None] = print
 
 
 def _refine_gauss_newton(setup: LoopSetup, params_k, results, joint_use=None):
