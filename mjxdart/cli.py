@@ -164,9 +164,7 @@ def _cmd_throw(args: argparse.Namespace) -> int:
         summary["convergence"] = convergence.finite_json(check)
         summary["flags"]["unconverged"] = not check["converged"]
         summary["converged_error_mm"] = check["converged_error_m"] * 1e3 if math.isfinite(check["converged_error_m"]) else None
-        pads = check.get("pad_sensitivity") or {}
-        shift = pads.get("shift_m")
-        summary["pad_sensitivity_mm"] = shift * 1e3 if shift is not None and math.isfinite(shift) else None
+        summary["pad_sensitivity_mm"] = convergence.pad_sensitivity_mm(check)
     plan_io.atomic_write_text(out / "summary.json", json.dumps(summary, indent=1))
     if args.reference_step is not None:  # the saved plan against the finer step (C MuJoCo float64)
         log(f"checking the plan at a {args.reference_step:g} s step (C MuJoCo float64)")

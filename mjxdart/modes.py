@@ -27,9 +27,3 @@ OBJECTIVES: tuple[str, ...] = get_args(RobustObjective)
 NodeRule = Literal["gauss-hermite", "equal-mass"]
 NODE_RULES: tuple[str, ...] = get_args(NodeRule)
 
-
-def check(field: str, value: str, allowed: tuple[str, ...]) -> str:
-    """value if it is one of `allowed`, else ValueError naming the field and the allowed values."""
-    if value not in allowed:
-        raise ValueError(f"{field}: {value!r}, allowed {', '.join(repr(a) for a in allowed)}")
-    return value

@@ -38,8 +38,6 @@ def test_library_validates_against_the_modes():
         search.SearchOptions(method="newton")
     with pytest.raises(ValueError, match=r"RobustOptions\.objective: 'max'"):
         robust.RobustOptions(objective="max")
-    with pytest.raises(ValueError, match=r"field: 'x', allowed 'a', 'b'"):
-        modes.check("field", "x", ("a", "b"))
 
 
 def test_modes_import_no_jax():

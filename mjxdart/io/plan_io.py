@@ -21,7 +21,6 @@ import numpy as np
 from mjxdart.modes import KINDS
 
 SCHEMA_VERSION = 1
-TRAJECTORY_KINDS = KINDS  # mjxdart.modes (jax-free, so validating a plan needs no jax)
 
 
 class PlanError(ValueError):
@@ -223,8 +222,8 @@ def validate_plan(d) -> dict:
         if k in tp and (not _number(tp[k]) or not lo <= tp[k] <= hi):
             raise PlanError(f"trajectory.params.{k}: {tp.get(k)!r}, allowed {lo} .. {hi} {unit}")
     kind = d["trajectory"].get("kind")
-    if kind not in TRAJECTORY_KINDS:
-        raise PlanError(f"trajectory.kind: {kind!r}, allowed {', '.join(repr(k) for k in TRAJECTORY_KINDS)}")
+    if kind not in KINDS:  # mjxdart.modes: jax-free, so validating a plan needs no jax
+        raise PlanError(f"trajectory.kind: {kind!r}, allowed {', '.join(repr(k) for k in KINDS)}")
     if d["trajectory"].get("position_limit") is not None:
         pl = array_field(d["trajectory"], "position_limit", (7,), "trajectory")
         if not np.all((pl > 0) & (pl <= 4.0)):

@@ -104,6 +104,15 @@ def check_plan(d: dict, reference_substeps: int = REFERENCE_SUBSTEPS, progress=N
     }
 
 
+def pad_sensitivity_mm(check: dict) -> float | None:
+    """A check's pad sensitivity (the soft-pad replay's shift), mm; None where it was not run or a
+    replay missed the board."""
+    pads = check.get("pad_sensitivity")
+    if not pads or pads["shift_m"] is None or not np.isfinite(pads["shift_m"]):
+        return None
+    return pads["shift_m"] * 1e3
+
+
 def annotate(d: dict, check: dict) -> dict:
     """d (a plan dict) with the check stored as `simulated.convergence` and the flag
     `simulated.unconverged`; returns d."""

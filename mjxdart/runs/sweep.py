@@ -423,6 +423,8 @@ class SearchSolver:
 
 def converged_record(check: dict) -> dict:
     """The journal fields of a board's converged-physics check (mjxdart.reference.convergence.check_plan)."""
+    from mjxdart.reference import convergence
+
     e = check["converged_error_m"]
     return {
         "converged": bool(check["converged"]),
@@ -432,7 +434,7 @@ def converged_record(check: dict) -> dict:
         "recorded_shift_mm": None if check["recorded_shift_m"] is None or not np.isfinite(check["recorded_shift_m"])
         else round(check["recorded_shift_m"] * 1e3, 4),
         "check_substeps": [int(r["substeps"]) for r in check["hits"]],
-        "pad_sensitivity_mm": _pad_mm(check),
+        "pad_sensitivity_mm": None if (pads := convergence.pad_sensitivity_mm(check)) is None else round(pads, 4),
     }
 
 
@@ -445,14 +447,6 @@ def _pad_summary(recs: dict) -> dict:
         return {"pad_sensitivity_mm_median": None, "pad_sensitivity_mm_max": None, "pad_insensitive": 0}
     return {"pad_sensitivity_mm_median": round(float(np.median(pads)), 3), "pad_sensitivity_mm_max": round(float(pads.max()), 3),
             "pad_insensitive": int(np.sum(pads <= GOAL_MM))}  # fmt: skip
-
-
-def _pad_mm(check: dict) -> float | None:
-    """The check's pad sensitivity, mm (None: not run, or a replay missed the board)."""
-    pads = check.get("pad_sensitivity")
-    if not pads or pads["shift_m"] is None or not np.isfinite(pads["shift_m"]):
-        return None
-    return round(pads["shift_m"] * 1e3, 4)
 
 
 def spawn_workers(argv: Sequence[str], workers: int, progress: Callable[[str], None] = print) -> int:
