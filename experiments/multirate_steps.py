@@ -18,7 +18,6 @@ import json
 import pathlib
 import tempfile
 
-import jax
 import mujoco
 import numpy as np
 
@@ -45,24 +44,22 @@ def mixed_hit(scene, ctrl, qpos0, board, drag, period: float, n_coarse: int, n_f
     mujoco.mj_forward(m, d)
     va = ix.dart_dof
     side_prev = float(rot[:, 2] @ (d.site_xpos[ix.tip_site] - centre))
-    with jax.enable_x64(True):
-        drag64 = jax.tree.map(lambda x: np.asarray(x, np.float64), drag)
-        for k in range(int(t_max / period)):
-            n = n_coarse if k < k_switch else n_fine
-            m.opt.timestep = period / n
-            d.ctrl[:] = ctrl[min(k, len(ctrl) - 1)]
-            for _ in range(n):
-                R = d.xmat[ix.dart_body].reshape(3, 3)
-                d.xfrc_applied[ix.dart_body] = np.asarray(c_reference._DRAG_ROW(drag64, R, d.qvel[va : va + 3], d.qvel[va + 3 : va + 6]))
-                tip_prev = d.site_xpos[ix.tip_site].copy()
-                mujoco.mj_step(m, d)
-                mujoco.mj_kinematics(m, d)
-                tip = d.site_xpos[ix.tip_site]
-                side = float(rot[:, 2] @ (tip - centre))
-                if side_prev > 0.0 >= side:
-                    p = tip_prev + (tip - tip_prev) * side_prev / (side_prev - side)
-                    return (rot.T @ (p - centre))[:2]
-                side_prev = side
+    for k in range(int(t_max / period)):
+        n = n_coarse if k < k_switch else n_fine
+        m.opt.timestep = period / n
+        d.ctrl[:] = ctrl[min(k, len(ctrl) - 1)]
+        for _ in range(n):
+            R = d.xmat[ix.dart_body].reshape(3, 3)
+            d.xfrc_applied[ix.dart_body] = c_reference.drag_row_float64(drag, R, d.qvel[va : va + 3], d.qvel[va + 3 : va + 6])
+            tip_prev = d.site_xpos[ix.tip_site].copy()
+            mujoco.mj_step(m, d)
+            mujoco.mj_kinematics(m, d)
+            tip = d.site_xpos[ix.tip_site]
+            side = float(rot[:, 2] @ (tip - centre))
+            if side_prev > 0.0 >= side:
+                p = tip_prev + (tip - tip_prev) * side_prev / (side_prev - side)
+                return (rot.T @ (p - centre))[:2]
+            side_prev = side
     return np.full(2, np.nan)
 
 

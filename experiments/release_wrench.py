@@ -32,7 +32,6 @@ import json
 import pathlib
 import tempfile
 
-import jax
 import mujoco
 import numpy as np
 
@@ -77,20 +76,18 @@ def run_plan(scene, ctrl: np.ndarray, qpos0: np.ndarray, hold: int, n_steps: int
     dart, va = ix.dart_body, ix.dart_dof
     closed = ctrl[0, ix.finger_actuators]
     ts, forces, torques, t_open = [], [], [], None
-    with jax.enable_x64(True):
-        drag64 = jax.tree.map(lambda x: np.asarray(x, np.float64), drag)
-        for k in range(n_steps):
-            row = ctrl[min(k // hold, len(ctrl) - 1)]
-            if t_open is None and np.any(np.abs(row[ix.finger_actuators] - closed) > 1e-9):
-                t_open = k * m.opt.timestep
-            d.ctrl[:] = row
-            R = d.xmat[dart].reshape(3, 3)
-            d.xfrc_applied[dart] = np.asarray(c_reference._DRAG_ROW(drag64, R, d.qvel[va : va + 3], d.qvel[va + 3 : va + 6]))
-            mujoco.mj_step(m, d)
-            F, T = _dart_wrench(m, d, dart)
-            ts.append((k + 1) * m.opt.timestep)
-            forces.append(F)
-            torques.append(d.ximat[dart].reshape(3, 3).T @ T)
+    for k in range(n_steps):
+        row = ctrl[min(k // hold, len(ctrl) - 1)]
+        if t_open is None and np.any(np.abs(row[ix.finger_actuators] - closed) > 1e-9):
+            t_open = k * m.opt.timestep
+        d.ctrl[:] = row
+        R = d.xmat[dart].reshape(3, 3)
+        d.xfrc_applied[dart] = c_reference.drag_row_float64(drag, R, d.qvel[va : va + 3], d.qvel[va + 3 : va + 6])
+        mujoco.mj_step(m, d)
+        F, T = _dart_wrench(m, d, dart)
+        ts.append((k + 1) * m.opt.timestep)
+        forces.append(F)
+        torques.append(d.ximat[dart].reshape(3, 3).T @ T)
     forces = np.asarray(forces)
     touching = np.linalg.norm(forces, axis=1) > 0
     ts = np.asarray(ts)

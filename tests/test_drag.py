@@ -62,6 +62,26 @@ def test_world_wrench_matches_numpy_eq1():
             np.testing.assert_allclose(got, _numpy_eq1_world(A, R, v, w), rtol=1e-12, atol=1e-15)
 
 
+@pytest.mark.parametrize("name", list(MODELS))
+def test_c_reference_float64_drag_matches_the_jax_model(name):
+    """The C reference's NumPy drag (c_reference.drag_row_float64) is the JAX model's row in float64,
+    with wind, for both models: the reference checks the search's physics, not its own."""
+    from mjxdart.reference import c_reference
+
+    rng = np.random.default_rng(3)
+    wind = np.array([0.7, -0.4, 0.2])
+    with jax.enable_x64(True):
+        model = jax.tree.map(lambda x: jnp.asarray(x, jnp.float64), MODELS[name])
+        model = type(model)(**{**model.__dict__, "wind": jnp.asarray(wind)})
+        for _ in range(30):
+            R = _random_rotation(rng)
+            v, w = rng.normal(size=3) * 6, rng.normal(size=3) * 30
+            want = np.asarray(drag.xfrc_applied_world(model, jnp.asarray(R), jnp.asarray(v), jnp.asarray(w)))
+            got = c_reference.drag_row_float64(model, R, v, w)
+            assert got.dtype == np.float64 and got.shape == (6,)
+            np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-15)
+
+
 _pos = st.floats(0.0, 10.0, allow_nan=False)
 _vec = st.lists(st.floats(-20, 20, allow_nan=False), min_size=6, max_size=6)
 

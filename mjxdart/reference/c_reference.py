@@ -18,7 +18,6 @@ import subprocess
 import sys
 import tempfile
 
-import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -85,11 +84,34 @@ def command_series(scene: scene_mod.Scene, params: trajectory.ThrowParams, kind:
     return ctrl, qpos0
 
 
-# The drag wrench of one step, one compiled program per process (the drag model is an argument, not a
-# constant: a jit per call compiled a new program for every replay, and a sweep's converged-physics
-# checks ran one process out of memory maps). Called with numpy rows: jnp.asarray of three rows a step
-# was 18 of the 25 s of a 1/32 ms run.
-_DRAG_ROW = jax.jit(drag_mod.xfrc_applied_world)
+def drag_row_float64(model: drag_mod.DragModel, rot: np.ndarray, lin_vel_world: np.ndarray,
+                     ang_vel_body: np.ndarray) -> np.ndarray:  # fmt: skip
+    """The drag on the dart as an `xfrc_applied` row (6,) float64: WORLD-frame [force N; torque N m]
+    at the COM, for the dart-to-world rotation rot (3, 3), the COM velocity (3,) m/s in the world and
+    the angular velocity (3,) rad/s in the dart frame (free-joint qvel order).
+
+    The same physics as mjxdart.physics.drag.xfrc_applied_world (its module docstring: the weathervane
+    model and Eq. (1)), written again in NumPy float64 so that the C reference does not run the JAX
+    model it checks; one C step here costs ~16 us, a jitted JAX call per step cost ~64 us and was
+    half of a 1/32 ms replay. tests/test_c_reference.py holds the two to 1e-12."""
+    R = np.asarray(rot, np.float64)
+    w = np.asarray(ang_vel_body, np.float64)
+    v = R.T @ (np.asarray(lin_vel_world, np.float64) - np.asarray(model.wind, np.float64))
+    if isinstance(model, drag_mod.MatrixDrag):
+        V = np.concatenate([w, v])
+        f = np.asarray(model.matrix, np.float64) @ (np.sign(V) * V * V)
+        torque, force = f[:3], f[3:]
+    else:
+        rho, ca, cn = float(model.air_density), float(model.axial_area), float(model.normal_area)
+        l, r_roll = float(model.cp_offset), float(model.roll_radius)
+        q_s = 0.5 * rho * np.sqrt(v @ v + drag_mod._SPEED_EPS**2)
+        # the centre of pressure at (0, 0, -l): its velocity v + w x r_cp, cross-flow part only
+        v_cp_x, v_cp_y = v[0] - w[1] * l, v[1] + w[0] * l
+        n_x, n_y = -q_s * cn * v_cp_x, -q_s * cn * v_cp_y
+        force = np.array([n_x, n_y, -q_s * ca * v[2]])
+        # r_cp x F_n with r_cp = (0, 0, -l): (l n_y, -l n_x, 0); roll damping about the dart axis
+        torque = np.array([l * n_y, -l * n_x, -q_s * cn * r_roll**2 * w[2]])
+    return np.concatenate([R @ force, R @ torque])
 
 
 def c_mujoco_hit(scene, ctrl: np.ndarray, qpos0: np.ndarray, board: board_mod.BoardPose, drag, t_max: float = 2.0,
@@ -97,7 +119,7 @@ def c_mujoco_hit(scene, ctrl: np.ndarray, qpos0: np.ndarray, board: board_mod.Bo
                  qvel0: np.ndarray | None = None):  # fmt: skip
     """Float64 C MuJoCo run of a command series (N, nu), each row held for `hold` steps of the scene's
     timestep (zero-order hold: a command series of control period hold x timestep; the last row held
-    after the end), the drag (mjxdart.physics.drag, evaluated in float64) on the dart every step, until the
+    after the end), the drag (drag_row_float64) on the dart every step, until the
     dart tip crosses the board face or t_max (s), from qpos0 (nq,) and qvel0 (nv,) (default: at rest).
 
     Returns (hit (2,) m in board coordinates or NaN, time of the crossing s, last pad contact s).
@@ -116,28 +138,25 @@ def c_mujoco_hit(scene, ctrl: np.ndarray, qpos0: np.ndarray, board: board_mod.Bo
     va = ix.dart_dof
     side_prev, last_contact = float(rot[:, 2] @ (d.site_xpos[ix.tip_site] - centre)), np.nan
     every = max(1, int(round(trace_every / dt)))
-    with jax.enable_x64(True):
-        drag64 = jax.tree.map(lambda x: np.asarray(x, np.float64), drag)
-        drag_row = lambda R, v, w: _DRAG_ROW(drag64, R, v, w)  # noqa: E731
-        for k in range(int(np.ceil(t_max / dt))):
-            if trace is not None and k % every == 0:
-                # d.ncon is of the state before the last step; the position stage gives this state's
-                mujoco.mj_fwdPosition(m, d)
-                trace.append((k * dt, d.qpos[:7].copy(), d.qvel[:7].copy(), d.qvel[va : va + 6].copy(), int(d.ncon)))
-            d.ctrl[:] = ctrl[min(k // hold, len(ctrl) - 1)]
-            R = d.xmat[ix.dart_body].reshape(3, 3)
-            d.xfrc_applied[ix.dart_body] = np.asarray(drag_row(R, d.qvel[va : va + 3], d.qvel[va + 3 : va + 6]))
-            tip_prev = d.site_xpos[ix.tip_site].copy()
-            mujoco.mj_step(m, d)  # its collision stage saw the state at k dt
-            if d.ncon:
-                last_contact = k * dt
-            mujoco.mj_kinematics(m, d)  # mj_step leaves the poses of the state before it
-            tip = d.site_xpos[ix.tip_site]
-            side = float(rot[:, 2] @ (tip - centre))
-            if side_prev > 0.0 >= side:
-                p = tip_prev + (tip - tip_prev) * side_prev / (side_prev - side)
-                return (rot.T @ (p - centre))[:2], (k + 1) * dt, last_contact
-            side_prev = side
+    for k in range(int(np.ceil(t_max / dt))):
+        if trace is not None and k % every == 0:
+            # d.ncon is of the state before the last step; the position stage gives this state's
+            mujoco.mj_fwdPosition(m, d)
+            trace.append((k * dt, d.qpos[:7].copy(), d.qvel[:7].copy(), d.qvel[va : va + 6].copy(), int(d.ncon)))
+        d.ctrl[:] = ctrl[min(k // hold, len(ctrl) - 1)]
+        R = d.xmat[ix.dart_body].reshape(3, 3)
+        d.xfrc_applied[ix.dart_body] = drag_row_float64(drag, R, d.qvel[va : va + 3], d.qvel[va + 3 : va + 6])
+        tip_prev = d.site_xpos[ix.tip_site].copy()
+        mujoco.mj_step(m, d)  # its collision stage saw the state at k dt
+        if d.ncon:
+            last_contact = k * dt
+        mujoco.mj_kinematics(m, d)  # mj_step leaves the poses of the state before it
+        tip = d.site_xpos[ix.tip_site]
+        side = float(rot[:, 2] @ (tip - centre))
+        if side_prev > 0.0 >= side:
+            p = tip_prev + (tip - tip_prev) * side_prev / (side_prev - side)
+            return (rot.T @ (p - centre))[:2], (k + 1) * dt, last_contact
+        side_prev = side
     return np.full(2, np.nan), np.nan, last_contact
 
 
