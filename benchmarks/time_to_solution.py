@@ -9,7 +9,7 @@ in reach of the iiwa's torques (docs/converged-physics.md): the seed paper's boa
 has no feasible release state there, and timing a search that cannot succeed says nothing.
 
 Run: python benchmarks/time_to_solution.py [--targets X,Y,Z ...] [--starts N] [--candidates K]
-[--refine R] [--kind K] [--margins 1.2,0.9] [--warm]; appends (row by row) to time_to_solution.csv (--out) and every timed
+[--refine R] [--kind K] [--margins 1.2,0.9] [--warm] [--compile-cache DIR]; appends (row by row) to time_to_solution.csv (--out) and every timed
 progress line of the search to time_to_solution.log beside it: the breakdown of each target. With
 several --margins (the ramp-room acceleration margin of the release NLP, SearchOptions.accel_margin)
 the default board is solved once per margin first (the first solve compiles; the margin is a pytree
@@ -36,6 +36,7 @@ from mjxdart.physics import drag as drag_mod
 from mjxdart.physics import scene as scene_mod
 from mjxdart.planning.limits import get_limits
 from mjxdart.reference import convergence
+from mjxdart.runtime import compile_cache
 from mjxdart.runtime.process import configure_process
 
 configure_process()  # the XLA:CPU flag and full matmul precision for this script (mjxdart.runtime.process)
@@ -63,11 +64,17 @@ def main() -> None:
     ap.add_argument("--ramp-torque", type=float, default=search.SearchOptions().ramp_torque,
                     help="SearchOptions.ramp_torque (share of the torque limits after gravity)")
     ap.add_argument("--refine", type=int, default=12, help="closed-loop iterations (SearchOptions.refine_iterations)")
+    ap.add_argument("--compile-cache", default=None, metavar="DIR",
+                    help="jax's persistent compilation cache in DIR (mjxdart.runtime.compile_cache; default off, "
+                         "so the first target's time includes every compile); rows record it (compile_cache)")
     ap.add_argument("--warm", action="store_true",
                     help="new targets start from the previous target's feasible release states (solve_throw's "
                          "warm_states; the NLP runs only if none stays feasible)")
     args = ap.parse_args()
     targets = [tuple(float(x) for x in t.split(",")) for t in args.targets] if args.targets else TARGETS
+    cache = compile_cache.enable(pathlib.Path(args.compile_cache)) if args.compile_cache else None
+    if args.compile_cache and cache is None:
+        ap.error(f"--compile-cache: {args.compile_cache!r} is not a writable directory")
     gpu = jax.devices()[0].platform == "gpu"
     margins = [float(m) for m in args.margins.split(",")]
     base = search.SearchOptions(
@@ -104,7 +111,8 @@ def main() -> None:
                                   if bool(getattr(result, k))),
                    limits_violated=",".join(plan.limit_report.violated), physics_step_s=plan.dt / plan.physics_substeps,
                    converged=check["converged"], converged_error_mm=round(check["converged_error_m"] * 1e3, 2),
-                   converged_step_s=check["reference_step_s"], check_s=round(check_s, 2))  # fmt: skip
+                   converged_step_s=check["reference_step_s"], check_s=round(check_s, 2),
+                   pad_sensitivity_mm=convergence.pad_sensitivity_mm(check), compile_cache=cache is not None)  # fmt: skip
         rows.append(row)
         print(row, flush=True)
         append_rows(pathlib.Path(args.out), [row])  # each row as it comes: a killed run keeps what it has
