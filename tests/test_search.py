@@ -1,11 +1,13 @@
-"""End to end: `mjxdart throw` on a small budget writes a valid plan that `simulate` reproduces, warm starts (slow); bad warm states are refused."""
+"""End to end: `mjxdart throw` on a small budget writes a valid plan that `simulate` reproduces, warm starts (slow); bad warm states are refused; the converged lane pick."""
 
 import json
 
+import numpy as np
 import pytest
 
 from mjxdart import cli
 from mjxdart.io import plan_io
+from mjxdart.optim import search
 
 
 @pytest.mark.slow
@@ -300,3 +302,64 @@ def test_closed_loop_keeps_invalid_lanes_out_of_the_rollout_batch():
     # the invalid lane keeps its old (invalid) result; the valid ones improved
     np.testing.assert_allclose(err, [0.01, np.inf, 0.02])
     assert np.isnan(np.asarray(best_p.v_release[1])).all() and stats["rollouts"] == k
+
+
+def _fake_check(lanes: dict, calls: list):
+    """A stand-in for convergence.check_plan over plan dicts {"lane": i}: lanes[i] = (converged,
+    converged error m, 4 ms pads' hit (2,) m). Records (lane, pad_sensitivity) per call."""
+
+    def check_plan(d, pad_sensitivity=True):
+        ok, err, soft = lanes[d["lane"]]
+        calls.append((d["lane"], pad_sensitivity))
+        pads = {"substeps": 16, "pad_time_constant_s": 4e-3, "hit_board_m": list(soft),
+                "shift_m": float(np.linalg.norm(np.asarray(soft) - np.array([err, 0.0])))} if pad_sensitivity else None  # fmt: skip
+        return {"converged": ok, "converged_error_m": err, "halving_shift_m": 1e-4, "recorded_shift_m": 1e-4,
+                "pad_sensitivity": pads, "hits": [], "plan_step_s": 1.25e-4, "reference_step_s": 3.125e-5,
+                "converged_score": "", "converged_hit_board_m": [err, 0.0], "control_period_s": 1e-3,
+                "reference_substeps": 32}  # fmt: skip
+
+    return check_plan
+
+
+@pytest.mark.parametrize("pad_pick", [True, False])
+def test_the_converged_lane_pick_weighs_the_pad_models(monkeypatch, pad_pick):
+    """With pad_pick the check runs every candidate lane with the soft-pad replay and keeps the
+    converged lane whose worse miss over the two pad models is smallest (lane 2: 0.9 / 3 mm), not
+    the most accurate one (lane 0: 0.5 / 9 mm); a lane whose soft-pad replay misses the board (3) is
+    worst. Without it the first converged lane is kept after one check."""
+    from types import SimpleNamespace
+
+    from mjxdart.reference import convergence
+
+    lanes = {0: (True, 5e-4, (9e-3, 0.0)), 1: (False, 2e-4, (1e-3, 0.0)), 2: (True, 9e-4, (0.0, 3e-3)),
+             3: (True, 4e-4, (np.nan, np.nan))}  # fmt: skip
+    calls = []
+    monkeypatch.setattr(convergence, "check_plan", _fake_check(lanes, calls))
+    monkeypatch.setattr(search, "lane_plan_dict", lambda c, p, h: {"lane": int(p["id"])})
+    c = SimpleNamespace(options=search.SearchOptions(check_lanes=4, pad_pick=pad_pick))
+    params_k, results = {"id": np.arange(4)}, SimpleNamespace(hit_board=np.zeros((4, 2)))
+    stats, lines = {}, []
+    j = search._converged_lane(c, params_k, results, np.arange(4), 7, stats, lines.append)
+    if pad_pick:
+        assert j == 2 and calls == [(0, True), (1, True), (2, True), (3, True)]
+        pick = stats["converged_pick"]
+        assert pick["lane"] == 2 and pick["tried"] == 4 and pick["converged"]
+        assert pick["worst_pad_miss_mm"] == pytest.approx(3.0) and pick["pad_sensitivity_mm"] is not None
+        assert "kept lane #2 of 4" in lines[-1]
+    else:
+        assert j == 0 and calls == [(0, False)] and stats["converged_pick"] == {"tried": 1, "lane": 0, "converged": True}
+
+
+def test_the_converged_lane_pick_keeps_the_given_lane_when_none_converges(monkeypatch):
+    from types import SimpleNamespace
+
+    from mjxdart.reference import convergence
+
+    lanes = {i: (False, 1e-3, (1e-3, 0.0)) for i in range(3)}
+    monkeypatch.setattr(convergence, "check_plan", _fake_check(lanes, []))
+    monkeypatch.setattr(search, "lane_plan_dict", lambda c, p, h: {"lane": int(p["id"])})
+    c = SimpleNamespace(options=search.SearchOptions(check_lanes=2))
+    stats = {}
+    j = search._converged_lane(c, {"id": np.arange(3)}, SimpleNamespace(hit_board=np.zeros((3, 2))), np.arange(3), 1,
+                               stats, lambda s: None)  # fmt: skip
+    assert j == 1 and stats["converged_pick"] == {"tried": 2, "lane": 1, "converged": False}

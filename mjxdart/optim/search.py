@@ -126,6 +126,11 @@ class SearchOptions:
         accurate first, and the first that passes it is kept (0: off; the kept lane is then the most
         accurate clean one, as the check after the search may flag): a lane clean at the search's
         step can still land far off in the converged physics.
+      pad_pick: with check_lanes, every one of those lanes is checked with the pad-sensitivity replay
+        too (4 ms pad contacts instead of 2 ms, convergence.check_plan's pad_sensitivity) and the
+        converged lane whose worse miss over the two pad models is smallest is kept
+        (convergence.worst_pad_miss_m): the throw that a gripper with other pads still lands. False:
+        the first converged lane (fewer replays, ~1-3 s a lane on a CPU).
       verbose: progress lines carry every lane's error (and limit excess) array; without it one
         line per stage gives the best lane and how many lanes are within ACCEPT_ERROR and clean.
       unload_torque: ('unloaded' kind) the share of the torque limits the release NLP lets the unloaded
@@ -157,6 +162,7 @@ class SearchOptions:
     physics_substeps: int = 8
     unload_torque: float | None = 0.9
     check_lanes: int = 4
+    pad_pick: bool = True
     verbose: bool = False
 
     def __post_init__(self):
@@ -903,22 +909,39 @@ def lane_plan_dict(c: Candidates, params: trajectory.ThrowParams, hit_board) -> 
 
 
 def _converged_lane(c: Candidates, params_k, results, order, j: int, stats: dict, progress) -> int:
-    """SearchOptions.check_lanes: the first lane of `order` (indices, best first) whose throw passes the
-    converged-physics check, trying at most check_lanes of them; `j` if none does (or none is given).
-    stats["converged_pick"]: {"tried", "lane", "converged"}."""
+    """SearchOptions.check_lanes: a lane of `order` (indices, best first) whose throw passes the
+    converged-physics check, trying at most check_lanes of them: the first that passes, or with
+    SearchOptions.pad_pick the one whose worse miss over the two pad models is smallest; `j` if none
+    passes (or none is given). stats["converged_pick"]: {"tried", "lane", "converged"} and, with
+    pad_pick and a converged lane, "worst_pad_miss_mm" and "pad_sensitivity_mm" of the kept lane."""
     from mjxdart.reference import convergence
 
-    tried = 0
+    pads = bool(c.options.pad_pick)
+    tried, kept = 0, None  # kept: (worst miss over the pad models m, lane, its check)
     for i in [int(x) for x in order[: c.options.check_lanes]]:
         tried += 1
         d = lane_plan_dict(c, _lane(params_k, i), np.asarray(results.hit_board[i]))
-        check = convergence.check_plan(d, pad_sensitivity=False)  # the kept plan's own check reports it
+        check = convergence.check_plan(d, pad_sensitivity=pads)
         progress(f"lane #{i}: {convergence.describe(check)}")
-        if check["converged"]:
+        if not check["converged"]:
+            continue
+        if not pads:
             stats["converged_pick"] = {"tried": tried, "lane": i, "converged": True}
             return i
-    stats["converged_pick"] = {"tried": tried, "lane": j, "converged": False}
-    return j
+        worst = convergence.worst_pad_miss_m(check)
+        if kept is None or worst < kept[0]:
+            kept = (worst, i, check)
+    if kept is None:
+        stats["converged_pick"] = {"tried": tried, "lane": j, "converged": False}
+        return j
+    worst, i, check = kept
+    shift = convergence.pad_sensitivity_mm(check)
+    stats["converged_pick"] = {"tried": tried, "lane": i, "converged": True,
+                               "worst_pad_miss_mm": worst * 1e3 if np.isfinite(worst) else None,
+                               "pad_sensitivity_mm": shift}  # fmt: skip
+    progress(f"kept lane #{i} of {tried} checked: the smallest worse miss over 2 and 4 ms pads, "
+             + ("none within the board" if not np.isfinite(worst) else f"{worst * 1e3:.1f} mm"))  # fmt: skip
+    return i
 
 
 def is_clean(plan: ThrowPlan, result: rollout.ThrowResult) -> bool:

@@ -113,6 +113,17 @@ def pad_sensitivity_mm(check: dict) -> float | None:
     return pads["shift_m"] * 1e3
 
 
+def worst_pad_miss_m(check: dict) -> float:
+    """The larger miss of a check's two pad models, m: the nominal pads' converged hit and the 4 ms
+    pads' hit at the halved step (inf where either missed the board or the soft replay was not run).
+    A throw a gripper with other pads still lands has both small."""
+    pads = check.get("pad_sensitivity")
+    if not pads:
+        return float("inf")
+    misses = np.array([check["converged_error_m"], np.linalg.norm(np.asarray(pads["hit_board_m"], float))], float)
+    return float(misses.max()) if np.all(np.isfinite(misses)) else float("inf")  # max() of Python skips a NaN
+
+
 def annotate(d: dict, check: dict) -> dict:
     """d (a plan dict) with the check stored as `simulated.convergence` and the flag
     `simulated.unconverged`; returns d."""
