@@ -1,0 +1,69 @@
+"""Fewer Newton iterations at the converged step (issue 48's "the constraint machinery made cheaper"):
+how far does each plan's hit move when the contact solver's iteration caps are lowered?
+
+Each plan's stored commands (held over their 1 ms control period) run in C MuJoCo float64 at 1/8 ms with
+the scene's solver options and with lowered `opt.iterations` / `opt.ls_iterations`; the hit is compared
+with the scene's own caps at the same step. A cap the hit does not notice would be a cheaper step for
+free; the pads' solve needs more than one or two iterations at this step.
+
+Run: python experiments/solver_iterations.py PLAN.json [...]
+Writes experiments/results/solver_iterations_cpu.json and prints the table (mm).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import tempfile
+
+import numpy as np
+
+from mjxdart.io import plan_io
+from mjxdart.physics import board as board_mod
+from mjxdart.physics import drag as drag_mod
+from mjxdart.reference import c_reference
+from mjxdart.runtime.process import configure_process
+
+configure_process()
+
+RESULTS = pathlib.Path(__file__).resolve().parent / "results" / "solver_iterations_cpu.json"
+CAPS = ((10, None), (5, None), (3, None), (2, None), (1, None), (10, 1))  # (iterations, ls_iterations or scene's)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("plans", nargs="+")
+    ap.add_argument("--substeps", type=int, default=8, help="physics steps per control period (default 8)")
+    ap.add_argument("--out", default=str(RESULTS))
+    args = ap.parse_args()
+    rows = []
+    for path in args.plans:
+        d = plan_io.read_plan(path)
+        ctrl, qpos0 = np.asarray(d["actuator_commands"]["ctrl"]), np.asarray(d["initial_state"]["qpos"])
+        period = float(d["actuator_commands"]["period"])
+        board = board_mod.BoardPose(centre=np.asarray(d["board"]["centre"]), rot=np.asarray(d["board"]["rot"]))
+        drag = drag_mod.from_plan(d)
+        with tempfile.TemporaryDirectory() as tmp:
+            scene = c_reference.scene_variant(tmp, period / args.substeps)
+            opt = scene.mj_model.opt
+            own = (int(opt.iterations), int(opt.ls_iterations))
+            base = c_reference.c_mujoco_hit(scene, ctrl, qpos0, board, drag, hold=args.substeps)[0]
+            print(f"{path}: scene's caps {own[0]} / {own[1]} (iterations / line search), 1/{args.substeps} ms: "
+                  f"{np.linalg.norm(base) * 1e3:.2f} mm from the bull")  # fmt: skip
+            for iters, ls in CAPS:
+                opt.iterations, opt.ls_iterations = iters, ls if ls is not None else own[1]
+                hit = c_reference.c_mujoco_hit(scene, ctrl, qpos0, board, drag, hold=args.substeps)[0]
+                row = {"plan": str(path), "substeps": args.substeps, "iterations": int(opt.iterations),
+                       "ls_iterations": int(opt.ls_iterations), "hit_board_m": hit.tolist(),
+                       "error_mm": float(np.linalg.norm(hit) * 1e3),
+                       "shift_from_scene_caps_mm": float(np.linalg.norm(hit - base) * 1e3)}  # fmt: skip
+                rows.append(row)
+                print(f"  iterations {row['iterations']:2d}, line search {row['ls_iterations']:2d}: "
+                      f"{row['error_mm']:.2f} mm from the bull, moved {row['shift_from_scene_caps_mm']:.3f} mm")  # fmt: skip
+            opt.iterations, opt.ls_iterations = own
+    pathlib.Path(args.out).write_text(json.dumps(rows, indent=1, allow_nan=True))
+
+
+if __name__ == "__main__":
+    main()
