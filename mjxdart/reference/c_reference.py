@@ -116,7 +116,7 @@ def drag_row_float64(model: drag_mod.DragModel, rot: np.ndarray, lin_vel_world: 
 
 def c_mujoco_hit(scene, ctrl: np.ndarray, qpos0: np.ndarray, board: board_mod.BoardPose, drag, t_max: float = 2.0,
                  trace: list | None = None, trace_every: float = 0.01, hold: int = 1,
-                 qvel0: np.ndarray | None = None):  # fmt: skip
+                 qvel0: np.ndarray | None = None, on_step=None):  # fmt: skip
     """Float64 C MuJoCo run of a command series (N, nu), each row held for `hold` steps of the scene's
     timestep (zero-order hold: a command series of control period hold x timestep; the last row held
     after the end), the drag (drag_row_float64) on the dart every step, until the
@@ -124,7 +124,8 @@ def c_mujoco_hit(scene, ctrl: np.ndarray, qpos0: np.ndarray, board: board_mod.Bo
 
     Returns (hit (2,) m in board coordinates or NaN, time of the crossing s, last pad contact s).
     With `trace` (a list), appends every trace_every s a tuple (t s, arm q (7,) rad, arm qdot (7,)
-    rad/s, dart [v; omega] (6,) world m/s and rad/s, number of contacts)."""
+    rad/s, dart [v; omega] (6,) world m/s and rad/s, number of contacts). on_step(d), if given, is
+    called with the MjData after every mj_step (to read d.solver_niter, say; it must not write d)."""
     m, ix = scene.mj_model, scene.index
     dt = m.opt.timestep
     d = mujoco.MjData(m)
@@ -148,6 +149,8 @@ def c_mujoco_hit(scene, ctrl: np.ndarray, qpos0: np.ndarray, board: board_mod.Bo
         d.xfrc_applied[ix.dart_body] = drag_row_float64(drag, R, d.qvel[va : va + 3], d.qvel[va + 3 : va + 6])
         tip_prev = d.site_xpos[ix.tip_site].copy()
         mujoco.mj_step(m, d)  # its collision stage saw the state at k dt
+        if on_step is not None:
+            on_step(d)
         if d.ncon:
             last_contact = k * dt
         mujoco.mj_kinematics(m, d)  # mj_step leaves the poses of the state before it
