@@ -109,6 +109,39 @@ def test_the_check_flags_what_the_step_decides(monkeypatch, hits, recorded, conv
     assert "UNCONVERGED" in convergence.describe(check) or converged
 
 
+def test_held_replays_are_not_run_twice_on_the_same_inputs(monkeypatch, tmp_path):
+    """held_hits keeps this process's replays (the search's lane check, then the kept plan's own check):
+    the same plan gives the same rows without stepping again; any other command, board, drag
+    parameter, step or pad variant is stepped afresh; the rows handed out are copies."""
+    calls = []
+
+    def fake_hit(scene, ctrl, qpos0, board, drag, hold=1):
+        calls.append((float(ctrl.sum()), float(board.centre[0]), float(drag.air_density), hold, scene))
+        return np.array([1e-3 * len(calls), 0.0]), 0.5, 0.3
+
+    monkeypatch.setattr(c_reference, "_REPLAYS", {})
+    monkeypatch.setattr(c_reference, "c_mujoco_hit", fake_hit)
+    monkeypatch.setattr(c_reference, "scene_variant", lambda directory, dt, **variant: (dt, tuple(variant.items())))
+
+    def plan(ctrl0=0.1, x=2.0, rho=1.2):
+        return {"actuator_commands": {"period": 0.001, "ctrl": [[ctrl0, 0.2], [0.3, 0.4]]},
+                "scene": {"timestep": 0.001, "physics_substeps": 8}, "initial_state": {"qpos": [0.0, 0.5]},
+                "board": {"centre": [x, 0.0, 1.5], "rot": np.eye(3).tolist()},
+                "drag": {"model": "WeathervaneDrag", "parameters": {"air_density": rho}}}  # fmt: skip
+
+    first = c_reference.held_hits(plan(), [8, 16], tmp_path)
+    assert len(calls) == 2
+    first[0]["hit_board_m"][0] = 99.0  # a caller's edit must not reach the kept row
+    again = c_reference.held_hits(plan(), [16, 8], tmp_path)
+    assert len(calls) == 2 and again[1]["hit_board_m"] == [1e-3, 0.0] and again[0]["substeps"] == 16
+    for other in (plan(ctrl0=0.1 + 1e-12), plan(x=2.1), plan(rho=1.1)):
+        c_reference.held_hits(other, [8], tmp_path)
+    c_reference.held_hits(plan(), [32], tmp_path)
+    c_reference.held_hits(plan(), [8], tmp_path, pad_time_constant=0.004)
+    assert len(calls) == 7
+    assert calls[-1][4] == (0.001 / 8, (("pad_time_constant", 0.004),))
+
+
 def test_step_counts():
     assert convergence.step_counts(1) == (1, 2, 16)
     assert convergence.step_counts(8) == (8, 16, 32)

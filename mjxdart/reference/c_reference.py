@@ -11,6 +11,9 @@ tests/test_convergence.py).
 from __future__ import annotations
 
 import argparse
+import copy
+import dataclasses
+import hashlib
 import json
 import os
 import pathlib
@@ -93,7 +96,7 @@ def drag_row_float64(model: drag_mod.DragModel, rot: np.ndarray, lin_vel_world: 
     The same physics as mjxdart.physics.drag.xfrc_applied_world (its module docstring: the weathervane
     model and Eq. (1)), written again in NumPy float64 so that the C reference does not run the JAX
     model it checks; one C step here costs ~16 us, a jitted JAX call per step cost ~64 us and was
-    half of a 1/32 ms replay. tests/test_c_reference.py holds the two to 1e-12."""
+    half of a 1/32 ms replay. tests/test_drag.py holds the two to 1e-12."""
     R = np.asarray(rot, np.float64)
     w = np.asarray(ang_vel_body, np.float64)
     v = R.T @ (np.asarray(lin_vel_world, np.float64) - np.asarray(model.wind, np.float64))
@@ -194,6 +197,23 @@ def _hit_row(hit: np.ndarray, t_hit: float, t_contact: float) -> dict:
             "ring": ring, "t_hit_s": t_hit, "last_pad_contact_s": t_contact}  # fmt: skip
 
 
+# held_hits' replays of this process, by what determines them (_replay_key): the search checks its
+# best lanes and the caller then checks the kept plan, the same commands, again.
+_REPLAYS: dict[tuple, dict] = {}
+_REPLAYS_KEPT = 256  # oldest dropped beyond this (a row is ~1 kB)
+
+
+def _replay_key(ctrl: np.ndarray, qpos0: np.ndarray, period: float, board: board_mod.BoardPose, drag, n: int,
+                variant: dict) -> tuple:  # fmt: skip
+    """Everything a held replay's hit depends on: the command series and initial state (hashed bytes),
+    the control period s, the board pose, the drag model's type and parameters, the substeps n and the
+    scene variant's options (the scene is the bundled one, scene_variant)."""
+    params = tuple((f.name, np.asarray(getattr(drag, f.name), np.float64).tobytes()) for f in dataclasses.fields(drag))
+    arrays = (ctrl, qpos0, np.asarray(board.centre, np.float64), np.asarray(board.rot, np.float64))
+    digest = hashlib.sha256(b"".join(np.ascontiguousarray(a).tobytes() + str(a.shape).encode() for a in arrays))
+    return (digest.hexdigest(), float(period), type(drag).__name__, params, int(n), tuple(sorted(variant.items())))
+
+
 def held_hits(d: dict, substeps, directory: str | pathlib.Path, progress=None, drag=None, **variant) -> list[dict]:
     """A saved plan's own command series (a validated plan dict, plan_io.read_plan: its stored
     `actuator_commands.ctrl`, one row per control period, and `initial_state.qpos`) replayed in C
@@ -203,7 +223,8 @@ def held_hits(d: dict, substeps, directory: str | pathlib.Path, progress=None, d
     variant: scene_variant's contact options (pad_time_constant, pad_solimp, friction_scale, cone), a
     sensitivity check of the contact model rather than of the step.
     Returns per n {"substeps", "step_s", "hit_board_m" (2,) or NaN, "error_m", "points", "sector",
-    "ring", "t_hit_s", "last_pad_contact_s"}."""
+    "ring", "t_hit_s", "last_pad_contact_s"}. A replay this process already ran on the same inputs
+    (_replay_key) is not run again: its row is returned (a copy)."""
     ctrl = np.asarray(d["actuator_commands"]["ctrl"], np.float64)
     qpos0 = np.asarray(d["initial_state"]["qpos"], np.float64)
     period = float(d["actuator_commands"].get("period", d["scene"]["timestep"]))
@@ -212,10 +233,17 @@ def held_hits(d: dict, substeps, directory: str | pathlib.Path, progress=None, d
     out = []
     for n in substeps:
         dt = period / int(n)
+        key = _replay_key(ctrl, qpos0, period, board, drag, int(n), variant)
         if progress is not None:
-            progress(f"C MuJoCo float64, commands held {period * 1e3:g} ms, physics step {dt * 1e3:g} ms")
-        scene = scene_variant(directory, dt, **variant)
-        out.append({"substeps": int(n), "step_s": dt, **_hit_row(*c_mujoco_hit(scene, ctrl, qpos0, board, drag, hold=int(n)))})
+            progress(f"C MuJoCo float64, commands held {period * 1e3:g} ms, physics step {dt * 1e3:g} ms"
+                     + ("" if key not in _REPLAYS else ": replayed earlier in this process"))  # fmt: skip
+        if key not in _REPLAYS:
+            scene = scene_variant(directory, dt, **variant)
+            row = {"substeps": int(n), "step_s": dt, **_hit_row(*c_mujoco_hit(scene, ctrl, qpos0, board, drag, hold=int(n)))}
+            while len(_REPLAYS) >= _REPLAYS_KEPT:
+                _REPLAYS.pop(next(iter(_REPLAYS)))
+            _REPLAYS[key] = row
+        out.append(copy.deepcopy(_REPLAYS[key]))  # callers may edit their rows
     return out
 
 
