@@ -90,8 +90,8 @@ def test_a_split_that_does_not_divide_the_starts_is_refused(nlp):
 def test_a_child_whose_parent_was_killed_ends_itself():
     """A SIGKILLed `mjxdart throw` cannot kill its NLP children: each watches its parent and exits."""
     child = (
-        "import os, sys, time; from mjxdart.planning import nlp_processes as n; "
-        "n._exit_when_orphaned(os.getppid(), 0.05); print('ready', flush=True); time.sleep(60)"
+        "import os, sys, time; from mjxdart.runtime import process; "
+        "process.exit_when_orphaned(os.getppid(), 0.05); print('ready', flush=True); time.sleep(60)"
     )
     parent = (
         "import subprocess, sys, os; "

@@ -333,8 +333,9 @@ def test_the_converged_lane_pick_weighs_the_pad_models(monkeypatch, pad_pick):
 
     lanes = {0: (True, 5e-4, (9e-3, 0.0)), 1: (False, 2e-4, (1e-3, 0.0)), 2: (True, 9e-4, (0.0, 3e-3)),
              3: (True, 4e-4, (np.nan, np.nan))}  # fmt: skip
-    calls = []
+    calls, prefetched = [], []
     monkeypatch.setattr(convergence, "check_plan", _fake_check(lanes, calls))
+    monkeypatch.setattr(convergence, "prefetch_checks", lambda ds: prefetched.append([d["lane"] for d in ds]) or 0)
     monkeypatch.setattr(search, "lane_plan_dict", lambda c, p, h: {"lane": int(p["id"])})
     c = SimpleNamespace(options=search.SearchOptions(check_lanes=4, pad_pick=pad_pick))
     params_k, results = {"id": np.arange(4)}, SimpleNamespace(hit_board=np.zeros((4, 2)))
@@ -342,12 +343,14 @@ def test_the_converged_lane_pick_weighs_the_pad_models(monkeypatch, pad_pick):
     j = search._converged_lane(c, params_k, results, np.arange(4), 7, stats, lines.append)
     if pad_pick:
         assert j == 2 and calls == [(0, True), (1, True), (2, True), (3, True)]
+        assert prefetched == [[0, 1, 2, 3]]  # every lane's replays at once, before the checks read them
         pick = stats["converged_pick"]
         assert pick["lane"] == 2 and pick["tried"] == 4 and pick["converged"]
         assert pick["worst_pad_miss_mm"] == pytest.approx(3.0) and pick["pad_sensitivity_mm"] is not None
         assert "kept lane #2 of 4" in lines[-1]
     else:
         assert j == 0 and calls == [(0, False)] and stats["converged_pick"] == {"tried": 1, "lane": 0, "converged": True}
+        assert prefetched == []  # the first converged lane ends it: no replays run ahead
 
 
 def test_the_converged_lane_pick_keeps_the_given_lane_when_none_converges(monkeypatch):
@@ -357,6 +360,7 @@ def test_the_converged_lane_pick_keeps_the_given_lane_when_none_converges(monkey
 
     lanes = {i: (False, 1e-3, (1e-3, 0.0)) for i in range(3)}
     monkeypatch.setattr(convergence, "check_plan", _fake_check(lanes, []))
+    monkeypatch.setattr(convergence, "prefetch_checks", lambda ds: 0)
     monkeypatch.setattr(search, "lane_plan_dict", lambda c, p, h: {"lane": int(p["id"])})
     c = SimpleNamespace(options=search.SearchOptions(check_lanes=2))
     stats = {}

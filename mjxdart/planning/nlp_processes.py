@@ -24,8 +24,9 @@ the starts by float32 rounding: another width is another compilation.
 A worker that fails (cannot start, dies, writes no result) costs time, not the result: its chunk is
 solved in the parent afterwards, with a warning that quotes the worker's stderr, and the worker is
 dropped. Workers busy when the parent is interrupted are killed, idle ones when it exits (atexit),
-and each ends itself within a second if the parent is killed (a killed parent leaves its
-temporary directory, mjxdart-nlp-*, a few kB of pickled inputs, in the system's temporary folder).
+and each ends itself within a second if the parent is killed (runtime.process.exit_when_orphaned;
+a killed parent leaves its temporary directory, mjxdart-nlp-*, a few kB of pickled inputs, in the
+system's temporary folder).
 """
 
 from __future__ import annotations
@@ -40,7 +41,6 @@ import subprocess
 import sys
 import tempfile
 import threading
-import time
 import traceback
 import warnings
 
@@ -49,7 +49,7 @@ import jax.numpy as jnp
 
 from mjxdart.physics import flight, kinematics
 from mjxdart.planning import release
-from mjxdart.runtime import compile_cache, cpu_cores
+from mjxdart.runtime import compile_cache, cpu_cores, process
 
 _PACKAGE_ROOT = pathlib.Path(__file__).resolve().parents[2]  # the directory that holds mjxdart/
 
@@ -238,23 +238,11 @@ def solve_in_processes(
     return jax.tree.map(lambda *xs: jnp.concatenate([jnp.asarray(x) for x in xs]), *results)
 
 
-def _exit_when_orphaned(parent: int, period_s: float = 1.0) -> None:
-    """A daemon thread that ends this process once its parent has gone (a SIGKILLed `mjxdart throw`
-    cannot kill its workers): no orphan goes on solving for nobody."""
-
-    def watch():
-        while os.getppid() == parent:
-            time.sleep(period_s)
-        os._exit(3)
-
-    threading.Thread(target=watch, daemon=True).start()
-
-
 def _serve(parent: int) -> None:
     """A worker's loop: for each line "IN OUT" on stdin, solves the pickled chunk in IN (the inputs of
     solve_in_processes), writes its StartResults to OUT and answers "ok"; ends at the end of stdin.
     A job that raises ends the worker (traceback on stderr): the parent solves that chunk itself."""
-    _exit_when_orphaned(parent)
+    process.exit_when_orphaned(parent)
     solvers, cache_dir = {}, None
     jax.devices()  # the CPU client's start, while the parent is still on its way to the NLP
     while line := sys.stdin.readline():

@@ -214,6 +214,50 @@ def _replay_key(ctrl: np.ndarray, qpos0: np.ndarray, period: float, board: board
     return (digest.hexdigest(), float(period), type(drag).__name__, params, int(n), tuple(sorted(variant.items())))
 
 
+def _held_inputs(d: dict, drag=None) -> tuple:
+    """(ctrl (N, nu), qpos0 (nq,), control period s, BoardPose, drag model) of a plan dict, float64."""
+    ctrl = np.asarray(d["actuator_commands"]["ctrl"], np.float64)
+    qpos0 = np.asarray(d["initial_state"]["qpos"], np.float64)
+    period = float(d["actuator_commands"].get("period", d["scene"]["timestep"]))
+    board = board_mod.BoardPose(centre=np.asarray(d["board"]["centre"], np.float64), rot=np.asarray(d["board"]["rot"], np.float64))
+    return ctrl, qpos0, period, board, drag if drag is not None else drag_mod.from_plan(d)
+
+
+def held_replay(directory: str | pathlib.Path, ctrl: np.ndarray, qpos0: np.ndarray, period: float,
+                board: board_mod.BoardPose, drag, n: int, variant: dict) -> tuple:  # fmt: skip
+    """One held replay, not memoized: the commands held over n physics steps of period / n on the
+    scene variant (written into `directory`). Returns c_mujoco_hit's (hit (2,) m, t_hit s, last
+    contact s); replay_row makes held_hits' row of it. No jax runs here (a worker process may run it)."""
+    scene = scene_variant(directory, period / int(n), **variant)
+    return c_mujoco_hit(scene, ctrl, qpos0, board, drag, hold=int(n))
+
+
+def replay_row(n: int, period: float, replay: tuple) -> dict:
+    """held_hits' row for n substeps of `period` from held_replay's result."""
+    return {"substeps": int(n), "step_s": period / int(n), **_hit_row(*replay)}
+
+
+def missing_replays(d: dict, substeps, drag=None, **variant) -> list[tuple[tuple, tuple]]:
+    """The held replays of held_hits(d, substeps, drag=drag, **variant) that this process has not run:
+    (memo key, held_replay's arguments after `directory`) each, for a caller that runs them
+    elsewhere (mjxdart.reference.replay_pool) and hands replay_row's rows to remember_replay."""
+    ctrl, qpos0, period, board, drag = _held_inputs(d, drag)
+    out = []
+    for n in substeps:
+        key = _replay_key(ctrl, qpos0, period, board, drag, int(n), variant)
+        if key not in _REPLAYS and all(key != k for k, _ in out):
+            out.append((key, (ctrl, qpos0, period, board, drag, int(n), dict(variant))))
+    return out
+
+
+def remember_replay(key: tuple, row: dict) -> None:
+    """Keeps a held replay's row under its memo key (missing_replays), the oldest dropped past
+    _REPLAYS_KEPT."""
+    while len(_REPLAYS) >= _REPLAYS_KEPT:
+        _REPLAYS.pop(next(iter(_REPLAYS)))
+    _REPLAYS[key] = row
+
+
 def held_hits(d: dict, substeps, directory: str | pathlib.Path, progress=None, drag=None, **variant) -> list[dict]:
     """A saved plan's own command series (a validated plan dict, plan_io.read_plan: its stored
     `actuator_commands.ctrl`, one row per control period, and `initial_state.qpos`) replayed in C
@@ -223,26 +267,17 @@ def held_hits(d: dict, substeps, directory: str | pathlib.Path, progress=None, d
     variant: scene_variant's contact options (pad_time_constant, pad_solimp, friction_scale, cone), a
     sensitivity check of the contact model rather than of the step.
     Returns per n {"substeps", "step_s", "hit_board_m" (2,) or NaN, "error_m", "points", "sector",
-    "ring", "t_hit_s", "last_pad_contact_s"}. A replay this process already ran on the same inputs
-    (_replay_key) is not run again: its row is returned (a copy)."""
-    ctrl = np.asarray(d["actuator_commands"]["ctrl"], np.float64)
-    qpos0 = np.asarray(d["initial_state"]["qpos"], np.float64)
-    period = float(d["actuator_commands"].get("period", d["scene"]["timestep"]))
-    board = board_mod.BoardPose(centre=np.asarray(d["board"]["centre"], np.float64), rot=np.asarray(d["board"]["rot"], np.float64))
-    drag = drag if drag is not None else drag_mod.from_plan(d)
+    "ring", "t_hit_s", "last_pad_contact_s"}. A replay this process already ran (or was handed,
+    remember_replay) on the same inputs (_replay_key) is not run again: its row is returned (a copy)."""
+    ctrl, qpos0, period, board, drag = _held_inputs(d, drag)
     out = []
     for n in substeps:
-        dt = period / int(n)
         key = _replay_key(ctrl, qpos0, period, board, drag, int(n), variant)
         if progress is not None:
-            progress(f"C MuJoCo float64, commands held {period * 1e3:g} ms, physics step {dt * 1e3:g} ms"
+            progress(f"C MuJoCo float64, commands held {period * 1e3:g} ms, physics step {period / int(n) * 1e3:g} ms"
                      + ("" if key not in _REPLAYS else ": replayed earlier in this process"))  # fmt: skip
         if key not in _REPLAYS:
-            scene = scene_variant(directory, dt, **variant)
-            row = {"substeps": int(n), "step_s": dt, **_hit_row(*c_mujoco_hit(scene, ctrl, qpos0, board, drag, hold=int(n)))}
-            while len(_REPLAYS) >= _REPLAYS_KEPT:
-                _REPLAYS.pop(next(iter(_REPLAYS)))
-            _REPLAYS[key] = row
+            remember_replay(key, replay_row(n, period, held_replay(directory, ctrl, qpos0, period, board, drag, n, variant)))
         out.append(copy.deepcopy(_REPLAYS[key]))  # callers may edit their rows
     return out
 

@@ -104,6 +104,27 @@ def check_plan(d: dict, reference_substeps: int = REFERENCE_SUBSTEPS, progress=N
     }
 
 
+def prefetch_checks(ds: list[dict], reference_substeps: int = REFERENCE_SUBSTEPS, pad_sensitivity: bool = True,
+                    workers: int | None = None) -> int:  # fmt: skip
+    """Runs the replays that check_plan of each plan dict in `ds` will need, in worker processes at
+    once (mjxdart.reference.replay_pool, up to `workers`, default the available cores), so that
+    those checks then read them from held_hits' memo. Returns how many replays ran there (0: the
+    checks will step them here, as without it)."""
+    from mjxdart.reference import c_reference, replay_pool
+
+    jobs, keys = [], set()
+    for d in ds:
+        n, n2, nr = step_counts(int(d["scene"].get("physics_substeps", 1)), reference_substeps)
+        wanted = c_reference.missing_replays(d, [n, n2, nr])
+        if pad_sensitivity:
+            wanted += c_reference.missing_replays(d, [n2], pad_time_constant=SOFT_PAD_TIME_CONSTANT_S)
+        for key, args in wanted:
+            if key not in keys:
+                keys.add(key)
+                jobs.append((key, args))
+    return replay_pool.prefetch(jobs, workers)
+
+
 def pad_sensitivity_mm(check: dict) -> float | None:
     """A check's pad sensitivity (the soft-pad replay's shift), mm; None where it was not run or a
     replay missed the board."""

@@ -5,6 +5,10 @@ the matmul precision in scope at its entry points); a program that owns its proc
 
 from __future__ import annotations
 
+import os
+import threading
+import time
+
 from mjxdart._xla_env import configure_xla_flags
 from mjxdart.runtime import precision
 
@@ -17,3 +21,15 @@ def configure_process() -> None:
     import jax
 
     jax.config.update("jax_default_matmul_precision", precision.MATMUL_PRECISION)
+
+
+def exit_when_orphaned(parent: int, period_s: float = 1.0) -> None:
+    """Starts a daemon thread that ends this process once its parent (pid) has gone: a worker process
+    whose parent was SIGKILLed (which cannot kill its workers) does not go on working for nobody."""
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(period_s)
+        os._exit(3)
+
+    threading.Thread(target=watch, daemon=True).start()
