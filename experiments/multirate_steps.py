@@ -23,7 +23,6 @@ import numpy as np
 
 from mjxdart.io import plan_io
 from mjxdart.physics import board as board_mod
-from mjxdart.physics import drag as drag_mod
 from mjxdart.reference import c_reference
 from mjxdart.runtime.process import configure_process
 
@@ -71,10 +70,7 @@ def main() -> None:
     rows = []
     for path in args.plans:
         d = plan_io.read_plan(path)
-        ctrl, qpos0 = np.asarray(d["actuator_commands"]["ctrl"]), np.asarray(d["initial_state"]["qpos"])
-        period = float(d["actuator_commands"]["period"])
-        board = board_mod.BoardPose(centre=np.asarray(d["board"]["centre"]), rot=np.asarray(d["board"]["rot"]))
-        drag = drag_mod.from_plan(d)
+        ctrl, qpos0, period, board, drag = c_reference.held_inputs(d)
         p = d["trajectory"]["params"]
         k_open = int((p["t_up"] + p["t_coast"] / 2 - p["open_lead"]) / period)
         with tempfile.TemporaryDirectory() as tmp:

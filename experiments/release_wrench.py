@@ -36,8 +36,6 @@ import mujoco
 import numpy as np
 
 from mjxdart.io import plan_io
-from mjxdart.physics import board as board_mod
-from mjxdart.physics import drag as drag_mod
 from mjxdart.reference import c_reference
 from mjxdart.runtime.process import configure_process
 
@@ -121,11 +119,7 @@ def hit_mm(scene, ctrl, k0: int, hold: int, qpos: np.ndarray, qvel: np.ndarray, 
 
 def decompose(d: dict, substeps: int, tmp: str) -> dict:
     """The 4 ms pads' hit shift split into the dart's translation and rotation at a common state."""
-    ctrl = np.asarray(d["actuator_commands"]["ctrl"], np.float64)
-    qpos0 = np.asarray(d["initial_state"]["qpos"], np.float64)
-    period = float(d["actuator_commands"]["period"])
-    board = board_mod.BoardPose(centre=np.asarray(d["board"]["centre"], np.float64), rot=np.asarray(d["board"]["rot"], np.float64))
-    drag = drag_mod.from_plan(d)
+    ctrl, qpos0, period, board, drag = c_reference.held_inputs(d)
     nominal = c_reference.scene_variant(tmp, period / substeps)
     soft = c_reference.scene_variant(tmp, period / substeps, pad_time_constant=0.004)
     # far enough for both to have let go; first a probe run of each to find the last contact
@@ -199,14 +193,12 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for path in args.plans:
             d = plan_io.read_plan(path)
-            ctrl = np.asarray(d["actuator_commands"]["ctrl"], np.float64)
-            qpos0 = np.asarray(d["initial_state"]["qpos"], np.float64)
-            period = float(d["actuator_commands"]["period"])
+            ctrl, qpos0, period, _, drag = c_reference.held_inputs(d)
             n = len(ctrl) * args.substeps
             row = {"plan": str(path), "substeps": args.substeps, "step_s": period / args.substeps}
             for key, tc in (("pads_scene", None), ("pads_4ms", 0.004)):
                 scene = c_reference.scene_variant(tmp, period / args.substeps, pad_time_constant=tc)
-                row[key] = s = summary(run_plan(scene, ctrl, qpos0, args.substeps, n, drag_mod.from_plan(d)), scene)
+                row[key] = s = summary(run_plan(scene, ctrl, qpos0, args.substeps, n, drag), scene)
                 print(f"{path} [{key}, 1/{args.substeps} of {period * 1e3:g} ms]: contact {s['contact_after_open_ms']:.1f} ms "
                       f"after the open command; peak |F| {s['peak_force_n']:.3f} N, |torque| {s['peak_torque_nm'] * 1e3:.2f} "
                       f"mN m; {s['free_dart_dv_m_s'] * 1e3:.1f} mm/s, spin {np.round(s['free_dart_dspin_principal_rad_s'], 2)} rad/s "

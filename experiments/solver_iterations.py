@@ -22,8 +22,6 @@ import tempfile
 import numpy as np
 
 from mjxdart.io import plan_io
-from mjxdart.physics import board as board_mod
-from mjxdart.physics import drag as drag_mod
 from mjxdart.reference import c_reference
 from mjxdart.runtime.process import configure_process
 
@@ -48,10 +46,7 @@ def main() -> None:
     rows = []
     for path in args.plans:
         d = plan_io.read_plan(path)
-        ctrl, qpos0 = np.asarray(d["actuator_commands"]["ctrl"]), np.asarray(d["initial_state"]["qpos"])
-        period = float(d["actuator_commands"]["period"])
-        board = board_mod.BoardPose(centre=np.asarray(d["board"]["centre"]), rot=np.asarray(d["board"]["rot"]))
-        drag = drag_mod.from_plan(d)
+        ctrl, qpos0, period, board, drag = c_reference.held_inputs(d)
         with tempfile.TemporaryDirectory() as tmp:
             scene = c_reference.scene_variant(tmp, period / args.substeps)
             opt = scene.mj_model.opt

@@ -257,11 +257,7 @@ def _serve(parent: int) -> None:
             solvers[job["spec"]] = (x64, release.make_solver(chain, body, options))
         x64, solver = solvers[job["spec"]]
         jax.config.update("jax_enable_x64", x64)
-        res = jax.block_until_ready(solver(job["problem"], job["target"], job["starts"]))
-        tmp = pathlib.Path(out).with_suffix(".partial")
-        tmp.write_bytes(pickle.dumps(res))
-        tmp.replace(out)  # the parent reads a whole result or none
-        print("ok", flush=True)
+        process.answer_job(out, jax.block_until_ready(solver(job["problem"], job["target"], job["starts"])))
 
 
 if __name__ == "__main__":

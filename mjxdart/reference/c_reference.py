@@ -214,8 +214,9 @@ def _replay_key(ctrl: np.ndarray, qpos0: np.ndarray, period: float, board: board
     return (digest.hexdigest(), float(period), type(drag).__name__, params, int(n), tuple(sorted(variant.items())))
 
 
-def _held_inputs(d: dict, drag=None) -> tuple:
-    """(ctrl (N, nu), qpos0 (nq,), control period s, BoardPose, drag model) of a plan dict, float64."""
+def held_inputs(d: dict, drag=None) -> tuple:
+    """(ctrl (N, nu), qpos0 (nq,), control period s, BoardPose, drag model) of a validated plan dict,
+    float64: what a held replay of its stored commands reads (drag: the plan's unless given)."""
     ctrl = np.asarray(d["actuator_commands"]["ctrl"], np.float64)
     qpos0 = np.asarray(d["initial_state"]["qpos"], np.float64)
     period = float(d["actuator_commands"].get("period", d["scene"]["timestep"]))
@@ -241,7 +242,7 @@ def missing_replays(d: dict, substeps, drag=None, **variant) -> list[tuple[tuple
     """The held replays of held_hits(d, substeps, drag=drag, **variant) that this process has not run:
     (memo key, held_replay's arguments after `directory`) each, for a caller that runs them
     elsewhere (mjxdart.reference.replay_pool) and hands replay_row's rows to remember_replay."""
-    ctrl, qpos0, period, board, drag = _held_inputs(d, drag)
+    ctrl, qpos0, period, board, drag = held_inputs(d, drag)
     out = []
     for n in substeps:
         key = _replay_key(ctrl, qpos0, period, board, drag, int(n), variant)
@@ -269,7 +270,7 @@ def held_hits(d: dict, substeps, directory: str | pathlib.Path, progress=None, d
     Returns per n {"substeps", "step_s", "hit_board_m" (2,) or NaN, "error_m", "points", "sector",
     "ring", "t_hit_s", "last_pad_contact_s"}. A replay this process already ran (or was handed,
     remember_replay) on the same inputs (_replay_key) is not run again: its row is returned (a copy)."""
-    ctrl, qpos0, period, board, drag = _held_inputs(d, drag)
+    ctrl, qpos0, period, board, drag = held_inputs(d, drag)
     out = []
     for n in substeps:
         key = _replay_key(ctrl, qpos0, period, board, drag, int(n), variant)

@@ -149,11 +149,7 @@ def _serve(parent: int) -> None:
     with tempfile.TemporaryDirectory(prefix="mjxdart-replay-scenes-") as scenes:
         while line := sys.stdin.readline():
             inp, out = line.split()
-            res = c_reference.held_replay(scenes, *pickle.loads(pathlib.Path(inp).read_bytes()))
-            part = pathlib.Path(out).with_suffix(".partial")
-            part.write_bytes(pickle.dumps(res))
-            part.replace(out)  # the parent reads a whole result or none
-            print("ok", flush=True)
+            process.answer_job(out, c_reference.held_replay(scenes, *pickle.loads(pathlib.Path(inp).read_bytes())))
 
 
 if __name__ == "__main__":

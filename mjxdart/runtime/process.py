@@ -6,6 +6,8 @@ the matmul precision in scope at its entry points); a program that owns its proc
 from __future__ import annotations
 
 import os
+import pathlib
+import pickle
 import threading
 import time
 
@@ -33,3 +35,13 @@ def exit_when_orphaned(parent: int, period_s: float = 1.0) -> None:
         os._exit(3)
 
     threading.Thread(target=watch, daemon=True).start()
+
+
+def answer_job(out: str | pathlib.Path, result) -> None:
+    """A worker process's answer to one job (mjxdart.planning.nlp_processes, mjxdart.reference.replay_pool):
+    `result` pickled into `out`, whole or not at all (written beside it, then renamed), then "ok" on
+    stdout, which the parent reads before it reads `out`."""
+    part = pathlib.Path(out).with_suffix(".partial")
+    part.write_bytes(pickle.dumps(result))
+    part.replace(out)
+    print("ok", flush=True)
