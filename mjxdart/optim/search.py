@@ -918,14 +918,13 @@ def _converged_lane(c: Candidates, params_k, results, order, j: int, stats: dict
 
     pads = bool(c.options.pad_pick)
     lanes = [int(x) for x in order[: c.options.check_lanes]]
-    plans = {i: lane_plan_dict(c, _lane(params_k, i), np.asarray(results.hit_board[i])) for i in lanes} if pads else {}
+    plans = {i: lane_plan_dict(c, _lane(params_k, i), np.asarray(results.hit_board[i])) for i in lanes}
     if pads:  # every lane is checked: their replays run on the available cores at once
         convergence.prefetch_checks(list(plans.values()))
     tried, kept = 0, None  # kept: (worst miss over the pad models m, lane, its check)
     for i in lanes:
         tried += 1
-        d = plans.get(i) or lane_plan_dict(c, _lane(params_k, i), np.asarray(results.hit_board[i]))
-        check = convergence.check_plan(d, pad_sensitivity=pads)
+        check = convergence.check_plan(plans[i], pad_sensitivity=pads)
         progress(f"lane #{i}: {convergence.describe(check)}")
         if not check["converged"]:
             continue
