@@ -23,8 +23,15 @@ the ramp, four pad contacts active; small velocity perturbations per lane):
   "per full-scene step" figure divides by the steps the program ran (its throws' largest
   scene_steps).
 
+At the converged step (--physics-substeps N, with --plan PLAN.json for a converged plan): every model runs
+at the control period / N, the states are taken WARM_STEPS control periods in (each command held N
+physics steps), a scan covers SCAN_STEPS control periods (SCAN_STEPS x N physics steps), and every
+"per step" figure is per physics step. The bare-throw variant is 1 ms only (its scan runs one
+program step per command) and is left out there.
+
 Run: python benchmarks/profile_step.py [--batch B] [--repeats 5] [--out benchmarks/profile.csv] [--no-stages]
-     [--throw reference|default-plan] [--variants WORD ...]  (only the variants whose name contains a word, e.g. "scene" CG limits)
+     [--throw reference|default-plan] [--plan PLAN.json] [--physics-substeps N]
+     [--variants WORD ...]  (only the variants whose name contains a word, e.g. "scene" CG limits)
 """
 
 from __future__ import annotations
@@ -71,10 +78,11 @@ def _time(fn, *args, repeats: int) -> tuple[float, float]:
     return first, statistics.median(times)
 
 
-def _model(scene, disable=0, **opt):
-    """The scene's MJX model with option fields changed (iterations=, ls_iterations=, solver=, ...) and
-    disable flags added."""
+def _model(scene, substeps=1, disable=0, **opt):
+    """The scene's MJX model at the control period / substeps, with option fields changed (iterations=,
+    ls_iterations=, solver=, ...) and disable flags added."""
     m = copy.deepcopy(scene.mj_model)
+    m.opt.timestep = scene.timestep / substeps
     for name, value in opt.items():
         setattr(m.opt, name, value)
     m.opt.disableflags |= disable
@@ -93,27 +101,36 @@ def main() -> None:
                     help="the throw whose states and program are timed: rollout.reference_throw (460 steps, "
                          "the default) or the main job's plan (experiments/results/default_plan_cpu.json, "
                          "throughput.py's headline work)")  # fmt: skip
+    ap.add_argument("--plan", default=None, help="profile this plan.json's throw instead of --throw's")
+    ap.add_argument("--physics-substeps", type=int, default=1,
+                    help="physics steps per control period (default 1: the control period itself)")
     args = ap.parse_args()
+    if not 1 <= args.physics_substeps <= 256:
+        ap.error(f"--physics-substeps: {args.physics_substeps}, allowed 1 .. 256")
+    N = args.physics_substeps
     gpu = jax.default_backend() == "gpu"
     B = args.batch or (8192 if gpu else 8)
     scene, chain = bench.load_scene_and_chain()
-    if args.throw == "default-plan":
-        work = bench.plan_work(scene, chain, plan_io.read_plan(DEFAULT_PLAN), "default-plan")
+    if args.plan:
+        work = bench.plan_work(scene, chain, plan_io.read_plan(args.plan), args.plan, physics_substeps=N)
+    elif args.throw == "default-plan":
+        work = bench.plan_work(scene, chain, plan_io.read_plan(DEFAULT_PLAN), "default-plan", physics_substeps=N)
     else:
-        work = bench.reference_work(scene, chain)
+        work = bench.reference_work(scene, chain, physics_substeps=N)
     params, board, cfg = work.params, work.board, work.cfg
     plan = trajectory.make_plan(params, cfg.trajectory, chain=chain)
     ctrl, _ = trajectory.actuator_commands(scene, plan)
-    mx = scene.mjx_model
+    mx = scene.physics_model(N)
     d0 = mjx.kinematics(mx, rollout.initial_data(scene, chain, plan.q_start))
     ctrl = jnp.asarray(ctrl, d0.qpos.dtype)
+    held = jnp.repeat(ctrl, N, axis=0)  # one row per physics step: each command held N steps
 
     @jax.jit
     def warm(d):
         def f(d, u):
             return mjx.step(mx, d.replace(ctrl=u)), None
 
-        return jax.lax.scan(f, d, ctrl[:WARM_STEPS])[0]
+        return jax.lax.scan(f, d, held[: WARM_STEPS * N])[0]
 
     d_mid = warm(d0)
     ix = scene.index
@@ -124,7 +141,8 @@ def main() -> None:
     u_mid = ctrl[WARM_STEPS]
     drag = drag_mod.WeathervaneDrag()
     device = jax.devices()[0].device_kind
-    common = dict(date=datetime.date.today().isoformat(), commit=git_commit(), device=device, batch=B, throw=args.throw)
+    common = dict(date=datetime.date.today().isoformat(), commit=git_commit(), device=device, batch=B,
+                  throw=args.plan or args.throw, physics_step_s=scene.timestep / N, control_period_s=scene.timestep)
     rows = []
 
     overhead = {}
@@ -159,16 +177,16 @@ def main() -> None:
 
     variants = {  # name: (model, step function)
         "scan mjx.step (scene: iterations 10)": (mx, mjx.step),
-        "scan mjx.step, iterations 4": (_model(scene, iterations=4), mjx.step),
-        "scan mjx.step, iterations 1": (_model(scene, iterations=1), mjx.step),
-        "scan mjx.step, line-search iterations 8 (scene: 3)": (_model(scene, ls_iterations=8), mjx.step),
-        "scan mjx.step, solver CG (scene: Newton)": (_model(scene, solver=int(mujoco.mjtSolver.mjSOL_CG)), mjx.step),
-        "scan mjx.step, joint limits off (pad contacts stay)": (_model(scene, disable=int(mujoco.mjtDisableBit.mjDSBL_LIMIT)), mjx.step),
-        "scan mjx.step, contacts off": (_model(scene, disable=int(mujoco.mjtDisableBit.mjDSBL_CONTACT)), mjx.step),
-        "scan mjx.step, constraints off": (_model(scene, disable=int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT)), mjx.step),
+        "scan mjx.step, iterations 4": (_model(scene, N, iterations=4), mjx.step),
+        "scan mjx.step, iterations 1": (_model(scene, N, iterations=1), mjx.step),
+        "scan mjx.step, line-search iterations 8 (scene: 3)": (_model(scene, N, ls_iterations=8), mjx.step),
+        "scan mjx.step, solver CG (scene: Newton)": (_model(scene, N, solver=int(mujoco.mjtSolver.mjSOL_CG)), mjx.step),
+        "scan mjx.step, joint limits off (pad contacts stay)": (_model(scene, N, disable=int(mujoco.mjtDisableBit.mjDSBL_LIMIT)), mjx.step),
+        "scan mjx.step, contacts off": (_model(scene, N, disable=int(mujoco.mjtDisableBit.mjDSBL_CONTACT)), mjx.step),
+        "scan mjx.step, constraints off": (_model(scene, N, disable=int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT)), mjx.step),
         "scan newton.step (lazy Newton direction; scene)": (mx, newton.step),  # the throw program's step
     }
-    u = ctrl[WARM_STEPS : WARM_STEPS + SCAN_STEPS]
+    u = held[WARM_STEPS * N : (WARM_STEPS + SCAN_STEPS) * N]
     if args.variants is not None:
         variants = {k: v for k, v in variants.items() if any(w in k for w in args.variants)}
     for name, (m, step) in variants.items():
@@ -179,7 +197,7 @@ def main() -> None:
             return jax.lax.scan(lambda d, uk: (step(m, d.replace(ctrl=uk)), None), d, u)[0].qpos
 
         first, t = _time(jax.jit(jax.vmap(run)), batch.qpos, batch.qvel, repeats=args.repeats)
-        add("variant", name, first, t, SCAN_STEPS)
+        add("variant", name, first, t, SCAN_STEPS * N)
 
     program = rollout.throw_program(scene, chain, cfg)
     widen = lambda tree: jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x), (B,) + jnp.shape(x)), tree)  # noqa: E731
@@ -187,12 +205,18 @@ def main() -> None:
     boards = widen(jax.tree.map(jnp.asarray, board))
     first, t = _time(program, pb, boards, drag, repeats=max(1, args.repeats // 2))
     n_run = int(np.max(np.asarray(program(pb, boards, drag).scene_steps)))  # its stopping loop's trip count
-    add("variant", f"throw program ({n_run} full-scene steps + flight + scoring), per full-scene step", first, t, n_run)
+    # scene_steps counts control periods; per physics step below (n_run x N)
+    add("variant", f"throw program ({n_run} control periods x {N} physics steps + flight + scoring), per physics step",
+        first, t, n_run * N)  # fmt: skip
     # the program's first stage alone (rollout._throw_setup: plan, commands by inverse dynamics, start
     # state, restart state), so the program's cost over the bare scans splits into setup and the rest
     setup = jax.jit(jax.vmap(lambda p, b: rollout._throw_setup(scene, chain, cfg, p, b, None, None)))
     first, t = _time(setup, pb, boards, repeats=args.repeats)
-    add("variant", "the throw program's setup alone (plan, commands, start state), per full-scene step", first, t, n_run)
+    add("variant", "the throw program's setup alone (plan, commands, start state), per physics step", first, t, n_run * N)
+    if N > 1:  # the bare scan below runs one program step per command: the control period only
+        print(f"mid-throw state: {n_contacts} contacts with negative distance")
+        append_rows(pathlib.Path(args.out), rows)
+        return
 
     program_step = rollout.full_scene_step(cfg)
 
