@@ -143,7 +143,6 @@ def main() -> None:
     device = jax.devices()[0].device_kind
     common = dict(date=datetime.date.today().isoformat(), commit=git_commit(), device=device, batch=B,
                   throw=args.plan or args.throw, physics_step_s=scene.timestep / N, control_period_s=scene.timestep)
-    rows = []
 
     overhead = {}
 
@@ -154,8 +153,8 @@ def main() -> None:
         row = dict(common, kind=kind, name=name, compile_s=round(first - t, 2), ms_per_call=round(t * 1e3, 3),
                    net_ms_per_call=round(net * 1e3, 3),
                    steps_per_s=round(B * steps / t), us_per_step_per_throw=round(t / (B * steps) * 1e6, 4))  # fmt: skip
-        rows.append(row)
         print(row, flush=True)
+        append_rows(pathlib.Path(args.out), [row])  # each row as it comes: a cut run keeps what it has
 
     stages = {
         "identity (call overhead: dispatch, Data in and out)": lambda d: d,
@@ -215,7 +214,6 @@ def main() -> None:
     add("variant", "the throw program's setup alone (plan, commands, start state), per physics step", first, t, n_run * N)
     if N > 1:  # the bare scan below runs one program step per command: the control period only
         print(f"mid-throw state: {n_contacts} contacts with negative distance")
-        append_rows(pathlib.Path(args.out), rows)
         return
 
     program_step = rollout.full_scene_step(cfg)
@@ -233,7 +231,6 @@ def main() -> None:
     add("variant", f"the same throws bare: setup + scan of the program's step over their {n_run} commands (the program's "
         "carry; no drag, no bookkeeping, no stop), per full-scene step", first, t, n_run)  # fmt: skip
     print(f"mid-throw state: {n_contacts} contacts with negative distance")
-    append_rows(pathlib.Path(args.out), rows)
 
 
 if __name__ == "__main__":
