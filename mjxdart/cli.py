@@ -718,6 +718,7 @@ SEARCH_FLAGS = {
     "refine": ("search", "refine_iterations", None), "stall": ("search", "stall_iterations", None),
     "kind": ("search", "kind", None), "method": ("search", "method", None), "speed_limit": ("search", "speed_limit", None),
     "physics_substeps": ("search", "physics_substeps", None), "verbose": ("search", "verbose", None),
+    "pad_screen": ("search", "pad_screen", None),
     "robust_samples": ("robust", "samples", None), "robust_generations": ("robust", "generations", None),
     "robust_no_screen": ("robust", "screen_lanes", lambda v: not v), "robust_screen_nodes": ("robust", "screen_nodes", None),
     "robust_node_rule": ("robust", "node_rule", None),
@@ -789,6 +790,9 @@ def _add_check_options(p: argparse.ArgumentParser, what: str, search: bool = Tru
         p.add_argument("--physics-substeps", type=_positive_int("--physics-substeps", 1, 256), default=8,
                        help="physics steps per 1 ms control period in the search's rollouts (each command held "
                             "over them; default 8: 1/8 ms, where unloaded plans pass the converged check)")  # fmt: skip
+        p.add_argument("--pad-screen", action="store_true",
+                       help="choose the lanes the converged check replays by one more MJX rollout of every lane with "
+                            "2x softer pads (SearchOptions.pad_screen; one more compile and rollout)")  # fmt: skip
     p.add_argument("--check-substeps", type=_positive_int("--check-substeps", 2, 256), default=16,
                    help=f"converged-physics check of {what} (mjxdart.reference.convergence: the stored commands held per control "
                         "period in C MuJoCo float64 at the plan's step, half of it and 1/N of the period): N "

@@ -77,6 +77,10 @@ def test_flags_override_the_file_and_the_written_config_resolves_to_the_same_run
     written = cli._write_config(out, "throw", run, opts, ropts)
     run2, opts2, noise2, ropts2 = _settings("throw", "--config", str(written))
     assert (run2, opts2, noise2, ropts2) == (run, opts, noise, ropts)
+    # --pad-screen sets SearchOptions.pad_screen; a file's true stays without the flag
+    assert not _settings("throw")[1].pad_screen and _settings("throw", "--pad-screen")[1].pad_screen
+    f.write_text("[search]\npad_screen = true\n")
+    assert _settings("throw", "--config", str(f))[1].pad_screen
 
 
 @pytest.mark.slow

@@ -367,3 +367,40 @@ def test_the_converged_lane_pick_keeps_the_given_lane_when_none_converges(monkey
     j = search._converged_lane(c, {"id": np.arange(3)}, SimpleNamespace(hit_board=np.zeros((3, 2))), np.arange(3), 1,
                                stats, lambda s: None)  # fmt: skip
     assert j == 1 and stats["converged_pick"] == {"tried": 2, "lane": 1, "converged": False}
+
+
+def test_the_pad_screen_ranks_lanes_by_their_worse_mjx_miss(monkeypatch, scene):
+    """SearchOptions.pad_screen: one rollout of every lane in the bundled scene with the 4 ms pads
+    (and no other change), then the lanes ranked by the larger of the two MJX misses; a lane that
+    misses under the soft pads goes last; another scene is left unscreened."""
+    from types import SimpleNamespace
+
+    from mjxdart.physics import rollout
+    from mjxdart.reference import convergence
+
+    seen = {}
+
+    def fake_program(s, chain, cfg, dynamic_horizon=False):
+        seen["scene"] = s
+
+        def sim(params, boards, drag, n_steps):
+            return SimpleNamespace(error=np.array([9e-3, 1e-3, 2e-3, 1e-3]), valid=np.array([True, True, True, False]))
+
+        return sim
+
+    monkeypatch.setattr(rollout, "shared_throw_program", fake_program)
+    c = SimpleNamespace(options=search.SearchOptions(check_lanes=2, pad_screen=True), scene=scene, chain=None,
+                        cfg=None, boards=None, drag=None, n_steps=10)  # fmt: skip
+    results = SimpleNamespace(error=np.array([0.5e-3, 3e-3, 0.8e-3, 0.1e-3]))
+    stats, lines = {}, []
+    order = search._pad_screened(c, None, results, np.array([3, 0, 2, 1]), stats, lines.append)
+    # worse misses: lane 0 9 mm, 1 3 mm, 2 2 mm, 3 inf (its soft-pad rollout missed)
+    assert order.tolist() == [2, 1, 0, 3] and stats["pad_screen"]["order"] == [2, 1, 0, 3]
+    soft = seen["scene"].mj_model
+    np.testing.assert_allclose(soft.pair_solref[:, 0], convergence.SOFT_PAD_TIME_CONSTANT_S)
+    np.testing.assert_allclose(scene.mj_model.pair_solref[:, 0], 0.002)  # the search's own scene is untouched
+    assert soft.opt.timestep == scene.timestep and soft.nq == scene.mj_model.nq
+    assert "pad screen: 4 lanes" in lines[-1]
+    other = SimpleNamespace(**{**vars(c), "scene": SimpleNamespace(path="/elsewhere/scene.xml", timestep=1e-3)})
+    assert search._pad_screened(other, None, results, np.array([3, 0]), {}, lines.append).tolist() == [3, 0]
+    assert "skipped" in lines[-1]

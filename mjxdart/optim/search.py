@@ -131,6 +131,11 @@ class SearchOptions:
         converged lane whose worse miss over the two pad models is smallest is kept
         (convergence.worst_pad_miss_m): the throw that a gripper with other pads still lands. False:
         the first converged lane (fewer replays, ~1-3 s a lane on a CPU).
+      pad_screen: with pad_pick, the lanes to check are chosen by one more batched MJX rollout of
+        every lane with the 4 ms pads (convergence.SOFT_PAD_TIME_CONSTANT_S) at the search's step:
+        the check_lanes clean lanes within ACCEPT_ERROR whose worse MJX miss over the two pad
+        models is smallest, instead of the most accurate ones. One rollout more per target and one
+        more compile per process; the bundled scene only (another scene is not screened).
       verbose: progress lines carry every lane's error (and limit excess) array; without it one
         line per stage gives the best lane and how many lanes are within ACCEPT_ERROR and clean.
       unload_torque: ('unloaded' kind) the share of the torque limits the release NLP lets the unloaded
@@ -163,6 +168,7 @@ class SearchOptions:
     unload_torque: float | None = 0.9
     check_lanes: int = 4
     pad_pick: bool = True
+    pad_screen: bool = False
     verbose: bool = False
 
     def __post_init__(self):
@@ -908,6 +914,52 @@ def lane_plan_dict(c: Candidates, params: trajectory.ThrowParams, hit_board) -> 
     }
 
 
+_SOFT_SCENES: dict = {}  # (scene path, timestep) -> the bundled scene with the 4 ms pads (process lifetime)
+
+
+def _soft_pad_scene(scene: scene_mod.Scene):
+    """The bundled scene at `scene`'s timestep with the pads' solref time constant at
+    convergence.SOFT_PAD_TIME_CONSTANT_S (c_reference.scene_variant, written once per process into a
+    temporary directory), or None when `scene` is not the bundled one."""
+    import pathlib
+    import tempfile
+
+    from mjxdart.reference import c_reference, convergence
+
+    bundled = (scene_mod.SCENE_DIR / scene_mod.DEFAULT_SCENE).resolve()
+    if pathlib.Path(scene.path).resolve() != bundled:
+        return None
+    key = (str(bundled), float(scene.timestep))
+    if key not in _SOFT_SCENES:
+        directory = tempfile.mkdtemp(prefix="mjxdart-soft-pads-")
+        _SOFT_SCENES[key] = c_reference.scene_variant(directory, scene.timestep,
+                                                      pad_time_constant=convergence.SOFT_PAD_TIME_CONSTANT_S)  # fmt: skip
+    return _SOFT_SCENES[key]
+
+
+def _pad_screened(c: Candidates, params_k, results, order, stats: dict, progress) -> np.ndarray:
+    """SearchOptions.pad_screen: `order` (lane indices) re-ranked by each lane's worse MJX miss over
+    the scene's pads and the 4 ms pads, smallest first (ties and lanes that miss under the soft pads
+    keep their order, last), from one batched rollout of every lane in the soft-pad scene at the
+    search's step. `order` unchanged where the scene is not the bundled one. stats["pad_screen"]:
+    {"soft_error_mm": (k,) each lane's soft-pad miss, "order": the new order}."""
+    soft_scene = _soft_pad_scene(c.scene)
+    if soft_scene is None:
+        progress("pad screen: skipped (not the bundled scene)")
+        return order
+    t = time.perf_counter()
+    sim = rollout.shared_throw_program(soft_scene, c.chain, c.cfg, dynamic_horizon=True)
+    soft = sim(params_k, c.boards, c.drag, c.n_steps)
+    soft_err = np.where(np.asarray(soft.valid), np.asarray(soft.error, np.float64), np.inf)
+    worst = np.maximum(np.asarray(results.error, np.float64), soft_err)
+    ranked = np.asarray(order)[np.argsort(worst[order], kind="stable")]
+    stats["pad_screen"] = {"soft_error_mm": (soft_err * 1e3).tolist(), "order": ranked.tolist()}
+    shown = ", ".join(f"#{i} {worst[i] * 1e3:.1f}" for i in ranked[: c.options.check_lanes])
+    progress(f"pad screen: {len(order)} lanes with the 4 ms pads in MJX; worse miss over both pads: {shown} mm "
+             f"({time.perf_counter() - t:.1f} s)")  # fmt: skip
+    return ranked
+
+
 def _converged_lane(c: Candidates, params_k, results, order, j: int, stats: dict, progress) -> int:
     """SearchOptions.check_lanes: a lane of `order` (indices, best first) whose throw passes the
     converged-physics check, trying at most check_lanes of them: the first that passes, or with
@@ -979,7 +1031,10 @@ def _solve(key, board, limits, options, drag, scene, progress, warm_states):
         progress(f"closed loop: {lane_summary(err, clean, options.verbose)} (clean: limits, no saturation, no recontact)")
         if options.check_lanes:
             eligible = np.flatnonzero(clean & (np.asarray(err) <= ACCEPT_ERROR))
-            j = _converged_lane(c, params_k, results, eligible[np.argsort(np.asarray(err)[eligible])], j, stats, progress)
+            order = eligible[np.argsort(np.asarray(err)[eligible])]
+            if options.pad_pick and options.pad_screen and len(order) > options.check_lanes:
+                order = _pad_screened(c, params_k, results, order, stats, progress)
+            j = _converged_lane(c, params_k, results, order, j, stats, progress)
             params, result = _lane(params_k, j), _lane(results, j)
             z = jnp.concatenate([params.q_release, params.v_release])
             feasible_j = bool(c.nlp_violation[j] <= 1e-5)
