@@ -36,6 +36,10 @@ def test_library_validates_against_the_modes():
         search.SearchOptions(kind="lob")
     with pytest.raises(ValueError, match=r"SearchOptions\.method: 'newton'"):
         search.SearchOptions(method="newton")
+    with pytest.raises(ValueError, match=r"SearchOptions\.pad_screen: 'yes', allowed True or False"):
+        search.SearchOptions(pad_screen="yes")
+    with pytest.raises(ValueError, match=r"SearchOptions\.pad_pick: 1, allowed True or False"):
+        search.SearchOptions(pad_pick=1)
     with pytest.raises(ValueError, match=r"RobustOptions\.objective: 'max'"):
         robust.RobustOptions(objective="max")
 

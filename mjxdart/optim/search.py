@@ -182,6 +182,9 @@ class SearchOptions:
                 bad(name, f"an integer >= {lo}")
         if not isinstance(self.physics_substeps, int) or not 1 <= self.physics_substeps <= 256:
             bad("physics_substeps", "an integer 1 .. 256")
+        for name in ("warm_needs_clean", "shape", "pad_pick", "pad_screen", "verbose"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                bad(name, "True or False")
         if self.cma_generations is not None and (not isinstance(self.cma_generations, int) or self.cma_generations < 1):
             bad("cma_generations", "None or an integer >= 1")
         if self.kind not in trajectory.KINDS:
