@@ -923,8 +923,10 @@ _SOFT_SCENES: dict = {}  # (scene path, timestep) -> the bundled scene with the 
 def _soft_pad_scene(scene: scene_mod.Scene):
     """The bundled scene at `scene`'s timestep with the pads' solref time constant at
     convergence.SOFT_PAD_TIME_CONSTANT_S (c_reference.scene_variant, written once per process into a
-    temporary directory), or None when `scene` is not the bundled one."""
+    temporary directory removed at exit), or None when `scene` is not the bundled one."""
+    import atexit
     import pathlib
+    import shutil
     import tempfile
 
     from mjxdart.reference import c_reference, convergence
@@ -935,6 +937,7 @@ def _soft_pad_scene(scene: scene_mod.Scene):
     key = (str(bundled), float(scene.timestep))
     if key not in _SOFT_SCENES:
         directory = tempfile.mkdtemp(prefix="mjxdart-soft-pads-")
+        atexit.register(shutil.rmtree, directory, True)
         _SOFT_SCENES[key] = c_reference.scene_variant(directory, scene.timestep,
                                                       pad_time_constant=convergence.SOFT_PAD_TIME_CONSTANT_S)  # fmt: skip
     return _SOFT_SCENES[key]
