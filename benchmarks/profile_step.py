@@ -136,6 +136,7 @@ def main() -> None:
     ix = scene.index
     contact = getattr(getattr(d_mid, "_impl", d_mid), "contact", None)
     n_contacts = int(np.sum(np.asarray(contact.dist) < 0)) if contact is not None else -1
+    print(f"mid-throw state: {n_contacts} contacts with negative distance", flush=True)
     noise = 1e-3 * jax.random.normal(jax.random.PRNGKey(0), (B, d_mid.qvel.shape[0]), d_mid.qvel.dtype)
     batch = jax.vmap(lambda e: d_mid.replace(qvel=d_mid.qvel + e))(noise)
     u_mid = ctrl[WARM_STEPS]
@@ -213,7 +214,6 @@ def main() -> None:
     first, t = _time(setup, pb, boards, repeats=args.repeats)
     add("variant", "the throw program's setup alone (plan, commands, start state), per physics step", first, t, n_run * N)
     if N > 1:  # the bare scan below runs one program step per command: the control period only
-        print(f"mid-throw state: {n_contacts} contacts with negative distance")
         return
 
     program_step = rollout.full_scene_step(cfg)
@@ -230,7 +230,6 @@ def main() -> None:
     first, t = _time(jax.jit(jax.vmap(bare)), pb, boards, repeats=max(1, args.repeats // 2))
     add("variant", f"the same throws bare: setup + scan of the program's step over their {n_run} commands (the program's "
         "carry; no drag, no bookkeeping, no stop), per full-scene step", first, t, n_run)  # fmt: skip
-    print(f"mid-throw state: {n_contacts} contacts with negative distance")
 
 
 if __name__ == "__main__":
