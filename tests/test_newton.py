@@ -67,14 +67,21 @@ def _count(jaxpr, name: str) -> int:
     return n
 
 
-def test_lazy_step_factors_one_hessian_fewer(scene):
-    """MJX's solve factors the Hessian before its loop and in every iteration; the lazy one only in
-    the iterations (implicitfast's own factorization is in both)."""
+def test_lazy_step_factors_one_hessian_fewer_and_none_with_the_library(scene, monkeypatch):
+    """MJX's step factors the mass matrix, the Hessian before its loop and in every iteration, and
+    implicitfast's matrix, each with the library's cholesky; the lazy step factors all but the
+    pre-loop Hessian, each with small_cholesky (no library cholesky or triangular solve is left)."""
+    from mjxdart.physics import small_cholesky
+
     mx = scene.mjx_model
     dx = mjx.make_data(mx)
     stock = _count(jax.make_jaxpr(mjx.step)(mx, dx).jaxpr, "cholesky")
-    lazy = _count(jax.make_jaxpr(newton.step)(mx, dx).jaxpr, "cholesky")
-    assert stock >= 2 and lazy == stock - 1, (stock, lazy)
+    factored = []
+    real = small_cholesky.factor
+    monkeypatch.setattr(small_cholesky, "factor", lambda a: factored.append(a.shape) or real(a))
+    lazy = jax.make_jaxpr(lambda m, d: newton.step(m, d))(mx, dx).jaxpr  # a fresh function: traced anew
+    assert stock == 4 and len(factored) == stock - 1, (stock, factored)
+    assert _count(lazy, "cholesky") == 0 and _count(lazy, "triangular_solve") == 0
 
 
 @pytest.mark.parametrize("warmstart", [True, False])
@@ -99,7 +106,12 @@ def test_warm_start_builds_one_context_fewer(scene, monkeypatch, warmstart):
 
 @pytest.mark.parametrize(
     "field, value, words",
-    [("solver", mujoco.mjtSolver.mjSOL_CG, "not Newton"), ("integrator", mujoco.mjtIntegrator.mjINT_RK4, "integrator")],
+    [
+        ("solver", mujoco.mjtSolver.mjSOL_CG, "not Newton"),
+        ("integrator", mujoco.mjtIntegrator.mjINT_RK4, "integrator"),
+        ("cone", mujoco.mjtCone.mjCONE_ELLIPTIC, "not pyramidal"),
+        ("jacobian", mujoco.mjtJacobian.mjJAC_SPARSE, "sparse"),
+    ],
 )
 def test_unsupported_model_falls_back_to_mjx_step(scene, monkeypatch, field, value, words):
     monkeypatch.setattr(newton, "_warned", set())

@@ -22,12 +22,19 @@ the cheaper one (the same values: a context is a function of qacc here).
 Against `mjx.step` on an H200 (default plan, 32768 lanes): whole throws +12 %, a 100-step held-dart
 scan +12-14 % (the runs: docs/history-benchmarks-1ms.md; current rows: benchmarks/results.csv).
 
-What it needs of MJX: the JAX implementation, the Newton solver, no sensors and no capstan tendons
-(mujoco-mjx 4.2 refreshes their reference tension before the solve, which this one does not); the
-integrator must be Euler or implicitfast. It also uses the solver module's internals (`Context`,
-`_update_constraint`, `_update_gradient`, `_linesearch`, `_rescale`), so it runs only on the
-mujoco-mjx versions in CHECKED_MJX_VERSIONS, where tests/test_newton.py held `step` to `mjx.step` in
-float64. `step` falls back to `mjx.step`, with one warning naming the reason, on any other version,
+Every dense factorization of the step (the mass matrix, each iteration's Hessian, implicitfast's
+M - dt D) is `mjxdart.physics.small_cholesky`'s, written out entry by entry, instead of
+`jax.scipy.linalg.cho_factor` / `cho_solve`: under `vmap` on a GPU those are batched library calls
+that cost 5x more for 15 x 15 matrices (small_cholesky's docstring). So `forward` runs MJX's
+position stages itself, in `mjx.fwd_position`'s order, with this factor in place of
+`smooth.factor_m`.
+
+What it needs of MJX: the JAX implementation, the Newton solver with pyramidal cones, a dense mass
+matrix, no sensors and no capstan tendons (mujoco-mjx 4.2 refreshes their reference tension before
+the solve, which this one does not); the integrator must be Euler or implicitfast. It also uses the
+internals of MJX's solver (`Context`, `_update_constraint`, `_linesearch`, `_rescale`) and of its
+forward pass (`fwd_position`'s stages, `_advance`), so it runs only on the mujoco-mjx versions in
+CHECKED_MJX_VERSIONS, where tests/test_newton.py held `step` to `mjx.step` in float64. `step` falls back to `mjx.step`, with one warning naming the reason, on any other version,
 where a name is missing or where the model is not covered, so such a model or MJX version still
 steps as MJX does.
 """
@@ -40,10 +47,28 @@ import warnings
 import jax
 import jax.numpy as jnp
 from mujoco import mjx
+from mujoco.mjx._src import collision_driver as _mjx_collision
+from mujoco.mjx._src import constraint as _mjx_constraint
+from mujoco.mjx._src import derivative as _mjx_derivative
+from mujoco.mjx._src import forward as _mjx_forward
+from mujoco.mjx._src import smooth as _mjx_smooth
 from mujoco.mjx._src import solver as _mjx_solver
+from mujoco.mjx._src import support as _mjx_support
 
-CHECKED_MJX_VERSIONS = ("3.17.0", "4.2.0")  # where tests/test_newton.py held `step` to `mjx.step`
-_INTERNALS = ("Context", "_update_constraint", "_update_gradient", "_linesearch", "_rescale")
+from mjxdart.physics import small_cholesky
+
+# where tests/test_newton.py held `step` to `mjx.step` (3.17.0 too, before the factorizations were
+# small_cholesky's; the project pins 4.2 since, so 3.17 was not checked again)
+CHECKED_MJX_VERSIONS = ("4.2.0",)
+_INTERNALS = {
+    _mjx_solver: ("Context", "_update_constraint", "_linesearch", "_rescale"),
+    _mjx_smooth: ("kinematics", "com_pos", "camlight", "tendon", "crb", "tendon_armature", "transmission"),
+    _mjx_collision: ("collision",),
+    _mjx_constraint: ("make_constraint",),
+    _mjx_forward: ("_advance",),
+    _mjx_derivative: ("deriv_smooth_vel",),
+    _mjx_support: ("xfrc_accumulate", "is_sparse"),
+}
 _warned: set[str] = set()
 
 
@@ -60,13 +85,17 @@ def unsupported_reason(m: mjx.Model, mjx_version: str | None = None) -> str | No
     version = mjx_version or _installed_mjx_version()
     if version not in CHECKED_MJX_VERSIONS:
         return f"mujoco-mjx {version} is not one this solver was checked on ({', '.join(CHECKED_MJX_VERSIONS)})"
-    missing = [n for n in _INTERNALS if not hasattr(_mjx_solver, n)]
+    missing = [f"{mod.__name__.rsplit('.', 1)[-1]}.{n}" for mod, names in _INTERNALS.items() for n in names if not hasattr(mod, n)]
     if missing:
-        return f"this mujoco-mjx lacks the solver internals {missing}"
+        return f"this mujoco-mjx lacks the internals {missing}"
     if m.impl != mjx.Impl.JAX:
         return f"impl is {m.impl}, not mjx.Impl.JAX"
     if m.opt.solver != mjx.SolverType.NEWTON:
         return f"opt.solver is {m.opt.solver!r}, not Newton (CG's direction reads the previous gradient)"
+    if m.opt.cone != mjx.ConeType.PYRAMIDAL:
+        return f"opt.cone is {m.opt.cone!r}, not pyramidal (the elliptic cones' Hessian blocks are MJX's alone)"
+    if _mjx_support.is_sparse(m):
+        return "the mass matrix is sparse (nv >= 60, a TPU or opt.jacobian sparse): its factor is MJX's alone"
     if m.opt.integrator not in (mjx.IntegratorType.EULER, mjx.IntegratorType.IMPLICITFAST):
         return f"opt.integrator is {m.opt.integrator!r}, not Euler or implicitfast"
     if m.nsensor:
@@ -95,8 +124,14 @@ def solve(m: mjx.Model, d: mjx.Data) -> mjx.Data:
         stop = (ctx.solver_niter >= m.opt.iterations) | (improvement < m.opt.tolerance) | (grad_norm < m.opt.tolerance)
         return ~stop
 
+    def direction(ctx):  # MJX's _update_gradient for pyramidal cones: H = M + J^T diag(D active) J, H^-1 grad
+        J = d._impl.efc_J
+        h = d._impl.M + (J.T * d._impl.efc_D * ctx.active) @ J
+        h = (h + h.T) * 0.5
+        return ctx.replace(Mgrad=small_cholesky.solve(small_cholesky.factor(h), ctx.grad))
+
     def iteration(ctx):
-        ctx = S._update_gradient(m, d, ctx)  # Hessian and its factor at this point: Mgrad = H^-1 grad
+        ctx = direction(ctx)  # the Hessian and its factor at this point (grad is this point's already)
         ctx = S._linesearch(m, d, ctx.replace(search=-ctx.Mgrad))
         ctx = S._update_constraint(m, d, ctx)
         return gradient(ctx).replace(solver_niter=ctx.solver_niter + 1)
@@ -115,12 +150,47 @@ def solve(m: mjx.Model, d: mjx.Data) -> mjx.Data:
     return d.tree_replace({"qfrc_constraint": ctx.qfrc_constraint, "qacc": ctx.qacc, "_impl.efc_force": ctx.efc_force})
 
 
+def _mass_factor(d: mjx.Data) -> jax.Array:
+    """The lower Cholesky factor L (nv, nv) of the dense mass matrix, from the upper factor U = L^T
+    that `_position` leaves in d._impl.qLD (MJX's dense convention: cho_factor(M, lower=False))."""
+    return d._impl.qLD.T
+
+
+def _position(m: mjx.Model, d: mjx.Data) -> mjx.Data:
+    """`mjx.fwd_position`'s stages in its order, the mass matrix factored by small_cholesky."""
+    sm = _mjx_smooth
+    d = sm.tendon(m, sm.camlight(m, sm.com_pos(m, sm.kinematics(m, d))))
+    d = sm.tendon_armature(m, sm.crb(m, d))
+    # cho_factor(M, lower=False) reads M's upper triangle: factor M^T's lower one, the same entries
+    d = d.tree_replace({"_impl.qLD": small_cholesky.factor(d._impl.M.T).T})
+    d = _mjx_constraint.make_constraint(m, _mjx_collision.collision(m, d))
+    return sm.transmission(m, d)
+
+
+def _acceleration(m: mjx.Model, d: mjx.Data) -> mjx.Data:
+    """`mjx.fwd_acceleration`: qfrc_smooth and qacc_smooth = M^-1 qfrc_smooth."""
+    qfrc_applied = d.qfrc_applied + _mjx_support.xfrc_accumulate(m, d)
+    qfrc_smooth = d.qfrc_passive - d.qfrc_bias + d.qfrc_actuator + qfrc_applied
+    return d.replace(qfrc_smooth=qfrc_smooth, qacc_smooth=small_cholesky.solve(_mass_factor(d), qfrc_smooth))
+
+
+def _implicit(m: mjx.Model, d: mjx.Data) -> mjx.Data:
+    """`mjx.implicit` (implicitfast's velocity step): qacc = (M - dt D)^-1 (qfrc_smooth + qfrc_constraint)."""
+    qderiv = _mjx_derivative.deriv_smooth_vel(m, d)
+    qacc = d.qacc
+    if qderiv is not None:
+        qm = d._impl.M - m.opt.timestep * qderiv
+        qacc = small_cholesky.solve(small_cholesky.factor(qm.T), d.qfrc_smooth + d.qfrc_constraint)
+    return _mjx_forward._advance(m, d, d.act_dot, qacc)
+
+
 def forward(m: mjx.Model, d: mjx.Data) -> mjx.Data:
-    """`mjx.forward` with `solve` (a supported model: unsupported_reason(m) is None)."""
-    d = mjx.fwd_position(m, d)
+    """`mjx.forward` with `solve` and small_cholesky's factorizations (a supported model:
+    unsupported_reason(m) is None)."""
+    d = _position(m, d)
     d = mjx.fwd_velocity(m, d)
     d = mjx.fwd_actuation(m, d)
-    d = mjx.fwd_acceleration(m, d)
+    d = _acceleration(m, d)
     if d._impl.efc_J.size == 0:
         return d.replace(qacc=d.qacc_smooth)
     return solve(m, d)
@@ -136,4 +206,4 @@ def step(m: mjx.Model, d: mjx.Data) -> mjx.Data:
             warnings.warn(f"mjxdart.physics.newton.step falls back to mjx.step: {reason}", stacklevel=2)
         return mjx.step(m, d)
     d = forward(m, d)
-    return mjx.implicit(m, d) if m.opt.integrator == mjx.IntegratorType.IMPLICITFAST else mjx.euler(m, d)
+    return _implicit(m, d) if m.opt.integrator == mjx.IntegratorType.IMPLICITFAST else mjx.euler(m, d)
