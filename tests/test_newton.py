@@ -39,16 +39,18 @@ def _run(step, mx, dx, ctrl):
     return [np.stack(x) for x in zip(*out, strict=True)]
 
 
-def test_lazy_step_follows_mjx_step_through_a_release(scene):
+@pytest.mark.parametrize("factorization", ["small", "library"])
+def test_lazy_step_follows_mjx_step_through_a_release(scene, factorization):
     """60 steps in float64, the fingers opening at step 30: the same trajectory as mjx.step's to
-    float64 rounding (the iterates are the same; only their fusion differs)."""
+    float64 rounding (the iterates are the same; only their fusion and, with small_cholesky, the
+    factorizations' order of operations differ)."""
     assert newton.unsupported_reason(scene.mjx_model) is None  # the installed MJX runs the lazy path
     d, ctrl = _opening_throw(scene, 60)
     with jax.enable_x64(True):
         mx = mjx.put_model(scene.mj_model)
         dx = mjx.put_data(scene.mj_model, d)
         want_q, want_v, dist = _run(jax.jit(mjx.step), mx, dx, ctrl)
-        got_q, got_v, _ = _run(jax.jit(newton.step), mx, dx, ctrl)
+        got_q, got_v, _ = _run(jax.jit(lambda m, d: newton.step(m, d, factorization)), mx, dx, ctrl)
     assert np.all(dist[:30] < 0) and np.any(dist[-1] > 0), "the pads should hold, then let go"
     assert np.max(np.abs(got_q - want_q)) < 1e-10
     assert np.max(np.abs(got_v - want_v)) < 1e-7
@@ -79,9 +81,21 @@ def test_lazy_step_factors_one_hessian_fewer_and_none_with_the_library(scene, mo
     factored = []
     real = small_cholesky.factor
     monkeypatch.setattr(small_cholesky, "factor", lambda a: factored.append(a.shape) or real(a))
-    lazy = jax.make_jaxpr(lambda m, d: newton.step(m, d))(mx, dx).jaxpr  # a fresh function: traced anew
+    lazy = jax.make_jaxpr(lambda m, d: newton.step(m, d, "small"))(mx, dx).jaxpr  # a fresh function: traced anew
     assert stock == 4 and len(factored) == stock - 1, (stock, factored)
     assert _count(lazy, "cholesky") == 0 and _count(lazy, "triangular_solve") == 0
+    library = jax.make_jaxpr(lambda m, d: newton.step(m, d, "library"))(mx, dx).jaxpr
+    assert _count(library, "cholesky") == stock - 1 and len(factored) == stock - 1
+
+
+def test_auto_factorization_is_the_library_on_the_cpu_and_a_bad_name_is_refused(scene):
+    mx = scene.mjx_model
+    dx = mjx.make_data(mx)
+    assert jax.default_backend() == "cpu"  # the suite runs on the CPU (CI has no GPU)
+    auto = jax.make_jaxpr(lambda m, d: newton.step(m, d))(mx, dx).jaxpr
+    assert _count(auto, "cholesky") == _count(jax.make_jaxpr(mjx.step)(mx, dx).jaxpr, "cholesky") - 1
+    with pytest.raises(ValueError, match="factorization 'lapack', allowed auto, small, library"):
+        newton.step(mx, dx, "lapack")
 
 
 @pytest.mark.parametrize("warmstart", [True, False])

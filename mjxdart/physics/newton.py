@@ -22,12 +22,14 @@ the cheaper one (the same values: a context is a function of qacc here).
 Against `mjx.step` on an H200 (default plan, 32768 lanes): whole throws +12 %, a 100-step held-dart
 scan +12-14 % (the runs: docs/history-benchmarks-1ms.md; current rows: benchmarks/results.csv).
 
-Every dense factorization of the step (the mass matrix, each iteration's Hessian, implicitfast's
-M - dt D) is `mjxdart.physics.small_cholesky`'s, written out entry by entry, instead of
-`jax.scipy.linalg.cho_factor` / `cho_solve`: under `vmap` on a GPU those are batched library calls
-that cost 5x more for 15 x 15 matrices (small_cholesky's docstring). So `forward` runs MJX's
-position stages itself, in `mjx.fwd_position`'s order, with this factor in place of
-`smooth.factor_m`.
+On a GPU every dense factorization of the step (the mass matrix, each iteration's Hessian,
+implicitfast's M - dt D) is `mjxdart.physics.small_cholesky`'s, written out entry by entry, instead
+of `jax.scipy.linalg.cho_factor` / `cho_solve`: under `vmap` those are batched library calls that
+cost 5x more for 15 x 15 matrices (small_cholesky's docstring; whole throws 1.15x on an H200). So
+`forward` runs MJX's position stages itself, in `mjx.fwd_position`'s order, with this factor in
+place of `smooth.factor_m`. On the CPU the library's factorizations stay (`factorization="auto"`):
+there the written-out code gains nothing measurable for a search's lanes and its compile made the
+2-core test suite 14 -> 18 min.
 
 What it needs of MJX: the JAX implementation, the Newton solver with pyramidal cones, a dense mass
 matrix, no sensors and no capstan tendons (mujoco-mjx 4.2 refreshes their reference tension before
@@ -70,6 +72,14 @@ _INTERNALS = {
     _mjx_support: ("xfrc_accumulate", "is_sparse"),
 }
 _warned: set[str] = set()
+FACTORIZATIONS = ("auto", "small", "library")  # auto: small on a GPU, the library's elsewhere
+
+
+def _written_out(factorization: str) -> bool:
+    """Whether this trace factors with small_cholesky (factorization: one of FACTORIZATIONS)."""
+    if factorization not in FACTORIZATIONS:
+        raise ValueError(f"newton: factorization {factorization!r}, allowed {', '.join(FACTORIZATIONS)}")
+    return factorization == "small" or (factorization == "auto" and jax.default_backend() == "gpu")
 
 
 def _installed_mjx_version() -> str:
@@ -106,11 +116,12 @@ def unsupported_reason(m: mjx.Model, mjx_version: str | None = None) -> str | No
     return None
 
 
-def solve(m: mjx.Model, d: mjx.Data) -> mjx.Data:
+def solve(m: mjx.Model, d: mjx.Data, factorization: str = "auto") -> mjx.Data:
     """`mjx.solve` for a Newton-solver model (unsupported_reason(m) is None), with the Newton
     direction formed at the start of each iteration that runs. Returns d with qacc,
     qfrc_constraint and the constraint forces set. Shapes are mjx.Data's (one lane; vmap for a
-    batch)."""
+    batch). factorization: one of FACTORIZATIONS (the Hessian's factor)."""
+    small = _written_out(factorization)
     if m.opt.solver != mjx.SolverType.NEWTON:  # the CG direction also reads the previous gradient
         raise ValueError(f"newton.solve: opt.solver is {m.opt.solver!r}; only Newton is covered (use mjx.solve)")
     S = _mjx_solver
@@ -131,7 +142,8 @@ def solve(m: mjx.Model, d: mjx.Data) -> mjx.Data:
         return ctx.replace(Mgrad=small_cholesky.solve(small_cholesky.factor(h), ctx.grad))
 
     def iteration(ctx):
-        ctx = direction(ctx)  # the Hessian and its factor at this point (grad is this point's already)
+        # the Hessian and its factor at this point (grad is this point's already)
+        ctx = direction(ctx) if small else S._update_gradient(m, d, ctx)
         ctx = S._linesearch(m, d, ctx.replace(search=-ctx.Mgrad))
         ctx = S._update_constraint(m, d, ctx)
         return gradient(ctx).replace(solver_niter=ctx.solver_niter + 1)
@@ -184,26 +196,31 @@ def _implicit(m: mjx.Model, d: mjx.Data) -> mjx.Data:
     return _mjx_forward._advance(m, d, d.act_dot, qacc)
 
 
-def forward(m: mjx.Model, d: mjx.Data) -> mjx.Data:
-    """`mjx.forward` with `solve` and small_cholesky's factorizations (a supported model:
-    unsupported_reason(m) is None)."""
-    d = _position(m, d)
+def forward(m: mjx.Model, d: mjx.Data, factorization: str = "auto") -> mjx.Data:
+    """`mjx.forward` with `solve` (a supported model: unsupported_reason(m) is None), factoring
+    with small_cholesky or the library's as `factorization` (one of FACTORIZATIONS) says."""
+    small = _written_out(factorization)
+    d = _position(m, d) if small else mjx.fwd_position(m, d)
     d = mjx.fwd_velocity(m, d)
     d = mjx.fwd_actuation(m, d)
-    d = _acceleration(m, d)
+    d = _acceleration(m, d) if small else mjx.fwd_acceleration(m, d)
     if d._impl.efc_J.size == 0:
         return d.replace(qacc=d.qacc_smooth)
-    return solve(m, d)
+    return solve(m, d, "small" if small else "library")
 
 
-def step(m: mjx.Model, d: mjx.Data) -> mjx.Data:
+def step(m: mjx.Model, d: mjx.Data, factorization: str = "auto") -> mjx.Data:
     """One `mjx.step` of model m from d, with the lazily formed Newton direction; `mjx.step` itself
-    (one warning per reason) where unsupported_reason(m) names one."""
+    (one warning per reason) where unsupported_reason(m) names one. factorization: one of
+    FACTORIZATIONS ("auto": small_cholesky on a GPU, the library's elsewhere)."""
+    small = _written_out(factorization)
     reason = unsupported_reason(m)
     if reason is not None:
         if reason not in _warned:
             _warned.add(reason)
             warnings.warn(f"mjxdart.physics.newton.step falls back to mjx.step: {reason}", stacklevel=2)
         return mjx.step(m, d)
-    d = forward(m, d)
-    return _implicit(m, d) if m.opt.integrator == mjx.IntegratorType.IMPLICITFAST else mjx.euler(m, d)
+    d = forward(m, d, "small" if small else "library")
+    if m.opt.integrator != mjx.IntegratorType.IMPLICITFAST:
+        return mjx.euler(m, d)
+    return _implicit(m, d) if small else mjx.implicit(m, d)
