@@ -88,6 +88,23 @@ def test_lazy_step_factors_one_hessian_fewer_and_none_with_the_library(scene, mo
     assert _count(library, "cholesky") == stock - 1 and len(factored) == stock - 1
 
 
+@pytest.mark.parametrize(
+    "field, value", [("cone", mujoco.mjtCone.mjCONE_ELLIPTIC), ("jacobian", mujoco.mjtJacobian.mjJAC_SPARSE)]
+)
+def test_elliptic_cones_and_a_sparse_mass_matrix_keep_the_library_factorizations(scene, field, value):
+    """small_cholesky covers pyramidal cones and a dense M: asked for, such a model still takes the
+    lazy step (no fallback), factoring with the library as the "library" path does."""
+    m = copy.deepcopy(scene.mj_model)
+    setattr(m.opt, field, int(value))
+    mx = mjx.put_model(m)
+    dx = mjx.make_data(mx)
+    assert newton.unsupported_reason(mx) is None
+    small = jax.make_jaxpr(lambda m, d: newton.step(m, d, "small"))(mx, dx).jaxpr
+    library = jax.make_jaxpr(lambda m, d: newton.step(m, d, "library"))(mx, dx).jaxpr
+    assert len(small.eqns) == len(library.eqns)
+    assert _count(small, "cholesky") == _count(library, "cholesky")
+
+
 def test_auto_factorization_is_the_library_on_the_cpu_and_a_bad_name_is_refused(scene):
     mx = scene.mjx_model
     dx = mjx.make_data(mx)
@@ -123,8 +140,6 @@ def test_warm_start_builds_one_context_fewer(scene, monkeypatch, warmstart):
     [
         ("solver", mujoco.mjtSolver.mjSOL_CG, "not Newton"),
         ("integrator", mujoco.mjtIntegrator.mjINT_RK4, "integrator"),
-        ("cone", mujoco.mjtCone.mjCONE_ELLIPTIC, "not pyramidal"),
-        ("jacobian", mujoco.mjtJacobian.mjJAC_SPARSE, "sparse"),
     ],
 )
 def test_unsupported_model_falls_back_to_mjx_step(scene, monkeypatch, field, value, words):

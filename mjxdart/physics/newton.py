@@ -31,14 +31,15 @@ place of `smooth.factor_m`. On the CPU the library's factorizations stay (`facto
 there the written-out code gains nothing measurable for a search's lanes and its compile made the
 2-core test suite 14 -> 18 min.
 
-What it needs of MJX: the JAX implementation, the Newton solver with pyramidal cones, a dense mass
-matrix, no sensors and no capstan tendons (mujoco-mjx 4.2 refreshes their reference tension before
-the solve, which this one does not); the integrator must be Euler or implicitfast. It also uses the
-internals of MJX's solver (`Context`, `_update_constraint`, `_linesearch`, `_rescale`) and of its
+What it needs of MJX: the JAX implementation, the Newton solver, no sensors and no capstan tendons
+(mujoco-mjx 4.2 refreshes their reference tension before the solve, which this one does not); the
+integrator must be Euler or implicitfast. small_cholesky serves pyramidal cones and a dense mass
+matrix only; other models keep the library's factorizations. It also uses the internals of MJX's
+solver (`Context`, `_update_constraint`, `_update_gradient`, `_linesearch`, `_rescale`) and of its
 forward pass (`fwd_position`'s stages, `_advance`), so it runs only on the mujoco-mjx versions in
-CHECKED_MJX_VERSIONS, where tests/test_newton.py held `step` to `mjx.step` in float64. `step` falls back to `mjx.step`, with one warning naming the reason, on any other version,
-where a name is missing or where the model is not covered, so such a model or MJX version still
-steps as MJX does.
+CHECKED_MJX_VERSIONS, where tests/test_newton.py held `step` to `mjx.step` in float64. `step` falls
+back to `mjx.step`, with one warning naming the reason, on any other version, where a name is
+missing or where the model is not covered, so such a model or MJX version still steps as MJX does.
 """
 
 from __future__ import annotations
@@ -63,7 +64,7 @@ from mjxdart.physics import small_cholesky
 # small_cholesky's; the project pins 4.2 since, so 3.17 was not checked again)
 CHECKED_MJX_VERSIONS = ("4.2.0",)
 _INTERNALS = {
-    _mjx_solver: ("Context", "_update_constraint", "_linesearch", "_rescale"),
+    _mjx_solver: ("Context", "_update_constraint", "_update_gradient", "_linesearch", "_rescale"),
     _mjx_smooth: ("kinematics", "com_pos", "camlight", "tendon", "crb", "tendon_armature", "transmission"),
     _mjx_collision: ("collision",),
     _mjx_constraint: ("make_constraint",),
@@ -75,10 +76,14 @@ _warned: set[str] = set()
 FACTORIZATIONS = ("auto", "small", "library")  # auto: small on a GPU, the library's elsewhere
 
 
-def _written_out(factorization: str) -> bool:
-    """Whether this trace factors with small_cholesky (factorization: one of FACTORIZATIONS)."""
+def _written_out(m: mjx.Model, factorization: str) -> bool:
+    """Whether this trace of model m factors with small_cholesky (factorization: one of
+    FACTORIZATIONS). Elliptic cones (their Hessian blocks) and a sparse mass matrix keep the
+    library's factorizations whatever is asked: small_cholesky covers dense, pyramidal models only."""
     if factorization not in FACTORIZATIONS:
         raise ValueError(f"newton: factorization {factorization!r}, allowed {', '.join(FACTORIZATIONS)}")
+    if m.opt.cone != mjx.ConeType.PYRAMIDAL or _mjx_support.is_sparse(m):
+        return False
     return factorization == "small" or (factorization == "auto" and jax.default_backend() == "gpu")
 
 
@@ -102,10 +107,6 @@ def unsupported_reason(m: mjx.Model, mjx_version: str | None = None) -> str | No
         return f"impl is {m.impl}, not mjx.Impl.JAX"
     if m.opt.solver != mjx.SolverType.NEWTON:
         return f"opt.solver is {m.opt.solver!r}, not Newton (CG's direction reads the previous gradient)"
-    if m.opt.cone != mjx.ConeType.PYRAMIDAL:
-        return f"opt.cone is {m.opt.cone!r}, not pyramidal (the elliptic cones' Hessian blocks are MJX's alone)"
-    if _mjx_support.is_sparse(m):
-        return "the mass matrix is sparse (nv >= 60, a TPU or opt.jacobian sparse): its factor is MJX's alone"
     if m.opt.integrator not in (mjx.IntegratorType.EULER, mjx.IntegratorType.IMPLICITFAST):
         return f"opt.integrator is {m.opt.integrator!r}, not Euler or implicitfast"
     if m.nsensor:
@@ -121,7 +122,7 @@ def solve(m: mjx.Model, d: mjx.Data, factorization: str = "auto") -> mjx.Data:
     direction formed at the start of each iteration that runs. Returns d with qacc,
     qfrc_constraint and the constraint forces set. Shapes are mjx.Data's (one lane; vmap for a
     batch). factorization: one of FACTORIZATIONS (the Hessian's factor)."""
-    small = _written_out(factorization)
+    small = _written_out(m, factorization)
     if m.opt.solver != mjx.SolverType.NEWTON:  # the CG direction also reads the previous gradient
         raise ValueError(f"newton.solve: opt.solver is {m.opt.solver!r}; only Newton is covered (use mjx.solve)")
     S = _mjx_solver
@@ -199,7 +200,7 @@ def _implicit(m: mjx.Model, d: mjx.Data) -> mjx.Data:
 def forward(m: mjx.Model, d: mjx.Data, factorization: str = "auto") -> mjx.Data:
     """`mjx.forward` with `solve` (a supported model: unsupported_reason(m) is None), factoring
     with small_cholesky or the library's as `factorization` (one of FACTORIZATIONS) says."""
-    small = _written_out(factorization)
+    small = _written_out(m, factorization)
     d = _position(m, d) if small else mjx.fwd_position(m, d)
     d = mjx.fwd_velocity(m, d)
     d = mjx.fwd_actuation(m, d)
@@ -213,7 +214,7 @@ def step(m: mjx.Model, d: mjx.Data, factorization: str = "auto") -> mjx.Data:
     """One `mjx.step` of model m from d, with the lazily formed Newton direction; `mjx.step` itself
     (one warning per reason) where unsupported_reason(m) names one. factorization: one of
     FACTORIZATIONS ("auto": small_cholesky on a GPU, the library's elsewhere)."""
-    small = _written_out(factorization)
+    small = _written_out(m, factorization)
     reason = unsupported_reason(m)
     if reason is not None:
         if reason not in _warned:
