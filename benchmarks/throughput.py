@@ -22,6 +22,8 @@ rows say which (solver_iterations, ls_iterations columns). With --tolerance T [U
 the solver's stopping tolerance (the scene has 1e-4 since f88d270, MuJoCo's default is 1e-8; solver_tolerance column).
 With --newton mjx lazy the program steps with mjx.step, then with mjxdart.physics.newton.step (the default:
 one Hessian factorization fewer per step, the same iterates; newton column), in one process.
+With --integrator euler implicitfast the full model integrates with each in turn (scene.with_integrator;
+the scene's own is Euler since 2026-12-25, implicitfast before; integrator column), MJX and C alike.
 With --plan PLAN.json the work is that plan's throw, at --physics-substeps N physics steps per control
 period (default: the plan's own), e.g. the converged 1.25 m plan at 1/8 ms.
 With --flight-loop scan stop the program's dart-only flight runs its whole horizon, then ends at the
@@ -29,7 +31,7 @@ board crossing (the default; flight_loop column), in one process (with --newton:
 
 Run: python benchmarks/throughput.py [--batches 256 1024 ...] [--repeats 3] [--variants stop no-stop]
 [--throw reference|default-plan] [--ls-iterations 8 3] [--tolerance 1e-8 1e-4] [--newton mjx lazy]
-[--flight-loop scan stop] [--plan PLAN.json] [--physics-substeps N]
+[--flight-loop scan stop] [--plan PLAN.json] [--physics-substeps N] [--integrator euler implicitfast]
 Appends one row per batch and variant to benchmarks/results.csv (date, commit, device kind, ...).
 """
 
@@ -72,6 +74,8 @@ def main() -> None:
                     help="the constraint solver's line-search caps to run (default: the scene's own)")
     ap.add_argument("--tolerance", type=float, nargs="+", default=None,
                     help="the constraint solver's stopping tolerances to run (default: the scene's own)")
+    ap.add_argument("--integrator", nargs="+", choices=tuple(scene_mod.INTEGRATORS), default=None,
+                    help="the full model's integrators to run, in turn (default: the scene's own, Euler)")
     ap.add_argument("--newton", nargs="+", choices=("lazy", "mjx"), default=["lazy"],
                     help="the full-scene step: lazy (mjxdart.physics.newton.step, the default) and/or mjx (mjx.step)")
     ap.add_argument("--flight-loop", nargs="+", choices=("stop", "scan"), default=["stop"],
@@ -87,6 +91,8 @@ def main() -> None:
         scenes = [scene_mod.with_solver_options(base_scene, ls_iterations=n, tolerance=t) for n in caps for t in tols]
     except ValueError as e:
         ap.error(f"--ls-iterations / --tolerance: {e}")
+    if args.integrator:
+        scenes = [scene_mod.with_integrator(s, name) for name in args.integrator for s in scenes]
     commit = git_commit()  # before any row is appended: the results file itself would make the tree dirty
     for scene in scenes:
         for variant in args.variants:

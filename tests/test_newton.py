@@ -39,11 +39,14 @@ def _run(step, mx, dx, ctrl):
     return [np.stack(x) for x in zip(*out, strict=True)]
 
 
+@pytest.mark.parametrize("integrator", ["euler", "implicitfast"])
 @pytest.mark.parametrize("factorization", ["small", "library"])
-def test_lazy_step_follows_mjx_step_through_a_release(scene, factorization):
+def test_lazy_step_follows_mjx_step_through_a_release(scene, factorization, integrator):
     """60 steps in float64, the fingers opening at step 30: the same trajectory as mjx.step's to
     float64 rounding (the iterates are the same; only their fusion and, with small_cholesky, the
-    factorizations' order of operations differ)."""
+    factorizations' order of operations differ). Both integrators newton.step covers: the scene's
+    Euler and implicitfast (its own velocity step, `_implicit`)."""
+    scene = scene_mod.with_integrator(scene, integrator)
     assert newton.unsupported_reason(scene.mjx_model) is None  # the installed MJX runs the lazy path
     d, ctrl = _opening_throw(scene, 60)
     with jax.enable_x64(True):
@@ -69,20 +72,21 @@ def _count(jaxpr, name: str) -> int:
     return n
 
 
-def test_lazy_step_factors_one_hessian_fewer_and_none_with_the_library(scene, monkeypatch):
+@pytest.mark.parametrize("integrator", ["euler", "implicitfast"])
+def test_lazy_step_factors_one_hessian_fewer_and_none_with_the_library(scene, monkeypatch, integrator):
     """MJX's step factors the mass matrix, the Hessian before its loop and in every iteration, and
-    implicitfast's matrix, each with the library's cholesky; the lazy step factors all but the
+    (implicitfast only) M - dt D, each with the library's cholesky; the lazy step factors all but the
     pre-loop Hessian, each with small_cholesky (no library cholesky or triangular solve is left)."""
     from mjxdart.physics import small_cholesky
 
-    mx = scene.mjx_model
+    mx = scene_mod.with_integrator(scene, integrator).mjx_model
     dx = mjx.make_data(mx)
     stock = _count(jax.make_jaxpr(mjx.step)(mx, dx).jaxpr, "cholesky")
     factored = []
     real = small_cholesky.factor
     monkeypatch.setattr(small_cholesky, "factor", lambda a: factored.append(a.shape) or real(a))
     lazy = jax.make_jaxpr(lambda m, d: newton.step(m, d, "small"))(mx, dx).jaxpr  # a fresh function: traced anew
-    assert stock == 4 and len(factored) == stock - 1, (stock, factored)
+    assert stock == 3 + (integrator == "implicitfast") and len(factored) == stock - 1, (stock, factored)
     assert _count(lazy, "cholesky") == 0 and _count(lazy, "triangular_solve") == 0
     library = jax.make_jaxpr(lambda m, d: newton.step(m, d, "library"))(mx, dx).jaxpr
     assert _count(library, "cholesky") == stock - 1 and len(factored) == stock - 1

@@ -130,9 +130,9 @@ def test_only_pad_dart_contacts(scene):
 def test_mjx_step_matches_c_mujoco(scene):
     """50 MJX steps of a held dart with the arm accelerating, field by field against mj_step (x64).
 
-    The commands stay below the torque limits: with a clamped actuator, MJX's implicitfast keeps the
-    servo's velocity derivative while C MuJoCo drops it (measured: 4e-4 rad apart after 20 steps on a
-    saturated joint 7), so saturation is a flagged failure of a throw, not something to compare.
+    The commands stay below the torque limits: saturation is a flagged failure of a throw, not
+    something to compare (under implicitfast, the scene's integrator before Euler, MJX kept a clamped
+    servo's velocity derivative while C MuJoCo dropped it: 4e-4 rad apart after 20 steps on joint 7).
     """
     from mujoco import mjx
 
@@ -215,6 +215,31 @@ def test_solver_options_copy_changes_both_models_and_refuses_bad_fields(scene):
     for bad in (-1e-3, 2.0, "1e-4"):
         with pytest.raises(ValueError, match=r"tolerance: .*allowed a number 0 \.\. 1"):
             scene_mod.with_solver_options(scene, tolerance=bad)
+
+
+def test_integrator_copy_rebuilds_the_implicit_inertia_and_refuses_bad_names(scene):
+    """with_integrator switches the C and MJX models alike and rebuilds the index: the servo
+    feed-forward's implicit inertia is dt (kv + damping) under implicitfast and nothing under Euler
+    (the scene disables Euler's implicit damping, eulerdamp="disable")."""
+    from mujoco import mjx
+
+    own = scene.mj_model.opt.integrator
+    fast = scene_mod.with_integrator(scene, "implicitfast")
+    euler = scene_mod.with_integrator(scene, "euler")
+    assert fast.mj_model.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    assert fast.mjx_model.opt.integrator == mjx.IntegratorType.IMPLICITFAST
+    assert euler.mj_model.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
+    assert euler.mjx_model.opt.integrator == mjx.IntegratorType.EULER
+    assert scene.mj_model.opt.integrator == own  # the scene as it was
+    dofs = scene.index.arm_dof
+    expected = scene.timestep * (scene.index.arm_kv + scene.mj_model.dof_damping[dofs])
+    np.testing.assert_allclose(fast.index.arm_implicit_inertia, expected, rtol=1e-12)
+    assert np.all(expected > 0)
+    assert scene.mj_model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_EULERDAMP
+    np.testing.assert_array_equal(euler.index.arm_implicit_inertia, np.zeros(7))
+    np.testing.assert_array_equal(fast.index.arm_qpos, scene.index.arm_qpos)
+    with pytest.raises(ValueError, match="integrator: 'rk4', allowed euler, implicitfast"):
+        scene_mod.with_integrator(scene, "rk4")
 
 
 def test_scene_variants_do_not_evict_the_searchs_scene(tmp_path):

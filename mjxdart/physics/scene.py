@@ -319,6 +319,21 @@ def with_solver_options(scene: Scene, **options: float) -> Scene:
     return dataclasses.replace(scene, mj_model=m)
 
 
+INTEGRATORS = {"euler": mujoco.mjtIntegrator.mjINT_EULER, "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST}
+
+
+def with_integrator(scene: Scene, integrator: str) -> Scene:
+    """A copy of `scene` whose full model integrates with `integrator` (a name in INTEGRATORS), for
+    the C model and the MJX model alike, its index rebuilt (arm_implicit_inertia depends on the
+    integrator). For benchmarks and integrator studies; the scene file's own is Euler. The copy keeps
+    the scene's path, as with_solver_options' does."""
+    if integrator not in INTEGRATORS:
+        raise ValueError(f"integrator: {integrator!r}, allowed {', '.join(INTEGRATORS)}")
+    m = copy.deepcopy(scene.mj_model)
+    m.opt.integrator = INTEGRATORS[integrator]
+    return dataclasses.replace(scene, mj_model=m, index=build_index(m))
+
+
 def load_planning_model(path: str | None = None) -> mujoco.MjModel:
     """The throw scene with arm/gripper self-collision geoms (group 3) switched on.
 
