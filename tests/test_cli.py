@@ -175,6 +175,7 @@ BAD_PLANS = [
     (lambda d: d["actuator_commands"].pop("period"), "actuator_commands.period"),
     (lambda d: d["scene"].update(file="../../elsewhere/scene.xml"), "scene.file"),  # a plan names no paths
     (lambda d: d["scene"].update(file="other.xml"), "scene.file"),
+    (lambda d: d["scene"].update(integrator="verlet"), "scene.integrator"),
     (lambda d: d["actuator_commands"].update(ctrl=[[0.0] * 9] * 3), "actuator_commands.ctrl"),  # cut to 3 rows
     (lambda d: d["actuator_commands"]["ctrl"].__setitem__(2, [0.0] * 8), "actuator_commands.ctrl"),  # ragged
     (lambda d: d["actuator_commands"].update(ctrl=[[float("nan")] * 9] * 5), "actuator_commands.ctrl"),
@@ -329,6 +330,7 @@ def test_saved_plan_resimulates_to_its_recorded_hit(scene, reference_plan, tmp_p
     path, program, steps = reference_plan
     d = plan_io.read_plan(path)
     assert len(d["actuator_commands"]["ctrl"]) == steps
+    assert d["scene"]["integrator"] == plan_io.INTEGRATOR_NAMES[int(scene.mj_model.opt.integrator)]  # the search's
     assert cli.main(["simulate", str(path), "--json", "--out", str(tmp_path / "sim")]) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert out["reproduces_recorded_hit"] is True and out["commands_match_plan"] is True

@@ -20,6 +20,11 @@ import numpy as np
 
 from mjxdart.modes import KINDS
 
+# mujoco.mjtIntegrator's values by name, without importing mujoco to validate a plan. A plan records
+# the integrator its search stepped with; the check replays with the scene file's own (at a converged
+# step every integrator tends to the same hit: docs/converged-physics.md, "The scene's integrator").
+INTEGRATOR_NAMES = {0: "euler", 1: "rk4", 2: "implicit", 3: "implicitfast"}
+
 SCHEMA_VERSION = 1
 
 
@@ -73,7 +78,8 @@ def plan_to_dict(plan, result, scene, drag_model) -> dict:
     return {
         "schema_version": SCHEMA_VERSION,
         "scene": {"file": scene.path.name, "timestep": plan.dt,
-                  "physics_substeps": int(getattr(plan, "physics_substeps", 1))},
+                  "physics_substeps": int(getattr(plan, "physics_substeps", 1)),
+                  "integrator": INTEGRATOR_NAMES.get(int(m.opt.integrator), str(int(m.opt.integrator)))},
         "board": {"centre": _tolist(plan.board.centre), "rot": _tolist(plan.board.rot)},
         "limits_preset": plan.limits_name,
         "release_problem": {f.name: _tolist(getattr(plan.problem, f.name)) for f in dataclasses.fields(plan.problem)},
@@ -253,6 +259,9 @@ def validate_plan(d) -> dict:
     if not isinstance(period, (int, float)) or isinstance(period, bool) or not np.isclose(period, ts, rtol=1e-9, atol=0.0):
         raise PlanError(f"actuator_commands.period: {period!r}, allowed the scene's timestep {ts!r} s (one command row per step)")
     _check_scene_file(d["scene"].get("file"))
+    integ = d["scene"].get("integrator")  # the search's (informational; plans before 2026-12-25 have none)
+    if integ is not None and integ not in INTEGRATOR_NAMES.values():
+        raise PlanError(f"scene.integrator: {integ!r}, allowed null or one of {', '.join(INTEGRATOR_NAMES.values())}")
     names = d["actuator_commands"].get("actuators")
     if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names) or len(set(names)) != len(names):
         raise PlanError("actuator_commands.actuators: allowed a list of distinct actuator names of the scene")
