@@ -1,11 +1,11 @@
 """Another integrator at a coarser step (issue 48's "the full-scene step made cheaper"): does the throw's
-hit converge at a larger physics step with MuJoCo's RK4 or semi-implicit Euler than with the scene's own
-implicitfast?
+hit converge at a larger physics step with MuJoCo's RK4 or Euler than with implicitfast? (The scene
+integrated with implicitfast when this was written; it integrates with Euler since 2026-12-25.)
 
 Each plan's stored commands, held over their control period, run in C MuJoCo float64 with each
 integrator at control period / n for every n of --substeps; each hit is compared with the converged
 reference (Euler at control period / --reference; the converged check itself replays the scene's
-implicitfast, at 1/32 ms) and
+own integrator, at 1/32 ms) and
 with the same integrator at half the step. A cheaper converged throw needs an integrator whose hit
 holds within 1 mm of the reference at a step so much larger that it pays for its evaluations per
 step (RK4 evaluates the dynamics 4 times a step; implicitfast once, plus a factorisation).

@@ -37,8 +37,15 @@
        until an iteration changed nothing, and a vmapped loop runs to the batch's slowest lane): whole
        throws +16 % on an H100 (2026-12-21); the default
        plan's C MuJoCo float64 hit moved 0.07 mm, 64 perturbed MJX throws a median 0.004 mm (max
-       0.95 mm), no flag changed; 1e-3 moved C 5.2 mm and 8 of 64 MJX lanes > 1 mm (benchmarks/README.md). -->
-  <option timestep="0.001" integrator="implicitfast" cone="pyramidal" iterations="10" ls_iterations="3" tolerance="1e-4" impratio="10"
+       0.95 mm), no flag changed; 1e-3 moved C 5.2 mm and 8 of 64 MJX lanes > 1 mm (benchmarks/README.md).
+       integrator Euler with eulerdamp off (fully explicit; implicitfast until 2026-12-25): the servo
+       commands then carry no dt-dependent implicit-damping term, so a series means the same servo at
+       every physics step, and a step needs no M - dt D factorization. The 24-board sweep searched at
+       1/8 ms converged on 24 of 24 boards either way, with a median converged miss of 0.33 mm against
+       0.79 (p90 1.05 against 1.14, worst 2.32 against 4.95); whole throws at 1/4 ms +5 % on one H100
+       (docs/converged-physics.md, "The scene's integrator"). Stable here: dt kv / (m + armature) is
+       0.25 for the fingers at 1/4 ms (explicit damping needs < 2). -->
+  <option timestep="0.001" integrator="Euler" cone="pyramidal" iterations="10" ls_iterations="3" tolerance="1e-4" impratio="10"
           gravity="0 0 -9.81">
     <flag eulerdamp="disable"/>
   </option>

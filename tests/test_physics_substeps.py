@@ -163,21 +163,24 @@ def test_a_saved_loaded_release_plan_is_flagged_unconverged(tmp_path):
     assert not check["converged"]
 
 
-CONVERGED_PLAN = pathlib.Path(__file__).resolve().parent.parent / "experiments" / "results" / "converged_plan_1.25m_cpu.json"
+# the main job's plan (`mjxdart throw --board 1.25 -0.3 1.2`, the defaults), searched on the scene as it is
+CONVERGED_PLAN = pathlib.Path(__file__).resolve().parent.parent / "experiments" / "results" / "converged_plan_1.25m_pick_cpu.json"
 
 
 def test_a_converged_plan_holds_in_this_mjx_and_in_c_mujoco(scene):
     """The kept `--kind unloaded --physics-substeps 8` plan for the board at (1.25, -0.3, 1.2) m: the
     check passes on it (C MuJoCo float64, its stored commands held at 1 ms, at 1/8, 1/16 and 1/32 ms),
     its converged hit is within 5 mm of the bull, and this version's MJX re-simulation of its
-    parameters at its step lands within 2 mm of that converged hit: fails if either simulator drifts."""
+    parameters at its step lands within 2 mm of that converged hit: fails if either simulator drifts,
+    or if the commands this version derives from the parameters stop being the stored ones' (a plan
+    searched on another integrator: the servo feed-forward carries the integrator's implicit damping)."""
     from mjxdart.io import plan_io
 
     d = plan_io.read_plan(CONVERGED_PLAN)
     check = convergence.check_plan(d)
     print(convergence.describe(check))
     assert check["converged"] and check["plan_substeps"] == 8
-    # twice as soft pads move this plan's hit 1.4 mm at 1/16 ms (docs/converged-physics.md): inside the inner bull
+    # twice as soft pads move this plan's hit 1.1 mm at 1/16 ms (docs/converged-physics.md): inside the inner bull
     assert check["pad_sensitivity"]["shift_m"] < 6.35e-3
     ref = np.asarray(check["converged_hit_board_m"])
     assert float(np.linalg.norm(ref)) <= 5e-3
