@@ -22,18 +22,17 @@ import pathlib
 import tempfile
 import time
 
-import mujoco
 import numpy as np
 
 from mjxdart.io import plan_io
+from mjxdart.physics import scene as scene_mod
 from mjxdart.reference import c_reference
 from mjxdart.runtime.process import configure_process
 
 configure_process()
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results" / "integrator_steps_cpu.json"
-INTEGRATORS = {"euler": mujoco.mjtIntegrator.mjINT_EULER, "rk4": mujoco.mjtIntegrator.mjINT_RK4,
-               "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST}  # fmt: skip
+INTEGRATORS = scene_mod.INTEGRATORS
 
 
 def _hit(tmp: str, period: float, n: int, integrator: str, ctrl, qpos0, board, drag) -> tuple[np.ndarray, float, float]:

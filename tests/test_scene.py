@@ -238,8 +238,8 @@ def test_integrator_copy_rebuilds_the_implicit_inertia_and_refuses_bad_names(sce
     assert scene.mj_model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_EULERDAMP
     np.testing.assert_array_equal(euler.index.arm_implicit_inertia, np.zeros(7))
     np.testing.assert_array_equal(fast.index.arm_qpos, scene.index.arm_qpos)
-    with pytest.raises(ValueError, match="integrator: 'rk4', allowed euler, implicitfast"):
-        scene_mod.with_integrator(scene, "rk4")
+    with pytest.raises(ValueError, match="integrator: 'verlet', allowed euler, rk4, implicitfast"):
+        scene_mod.with_integrator(scene, "verlet")
 
 
 def test_scene_variants_do_not_evict_the_searchs_scene(tmp_path):

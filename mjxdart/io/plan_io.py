@@ -79,7 +79,7 @@ def plan_to_dict(plan, result, scene, drag_model) -> dict:
         "schema_version": SCHEMA_VERSION,
         "scene": {"file": scene.path.name, "timestep": plan.dt,
                   "physics_substeps": int(getattr(plan, "physics_substeps", 1)),
-                  "integrator": INTEGRATOR_NAMES.get(int(m.opt.integrator), str(int(m.opt.integrator)))},
+                  "integrator": INTEGRATOR_NAMES[int(m.opt.integrator)]},
         "board": {"centre": _tolist(plan.board.centre), "rot": _tolist(plan.board.rot)},
         "limits_preset": plan.limits_name,
         "release_problem": {f.name: _tolist(getattr(plan.problem, f.name)) for f in dataclasses.fields(plan.problem)},

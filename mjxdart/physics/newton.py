@@ -23,8 +23,9 @@ Against `mjx.step` on an H200 (default plan, 32768 lanes): whole throws +12 %, a
 scan +12-14 % (the runs: docs/history-benchmarks-1ms.md; current rows: benchmarks/results.csv).
 
 On a GPU every dense factorization of the step (the mass matrix, each iteration's Hessian and,
-under implicitfast, M - dt D; the scene's Euler with eulerdamp off has none) is `mjxdart.physics.small_cholesky`'s, written out entry by entry, instead
-of `jax.scipy.linalg.cho_factor` / `cho_solve`: under `vmap` those are batched library calls that
+under implicitfast, M - dt D; the scene's Euler with eulerdamp off has none) is
+`mjxdart.physics.small_cholesky`'s, written out entry by entry, instead of
+`jax.scipy.linalg.cho_factor` / `cho_solve`: under `vmap` those are batched library calls that
 cost 5x more for 15 x 15 matrices (small_cholesky's docstring; whole throws 1.15x on an H200). So
 `forward` runs MJX's position stages itself, in `mjx.fwd_position`'s order, with this factor in
 place of `smooth.factor_m`. On the CPU the library's factorizations stay (`factorization="auto"`):

@@ -319,7 +319,10 @@ def with_solver_options(scene: Scene, **options: float) -> Scene:
     return dataclasses.replace(scene, mj_model=m)
 
 
-INTEGRATORS = {"euler": mujoco.mjtIntegrator.mjINT_EULER, "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST}
+# the integrators MJX steps (its IntegratorType); newton.step covers Euler and implicitfast and falls back
+# to mjx.step for RK4
+INTEGRATORS = {"euler": mujoco.mjtIntegrator.mjINT_EULER, "rk4": mujoco.mjtIntegrator.mjINT_RK4,
+               "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST}  # fmt: skip
 
 
 def with_integrator(scene: Scene, integrator: str) -> Scene:

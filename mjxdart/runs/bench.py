@@ -41,6 +41,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
+from mjxdart.io import plan_io
 from mjxdart.physics import board as board_mod
 from mjxdart.physics import drag as drag_mod
 from mjxdart.physics import flight, kinematics, rollout
@@ -210,7 +211,8 @@ class Bench:
         tells a host's per-core speed from its scaling over cores), host_cpu (the baseline's CPU model
         and core count, `host_cpu`), valid_fraction, program
         ('stop'|'no-stop'), throw (the work's name), mean_scene_steps, solver_iterations,
-        ls_iterations, solver_tolerance, integrator (the full model's: 'euler', 'implicitfast', ...), newton ('lazy': the program steps with mjxdart.physics.newton.step,
+        ls_iterations, solver_tolerance, integrator (the full model's, plan_io.INTEGRATOR_NAMES),
+        newton ('lazy': the program steps with mjxdart.physics.newton.step,
         'mjx': with mjx.step; RolloutConfig.lazy_newton), flight_loop ('stop': the flight ends at the
         board crossing, 'scan': it runs its whole horizon; RolloutConfig.flight_stop_at_crossing), lane_chunk (the lanes of one MJX call inside the program where
         chunking.lane_cap narrows it, e.g. jaxlib 0.10 on a CPU; empty: the whole batch at once).
@@ -254,7 +256,7 @@ class Bench:
             solver_iterations=int(self.scene.mj_model.opt.iterations),
             ls_iterations=int(self.scene.mj_model.opt.ls_iterations),
             solver_tolerance=float(self.scene.mj_model.opt.tolerance),
-            integrator=mujoco.mjtIntegrator(self.scene.mj_model.opt.integrator).name.removeprefix("mjINT_").lower(),
+            integrator=plan_io.INTEGRATOR_NAMES[int(self.scene.mj_model.opt.integrator)],
             newton="lazy" if self.work.cfg.lazy_newton else "mjx",
             flight_loop="stop" if rollout._flight_stops(self.work.cfg) else "scan",
             lane_chunk=chunking.lane_cap(self.device) or "",
