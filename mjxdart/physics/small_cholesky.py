@@ -2,8 +2,9 @@
 
 MJX factors the scene's 15 x 15 matrices (the mass matrix, the Newton Hessian, and implicitfast's
 M - dt D where a model integrates with it) with `jax.scipy.linalg.cho_factor` / `cho_solve`. Under
-`vmap` these become cuSOLVER's batched potrf and cuBLAS's batched triangular solves, library calls sized for large matrices: on an
-H200 one factor and solve of 32768 15 x 15 matrices takes 323 us (benchmarks/README.md). Here the
+`vmap` these become cuSOLVER's batched potrf and cuBLAS's batched triangular solves, library calls
+sized for large matrices: on an H200 one factor and solve of 32768 15 x 15 matrices takes 323 us
+(benchmarks/README.md). Here the
 factor and both substitutions are unrolled over the static size n into scalar arithmetic on the
 batch, so XLA fuses each into one elementwise kernel: 63 us for the same 32768 matrices. The
 arithmetic is the textbook Cholesky-Banachiewicz order (row by row), the same operations a library
