@@ -26,6 +26,11 @@ With --integrator euler implicitfast the full model integrates with each in turn
 the scene's own is Euler since 2026-12-25, implicitfast before; integrator column), MJX and C alike.
 With --plan PLAN.json the work is that plan's throw, at --physics-substeps N physics steps per control
 period (default: the plan's own), e.g. the converged 1.25 m plan at 1/8 ms.
+With --handoffs fine/10 1/2 the full scene after each throw's handoff steps at the physics step with
+the handoff at 10 mm pad clearance (the program before 2026-12-25), then at the control period with
+the handoff at 2 mm (RolloutConfig.watch_substeps and clear_distance, the defaults since; columns
+watch_substeps and clear_distance_m); the baseline steps as MJX does from the batch's earliest handoff
+(mjxdart.runs.bench), and physics_steps_per_s counts the steps the lockstep batch ran.
 With --flight-loop scan stop the program's dart-only flight runs its whole horizon, then ends at the
 board crossing (the default; flight_loop column), in one process (with --newton: every pair).
 
@@ -45,6 +50,7 @@ import jax
 
 from mjxdart.io import plan_io
 from mjxdart.io.results_file import append_rows, git_commit
+from mjxdart.physics import rollout
 from mjxdart.physics import scene as scene_mod
 from mjxdart.runs import bench
 from mjxdart.runtime.process import configure_process
@@ -80,7 +86,16 @@ def main() -> None:
                     help="the full-scene step: lazy (mjxdart.physics.newton.step, the default) and/or mjx (mjx.step)")
     ap.add_argument("--flight-loop", nargs="+", choices=("stop", "scan"), default=["stop"],
                     help="the dart-only flight: stop at the board crossing (the default) and/or scan its whole horizon")
+    ap.add_argument("--handoffs", nargs="+", default=[f"1/{rollout.CLEAR_DISTANCE * 1e3:g}"],
+                    help="WATCH/CLEAR_MM pairs to run in turn: physics steps per control period after the "
+                         "handoff (RolloutConfig.watch_substeps; 'fine': the physics step) and the pad "
+                         "clearance of the handoff in mm (RolloutConfig.clear_distance); before 2026-12-25 "
+                         f"the program ran fine/10; default 1/{rollout.CLEAR_DISTANCE * 1e3:g}")
     args = ap.parse_args()
+    try:
+        handoffs = [(None if w == "fine" else int(w), float(c) * 1e-3) for w, c in (h.split("/") for h in args.handoffs)]
+    except ValueError:
+        ap.error(f"--handoffs: {args.handoffs}, allowed WATCH/CLEAR_MM pairs (WATCH an integer >= 1 or 'fine')")
     batches = args.batches or bench.default_batches(jax.devices()[0])
     if jax.devices()[0].platform != "gpu" and args.batches is None:
         batches = [16, 64]
@@ -104,8 +119,12 @@ def main() -> None:
             else:
                 work = bench.plan_work(scene, chain, plan_io.read_plan(DEFAULT_PLAN), "default-plan", stop,
                                        args.physics_substeps)
-            for newton, loop in [(n, f) for n in args.newton for f in args.flight_loop]:
-                cfg = dataclasses.replace(work.cfg, lazy_newton=newton == "lazy", flight_stop_at_crossing=loop == "stop")
+            for newton, loop, (watch, clear) in [(n, f, h) for n in args.newton for f in args.flight_loop for h in handoffs]:
+                try:
+                    cfg = dataclasses.replace(work.cfg, lazy_newton=newton == "lazy", flight_stop_at_crossing=loop == "stop",
+                                              watch_substeps=watch, clear_distance=clear)  # fmt: skip
+                except ValueError as e:
+                    ap.error(f"--handoffs: {e}")
                 w = dataclasses.replace(work, cfg=cfg)
                 rows = bench.run(bench.Bench(scene, chain, w), batches, jax.random.PRNGKey(0), args.repeats,
                                  args.baseline_batch, commit=commit, on_row=lambda r: print(r, flush=True))  # fmt: skip

@@ -41,7 +41,7 @@ def test_mjx_substeps_match_c_mujoco_with_the_commands_held(scene, ballistic, tm
     chain, params, board, tc, ctrl, qpos0 = ballistic
     cfg = rollout.RolloutConfig(trajectory=tc, physics_substeps=SUBSTEPS)
     assert cfg.physics_step == pytest.approx(0.00025)
-    program = rollout.throw_program(scene, chain, cfg)
+    program = rollout.shared_throw_program(scene, chain, cfg)
     r = program(rollout.widen(params, 1), rollout.widen(board, 1), drag_mod.WeathervaneDrag())
     mjx_hit = np.asarray(r.hit_board[0], np.float64)
     c_hit = _c_hit(tmp_path, ctrl, qpos0, board, SUBSTEPS)
@@ -49,6 +49,29 @@ def test_mjx_substeps_match_c_mujoco_with_the_commands_held(scene, ballistic, tm
     print(f"ballistic reference throw at 1/{SUBSTEPS} ms: MJX {mjx_hit * 1e3} mm, C float64 {c_hit * 1e3} mm, gap {gap * 1e3:.2f} mm")
     assert gap < 2e-3
     assert not bool(r.contact_after_release[0]) and not bool(r.not_released[0])
+
+
+def test_the_watch_after_the_handoff_steps_at_the_control_period_and_leaves_the_hit(scene, ballistic):
+    """RolloutConfig.watch_substeps: after the handoff the full scene only watches, one physics step
+    per control period by default; everything up to the handoff, so the hit, is the fine-step throw's.
+    In float64 the two hits agree to 5e-15 m (the default plan, 4 lanes); in float32 the two programs
+    round differently, 0.03 mm on this throw. The watch still ends within a few control periods of
+    the fine watch's end."""
+    chain, params, board, tc, _, _ = ballistic
+    fine = rollout.RolloutConfig(trajectory=tc, physics_substeps=SUBSTEPS, watch_substeps=None)
+    coarse = rollout.RolloutConfig(trajectory=tc, physics_substeps=SUBSTEPS)
+    assert (fine.watch_steps, coarse.watch_steps) == (SUBSTEPS, 1)
+    args = (rollout.widen(params, 1), rollout.widen(board, 1), drag_mod.WeathervaneDrag())
+    a = rollout.throw_program(scene, chain, fine)(*args)
+    b = rollout.shared_throw_program(scene, chain, coarse)(*args)
+    assert float(a.handoff_time[0]) == float(b.handoff_time[0]) < float(a.scene_steps[0]) * 1e-3
+    np.testing.assert_allclose(np.asarray(b.hit_board), np.asarray(a.hit_board), atol=1e-4)
+    for flag in ("contact_after_release", "torque_saturated", "not_released", "valid"):
+        assert bool(getattr(a, flag)[0]) == bool(getattr(b, flag)[0]), flag
+    assert abs(int(a.scene_steps[0]) - int(b.scene_steps[0])) <= 3
+    for bad in (0, SUBSTEPS + 1, 1.0, True):
+        with pytest.raises(ValueError, match="watch_substeps"):
+            rollout.RolloutConfig(trajectory=tc, physics_substeps=SUBSTEPS, watch_substeps=bad)
 
 
 def test_holding_a_command_is_not_re_deriving_it(scene, ballistic, tmp_path):

@@ -134,7 +134,7 @@ def test_dynamic_horizon_shares_one_compile_and_matches_the_static_scan(scene, t
             for c in (static_cfg.trajectory, cfg.trajectory)]  # fmt: skip
     np.testing.assert_allclose(np.asarray(ctrl[1][:n]), np.asarray(ctrl[0]), atol=2e-6)
     np.testing.assert_allclose(np.asarray(r_n.hit_board)[ok], np.asarray(out.hit_board)[ok], atol=1e-3)
-    # the handoff is a threshold crossing (every pad 1 cm clear): the grids' rounding may move it one step
+    # the handoff is a threshold crossing (every pad CLEAR_DISTANCE clear): the grids' rounding may move it one step
     # (0.432 vs 0.433 s on lane 2 once the inverse dynamics became a scan over the links)
     np.testing.assert_allclose(np.asarray(r_n.handoff_time)[ok], np.asarray(out.handoff_time)[ok], atol=1.01 * DT)
     assert bool(r_n.diverged[1]) and not bool(r_n.diverged[0])

@@ -6,14 +6,15 @@
      series, drag on the dart (`drag.apply_to_data`) before every step (`newton.step`: `mjx.step`
      with one Hessian factorization fewer), the WSG opening on its schedule, the dart leaving the
      fingers by contact;
-  2. from the dart's state at the HANDOFF, the first step at which every pad is `CLEAR_DISTANCE`
-     away from the released dart, the constraint-free dart-only flight of `mjxdart.physics.flight` (RK4 +
+  2. from the dart's state at the HANDOFF, the first step at which every pad is `RolloutConfig.clear_distance`
+     (`CLEAR_DISTANCE`) away from the released dart, the constraint-free dart-only flight of `mjxdart.physics.flight` (RK4 +
      the same drag) to the board plane, where the TIP's crossing of the plane is the hit (segment
      crossing: no tunnelling at any speed). Phase 1 runs on past the handoff only to catch a late
      recontact (the follow-through swinging into the dart): until every pad is `WATCH_DISTANCE`
-     from the dart (`RolloutConfig.stop_after_handoff`, the default), else to its horizon; if a
-     recontact happens after the handoff, the flight starts from phase 1's end state instead, so
-     the contact's effect is kept.
+     from the dart (`RolloutConfig.stop_after_handoff`, the default), else to its horizon, at one
+     physics step per control period (`RolloutConfig.watch_substeps`); if a recontact happens after
+     the handoff, the flight starts from phase 1's end state instead, and the throw is flagged
+     `contact_after_release` (the search keeps no such lane).
 Phase 2 is ~35x cheaper per step than the full scene and more accurate (RK4 vs semi-implicit Euler,
 whose O(dt) error drops a dart by g dt t / 2, 1 mm per 0.2 s at dt = 1 ms): handing off at the
 clearance, not at the horizon, makes the hit independent of the horizon's length.
@@ -43,7 +44,10 @@ from mjxdart.planning import trajectory
 from mjxdart.runtime import chunking
 from mjxdart.runtime.precision import precise
 
-CLEAR_DISTANCE = 0.01  # m: every pad this far from the released dart hands it to the dart-only flight
+CLEAR_DISTANCE = 0.002  # m: every pad this far from the released dart hands it to the dart-only flight
+#   (1 cm until 2026-12-25: the pads open at ~0.13 mm/ms, so 2 mm hands off 45-90 ms earlier. The dart
+#   is free either way, no contact acts at a positive distance, and the flight is RK4: over the 24
+#   Euler sweep plans at 1/8 ms the hit moved 0.034-0.067 mm, no flag changed)
 WATCH_DISTANCE = 0.05  # m: after the handoff, every pad this far from the dart ends the full-scene phase
 #   (RolloutConfig.stop_after_handoff; the default plan's pads are 17 mm away 5 ms after its handoff,
 #   45 mm after 20 ms, 70 mm after 30 ms, and only move away from there)
@@ -87,6 +91,16 @@ class RolloutConfig:
         the end of each control period; a pad touch or a saturated servo at any physics step counts.
         Neither the command series nor the carried state grows with it: a lane's device memory is the
         same at any count (XLA's bytes per throw, benchmarks/results.csv rows at 1 and 1/8 ms).
+      watch_substeps: physics steps per control period after a throw's handoff (None: physics_substeps).
+        From the handoff on the dart flies in the dart-only model; the full scene only watches for a
+        late recontact and a saturated servo (module docstring), and no contact couples the arm to the
+        dart while every pad is clear of it, so that watch needs no finer step than the control
+        period: 1 (the default) steps it at trajectory.dt. A clean throw's hit is the same at any
+        count (everything up to its handoff is; tests/test_physics_substeps.py); the flags after the
+        handoff are sampled at this step. At 1/8 ms it saves the default plan's 56 of 422 control
+        periods' fine steps (13 % of its physics steps).
+      clear_distance: m, the pad clearance that hands the released dart to the dart-only flight
+        (CLEAR_DISTANCE by default; 0 < clear_distance < WATCH_DISTANCE).
     """
 
     trajectory: trajectory.TrajectoryConfig = trajectory.TrajectoryConfig()
@@ -99,10 +113,22 @@ class RolloutConfig:
     lazy_newton: bool = True
     flight_stop_at_crossing: bool = True
     physics_substeps: int = 1
+    watch_substeps: int | None = 1
+    clear_distance: float = CLEAR_DISTANCE
 
     def __post_init__(self):
         if not isinstance(self.physics_substeps, int) or not 1 <= self.physics_substeps <= 256:
             raise ValueError(f"physics_substeps: {self.physics_substeps!r}, allowed an integer 1 .. 256")
+        w = self.watch_substeps
+        if w is not None and (not isinstance(w, int) or isinstance(w, bool) or not 1 <= w <= self.physics_substeps):
+            raise ValueError(f"watch_substeps: {w!r}, allowed None or an integer 1 .. physics_substeps ({self.physics_substeps})")
+        if not isinstance(self.clear_distance, (int, float)) or not 0.0 < self.clear_distance < WATCH_DISTANCE:
+            raise ValueError(f"clear_distance: {self.clear_distance!r} m, allowed 0 < clear_distance < {WATCH_DISTANCE} m")
+
+    @property
+    def watch_steps(self) -> int:
+        """Physics steps per control period after the handoff (watch_substeps, None: physics_substeps)."""
+        return self.physics_substeps if self.watch_substeps is None else self.watch_substeps
 
     @property
     def physics_step(self) -> float:
@@ -341,6 +367,12 @@ def _throw_step(scene, cfg: RolloutConfig, drag: drag_mod.DragModel, ctx: dict, 
     )
     torque_lim = jnp.asarray(ix.arm_torque_limit, dtype)
     mx = scene.physics_model(cfg.physics_substeps)
+    n_sub = cfg.physics_substeps
+    if cfg.watch_steps != cfg.physics_substeps:  # after the handoff: the watch's coarser step (RolloutConfig)
+        watching = c["hand_step"] >= 0
+        n_sub = jnp.where(watching, cfg.watch_steps, cfg.physics_substeps)
+        h = jnp.where(watching, cfg.trajectory.dt / cfg.watch_steps, cfg.physics_step)
+        mx = mx.tree_replace({"opt.timestep": h.astype(mx.opt.timestep.dtype)})
 
     def physics_step(d):
         d = drag_mod.apply_to_data(drag, d, ix.dart_body, ix.dart_qpos, ix.dart_dof)
@@ -365,7 +397,7 @@ def _throw_step(scene, cfg: RolloutConfig, drag: drag_mod.DragModel, ctx: dict, 
 
         sc0 = dict(state=_carried(d), touch=jnp.zeros((), bool), sat=jnp.zeros((), bool),
                    pad=jnp.zeros(len(ix.pad_pairs), dtype), xpos=d.xpos, xmat=d.xmat, force=d.actuator_force)  # fmt: skip
-        sc = jax.lax.fori_loop(0, cfg.physics_substeps, sub, sc0)
+        sc = jax.lax.fori_loop(0, n_sub, sub, sc0)
         # the end state of the control period, with the observables of its last physics step (the
         # poses, pad distances and forces mjx.step leaves: those of the state before that step)
         d = _resumed(scene, sc["state"]).replace(ctrl=u, xpos=sc["xpos"], xmat=sc["xmat"], actuator_force=sc["force"])
@@ -381,7 +413,7 @@ def _throw_step(scene, cfg: RolloutConfig, drag: drag_mod.DragModel, ctx: dict, 
     slip_t = jnp.where(holding, jnp.linalg.norm(rel_p - jnp.asarray(rel0_pos, dtype)), 0.0)
     dart_qpos = d.qpos[ix.dart_qpos : ix.dart_qpos + 7]
     qv = d.qvel[ix.dart_dof : ix.dart_dof + 6]
-    hand = released & (c["hand_step"] < 0) & jnp.all(pad > CLEAR_DISTANCE)
+    hand = released & (c["hand_step"] < 0) & jnp.all(pad > cfg.clear_distance)
     handed = (c["hand_step"] >= 0) | hand
     stop = _stops(cfg) & handed & jnp.all(pad > WATCH_DISTANCE)
     at_release = k == ctx["release_step_plan"]

@@ -7,7 +7,10 @@ steps with stop=False), then the dart-only RK4 flight to the board and scoring. 
 `rollout.reference_throw` (no NLP involved) or a saved plan.json.
 
 The baseline runs the SAME command series from the same initial state for the SAME number of
-full-scene steps (the most any lane of the MJX batch ran: the batch steps in lockstep) in
+full-scene steps (the most any lane of the MJX batch ran: the batch steps in lockstep), at the same
+physics steps (RolloutConfig.physics_substeps per control period, and RolloutConfig.watch_substeps
+after the handoff from the batch's EARLIEST lane's handoff, where MJX steps finely until its last
+lane's), in
 `mujoco.rollout` with one thread per core, without drag (rollout has no per-step callback; the held
 dart's drag is negligible) and without the flight phase, so the ratio is if anything flattering to
 the baseline. Baseline batches above `baseline_batch` are timed at that size and scaled linearly.
@@ -106,19 +109,35 @@ def c_mujoco_seconds(scene, ctrl: np.ndarray, qpos0: np.ndarray, batch: int, rep
     return statistics.median(c_mujoco_times(scene, ctrl, qpos0, batch, repeats, threads))
 
 
+def _held_model(scene, substeps: int) -> mujoco.MjModel:
+    """The scene's C model stepping substeps times per control period (timestep / substeps)."""
+    if substeps == 1:
+        return scene.mj_model
+    m = copy.copy(scene.mj_model)
+    m.opt.timestep = scene.timestep / substeps
+    return m
+
+
 def c_mujoco_times(scene, ctrl: np.ndarray, qpos0: np.ndarray, batch: int, repeats: int,
-                   threads: int | None = None, substeps: int = 1) -> list[float]:  # fmt: skip
+                   threads: int | None = None, substeps: int = 1, watch: tuple[int, int] | None = None) -> list[float]:  # fmt: skip
     """Seconds of each of `repeats` timed runs of c_mujoco_seconds' work (after one untimed warm-up).
     substeps: each command row held over this many steps of the scene's timestep / substeps (as
-    RolloutConfig.physics_substeps)."""
-    m = scene.mj_model
-    if substeps > 1:
-        m = copy.copy(m)
-        m.opt.timestep = scene.timestep / substeps
-        ctrl = np.repeat(ctrl, substeps, axis=0)
+    RolloutConfig.physics_substeps). watch: (from_row, substeps) to hold the rows from from_row on over
+    that many steps instead (RolloutConfig.watch_substeps after the handoff): the rollout then runs
+    in two calls, the second from the first's end states, and a repeat's time is their sum."""
     nthread = threads or os.cpu_count() or 1
-    init = np.tile(initial_state(m, qpos0), (batch, 1))
-    return _timed_rollouts(m, nthread, init, repeats, control=np.tile(ctrl[None], (batch, 1, 1)))
+    segments = [(ctrl, substeps)]
+    if watch is not None and watch[1] != substeps and 0 < watch[0] < len(ctrl):
+        segments = [(ctrl[: watch[0]], substeps), (ctrl[watch[0] :], watch[1])]
+    init = np.tile(initial_state(scene.mj_model, qpos0), (batch, 1))
+    total = np.zeros(repeats)
+    for rows, n in segments:
+        m = _held_model(scene, n)
+        control = np.tile(np.repeat(rows, n, axis=0)[None], (batch, 1, 1))
+        total += _timed_rollouts(m, nthread, init, repeats, control=control)
+        if len(segments) > 1:  # the next segment starts where this one ends (untimed)
+            init = mj_rollout.rollout(m, [mujoco.MjData(m) for _ in range(nthread)], init, control=control)[0][:, -1]
+    return [float(t) for t in total]
 
 
 def _timed_rollouts(m: mujoco.MjModel, threads: int, init: np.ndarray, repeats: int, **kwargs) -> list[float]:
@@ -200,7 +219,8 @@ class Bench:
                 threads: int | None = None, commit: str = "unknown") -> dict:  # fmt: skip
         """Times one batch size: compile, MJX runs, the C MuJoCo baseline on the same steps. One row:
         date, commit, device, batch, full_scene_steps (the lockstep batch's), compile_s, run_s (median),
-        throws_per_s, full_scene_steps_per_s, c_mujoco_threads, c_mujoco_throws_per_s,
+        throws_per_s, full_scene_steps_per_s, physics_steps_per_s (those the lockstep batch ran: the
+        physics step until its last lane's handoff, the watch's after), c_mujoco_threads, c_mujoco_throws_per_s,
         ratio_vs_c_mujoco (baseline time / MJX time, both medians), c_mujoco_best_throws_per_s and
         ratio_vs_best_c_mujoco (the baseline's fastest repeat: the ratio least flattering to MJX; the
         baseline moved by 35 % between runs on one GPU machine, and 2x between two), peak_device_bytes_per_throw (the
@@ -212,7 +232,7 @@ class Bench:
         and core count, `host_cpu`), valid_fraction, program
         ('stop'|'no-stop'), throw (the work's name), mean_scene_steps, solver_iterations,
         ls_iterations, solver_tolerance, integrator (the full model's, plan_io.INTEGRATOR_NAMES),
-        newton ('lazy': the program steps with mjxdart.physics.newton.step,
+        watch_substeps (RolloutConfig.watch_steps), clear_distance_m (RolloutConfig.clear_distance), newton ('lazy': the program steps with mjxdart.physics.newton.step,
         'mjx': with mjx.step; RolloutConfig.lazy_newton), flight_loop ('stop': the flight ends at the
         board crossing, 'scan': it runs its whole horizon; RolloutConfig.flight_stop_at_crossing), lane_chunk (the lanes of one MJX call inside the program where
         chunking.lane_cap narrows it, e.g. jaxlib 0.10 on a CPU; empty: the whole batch at once).
@@ -225,10 +245,15 @@ class Bench:
         nb = min(batch, baseline_batch)
         nthread = threads or os.cpu_count() or 1
         sub = self.work.cfg.physics_substeps
-        base_times = c_mujoco_times(self.scene, self.work.ctrl[:steps], self.work.qpos0, nb, repeats, nthread, sub)
+        # the watch after the handoff (RolloutConfig.watch_substeps) from the earliest lane's handoff:
+        # the MJX batch steps finely until its last lane's, so this flatters the baseline
+        hand = np.asarray(out.handoff_time)
+        hand = hand[np.isfinite(hand)]
+        watch = (int(round(float(hand.min()) / self.work.cfg.trajectory.dt)), self.work.cfg.watch_steps) if hand.size else None
+        base_times = c_mujoco_times(self.scene, self.work.ctrl[:steps], self.work.qpos0, nb, repeats, nthread, sub, watch)
         base_s, base_best_s = statistics.median(base_times) * (batch / nb), min(base_times) * (batch / nb)
         n1 = min(nb, SINGLE_THREAD_BATCH)
-        one_s = c_mujoco_times(self.scene, self.work.ctrl[:steps], self.work.qpos0, n1, 1, 1, sub)[0]
+        one_s = c_mujoco_times(self.scene, self.work.ctrl[:steps], self.work.qpos0, n1, 1, 1, sub, watch)[0]
         return dict(
             date=datetime.date.today().isoformat(),
             commit=commit,
@@ -239,7 +264,7 @@ class Bench:
             run_s=round(run_s, 4),
             throws_per_s=round(batch / run_s, 1),
             full_scene_steps_per_s=round(batch * steps / run_s),
-            physics_steps_per_s=round(batch * steps * self.work.cfg.physics_substeps / run_s),
+            physics_steps_per_s=round(batch * self._lockstep_physics_steps(steps, hand) / run_s),
             c_mujoco_threads=nthread,
             c_mujoco_throws_per_s=round(batch / base_s, 1),
             ratio_vs_c_mujoco=round(base_s / run_s, 2),
@@ -262,7 +287,16 @@ class Bench:
             lane_chunk=chunking.lane_cap(self.device) or "",
             control_period_s=self.work.cfg.trajectory.dt,
             physics_step_s=self.work.cfg.physics_step,
+            watch_substeps=self.work.cfg.watch_steps,
+            clear_distance_m=self.work.cfg.clear_distance,
         )
+
+    def _lockstep_physics_steps(self, steps: int, hand: np.ndarray) -> int:
+        """Physics steps the lockstep batch ran over `steps` control periods: the fine step until its
+        last lane's handoff (hand: the lanes' finite handoff times, s), the watch's after."""
+        cfg = self.work.cfg
+        fine = min(steps, int(round(float(hand.max()) / cfg.trajectory.dt))) if hand.size else steps
+        return fine * cfg.physics_substeps + (steps - fine) * cfg.watch_steps
 
 
 class FlightBench:
