@@ -350,10 +350,14 @@ def full_scene_step(cfg: RolloutConfig):
     return newton.step if cfg.lazy_newton else mjx.step
 
 
-def _throw_step(scene, cfg: RolloutConfig, drag: drag_mod.DragModel, ctx: dict, c: dict, k: jax.Array):
+def _throw_step(scene, cfg: RolloutConfig, drag: drag_mod.DragModel, ctx: dict, c: dict, k: jax.Array,
+                watch: bool | jax.Array = False):  # fmt: skip
     """One full-scene step k of one throw: (carry, record or None). A throw that is `done` (stopped
     after its handoff) keeps every output of its carry; only its mjx.Data moves on (a batch of
-    throws steps in lockstep until all are done, and nothing of a done throw's result reads it)."""
+    throws steps in lockstep until all are done, and nothing of a done throw's result reads it).
+    watch: a scalar bool, UNBATCHED under vmap (every lane of the batch has handed off): step this
+    control period at the watch's cfg.watch_steps instead of cfg.physics_substeps (a lax.cond; a
+    batched one would run both). False: the physics step."""
     ix = scene.index
     d = _resumed(scene, c["state"])
     dtype = d.qpos.dtype
@@ -367,16 +371,10 @@ def _throw_step(scene, cfg: RolloutConfig, drag: drag_mod.DragModel, ctx: dict, 
     )
     torque_lim = jnp.asarray(ix.arm_torque_limit, dtype)
     mx = scene.physics_model(cfg.physics_substeps)
-    n_sub = cfg.physics_substeps
-    if cfg.watch_steps != cfg.physics_substeps:  # after the handoff: the watch's coarser step (RolloutConfig)
-        watching = c["hand_step"] >= 0
-        n_sub = jnp.where(watching, cfg.watch_steps, cfg.physics_substeps)
-        h = jnp.where(watching, cfg.trajectory.dt / cfg.watch_steps, cfg.physics_step)
-        mx = mx.tree_replace({"opt.timestep": h.astype(mx.opt.timestep.dtype)})
 
-    def physics_step(d):
+    def physics_step(d, m=mx):
         d = drag_mod.apply_to_data(drag, d, ix.dart_body, ix.dart_qpos, ix.dart_dof)
-        return full_scene_step(cfg)(mx, d)
+        return full_scene_step(cfg)(m, d)
 
     def saturated(force):
         return jnp.any(jnp.abs(force[ix.arm_actuators]) >= torque_lim * (1 - 1e-6))
@@ -388,16 +386,23 @@ def _throw_step(scene, cfg: RolloutConfig, drag: drag_mod.DragModel, ctx: dict, 
     else:  # the command held over every physics step of the control period (one compiled step body)
         u = d.ctrl
 
-        def sub(_, sc):
-            di = physics_step(_resumed(scene, sc["state"]).replace(ctrl=u))
-            pad_i = _pad_distances(di, ix)
-            return dict(state=_carried(di), touch=sc["touch"] | jnp.any(pad_i < 0),
-                        sat=sc["sat"] | saturated(di.actuator_force), pad=pad_i, xpos=di.xpos, xmat=di.xmat,
-                        force=di.actuator_force)  # fmt: skip
+        def period(m, n):  # n physics steps of model m, the command held
+            def sub(_, sc):
+                di = physics_step(_resumed(scene, sc["state"]).replace(ctrl=u), m)
+                pad_i = _pad_distances(di, ix)
+                return dict(state=_carried(di), touch=sc["touch"] | jnp.any(pad_i < 0),
+                            sat=sc["sat"] | saturated(di.actuator_force), pad=pad_i, xpos=di.xpos, xmat=di.xmat,
+                            force=di.actuator_force)  # fmt: skip
 
-        sc0 = dict(state=_carried(d), touch=jnp.zeros((), bool), sat=jnp.zeros((), bool),
-                   pad=jnp.zeros(len(ix.pad_pairs), dtype), xpos=d.xpos, xmat=d.xmat, force=d.actuator_force)  # fmt: skip
-        sc = jax.lax.fori_loop(0, n_sub, sub, sc0)
+            sc0 = dict(state=_carried(d), touch=jnp.zeros((), bool), sat=jnp.zeros((), bool),
+                       pad=jnp.zeros(len(ix.pad_pairs), dtype), xpos=d.xpos, xmat=d.xmat, force=d.actuator_force)  # fmt: skip
+            return jax.lax.fori_loop(0, n, sub, sc0)
+
+        fine = lambda: period(mx, cfg.physics_substeps)  # noqa: E731
+        if watch is False or cfg.watch_steps == cfg.physics_substeps:
+            sc = fine()
+        else:  # after the batch's handoffs: the watch's coarser step (RolloutConfig.watch_substeps)
+            sc = jax.lax.cond(watch, lambda: period(scene.physics_model(cfg.watch_steps), cfg.watch_steps), fine)
         # the end state of the control period, with the observables of its last physics step (the
         # poses, pad distances and forces mjx.step leaves: those of the state before that step)
         d = _resumed(scene, sc["state"]).replace(ctrl=u, xpos=sc["xpos"], xmat=sc["xmat"], actuator_force=sc["force"])
@@ -553,7 +558,10 @@ def simulate_throw(
     """
     horizon = _horizon(cfg, n_steps)
     carry0, ctx = _throw_setup(scene, chain, cfg, params, board, noise_key, noise)
-    step = lambda c, k: _throw_step(scene, cfg, drag, ctx, c, k)  # noqa: E731
+    # the watch's coarser step after the handoff only in the stopping loop (a cond on this throw's
+    # own handoff, so a vmap of this function runs both branches: simulate_throws' loop does not)
+    watch = (lambda c: c["hand_step"] >= 0) if _stops(cfg) else (lambda c: False)
+    step = lambda c, k: _throw_step(scene, cfg, drag, ctx, c, k, watch(c))  # noqa: E731
     rec = None
     if cfg.record or (n_steps is None and not _stops(cfg)):
         c, rec = jax.lax.scan(step, carry0, jnp.arange(cfg.trajectory.steps), unroll=cfg.scan_unroll)
@@ -605,9 +613,10 @@ def _simulate_lanes(scene, chain, cfg: RolloutConfig, params, boards, drag, nois
     keys = noise_keys if noise_keys is not None else jnp.zeros(jax.tree.leaves(params)[0].shape[:1])
     setup = lambda p, b, k: _throw_setup(scene, chain, cfg, p, b, None if noise_keys is None else k, noise)  # noqa: E731
     carry0, ctx = jax.vmap(setup)(params, boards, keys)
-    step = jax.vmap(lambda x, c, k: _throw_step(scene, cfg, drag, x, c, k)[0], in_axes=(0, 0, None))
+    step = jax.vmap(lambda x, c, k, w: _throw_step(scene, cfg, drag, x, c, k, w)[0], in_axes=(0, 0, None, None))
+    watch = lambda c: jnp.all(c["hand_step"] >= 0)  # noqa: E731  (unbatched: every lane has handed off)
     _, c = jax.lax.while_loop(lambda kc: (kc[0] < horizon) & ~jnp.all(kc[1]["done"]),
-                              lambda kc: (kc[0] + 1, step(ctx, kc[1], kc[0])), (jnp.zeros((), jnp.int32), carry0))  # fmt: skip
+                              lambda kc: (kc[0] + 1, step(ctx, kc[1], kc[0], watch(kc[1]))), (jnp.zeros((), jnp.int32), carry0))  # fmt: skip
     return jax.vmap(lambda x, ci: _throw_finish(scene, cfg, drag, x, ci, horizon, None))(ctx, c)
 
 
