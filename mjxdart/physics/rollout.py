@@ -91,14 +91,16 @@ class RolloutConfig:
         the end of each control period; a pad touch or a saturated servo at any physics step counts.
         Neither the command series nor the carried state grows with it: a lane's device memory is the
         same at any count (XLA's bytes per throw, benchmarks/results.csv rows at 1 and 1/8 ms).
-      watch_substeps: physics steps per control period after a throw's handoff (None: physics_substeps).
-        From the handoff on the dart flies in the dart-only model; the full scene only watches for a
-        late recontact and a saturated servo (module docstring), and no contact couples the arm to the
-        dart while every pad is clear of it, so that watch needs no finer step than the control
-        period: 1 (the default) steps it at trajectory.dt. A clean throw's hit is the same at any
-        count (everything up to its handoff is; tests/test_physics_substeps.py); the flags after the
-        handoff are sampled at this step. At 1/8 ms it saves the default plan's 56 of 422 control
-        periods' fine steps (13 % of its physics steps).
+      watch_substeps: physics steps per control period once every throw of the batch has handed off
+        (None: physics_substeps). From its handoff on a dart flies in the dart-only model; the full
+        scene only watches for a late recontact and a saturated servo (module docstring), and no
+        contact couples the arm to the dart while every pad is clear of it, so the watch needs no
+        finer step than the control period: 1 (the default) steps it at trajectory.dt. The batch
+        steps in lockstep, so the coarser step begins with its LAST handoff (an unbatched lax.cond:
+        a per-lane trip count made every fine step 14 % slower on an H200); a single throw's own
+        loop switches at its handoff. A clean throw's hit is the same at any count (everything up to
+        its handoff is; tests/test_physics_substeps.py); its flags after the handoff are sampled at
+        the step its batch ran.
       clear_distance: m, the pad clearance that hands the released dart to the dart-only flight
         (CLEAR_DISTANCE by default; 0 < clear_distance < WATCH_DISTANCE).
     """
