@@ -96,9 +96,10 @@ class RolloutConfig:
         scene only watches for a late recontact and a saturated servo (module docstring), and no
         contact couples the arm to the dart while every pad is clear of it, so the watch needs no
         finer step than the control period: 1 (the default) steps it at trajectory.dt. The batch
-        steps in lockstep, so the coarser step begins with its LAST handoff (an unbatched lax.cond:
-        a per-lane trip count made every fine step 14 % slower on an H200); a single throw's own
-        loop switches at its handoff. A clean throw's hit is the same at any count (everything up to
+        steps in lockstep, so the coarser step begins with its LAST handoff (one unbatched step
+        count and timestep: a per-lane count made every fine step 14 % slower on an H200, and a
+        lax.cond between two step bodies compiled 40 % longer on the CPU); a single throw's own loop
+        switches at its handoff. A clean throw's hit is the same at any count (everything up to
         its handoff is; tests/test_physics_substeps.py); its flags after the handoff are sampled at
         the step its batch ran.
       clear_distance: m, the pad clearance that hands the released dart to the dart-only flight
@@ -358,8 +359,8 @@ def _throw_step(scene, cfg: RolloutConfig, drag: drag_mod.DragModel, ctx: dict, 
     after its handoff) keeps every output of its carry; only its mjx.Data moves on (a batch of
     throws steps in lockstep until all are done, and nothing of a done throw's result reads it).
     watch: a scalar bool, UNBATCHED under vmap (every lane of the batch has handed off): step this
-    control period at the watch's cfg.watch_steps instead of cfg.physics_substeps (a lax.cond; a
-    batched one would run both). False: the physics step."""
+    control period at the watch's cfg.watch_steps instead of cfg.physics_substeps (a batched one
+    would mask every lane's carry at every physics step). False: the physics step."""
     ix = scene.index
     d = _resumed(scene, c["state"])
     dtype = d.qpos.dtype
@@ -400,11 +401,12 @@ def _throw_step(scene, cfg: RolloutConfig, drag: drag_mod.DragModel, ctx: dict, 
                        pad=jnp.zeros(len(ix.pad_pairs), dtype), xpos=d.xpos, xmat=d.xmat, force=d.actuator_force)  # fmt: skip
             return jax.lax.fori_loop(0, n, sub, sc0)
 
-        fine = lambda: period(mx, cfg.physics_substeps)  # noqa: E731
         if watch is False or cfg.watch_steps == cfg.physics_substeps:
-            sc = fine()
-        else:  # after the batch's handoffs: the watch's coarser step (RolloutConfig.watch_substeps)
-            sc = jax.lax.cond(watch, lambda: period(scene.physics_model(cfg.watch_steps), cfg.watch_steps), fine)
+            sc = period(mx, cfg.physics_substeps)
+        else:  # after the batch's handoffs: the watch's coarser step (RolloutConfig.watch_substeps), the
+            # same compiled step body with the step count and the timestep as (unbatched) values
+            h = jnp.where(watch, cfg.trajectory.dt / cfg.watch_steps, cfg.physics_step).astype(mx.opt.timestep.dtype)
+            sc = period(mx.tree_replace({"opt.timestep": h}), jnp.where(watch, cfg.watch_steps, cfg.physics_substeps))
         # the end state of the control period, with the observables of its last physics step (the
         # poses, pad distances and forces mjx.step leaves: those of the state before that step)
         d = _resumed(scene, sc["state"]).replace(ctrl=u, xpos=sc["xpos"], xmat=sc["xmat"], actuator_force=sc["force"])
