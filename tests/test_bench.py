@@ -62,6 +62,23 @@ def test_baseline_times_are_each_repeat_and_the_seconds_their_median(scene, refe
     assert bench.c_mujoco_seconds(scene, w.ctrl[:5], w.qpos0, 2, 3, threads=1) == 2.0
 
 
+def test_the_baseline_watch_runs_two_segments_and_sums_their_times(scene, reference_work, monkeypatch):
+    """c_mujoco_times with watch=(row, n): the rows before `row` at `substeps`, the rest at n physics
+    steps per row from where the first segment ended (RolloutConfig.watch_substeps); a repeat's time
+    is the two segments' sum (fake clock: segment 1 takes 3 and 1 s, segment 2 5 and 2 s)."""
+    w = reference_work
+    ticks = iter([0.0, 3.0, 10.0, 11.0, 20.0, 25.0, 30.0, 32.0])
+    monkeypatch.setattr(bench.time, "perf_counter", lambda: next(ticks))
+    assert bench.c_mujoco_times(scene, w.ctrl[:6], w.qpos0, 2, 2, threads=1, substeps=2, watch=(4, 1)) == [8.0, 3.0]
+    calls = []
+    real = bench.mj_rollout.rollout
+    monkeypatch.setattr(bench.mj_rollout, "rollout", lambda m, *a, **k: calls.append((m.opt.timestep, k["control"].shape)) or real(m, *a, **k))
+    monkeypatch.setattr(bench.time, "perf_counter", lambda: 0.0)
+    bench.c_mujoco_times(scene, w.ctrl[:6], w.qpos0, 2, 1, threads=1, substeps=2, watch=(4, 1))
+    # per segment: the warm-up (2 lanes), the timed run; then the untimed run that hands on the states
+    assert [(round(dt * 1e4), shape[1]) for dt, shape in calls] == [(5, 8), (5, 8), (5, 8), (10, 2), (10, 2)]
+
+
 def test_lanes_perturb_each_release_velocity(reference_work):
     pb, bb = bench.lanes(reference_work, 64, jax.random.PRNGKey(3))
     ratio = np.asarray(pb.v_release) / np.asarray(reference_work.params.v_release)

@@ -45,9 +45,10 @@ from mjxdart.runtime import chunking
 from mjxdart.runtime.precision import precise
 
 CLEAR_DISTANCE = 0.002  # m: every pad this far from the released dart hands it to the dart-only flight
-#   (1 cm until 2026-12-25: the pads open at ~0.13 mm/ms, so 2 mm hands off 45-90 ms earlier. The dart
+#   (1 cm until 2026-12-25: the pads open at ~0.13 mm/ms, so 2 mm hands off 45-91 ms earlier. The dart
 #   is free either way, no contact acts at a positive distance, and the flight is RK4: over the 24
-#   Euler sweep plans at 1/8 ms the hit moved 0.034-0.067 mm, no flag changed)
+#   Euler sweep plans at 1/8 ms the hit moved 0.026-0.056 mm, no flag changed;
+#   experiments/handoff_clearance.py)
 WATCH_DISTANCE = 0.05  # m: after the handoff, every pad this far from the dart ends the full-scene phase
 #   (RolloutConfig.stop_after_handoff; the default plan's pads are 17 mm away 5 ms after its handoff,
 #   45 mm after 20 ms, 70 mm after 30 ms, and only move away from there)
@@ -98,8 +99,8 @@ class RolloutConfig:
         finer step than the control period: 1 (the default) steps it at trajectory.dt. The batch
         steps in lockstep, so the coarser step begins with its LAST handoff (one unbatched step
         count and timestep: a per-lane count made every fine step 14 % slower on an H200, and a
-        lax.cond between two step bodies compiled 40 % longer on the CPU); a single throw's own loop
-        switches at its handoff. A clean throw's hit is the same at any count (everything up to
+        lax.cond between two step bodies compiles both); a single throw's own loop switches at its
+        handoff. A clean throw's hit is the same at any count (everything up to
         its handoff is; tests/test_physics_substeps.py); its flags after the handoff are sampled at
         the step its batch ran.
       clear_distance: m, the pad clearance that hands the released dart to the dart-only flight

@@ -131,11 +131,11 @@ def c_mujoco_times(scene, ctrl: np.ndarray, qpos0: np.ndarray, batch: int, repea
         segments = [(ctrl[: watch[0]], substeps), (ctrl[watch[0] :], watch[1])]
     init = np.tile(initial_state(scene.mj_model, qpos0), (batch, 1))
     total = np.zeros(repeats)
-    for rows, n in segments:
+    for i, (rows, n) in enumerate(segments):
         m = _held_model(scene, n)
         control = np.tile(np.repeat(rows, n, axis=0)[None], (batch, 1, 1))
         total += _timed_rollouts(m, nthread, init, repeats, control=control)
-        if len(segments) > 1:  # the next segment starts where this one ends (untimed)
+        if i + 1 < len(segments):  # the next segment starts where this one ends (untimed)
             init = mj_rollout.rollout(m, [mujoco.MjData(m) for _ in range(nthread)], init, control=control)[0][:, -1]
     return [float(t) for t in total]
 
