@@ -4,7 +4,7 @@ flight takes over at a smaller pad clearance, and the full scene after the hando
 control period?
 
 Each plan is re-simulated in MJX as its search ran it (`rollout.simulate_plan`: its parameters, grid,
-horizon, physics step and drag, at its search width) once per (clearance, watch) setting of
+horizon, physics step and drag, at its search width), with each (clearance, watch) setting of
 --settings. Per plan and setting: the handoff time, the full-scene control periods, the flags, the
 hit's distance from the first setting's hit and from the plan's converged hit (C MuJoCo float64 at
 the check's reference step, stored in the plan by `mjxdart sweep` / `mjxdart throw`).
@@ -17,17 +17,13 @@ Writes experiments/results/handoff_clearance_cpu.json and prints one line per pl
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import pathlib
 
 import numpy as np
 
 from mjxdart.io import plan_io
-from mjxdart.physics import drag as drag_mod
-from mjxdart.physics import kinematics, rollout
-from mjxdart.physics import scene as scene_mod
-from mjxdart.runtime.precision import MATMUL_PRECISION
+from mjxdart.physics import rollout
 from mjxdart.runtime.process import configure_process
 
 configure_process()
@@ -63,23 +59,14 @@ def main() -> None:
     plans = _plans(args.plans)
     if not plans:
         ap.error(f"no plan.json in {args.plans}")
-    scene = scene_mod.load_scene()
-    chain = kinematics.chain_from_scene(scene)
     rows = []
     for path in plans:
         d = plan_io.read_plan(path)
         converged = np.asarray(d["simulated"].get("convergence", {}).get("converged_hit_board_m", [np.nan] * 2), float)
         row = {"plan": str(path), "board": d["board"]["centre"], "physics_step_s": d["simulated"].get("physics_step"),
                "settings": []}  # fmt: skip
-        params, plan_cfg, board = rollout.throw_from_plan(d)
-        width, horizon = int(d["trajectory"].get("sim_batch", 1)), rollout.plan_horizon(d)
-        for clear, watch in settings:  # rollout.simulate_plan, with this setting
-            cfg = dataclasses.replace(plan_cfg, clear_distance=clear, watch_substeps=watch)
-            program = rollout.shared_throw_program(scene, chain, cfg, dynamic_horizon=horizon is not None)
-            with jax.default_matmul_precision(MATMUL_PRECISION):
-                out = program(rollout.widen(params, width), rollout.widen(board, width), drag_mod.from_plan(d),
-                              *(() if horizon is None else (horizon,)))  # fmt: skip
-            r = jax.tree.map(lambda x: x[0], out)
+        for clear, watch in settings:
+            r = rollout.simulate_plan(d, clear_distance=clear, watch_substeps=watch)
             hit = np.asarray(jax.device_get(r.hit_board), float)
             row["settings"].append({
                 "clear_distance_m": clear, "watch_substeps": watch, "hit_board_m": hit.tolist(),

@@ -740,17 +740,20 @@ def shared_throw_program(scene, chain, cfg: RolloutConfig, dynamic_horizon: bool
 
 
 @precise
-def simulate_plan(d: dict, scene=None, drag=None) -> ThrowResult:
+def simulate_plan(d: dict, scene=None, drag=None, **config) -> ThrowResult:
     """A validated plan dict (mjxdart.io.plan_io.read_plan) re-simulated in MJX as its search ran it: its
     parameters on its time grid and horizon, at its physics step (scene.physics_substeps), with its
     drag model (drag.from_plan, unless `drag` is given), through the search's own program at the
     recorded batch width, so that on a CPU the recorded hit comes back exactly. One unbatched
     ThrowResult (hit_board (2,) m, error m, flags). The command series is this version's derivation
     from the parameters (stored_commands_error says whether it matches the stored one); the
-    converged verdict is convergence.check_plan's (C MuJoCo float64, the stored commands)."""
+    converged verdict is convergence.check_plan's (C MuJoCo float64, the stored commands). config:
+    RolloutConfig fields to run with instead of the plan's (e.g. clear_distance=0.01, to replay it
+    as another program would)."""
     scene = scene_mod.load_scene() if scene is None else scene
     chain = kinematics.chain_from_scene(scene)
     params, cfg, board = throw_from_plan(d)
+    cfg = dataclasses.replace(cfg, **config) if config else cfg
     drag = drag_mod.from_plan(d) if drag is None else drag
     width = int(d["trajectory"].get("sim_batch", 1))
     horizon = plan_horizon(d)

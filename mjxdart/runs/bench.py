@@ -247,9 +247,8 @@ class Bench:
         sub = self.work.cfg.physics_substeps
         # the watch after the handoff (RolloutConfig.watch_substeps) from the earliest lane's handoff:
         # the MJX batch steps finely until its last lane's, so this flatters the baseline
-        hand = np.asarray(out.handoff_time)
-        hand = hand[np.isfinite(hand)]
-        watch = (int(round(float(hand.min()) / self.work.cfg.trajectory.dt)), self.work.cfg.watch_steps) if hand.size else None
+        hand = self._handoff_periods(out.handoff_time)
+        watch = (int(hand.min()), self.work.cfg.watch_steps) if hand.size else None
         base_times = c_mujoco_times(self.scene, self.work.ctrl[:steps], self.work.qpos0, nb, repeats, nthread, sub, watch)
         base_s, base_best_s = statistics.median(base_times) * (batch / nb), min(base_times) * (batch / nb)
         n1 = min(nb, SINGLE_THREAD_BATCH)
@@ -291,11 +290,16 @@ class Bench:
             clear_distance_m=self.work.cfg.clear_distance,
         )
 
+    def _handoff_periods(self, handoff_time) -> np.ndarray:
+        """(lanes,) int: the control periods before each lane's handoff (its finite handoff times)."""
+        t = np.asarray(handoff_time, np.float64)
+        return np.round(t[np.isfinite(t)] / self.work.cfg.trajectory.dt).astype(int)
+
     def _lockstep_physics_steps(self, steps: int, hand: np.ndarray) -> int:
         """Physics steps the lockstep batch ran over `steps` control periods: the fine step until its
-        last lane's handoff (hand: the lanes' finite handoff times, s), the watch's after."""
+        last lane's handoff (hand: _handoff_periods), the watch's after."""
         cfg = self.work.cfg
-        fine = min(steps, int(round(float(hand.max()) / cfg.trajectory.dt))) if hand.size else steps
+        fine = min(steps, int(hand.max())) if hand.size else steps
         return fine * cfg.physics_substeps + (steps - fine) * cfg.watch_steps
 
 
