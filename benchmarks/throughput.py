@@ -31,6 +31,10 @@ the handoff at 10 mm pad clearance (the program before 2026-12-25), then at the 
 the handoff at 2 mm (RolloutConfig.watch_substeps and clear_distance, the defaults since; columns
 watch_substeps and clear_distance_m); the baseline steps as MJX does from the batch's earliest handoff
 (mjxdart.runs.bench), and physics_steps_per_s counts the steps the lockstep batch ran.
+With --stragglers off 2/16 the batch runs each step's Newton iterations until its slowest lane stops
+(the program before 2026-12-25), then two together and the lanes still running in rounds of 1/16 of
+the batch (RolloutConfig.solver_stragglers, the default since; mjxdart.runtime.straggler_loop;
+solver_stragglers column).
 With --flight-loop scan stop the program's dart-only flight runs its whole horizon, then ends at the
 board crossing (the default; flight_loop column), in one process (with --newton: every pair).
 
@@ -91,7 +95,17 @@ def main() -> None:
                          "handoff (RolloutConfig.watch_substeps; 'fine': the physics step) and the pad "
                          "clearance of the handoff in mm (RolloutConfig.clear_distance); before 2026-12-25 "
                          f"the program ran fine/10; default 1/{rollout.CLEAR_DISTANCE * 1e3:g}")
+    ap.add_argument("--stragglers", nargs="+", default=[bench.stragglers_label(rollout.RolloutConfig().solver_stragglers)],
+                    help="how the batch runs each step's Newton iterations (RolloutConfig.solver_stragglers), "
+                         "each in turn: 'off' (every lane until the slowest stops) or LOCKSTEP/ROUNDS[@MIN_LANES] "
+                         "(LOCKSTEP iterations together, then rounds of 1/ROUNDS of the batch: the lanes still "
+                         "running); default: the program's own, "
+                         f"{bench.stragglers_label(rollout.RolloutConfig().solver_stragglers)}")
     args = ap.parse_args()
+    try:
+        policies = [bench.parse_stragglers(label) for label in args.stragglers]
+    except ValueError as e:
+        ap.error(f"--stragglers: {e}")
     try:
         handoffs = [(None if w == "fine" else int(w), float(c) * 1e-3) for w, c in (h.split("/") for h in args.handoffs)]
     except ValueError:
@@ -119,10 +133,11 @@ def main() -> None:
             else:
                 work = bench.plan_work(scene, chain, plan_io.read_plan(DEFAULT_PLAN), "default-plan", stop,
                                        args.physics_substeps)
-            for newton, loop, (watch, clear) in [(n, f, h) for n in args.newton for f in args.flight_loop for h in handoffs]:
+            combos = [(n, f, h, p) for n in args.newton for f in args.flight_loop for h in handoffs for p in policies]
+            for newton, loop, (watch, clear), policy in combos:
                 try:
                     cfg = dataclasses.replace(work.cfg, lazy_newton=newton == "lazy", flight_stop_at_crossing=loop == "stop",
-                                              watch_substeps=watch, clear_distance=clear)  # fmt: skip
+                                              watch_substeps=watch, clear_distance=clear, solver_stragglers=policy)  # fmt: skip
                 except ValueError as e:
                     ap.error(f"--handoffs: {e}")
                 w = dataclasses.replace(work, cfg=cfg)

@@ -14,7 +14,7 @@ import pytest
 from mujoco import rollout as mj_rollout
 
 from mjxdart import cli
-from mjxdart.physics import kinematics
+from mjxdart.physics import kinematics, rollout
 from mjxdart.physics import scene as scene_mod
 from mjxdart.planning import trajectory
 from mjxdart.runs import bench
@@ -210,3 +210,19 @@ def test_flight_baseline_times_each_repeat(flight_bench, reference_work, monkeyp
     ticks = iter([0.0, 3.0, 10.0, 11.0])
     monkeypatch.setattr(bench.time, "perf_counter", lambda: next(ticks))
     assert flight_bench.c_mujoco_times(states, 2, 2, threads=1) == [3.0, 1.0]
+
+
+def test_straggler_labels_round_trip_and_bad_ones_are_named():
+    """throughput.py --stragglers: 'off' and LOCKSTEP/ROUNDS[@MIN_LANES] parse to the policy the
+    results row names again; a malformed label is a ValueError naming the allowed form."""
+    from mjxdart.runtime.straggler_loop import StragglerPolicy
+
+    assert bench.parse_stragglers("off") is None and bench.stragglers_label(None) == "off"
+    assert bench.parse_stragglers("2/16") == StragglerPolicy(lockstep=2, round_share=1 / 16)
+    assert bench.stragglers_label(StragglerPolicy()) == "2/16"
+    assert bench.stragglers_label(bench.parse_stragglers("1/4@64")) == "1/4@64"
+    for bad in ("2", "x/16", "2/0", "0/16", "2/16@", "2/0.5"):
+        with pytest.raises(ValueError, match="LOCKSTEP/ROUNDS"):
+            bench.parse_stragglers(bad)
+    with pytest.raises(ValueError, match="solver_stragglers"):
+        rollout.RolloutConfig(solver_stragglers="2/16")

@@ -60,6 +60,7 @@ from mujoco.mjx._src import solver as _mjx_solver
 from mujoco.mjx._src import support as _mjx_support
 
 from mjxdart.physics import small_cholesky
+from mjxdart.runtime import straggler_loop
 
 # where tests/test_newton.py held `step` to `mjx.step` (3.17.0 too, before the factorizations were
 # small_cholesky's; the project pins 4.2 since, so 3.17 was not checked again)
@@ -118,37 +119,43 @@ def unsupported_reason(m: mjx.Model, mjx_version: str | None = None) -> str | No
     return None
 
 
-def solve(m: mjx.Model, d: mjx.Data, factorization: str = "auto") -> mjx.Data:
+def solve(m: mjx.Model, d: mjx.Data, factorization: str = "auto",
+          stragglers: straggler_loop.StragglerPolicy | None = None) -> mjx.Data:  # fmt: skip
     """`mjx.solve` for a Newton-solver model (unsupported_reason(m) is None), with the Newton
     direction formed at the start of each iteration that runs. Returns d with qacc,
     qfrc_constraint and the constraint forces set. Shapes are mjx.Data's (one lane; vmap for a
-    batch). factorization: one of FACTORIZATIONS (the Hessian's factor)."""
+    batch). factorization: one of FACTORIZATIONS (the Hessian's factor). stragglers: how a vmapped
+    batch runs the iterations (`mjxdart.runtime.straggler_loop`: the whole batch together for the
+    first few, then the lanes still running gathered into smaller batches; each lane's iterates are
+    the same); None: the whole batch in lockstep until its slowest lane stops."""
     small = _written_out(m, factorization)
     if m.opt.solver != mjx.SolverType.NEWTON:  # the CG direction also reads the previous gradient
         raise ValueError(f"newton.solve: opt.solver is {m.opt.solver!r}; only Newton is covered (use mjx.solve)")
     S = _mjx_solver
 
-    def gradient(ctx):  # the master cost's gradient at ctx.qacc (MJX's _update_gradient, no Hessian)
+    def gradient(d, ctx):  # the master cost's gradient at ctx.qacc (MJX's _update_gradient, no Hessian)
         return ctx.replace(grad=ctx.Ma - d.qfrc_smooth - ctx.qfrc_constraint)
 
-    def running(ctx) -> jax.Array:
+    def running(md, ctx) -> jax.Array:
+        m, d = md
         improvement = S._rescale(m, d, ctx.prev_cost - ctx.cost)
         grad_norm = S._rescale(m, d, jnp.linalg.norm(ctx.grad))
         stop = (ctx.solver_niter >= m.opt.iterations) | (improvement < m.opt.tolerance) | (grad_norm < m.opt.tolerance)
         return ~stop
 
-    def direction(ctx):  # MJX's _update_gradient for pyramidal cones: H = M + J^T diag(D active) J, H^-1 grad
+    def direction(d, ctx):  # MJX's _update_gradient for pyramidal cones: H = M + J^T diag(D active) J, H^-1 grad
         J = d._impl.efc_J
         h = d._impl.M + (J.T * d._impl.efc_D * ctx.active) @ J
         h = (h + h.T) * 0.5
         return ctx.replace(Mgrad=small_cholesky.solve(small_cholesky.factor(h), ctx.grad))
 
-    def iteration(ctx):
+    def iteration(md, ctx):
+        m, d = md
         # the Hessian and its factor at this point (grad is this point's already)
-        ctx = direction(ctx) if small else S._update_gradient(m, d, ctx)
+        ctx = direction(d, ctx) if small else S._update_gradient(m, d, ctx)
         ctx = S._linesearch(m, d, ctx.replace(search=-ctx.Mgrad))
         ctx = S._update_constraint(m, d, ctx)
-        return gradient(ctx).replace(solver_niter=ctx.solver_niter + 1)
+        return gradient(d, ctx).replace(solver_niter=ctx.solver_niter + 1)
 
     # MJX's warm start: start from the cheaper of qacc_warmstart and qacc_smooth. MJX builds both
     # contexts, compares their costs and then builds a third at the chosen qacc; a context is a
@@ -159,8 +166,7 @@ def solve(m: mjx.Model, d: mjx.Data, factorization: str = "auto") -> mjx.Data:
         use_warm = warm.cost < ctx.cost
         ctx = jax.tree.map(lambda w, s: jnp.where(use_warm, w, s), warm, ctx)
     d = d.replace(qacc=ctx.qacc)
-    ctx = gradient(ctx)
-    ctx = jax.lax.while_loop(running, iteration, ctx)
+    ctx = straggler_loop.while_loop(running, iteration, gradient(d, ctx), (m, d), stragglers)
     return d.tree_replace({"qfrc_constraint": ctx.qfrc_constraint, "qacc": ctx.qacc, "_impl.efc_force": ctx.efc_force})
 
 
@@ -198,9 +204,11 @@ def _implicit(m: mjx.Model, d: mjx.Data) -> mjx.Data:
     return _mjx_forward._advance(m, d, d.act_dot, qacc)
 
 
-def forward(m: mjx.Model, d: mjx.Data, factorization: str = "auto") -> mjx.Data:
+def forward(m: mjx.Model, d: mjx.Data, factorization: str = "auto",
+            stragglers: straggler_loop.StragglerPolicy | None = None) -> mjx.Data:  # fmt: skip
     """`mjx.forward` with `solve` (a supported model: unsupported_reason(m) is None), factoring
-    with small_cholesky or the library's as `factorization` (one of FACTORIZATIONS) says."""
+    with small_cholesky or the library's as `factorization` (one of FACTORIZATIONS) says, the
+    solve's batch run as `stragglers` says (`solve`)."""
     small = _written_out(m, factorization)
     d = _position(m, d) if small else mjx.fwd_position(m, d)
     d = mjx.fwd_velocity(m, d)
@@ -208,13 +216,15 @@ def forward(m: mjx.Model, d: mjx.Data, factorization: str = "auto") -> mjx.Data:
     d = _acceleration(m, d) if small else mjx.fwd_acceleration(m, d)
     if d._impl.efc_J.size == 0:
         return d.replace(qacc=d.qacc_smooth)
-    return solve(m, d, "small" if small else "library")
+    return solve(m, d, "small" if small else "library", stragglers)
 
 
-def step(m: mjx.Model, d: mjx.Data, factorization: str = "auto") -> mjx.Data:
+def step(m: mjx.Model, d: mjx.Data, factorization: str = "auto",
+         stragglers: straggler_loop.StragglerPolicy | None = None) -> mjx.Data:  # fmt: skip
     """One `mjx.step` of model m from d, with the lazily formed Newton direction; `mjx.step` itself
     (one warning per reason) where unsupported_reason(m) names one. factorization: one of
-    FACTORIZATIONS ("auto": small_cholesky on a GPU, the library's elsewhere)."""
+    FACTORIZATIONS ("auto": small_cholesky on a GPU, the library's elsewhere). stragglers: how a
+    vmapped batch runs the solve's iterations (`solve`; None: in lockstep)."""
     small = _written_out(m, factorization)
     reason = unsupported_reason(m)
     if reason is not None:
@@ -222,7 +232,7 @@ def step(m: mjx.Model, d: mjx.Data, factorization: str = "auto") -> mjx.Data:
             _warned.add(reason)
             warnings.warn(f"mjxdart.physics.newton.step falls back to mjx.step: {reason}", stacklevel=2)
         return mjx.step(m, d)
-    d = forward(m, d, "small" if small else "library")
+    d = forward(m, d, "small" if small else "library", stragglers)
     if m.opt.integrator != mjx.IntegratorType.IMPLICITFAST:
         return mjx.euler(m, d)
     return _implicit(m, d) if small else mjx.implicit(m, d)

@@ -30,6 +30,7 @@ step on, from a finite held state with a hold command; it stays flagged `diverge
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -41,7 +42,7 @@ from mjxdart.physics import drag as drag_mod
 from mjxdart.physics import flight, kinematics, newton
 from mjxdart.physics import scene as scene_mod
 from mjxdart.planning import trajectory
-from mjxdart.runtime import chunking
+from mjxdart.runtime import chunking, straggler_loop
 from mjxdart.runtime.precision import precise
 
 CLEAR_DISTANCE = 0.002  # m: every pad this far from the released dart hands it to the dart-only flight
@@ -105,6 +106,12 @@ class RolloutConfig:
         the step its batch ran.
       clear_distance: m, the pad clearance that hands the released dart to the dart-only flight
         (CLEAR_DISTANCE by default; 0 < clear_distance < WATCH_DISTANCE).
+      solver_stragglers: how a batch of lanes runs each step's Newton iterations (with lazy_newton;
+        `mjxdart.runtime.straggler_loop.StragglerPolicy`). The default: two iterations with the whole
+        batch, then the lanes still running in rounds of 1/16 of the batch, each lane through the
+        same iterates, in batches of 1024 lanes or more (smaller ones, a search's, run in lockstep).
+        On an H200 at 1/8 ms and 32768 lanes whole throws ran 1.11x faster (benchmarks/README.md).
+        None: the whole batch until its slowest lane stops (a vmapped while loop).
     """
 
     trajectory: trajectory.TrajectoryConfig = trajectory.TrajectoryConfig()
@@ -119,6 +126,7 @@ class RolloutConfig:
     physics_substeps: int = 1
     watch_substeps: int | None = 1
     clear_distance: float = CLEAR_DISTANCE
+    solver_stragglers: straggler_loop.StragglerPolicy | None = straggler_loop.StragglerPolicy()
 
     def __post_init__(self):
         if not isinstance(self.physics_substeps, int) or not 1 <= self.physics_substeps <= 256:
@@ -128,6 +136,8 @@ class RolloutConfig:
             raise ValueError(f"watch_substeps: {w!r}, allowed None or an integer 1 .. physics_substeps ({self.physics_substeps})")
         if not isinstance(self.clear_distance, (int, float)) or not 0.0 < self.clear_distance < WATCH_DISTANCE:
             raise ValueError(f"clear_distance: {self.clear_distance!r} m, allowed 0 < clear_distance < {WATCH_DISTANCE} m")
+        if self.solver_stragglers is not None and not isinstance(self.solver_stragglers, straggler_loop.StragglerPolicy):
+            raise ValueError(f"solver_stragglers: {self.solver_stragglers!r}, allowed None or a StragglerPolicy")
 
     @property
     def watch_steps(self) -> int:
@@ -351,7 +361,9 @@ def _throw_setup(scene, chain, cfg: RolloutConfig, params: trajectory.ThrowParam
 def full_scene_step(cfg: RolloutConfig):
     """The step function (mjx.Model, mjx.Data) -> mjx.Data that the throw's full-scene phase runs:
     `newton.step`, or `mjx.step` with cfg.lazy_newton off."""
-    return newton.step if cfg.lazy_newton else mjx.step
+    if not cfg.lazy_newton:
+        return mjx.step
+    return newton.step if cfg.solver_stragglers is None else functools.partial(newton.step, stragglers=cfg.solver_stragglers)
 
 
 def _throw_step(scene, cfg: RolloutConfig, drag: drag_mod.DragModel, ctx: dict, c: dict, k: jax.Array,

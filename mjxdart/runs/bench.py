@@ -50,7 +50,7 @@ from mjxdart.physics import drag as drag_mod
 from mjxdart.physics import flight, kinematics, rollout
 from mjxdart.physics import scene as scene_mod
 from mjxdart.planning import trajectory
-from mjxdart.runtime import chunking
+from mjxdart.runtime import chunking, straggler_loop
 from mjxdart.runtime.progress import bar
 
 REFERENCE_STEPS = 460  # the reference throw's time grid: 0.3 s ramp up, coast, ramp down at 1 ms
@@ -155,6 +155,30 @@ def _timed_rollouts(m: mujoco.MjModel, threads: int, init: np.ndarray, repeats: 
     return times
 
 
+def stragglers_label(policy: straggler_loop.StragglerPolicy | None) -> str:
+    """'off' (None), or 'LOCKSTEP/ROUNDS' for a policy whose rounds each gather 1/ROUNDS of the batch
+    (StragglerPolicy.lockstep and round_share), with '@MIN_LANES' where min_lanes is not the default."""
+    if policy is None:
+        return "off"
+    label = f"{policy.lockstep}/{1 / policy.round_share:g}"
+    return label if policy.min_lanes == straggler_loop.StragglerPolicy().min_lanes else f"{label}@{policy.min_lanes}"
+
+
+def parse_stragglers(label: str) -> straggler_loop.StragglerPolicy | None:
+    """stragglers_label's inverse: 'off' -> None, 'LOCKSTEP/ROUNDS[@MIN_LANES]' -> a StragglerPolicy.
+    Raises ValueError naming the allowed form."""
+    if label == "off":
+        return None
+    try:
+        head, at, lanes = label.partition("@")
+        lockstep, rounds = head.split("/")
+        kwargs = {"min_lanes": int(lanes)} if at else {}
+        return straggler_loop.StragglerPolicy(lockstep=int(lockstep), round_share=1.0 / int(rounds), **kwargs)
+    except (ValueError, ZeroDivisionError) as e:
+        raise ValueError(f"stragglers: {label!r}, allowed 'off' or LOCKSTEP/ROUNDS[@MIN_LANES] "
+                         f"(integers, e.g. 2/16: two iterations together, rounds of 1/16 of the batch): {e}") from None  # fmt: skip
+
+
 def host_cpu() -> str:
     """The host's CPU model and logical core count, e.g. 'Intel(R) Xeon(R) Processor x16' (the C MuJoCo
     baseline's machine: its speed differs between machines of the same device kind)."""
@@ -232,7 +256,8 @@ class Bench:
         and core count, `host_cpu`), valid_fraction, program
         ('stop'|'no-stop'), throw (the work's name), mean_scene_steps, solver_iterations,
         ls_iterations, solver_tolerance, integrator (the full model's, plan_io.INTEGRATOR_NAMES),
-        watch_substeps (RolloutConfig.watch_steps), clear_distance_m (RolloutConfig.clear_distance), newton ('lazy': the program steps with mjxdart.physics.newton.step,
+        watch_substeps (RolloutConfig.watch_steps), clear_distance_m (RolloutConfig.clear_distance),
+        solver_stragglers (stragglers_label of RolloutConfig.solver_stragglers: 'off' or LOCKSTEP/ROUNDS), newton ('lazy': the program steps with mjxdart.physics.newton.step,
         'mjx': with mjx.step; RolloutConfig.lazy_newton), flight_loop ('stop': the flight ends at the
         board crossing, 'scan': it runs its whole horizon; RolloutConfig.flight_stop_at_crossing), lane_chunk (the lanes of one MJX call inside the program where
         chunking.lane_cap narrows it, e.g. jaxlib 0.10 on a CPU; empty: the whole batch at once).
@@ -288,6 +313,7 @@ class Bench:
             physics_step_s=self.work.cfg.physics_step,
             watch_substeps=self.work.cfg.watch_steps,
             clear_distance_m=self.work.cfg.clear_distance,
+            solver_stragglers=stragglers_label(self.work.cfg.solver_stragglers),
         )
 
     def _handoff_periods(self, handoff_time) -> np.ndarray:

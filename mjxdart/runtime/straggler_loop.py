@@ -1,0 +1,114 @@
+"""A per-lane while loop whose batch finishes its slow lanes on a gathered sub-batch.
+
+Under `jax.vmap` a `lax.while_loop` runs until its slowest lane stops, and every lane pays for every
+iteration (the finished ones are masked, not skipped). Where most lanes stop after one or two
+iterations and a few run on, that lockstep costs the batch the few's count. The full-scene step's
+Newton solve is such a loop: at the 1/8 ms step ~80 % of a lane's solves take one iteration and ~1 %
+three or more (docs/converged-physics.md, "Fewer Newton iterations"), so a batch of 32768 lanes runs
+the slowest lane's three or four on nearly every step.
+
+`while_loop(cond, body, init, aux, policy)` is `lax.while_loop(lambda c: cond(aux, c), lambda c:
+body(aux, c), init)` for ONE lane. Vmapped over a batch of at least `policy.min_lanes`, it runs the
+whole batch in lockstep for at most `policy.lockstep` iterations, then in rounds: each round gathers
+up to ceil(policy.round_share * batch) of the lanes still running (`jnp.nonzero` with a fixed size),
+runs that sub-batch's loop to its own stop and scatters it back, until no lane runs. Each lane goes
+through the same iterations with the same operations as in the plain loop, so its result is the
+plain loop's (to the rounding of a different fusion; tests/test_straggler_loop.py).
+
+Semantics the rule relies on: `cond` and `body` are pure per-lane functions; a lane whose `cond` is
+False is left as it is (gathering it again, as the fixed-size gather's filler does, changes nothing).
+Smaller batches, and a loop whose closed-over values (the `aux` pytree excepted) are batched, run
+the plain vmapped loop.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+
+@dataclasses.dataclass(frozen=True)
+class StragglerPolicy:
+    """How a vmapped batch runs a per-lane while loop (module docstring).
+
+    Attributes:
+      lockstep: iterations the whole batch runs together before the rounds begin (>= 1).
+      round_share: the fraction of the batch's lanes one round gathers (0 < round_share <= 1).
+      min_lanes: batches of fewer lanes run the plain lockstep loop (>= 1): a round's gather and
+        scatter cost more than they save where every iteration is launch-bound (a search's 16-32
+        lanes), and they lengthen the compile.
+    """
+
+    lockstep: int = 2
+    round_share: float = 1 / 16
+    min_lanes: int = 1024
+
+    def __post_init__(self):
+        if not isinstance(self.lockstep, int) or isinstance(self.lockstep, bool) or self.lockstep < 1:
+            raise ValueError(f"StragglerPolicy.lockstep: {self.lockstep!r}, allowed an integer >= 1")
+        if not isinstance(self.round_share, (int, float)) or not 0.0 < self.round_share <= 1.0:
+            raise ValueError(f"StragglerPolicy.round_share: {self.round_share!r}, allowed 0 < round_share <= 1")
+        if not isinstance(self.min_lanes, int) or isinstance(self.min_lanes, bool) or self.min_lanes < 1:
+            raise ValueError(f"StragglerPolicy.min_lanes: {self.min_lanes!r}, allowed an integer >= 1")
+
+    def round_lanes(self, batch: int) -> int:
+        """Lanes one round gathers from a batch of `batch` (1 .. batch)."""
+        return max(1, min(batch, math.ceil(self.round_share * batch)))
+
+
+def while_loop(cond: Callable[[Any, Any], jax.Array], body: Callable[[Any, Any], Any], init: Any, aux: Any,
+               policy: StragglerPolicy | None) -> Any:  # fmt: skip
+    """`lax.while_loop` of one lane: iterate c = body(aux, c) while cond(aux, c) (a scalar bool).
+
+    Args:
+      cond, body: per-lane functions of (aux, carry); body returns a carry of init's structure.
+      init: the lane's first carry (a pytree of arrays).
+      aux: the lane's read-only inputs (a pytree of arrays; under vmap each leaf batched or not).
+      policy: how a vmapped batch runs the loop (StragglerPolicy); None: the plain lockstep loop.
+    Returns:
+      The carry where cond first holds False, as lax.while_loop's.
+    """
+
+    def plain(init, aux):
+        return jax.lax.while_loop(lambda c: cond(aux, c), lambda c: body(aux, c), init)
+
+    if policy is None:
+        return plain(init, aux)
+    looped = jax.custom_batching.custom_vmap(plain)
+
+    @looped.def_vmap
+    def _batched(batch: int, in_batched: list, init, aux):
+        init_axes, aux_axes = (jax.tree.map(lambda b: 0 if b else None, t) for t in in_batched)
+        if batch < policy.min_lanes:
+            out = jax.vmap(plain, in_axes=(init_axes, aux_axes))(init, aux)
+            return out, jax.tree.map(lambda _: True, out)
+        init = jax.tree.map(lambda x, b: x if b else jnp.broadcast_to(x, (batch, *jnp.shape(x))), init, in_batched[0])
+        running = jax.vmap(cond, in_axes=(aux_axes, 0))
+        k = jnp.zeros((), jnp.int32)
+
+        def together(kc):  # the first policy.lockstep iterations, every lane at once
+            k, c = kc
+            def lane(a, ci):  # a lane that has stopped keeps its carry
+                go = cond(a, ci)
+                return jax.tree.map(lambda new, old: jnp.where(go, new, old), body(a, ci), ci)
+
+            return k + 1, jax.vmap(lane, in_axes=(aux_axes, 0))(aux, c)
+
+        _, c = jax.lax.while_loop(lambda kc: (kc[0] < policy.lockstep) & jnp.any(running(aux, kc[1])), together, (k, init))
+        n = policy.round_lanes(batch)
+
+        def one_round(c):  # the first n running lanes (filled with lane 0) to their own stop
+            idx = jnp.nonzero(running(aux, c), size=n, fill_value=0)[0]
+            sub_aux = jax.tree.map(lambda x, b: x[idx] if b else x, aux, in_batched[1])
+            sub = jax.vmap(plain, in_axes=(0, aux_axes))(jax.tree.map(lambda x: x[idx], c), sub_aux)
+            return jax.tree.map(lambda x, s: x.at[idx].set(s), c, sub)
+
+        out = jax.lax.while_loop(lambda c: jnp.any(running(aux, c)), one_round, c)
+        return out, jax.tree.map(lambda _: True, out)
+
+    return looped(init, aux)

@@ -1,0 +1,119 @@
+"""mjxdart.runtime.straggler_loop: a vmapped while loop that finishes its slow lanes in gathered
+rounds gives every lane the plain loop's result; the Newton solve run that way is the lockstep one's."""
+
+from __future__ import annotations
+
+import copy
+import pathlib
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from mujoco import mjx
+
+from mjxdart.io import plan_io
+from mjxdart.physics import kinematics, newton
+from mjxdart.runs import bench
+from mjxdart.runtime import straggler_loop
+from mjxdart.runtime.straggler_loop import StragglerPolicy
+
+PLAN = pathlib.Path(__file__).resolve().parent.parent / "experiments" / "results" / "converged_plan_1.25m_cpu.json"
+
+
+def _halve(limit, carry):  # halve x until it is at most the lane's limit, counting the halvings
+    x, n = carry
+    return x * 0.5, n + 1
+
+
+def _above(limit, carry):
+    return carry[0] > limit
+
+
+def _halvings(policy, x, limit, limit_axis):
+    f = lambda xi, li: straggler_loop.while_loop(_above, _halve, (xi, jnp.int32(0)), li, policy)  # noqa: E731
+    return jax.jit(jax.vmap(f, in_axes=(0, limit_axis)))(x, limit)
+
+
+@pytest.mark.parametrize("policy", [StragglerPolicy(1, 0.05, 1), StragglerPolicy(2, 0.25, 1), StragglerPolicy(3, 1.0, 1),
+                                    StragglerPolicy(1, 0.05, 1000)])  # fmt: skip
+@pytest.mark.parametrize("batched_limit", [False, True])
+def test_every_lane_gets_the_plain_loops_result(policy, batched_limit):
+    """Lanes that need 0 to 14 halvings: each lane's count and value are the plain vmapped loop's,
+    with rounds far smaller than the stragglers (several rounds), rounds of the whole batch, a
+    lockstep that covers most lanes, and a batch below min_lanes (the plain loop)."""
+    x = jnp.asarray(np.random.default_rng(0).uniform(0.5, 1e4, 100), jnp.float32)
+    limit = jnp.linspace(1.0, 3.0, 100) if batched_limit else jnp.float32(1.0)
+    axis = 0 if batched_limit else None
+    want_x, want_n = _halvings(None, x, limit, axis)
+    got_x, got_n = _halvings(policy, x, limit, axis)
+    assert len(np.unique(np.asarray(want_n))) > 5  # the lanes' counts spread, so rounds do run
+    np.testing.assert_array_equal(np.asarray(got_n), np.asarray(want_n))
+    np.testing.assert_array_equal(np.asarray(got_x), np.asarray(want_x))
+
+
+def test_one_lane_without_vmap_is_the_plain_loop():
+    got = straggler_loop.while_loop(_above, _halve, (jnp.float32(100.0), jnp.int32(0)), jnp.float32(1.0), StragglerPolicy())
+    assert int(got[1]) == 7 and float(got[0]) == pytest.approx(100.0 / 128)
+
+
+@pytest.mark.parametrize("bad, field", [(dict(lockstep=0), "lockstep"), (dict(lockstep=1.5), "lockstep"),
+                                        (dict(round_share=0.0), "round_share"), (dict(round_share=1.5), "round_share"),
+                                        (dict(min_lanes=0), "min_lanes"), (dict(min_lanes=True), "min_lanes")])  # fmt: skip
+def test_bad_policies_are_rejected(bad, field):
+    with pytest.raises(ValueError, match=field):
+        StragglerPolicy(**bad)
+
+
+def test_round_lanes():
+    assert StragglerPolicy(round_share=1 / 16).round_lanes(32768) == 2048
+    assert StragglerPolicy(round_share=1 / 16).round_lanes(10) == 1
+    assert StragglerPolicy(round_share=1.0).round_lanes(7) == 7
+
+
+def _throw_states(scene, n: int):
+    """n float64 MjData (stacked mjx.Data) of the converged 1.25 m plan's throw in C MuJoCo at 1/8 ms
+    (its commands held 1 ms), half of them states whose next Newton solve takes two or more
+    iterations and half one, in throw order."""
+    scene8 = copy.copy(scene.mj_model)
+    scene8.opt.timestep = scene.timestep / 8
+    chain = kinematics.chain_from_scene(scene)
+    work = bench.plan_work(scene, chain, plan_io.read_plan(PLAN), "converged 1.25 m", True, 8)
+    d = mujoco.MjData(scene8)
+    d.qpos[:] = work.qpos0
+    mujoco.mj_forward(scene8, d)
+    many, one = [], []
+    for u in work.ctrl[:400]:
+        d.ctrl[:] = u
+        for _ in range(8):
+            before = copy.copy(d)
+            mujoco.mj_step(scene8, d)
+            (many if d.solver_niter[0] >= 2 else one if d.solver_niter[0] == 1 else []).append(before)
+    assert len(many) >= n // 2 and len(one) >= n // 2, (len(many), len(one))
+    pick = lambda xs: [xs[i] for i in np.linspace(0, len(xs) - 1, n // 2).astype(int)]  # noqa: E731
+    states = [mjx.put_data(scene8, x) for x in pick(many) + pick(one)]
+    return scene8, jax.tree.map(lambda *xs: jnp.stack(xs), *states)
+
+
+def test_the_newton_solve_in_rounds_is_the_lockstep_solve(scene):
+    """newton.step over 24 states of a converged plan's throw at 1/8 ms (float64), half of whose
+    solves take two or more iterations: the whole batch one iteration together and the rest in
+    rounds of 4 lanes gives the lockstep batch's accelerations to 1e-12, where a solve capped at one
+    iteration is visibly elsewhere (the rounds carry those lanes)."""
+    with jax.enable_x64(True):
+        m8, dx = _throw_states(scene, 24)
+        capped = copy.copy(m8)
+        capped.opt.iterations = 1
+
+        def run(m, policy):
+            mx = mjx.put_model(m)
+            return jax.jit(jax.vmap(lambda d: newton.step(mx, d, stragglers=policy)))(dx)
+
+        want = run(m8, None)
+        got = run(m8, StragglerPolicy(lockstep=1, round_share=4 / 24, min_lanes=1))
+        one = run(capped, None)
+    scale = max(1.0, float(np.max(np.abs(want.qacc))))
+    assert np.max(np.abs(np.asarray(one.qacc) - np.asarray(want.qacc))) > 1e-6 * scale, "one iteration was enough everywhere"
+    np.testing.assert_allclose(np.asarray(got.qacc), np.asarray(want.qacc), rtol=0, atol=1e-12 * scale)
+    np.testing.assert_allclose(np.asarray(got.qpos), np.asarray(want.qpos), rtol=0, atol=1e-14)
