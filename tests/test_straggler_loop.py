@@ -83,17 +83,25 @@ def _throw_states(scene, n: int):
     d = mujoco.MjData(scene8)
     d.qpos[:] = work.qpos0
     mujoco.mj_forward(scene8, d)
-    many, one = [], []
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION  # qpos, qvel, act, ctrl, the warm start: a step's inputs
+    state = np.empty(mujoco.mj_stateSize(scene8, spec))
+    many, one = [], []  # the states (not MjData: thousands of those would hold gigabytes) before each step
     for u in work.ctrl[:400]:
         d.ctrl[:] = u
         for _ in range(8):
-            before = copy.copy(d)
+            mujoco.mj_getState(scene8, d, state, spec)
+            before = state.copy()
             mujoco.mj_step(scene8, d)
             (many if d.solver_niter[0] >= 2 else one if d.solver_niter[0] == 1 else []).append(before)
     assert len(many) >= n // 2 and len(one) >= n // 2, (len(many), len(one))
     pick = lambda xs: [xs[i] for i in np.linspace(0, len(xs) - 1, n // 2).astype(int)]  # noqa: E731
-    states = [mjx.put_data(scene8, x) for x in pick(many) + pick(one)]
-    return scene8, jax.tree.map(lambda *xs: jnp.stack(xs), *states)
+
+    def data(x):
+        di = mujoco.MjData(scene8)
+        mujoco.mj_setState(scene8, di, x, spec)
+        return mjx.put_data(scene8, di)
+
+    return scene8, jax.tree.map(lambda *xs: jnp.stack(xs), *[data(x) for x in pick(many) + pick(one)])
 
 
 def test_the_newton_solve_in_rounds_is_the_lockstep_solve(scene):
