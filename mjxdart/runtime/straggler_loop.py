@@ -89,17 +89,12 @@ def while_loop(cond: Callable[[Any, Any], jax.Array], body: Callable[[Any, Any],
             return out, jax.tree.map(lambda _: True, out)
         init = jax.tree.map(lambda x, b: x if b else jnp.broadcast_to(x, (batch, *jnp.shape(x))), init, in_batched[0])
         running = jax.vmap(cond, in_axes=(aux_axes, 0))
-        k = jnp.zeros((), jnp.int32)
 
-        def together(kc):  # the first policy.lockstep iterations, every lane at once
-            k, c = kc
-            def lane(a, ci):  # a lane that has stopped keeps its carry
-                go = cond(a, ci)
-                return jax.tree.map(lambda new, old: jnp.where(go, new, old), body(a, ci), ci)
+        def first(init, aux):  # the first policy.lockstep iterations of a lane (vmapped: every lane at once)
+            capped = lambda kc: (kc[0] < policy.lockstep) & cond(aux, kc[1])  # noqa: E731
+            return jax.lax.while_loop(capped, lambda kc: (kc[0] + 1, body(aux, kc[1])), (jnp.zeros((), jnp.int32), init))[1]
 
-            return k + 1, jax.vmap(lane, in_axes=(aux_axes, 0))(aux, c)
-
-        _, c = jax.lax.while_loop(lambda kc: (kc[0] < policy.lockstep) & jnp.any(running(aux, kc[1])), together, (k, init))
+        c = jax.vmap(first, in_axes=(0, aux_axes))(init, aux)
         n = policy.round_lanes(batch)
 
         def one_round(c):  # the first n running lanes (filled with lane 0) to their own stop
