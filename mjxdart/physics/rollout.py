@@ -360,10 +360,8 @@ def _throw_setup(scene, chain, cfg: RolloutConfig, params: trajectory.ThrowParam
 
 def full_scene_step(cfg: RolloutConfig):
     """The step function (mjx.Model, mjx.Data) -> mjx.Data that the throw's full-scene phase runs:
-    `newton.step`, or `mjx.step` with cfg.lazy_newton off."""
-    if not cfg.lazy_newton:
-        return mjx.step
-    return newton.step if cfg.solver_stragglers is None else functools.partial(newton.step, stragglers=cfg.solver_stragglers)
+    `newton.step` with cfg.solver_stragglers, or `mjx.step` with cfg.lazy_newton off."""
+    return functools.partial(newton.step, stragglers=cfg.solver_stragglers) if cfg.lazy_newton else mjx.step
 
 
 def _throw_step(scene, cfg: RolloutConfig, drag: drag_mod.DragModel, ctx: dict, c: dict, k: jax.Array,
