@@ -17,8 +17,9 @@ plain loop's (to the rounding of a different fusion; tests/test_straggler_loop.p
 
 Semantics the rule relies on: `cond` and `body` are pure per-lane functions; a lane whose `cond` is
 False is left as it is (gathering it again, as the fixed-size gather's filler does, changes nothing).
-Smaller batches, and a loop whose closed-over values (the `aux` pytree excepted) are batched, run
-the plain vmapped loop.
+Everything per-lane that they read goes through `init` and `aux`: `custom_vmap` requires the values
+they close over to be unbatched (newton.solve passes the model and the data as `aux`). Smaller
+batches run the plain vmapped loop.
 """
 
 from __future__ import annotations
