@@ -29,20 +29,30 @@ physics steps), a scan covers SCAN_STEPS control periods (SCAN_STEPS x N physics
 "per step" figure is per physics step. The bare-throw variant is 1 ms only (its scan runs one
 program step per command) and is left out there.
 
+The program's own step (`rollout.full_scene_step`: newton.step with RolloutConfig.solver_stragglers)
+is a variant too, once per --stragglers label (default: the program's own policy). With --trace DIR
+each variant's scan is also run once under `jax.profiler.trace` (DIR/<n>) and its row gains the
+device's busy and idle time, kernels and device-to-host copies per physics step (gpu_trace.py:
+where the step waits on the host rather than computes). --no-program leaves out the whole-throw rows.
+
 Run: python benchmarks/profile_step.py [--batch B] [--repeats 5] [--out benchmarks/profile.csv] [--no-stages]
      [--throw reference|default-plan] [--plan PLAN.json] [--physics-substeps N]
      [--variants WORD ...]  (only the variants whose name contains a word, e.g. "scene" CG limits)
+     [--stragglers LABEL ...] [--trace DIR] [--no-program]
 """
 
 from __future__ import annotations
 
 import argparse
 import copy
+import dataclasses
 import datetime
+import json
 import pathlib
 import statistics
 import time
 
+import gpu_trace  # benchmarks/, this script's folder
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -78,6 +88,20 @@ def _time(fn, *args, repeats: int) -> tuple[float, float]:
     return first, statistics.median(times)
 
 
+def _traced(fn, fn_args, trace_dir, k, steps, name) -> dict:
+    """Run fn(*fn_args) once under jax.profiler.trace into trace_dir/k and return the device summary
+    per physics step (gpu_trace.summarize; steps: physics steps one call runs) as row fields."""
+    where = pathlib.Path(trace_dir) / str(k)
+    with jax.profiler.trace(str(where)):
+        jax.block_until_ready(fn(*fn_args))
+    s = gpu_trace.summarize(where, per=steps)
+    (where / "summary.json").write_text(json.dumps(dict(s, name=name), indent=1))
+    if s["busy_ms"] is None:  # no device plane (a CPU run): nothing to add
+        return {}
+    return dict(device_busy_ms_per_step=round(s["busy_ms_per_step"], 4), device_idle_share=round(s["idle_share"], 4),
+                kernels_per_step=round(s["kernels_per_step"], 1), d2h_copies_per_step=round(s["d2h_copies_per_step"], 2))  # fmt: skip
+
+
 def _model(scene, substeps=1, disable=0, **opt):
     """The scene's MJX model at the control period / substeps, with option fields changed (iterations=,
     ls_iterations=, solver=, ...) and disable flags added."""
@@ -104,7 +128,15 @@ def main() -> None:
     ap.add_argument("--plan", default=None, help="profile this plan.json's throw instead of --throw's")
     ap.add_argument("--physics-substeps", type=int, default=1,
                     help="physics steps per control period (default 1: the control period itself)")
+    ap.add_argument("--stragglers", nargs="+", default=[bench.stragglers_label(rollout.RolloutConfig().solver_stragglers)],
+                    help="the program's-step variant once per policy label (bench.parse_stragglers: off, 2/16, 2u/16x1, ...)")
+    ap.add_argument("--trace", default=None, help="trace each variant once into this folder and add its device summary")
+    ap.add_argument("--no-program", action="store_true", help="leave out the whole-throw program rows")
     args = ap.parse_args()
+    try:
+        policies = {label: bench.parse_stragglers(label) for label in args.stragglers}
+    except ValueError as e:
+        ap.error(f"--stragglers: {e}")
     if not 1 <= args.physics_substeps <= 256:
         ap.error(f"--physics-substeps: {args.physics_substeps}, allowed 1 .. 256")
     N = args.physics_substeps
@@ -147,13 +179,13 @@ def main() -> None:
 
     overhead = {}
 
-    def add(kind, name, first, t, steps):
+    def add(kind, name, first, t, steps, **extra):
         if name.startswith("identity"):
             overhead["s"] = t
         net = t - overhead.get("s", 0.0) if kind == "stage" else t
         row = dict(common, kind=kind, name=name, compile_s=round(first - t, 2), ms_per_call=round(t * 1e3, 3),
                    net_ms_per_call=round(net * 1e3, 3),
-                   steps_per_s=round(B * steps / t), us_per_step_per_throw=round(t / (B * steps) * 1e6, 4))  # fmt: skip
+                   steps_per_s=round(B * steps / t), us_per_step_per_throw=round(t / (B * steps) * 1e6, 4), **extra)  # fmt: skip
         print(row, flush=True)
         append_rows(pathlib.Path(args.out), [row])  # each row as it comes: a cut run keeps what it has
 
@@ -184,9 +216,13 @@ def main() -> None:
         "scan mjx.step, joint limits off (pad contacts stay)": (_model(scene, N, disable=int(mujoco.mjtDisableBit.mjDSBL_LIMIT)), mjx.step),
         "scan mjx.step, contacts off": (_model(scene, N, disable=int(mujoco.mjtDisableBit.mjDSBL_CONTACT)), mjx.step),
         "scan mjx.step, constraints off": (_model(scene, N, disable=int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT)), mjx.step),
-        "scan newton.step (lazy Newton direction; scene)": (mx, newton.step),  # the throw program's step
+        "scan newton.step (lazy Newton direction; scene)": (mx, newton.step),
     }
+    for label, policy in policies.items():  # the throw program's step
+        variants[f"scan the program's step (newton.step, stragglers {label})"] = (
+            mx, rollout.full_scene_step(dataclasses.replace(cfg, solver_stragglers=policy)))
     u = held[WARM_STEPS * N : (WARM_STEPS + SCAN_STEPS) * N]
+    traced: list[str] = []
     if args.variants is not None:
         variants = {k: v for k, v in variants.items() if any(w in k for w in args.variants)}
     for name, (m, step) in variants.items():
@@ -196,8 +232,13 @@ def main() -> None:
             d = mjx.make_data(m).replace(qpos=qpos, qvel=qvel, act=d_mid.act)
             return jax.lax.scan(lambda d, uk: (step(m, d.replace(ctrl=uk)), None), d, u)[0].qpos
 
-        first, t = _time(jax.jit(jax.vmap(run)), batch.qpos, batch.qvel, repeats=args.repeats)
-        add("variant", name, first, t, SCAN_STEPS * N)
+        fn = jax.jit(jax.vmap(run))
+        first, t = _time(fn, batch.qpos, batch.qvel, repeats=args.repeats)
+        extra = _traced(fn, (batch.qpos, batch.qvel), args.trace, len(traced), SCAN_STEPS * N, name) if args.trace else {}
+        traced.append(name)
+        add("variant", name, first, t, SCAN_STEPS * N, **extra)
+    if args.no_program:
+        return
 
     program = rollout.throw_program(scene, chain, cfg)
     widen = lambda tree: jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x), (B,) + jnp.shape(x)), tree)  # noqa: E731

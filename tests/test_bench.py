@@ -213,7 +213,7 @@ def test_flight_baseline_times_each_repeat(flight_bench, reference_work, monkeyp
 
 
 def test_straggler_labels_round_trip_and_bad_ones_are_named():
-    """throughput.py --stragglers: 'off' and LOCKSTEP/ROUNDS[@MIN_LANES] parse to the policy the
+    """throughput.py --stragglers: 'off' and LOCKSTEP[u]/ROUNDS[xK][@MIN_LANES] parse to the policy the
     results row names again; a malformed label is a ValueError naming the allowed form."""
     from mjxdart.runtime.straggler_loop import StragglerPolicy
 
@@ -221,8 +221,11 @@ def test_straggler_labels_round_trip_and_bad_ones_are_named():
     assert bench.parse_stragglers("2/16") == StragglerPolicy(lockstep=2, round_share=1 / 16)
     assert bench.stragglers_label(StragglerPolicy()) == "2/16"
     assert bench.stragglers_label(bench.parse_stragglers("1/4@64")) == "1/4@64"
-    for bad in ("2", "x/16", "2/0", "0/16", "2/16@", "2/0.5"):
-        with pytest.raises(ValueError, match="LOCKSTEP/ROUNDS"):
+    assert bench.parse_stragglers("2u/16x1") == StragglerPolicy(unrolled=True, round_iterations=1)
+    for label in ("2u/16", "3/32x2", "1u/8x1@64"):
+        assert bench.stragglers_label(bench.parse_stragglers(label)) == label
+    for bad in ("2", "x/16", "2/0", "0/16", "2/16@", "2/0.5", "2v/16", "2/16x0", "2/16x", "u/16"):
+        with pytest.raises(ValueError, match=r"LOCKSTEP\[u\]/ROUNDS"):
             bench.parse_stragglers(bad)
     with pytest.raises(ValueError, match="solver_stragglers"):
         rollout.RolloutConfig(solver_stragglers="2/16")

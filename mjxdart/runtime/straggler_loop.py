@@ -15,6 +15,14 @@ runs that sub-batch's loop to its own stop and scatters it back, until no lane r
 through the same iterations with the same operations as in the plain loop, so its result is the
 plain loop's (to the rounding of a different fusion; tests/test_straggler_loop.py).
 
+On a GPU every iteration of a `lax.while_loop` copies its predicate to the host and waits for it
+before the next iteration is launched, so the device idles for a round trip per iteration. Two
+options trade that for masked work: `unrolled` writes the lockstep iterations out as straight-line
+code (every lane pays all of them, even where the whole batch stopped earlier), and
+`round_iterations=k` runs each round k masked iterations, straight-line, then gathers the lanes
+still running again (one predicate per round instead of one per iteration). Either way each lane's
+iterates are the plain loop's.
+
 Semantics the rule relies on: `cond` and `body` are pure per-lane functions; a lane whose `cond` is
 False is left as it is (gathering it again, as the fixed-size gather's filler does, changes nothing).
 Everything per-lane that they read goes through `init` and `aux`: `custom_vmap` requires the values
@@ -43,11 +51,17 @@ class StragglerPolicy:
       min_lanes: batches of fewer lanes run the plain lockstep loop (>= 1): a round's gather and
         scatter cost more than they save where every iteration is launch-bound (a search's 16-32
         lanes), and they lengthen the compile.
+      unrolled: the lockstep iterations as straight-line masked code instead of a capped while loop
+        (no predicate read back by the host; the batch always pays `lockstep` iterations).
+      round_iterations: None: each round runs its sub-batch's loop to its own stop; k >= 1: each
+        round runs k masked iterations, straight-line, and the rounds go on while any lane runs.
     """
 
     lockstep: int = 2
     round_share: float = 1 / 16
     min_lanes: int = 1024
+    unrolled: bool = False
+    round_iterations: int | None = None
 
     def __post_init__(self):
         if not isinstance(self.lockstep, int) or isinstance(self.lockstep, bool) or self.lockstep < 1:
@@ -56,6 +70,11 @@ class StragglerPolicy:
             raise ValueError(f"StragglerPolicy.round_share: {self.round_share!r}, allowed 0 < round_share <= 1")
         if not isinstance(self.min_lanes, int) or isinstance(self.min_lanes, bool) or self.min_lanes < 1:
             raise ValueError(f"StragglerPolicy.min_lanes: {self.min_lanes!r}, allowed an integer >= 1")
+        if not isinstance(self.unrolled, bool):
+            raise ValueError(f"StragglerPolicy.unrolled: {self.unrolled!r}, allowed True or False")
+        k = self.round_iterations
+        if k is not None and (not isinstance(k, int) or isinstance(k, bool) or k < 1):
+            raise ValueError(f"StragglerPolicy.round_iterations: {k!r}, allowed None or an integer >= 1")
 
     def round_lanes(self, batch: int) -> int:
         """Lanes one round gathers from a batch of `batch` (1 .. batch)."""
@@ -78,6 +97,13 @@ def while_loop(cond: Callable[[Any, Any], jax.Array], body: Callable[[Any, Any],
     def plain(init, aux):
         return jax.lax.while_loop(lambda c: cond(aux, c), lambda c: body(aux, c), init)
 
+    def masked(init, aux, iterations: int):  # `iterations` of the loop, straight-line, a stopped lane kept
+        c = init
+        for _ in range(iterations):
+            go = cond(aux, c)
+            c = jax.tree.map(lambda new, old, go=go: jnp.where(go, new, old), body(aux, c), c)
+        return c
+
     if policy is None:
         return plain(init, aux)
     looped = jax.custom_batching.custom_vmap(plain)
@@ -92,16 +118,23 @@ def while_loop(cond: Callable[[Any, Any], jax.Array], body: Callable[[Any, Any],
         running = jax.vmap(cond, in_axes=(aux_axes, 0))
 
         def first(init, aux):  # the first policy.lockstep iterations of a lane (vmapped: every lane at once)
+            if policy.unrolled:
+                return masked(init, aux, policy.lockstep)
             capped = lambda kc: (kc[0] < policy.lockstep) & cond(aux, kc[1])  # noqa: E731
             return jax.lax.while_loop(capped, lambda kc: (kc[0] + 1, body(aux, kc[1])), (jnp.zeros((), jnp.int32), init))[1]
+
+        def to_stop(init, aux):  # one gathered lane's round: to its stop, or round_iterations of it
+            if policy.round_iterations is None:
+                return plain(init, aux)
+            return masked(init, aux, policy.round_iterations)
 
         c = jax.vmap(first, in_axes=(0, aux_axes))(init, aux)
         n = policy.round_lanes(batch)
 
-        def one_round(c):  # the first n running lanes (filled with lane 0) to their own stop
+        def one_round(c):  # the first n running lanes (filled with lane 0), each through to_stop
             idx = jnp.nonzero(running(aux, c), size=n, fill_value=0)[0]
             sub_aux = jax.tree.map(lambda x, b: x[idx] if b else x, aux, in_batched[1])
-            sub = jax.vmap(plain, in_axes=(0, aux_axes))(jax.tree.map(lambda x: x[idx], c), sub_aux)
+            sub = jax.vmap(to_stop, in_axes=(0, aux_axes))(jax.tree.map(lambda x: x[idx], c), sub_aux)
             return jax.tree.map(lambda x, s: x.at[idx].set(s), c, sub)
 
         out = jax.lax.while_loop(lambda c: jnp.any(running(aux, c)), one_round, c)

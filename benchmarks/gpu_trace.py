@@ -1,0 +1,101 @@
+"""What a traced call did on the device: busy and idle time, kernels and host syncs, read from a
+`jax.profiler.trace` directory (its `*.xplane.pb`, through `jax.profiler.ProfileData`).
+
+`summarize(trace_dir, per=steps)` returns one dict:
+  span_ms        first kernel start to last kernel end on the device's stream lines
+  busy_ms        the union of the kernels' intervals over those lines (concurrent kernels count once)
+  idle_share     1 - busy / span: where the device waited on the host (launches, loop predicates
+                 copied back, the host's own work between launches)
+  kernels        kernel (and memcpy) events on the stream lines
+  d2h_copies     device-to-host copies among them (a while loop's predicate is one per iteration)
+  top            [(name, total_ms, count)] by total time, the 25 largest (name: the event's HLO op
+                 where the trace names one, else the kernel's)
+and each count and time divided by `per` as *_per_step. Where the trace has no device plane (a
+CPU run) the device fields are None and `lines` lists what the trace holds, so a new trace layout
+shows itself instead of reading as zero.
+
+Run as a script on a directory to print its summary: python benchmarks/gpu_trace.py TRACE_DIR [--per N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import pathlib
+
+
+def _xplane(trace_dir: str | pathlib.Path) -> pathlib.Path:
+    found = sorted(pathlib.Path(trace_dir).rglob("*.xplane.pb"), key=lambda p: p.stat().st_mtime)
+    if not found:
+        raise FileNotFoundError(f"gpu_trace: no *.xplane.pb under {trace_dir}")
+    return found[-1]
+
+
+def _union_ns(intervals: list[tuple[float, float]]) -> float:
+    total, end = 0.0, float("-inf")
+    for s, e in sorted(intervals):
+        if e <= end:
+            continue
+        total += e - max(s, end)
+        end = e
+    return total
+
+
+def _is_d2h(name: str, stats: dict) -> bool:
+    text = (name + " " + " ".join(str(v) for v in stats.values())).lower()
+    return "memcpy" in text and any(k in text for k in ("dtoh", "d2h", "device to host", "devicetohost"))
+
+
+def summarize(trace_dir: str | pathlib.Path, per: float = 1.0) -> dict:
+    """The device summary of the newest trace under trace_dir (module docstring); per: what the
+    *_per_step fields divide by (the physics steps the traced call ran)."""
+    from jax.profiler import ProfileData
+
+    pd = ProfileData.from_file(str(_xplane(trace_dir)))
+    lines, intervals, d2h, kernels = [], [], 0, 0
+    by_name: dict[str, list[float]] = collections.defaultdict(lambda: [0.0, 0])
+    for plane in pd.planes:
+        plane_lines = list(plane.lines)
+        for line in plane_lines:
+            events = list(line.events)
+            lines.append({"plane": plane.name, "line": line.name, "events": len(events)})
+            if not plane.name.startswith("/device:") or "stream" not in line.name.lower():
+                continue
+            for ev in events:
+                stats = dict(ev.stats)
+                kernels += 1
+                intervals.append((ev.start_ns, ev.start_ns + ev.duration_ns))
+                d2h += _is_d2h(ev.name, stats)
+                key = str(stats.get("hlo_op") or ev.name)
+                by_name[key][0] += ev.duration_ns
+                by_name[key][1] += 1
+    if not intervals:
+        return {"span_ms": None, "busy_ms": None, "idle_share": None, "kernels": 0, "d2h_copies": 0, "top": [],
+                "lines": lines}  # fmt: skip
+    span = max(e for _, e in intervals) - min(s for s, _ in intervals)
+    busy = _union_ns(intervals)
+    top = sorted(by_name.items(), key=lambda kv: -kv[1][0])[:25]
+    out = {
+        "span_ms": span / 1e6,
+        "busy_ms": busy / 1e6,
+        "idle_share": 1.0 - busy / span if span > 0 else 0.0,
+        "kernels": kernels,
+        "d2h_copies": d2h,
+        "top": [(name, t / 1e6, int(n)) for name, (t, n) in top],
+        "lines": [ln for ln in lines if ln["plane"].startswith("/device:")],
+    }
+    out.update({f"{k}_per_step": out[k] / per for k in ("span_ms", "busy_ms", "kernels", "d2h_copies")})
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("trace_dir")
+    ap.add_argument("--per", type=float, default=1.0, help="divide counts and times by this (physics steps)")
+    args = ap.parse_args()
+    print(json.dumps(summarize(args.trace_dir, args.per), indent=1))
+
+
+if __name__ == "__main__":
+    main()
