@@ -8,9 +8,12 @@
                  copied back, the host's own work between launches)
   kernels        kernel (and memcpy) events on the stream lines
   d2h_copies     device-to-host copies among them (a while loop's predicate is one per iteration)
-  top            [(name, total_ms, count)] by total time, the 25 largest (name: the event's HLO op
+  top            [(name, total_ms, count, source)] by total time, the 25 largest (name: the event's HLO op
                  where the trace names one, else the kernel's)
-and each count and time divided by `per` as *_per_step. Where the trace has no device plane (a
+and each count and time divided by `per` as *_per_step. With the compiled program's HLO text
+(`jit(f).lower(...).compile().as_text()`) each top entry also names the source of its HLO
+instruction (the op_name and file:line XLA keeps as metadata), so a fusion reads as the code it
+came from. Where the trace has no device plane (a
 CPU run) the device fields are None and `lines` lists what the trace holds, so a new trace layout
 shows itself instead of reading as zero.
 
@@ -23,6 +26,7 @@ import argparse
 import collections
 import json
 import pathlib
+import re
 
 
 def _xplane(trace_dir: str | pathlib.Path) -> pathlib.Path:
@@ -47,9 +51,22 @@ def _is_d2h(name: str, stats: dict) -> bool:
     return "memcpy" in text and any(k in text for k in ("dtoh", "d2h", "device to host", "devicetohost"))
 
 
-def summarize(trace_dir: str | pathlib.Path, per: float = 1.0) -> dict:
+def hlo_sources(hlo_text: str) -> dict[str, str]:
+    """{instruction name: 'op_name @ file:line'} from an HLO module's text, for every instruction
+    with metadata (the fusions and custom calls a trace's kernels are named after)."""
+    out = {}
+    for m in re.finditer(r"^\s*(?:ROOT )?%?([\w.\-]+) = .*?metadata=\{([^}]*)\}", hlo_text, re.M):
+        meta = dict(re.findall(r'(\w+)=("(?:[^"\\]|\\.)*"|\S+)', m.group(2)))
+        op = meta.get("op_name", "").strip('"')
+        where = f"{pathlib.Path(meta.get('source_file', '').strip(chr(34))).name}:{meta.get('source_line', '')}"
+        out[m.group(1)] = f"{op[-160:]} @ {where}"
+    return out
+
+
+def summarize(trace_dir: str | pathlib.Path, per: float = 1.0, hlo_text: str | None = None) -> dict:
     """The device summary of the newest trace under trace_dir (module docstring); per: what the
-    *_per_step fields divide by (the physics steps the traced call ran)."""
+    *_per_step fields divide by (the physics steps the traced call ran); hlo_text: the traced
+    program's compiled HLO, to name each top entry's source."""
     from jax.profiler import ProfileData
 
     pd = ProfileData.from_file(str(_xplane(trace_dir)))
@@ -76,13 +93,14 @@ def summarize(trace_dir: str | pathlib.Path, per: float = 1.0) -> dict:
     span = max(e for _, e in intervals) - min(s for s, _ in intervals)
     busy = _union_ns(intervals)
     top = sorted(by_name.items(), key=lambda kv: -kv[1][0])[:25]
+    sources = hlo_sources(hlo_text) if hlo_text else {}
     out = {
         "span_ms": span / 1e6,
         "busy_ms": busy / 1e6,
         "idle_share": 1.0 - busy / span if span > 0 else 0.0,
         "kernels": kernels,
         "d2h_copies": d2h,
-        "top": [(name, t / 1e6, int(n)) for name, (t, n) in top],
+        "top": [(name, t / 1e6, int(n), sources.get(name, "")) for name, (t, n) in top],
         "lines": [ln for ln in lines if ln["plane"].startswith("/device:")],
     }
     out.update({f"{k}_per_step": out[k] / per for k in ("span_ms", "busy_ms", "kernels", "d2h_copies")})

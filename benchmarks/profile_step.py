@@ -90,11 +90,13 @@ def _time(fn, *args, repeats: int) -> tuple[float, float]:
 
 def _traced(fn, fn_args, trace_dir, k, steps, name) -> dict:
     """Run fn(*fn_args) once under jax.profiler.trace into trace_dir/k and return the device summary
-    per physics step (gpu_trace.summarize; steps: physics steps one call runs) as row fields."""
+    per physics step (gpu_trace.summarize; steps: physics steps one call runs) as row fields. The
+    first one (k = 0) also compiles fn once more for its HLO, so its top kernels name their source."""
     where = pathlib.Path(trace_dir) / str(k)
     with jax.profiler.trace(str(where)):
         jax.block_until_ready(fn(*fn_args))
-    s = gpu_trace.summarize(where, per=steps)
+    hlo = fn.lower(*fn_args).compile().as_text() if k == 0 else None
+    s = gpu_trace.summarize(where, per=steps, hlo_text=hlo)
     (where / "summary.json").write_text(json.dumps(dict(s, name=name), indent=1))
     if s["busy_ms"] is None:  # no device plane (a CPU run): nothing to add
         return {}
