@@ -222,10 +222,11 @@ def test_straggler_labels_round_trip_and_bad_ones_are_named():
     assert bench.stragglers_label(StragglerPolicy()) == "2/16"
     assert bench.stragglers_label(bench.parse_stragglers("1/4@64")) == "1/4@64"
     assert bench.parse_stragglers("2u/16x1") == StragglerPolicy(unrolled=True, round_iterations=1)
-    for label in ("2u/16", "3/32x2", "1u/8x1@64"):
+    assert bench.parse_stragglers("1/4:32x1").round_lanes(32768, first=True) == 8192
+    for label in ("2u/16", "3/32x2", "1u/8x1@64", "1/4:32x1"):
         assert bench.stragglers_label(bench.parse_stragglers(label)) == label
-    for bad in ("2", "x/16", "2/0", "0/16", "2/16@", "2/0.5", "2v/16", "2/16x0", "2/16x", "u/16"):
-        with pytest.raises(ValueError, match=r"LOCKSTEP\[u\]/ROUNDS"):
+    for bad in ("2", "x/16", "2/0", "0/16", "2/16@", "2/0.5", "2v/16", "2/16x0", "2/16x", "u/16", "1/:32", "1/0:32"):
+        with pytest.raises(ValueError, match=r"LOCKSTEP\[u\]/\[FIRST:\]ROUNDS"):
             bench.parse_stragglers(bad)
     with pytest.raises(ValueError, match="solver_stragglers"):
         rollout.RolloutConfig(solver_stragglers="2/16")

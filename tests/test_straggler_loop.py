@@ -39,13 +39,14 @@ def _halvings(policy, x, limit, limit_axis):
 @pytest.mark.parametrize("policy", [StragglerPolicy(1, 0.05, 1), StragglerPolicy(2, 0.25, 1), StragglerPolicy(3, 1.0, 1),
                                     StragglerPolicy(1, 0.05, 1000), StragglerPolicy(2, 0.05, 1, unrolled=True),
                                     StragglerPolicy(1, 0.05, 1, round_iterations=1),
-                                    StragglerPolicy(2, 0.25, 1, unrolled=True, round_iterations=3)])  # fmt: skip
+                                    StragglerPolicy(2, 0.25, 1, unrolled=True, round_iterations=3),
+                                    StragglerPolicy(1, 0.05, 1, round_iterations=1, first_round_share=0.5)])  # fmt: skip
 @pytest.mark.parametrize("batched_limit", [False, True])
 def test_every_lane_gets_the_plain_loops_result(policy, batched_limit):
     """Lanes that need 0 to 14 halvings: each lane's count and value are the plain vmapped loop's,
     with rounds far smaller than the stragglers (several rounds), rounds of the whole batch, a
     lockstep that covers most lanes, a batch below min_lanes (the plain loop), and the straight-line
-    forms: unrolled lockstep iterations, rounds of a fixed count of iterations."""
+    forms: unrolled lockstep iterations, rounds of a fixed count of iterations; and a wide first round."""
     x = jnp.asarray(np.random.default_rng(0).uniform(0.5, 1e4, 100), jnp.float32)
     limit = jnp.linspace(1.0, 3.0, 100) if batched_limit else jnp.float32(1.0)
     axis = 0 if batched_limit else None
@@ -65,7 +66,8 @@ def test_one_lane_without_vmap_is_the_plain_loop():
                                         (dict(round_share=0.0), "round_share"), (dict(round_share=1.5), "round_share"),
                                         (dict(min_lanes=0), "min_lanes"), (dict(min_lanes=True), "min_lanes"),
                                         (dict(unrolled=1), "unrolled"), (dict(round_iterations=0), "round_iterations"),
-                                        (dict(round_iterations=2.0), "round_iterations")])  # fmt: skip
+                                        (dict(round_iterations=2.0), "round_iterations"),
+                                        (dict(first_round_share=0.0), "first_round_share")])  # fmt: skip
 def test_bad_policies_are_rejected(bad, field):
     with pytest.raises(ValueError, match=field):
         StragglerPolicy(**bad)
@@ -124,7 +126,8 @@ def test_the_newton_solve_in_rounds_is_the_lockstep_solve(scene):
 
         want = run(None)
         gots = [run(StragglerPolicy(lockstep=1, round_share=4 / 24, min_lanes=1)),
-                run(StragglerPolicy(lockstep=2, round_share=4 / 24, min_lanes=1, unrolled=True, round_iterations=1))]  # fmt: skip
+                run(StragglerPolicy(lockstep=1, round_share=4 / 24, min_lanes=1, unrolled=True, round_iterations=1,
+                                    first_round_share=12 / 24))]  # fmt: skip
     scale = max(1.0, float(np.max(np.abs(want.qacc))))
     for got in gots:
         np.testing.assert_allclose(np.asarray(got.qacc), np.asarray(want.qacc), rtol=0, atol=1e-12 * scale)

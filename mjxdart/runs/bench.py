@@ -158,18 +158,20 @@ def _timed_rollouts(m: mujoco.MjModel, threads: int, init: np.ndarray, repeats: 
 def stragglers_label(policy: straggler_loop.StragglerPolicy | None) -> str:
     """'off' (None), or 'LOCKSTEP/ROUNDS' for a policy whose rounds each gather 1/ROUNDS of the batch
     (StragglerPolicy.lockstep and round_share), with 'u' after LOCKSTEP where the lockstep iterations
-    are unrolled, 'xK' after ROUNDS where each round runs K iterations (round_iterations), and
-    '@MIN_LANES' where min_lanes is not the default."""
+    are unrolled, 'FIRST:' before ROUNDS where the first round gathers 1/FIRST (first_round_share),
+    'xK' after ROUNDS where each round runs K iterations (round_iterations), and '@MIN_LANES' where
+    min_lanes is not the default."""
     if policy is None:
         return "off"
-    label = f"{policy.lockstep}{'u' if policy.unrolled else ''}/{1 / policy.round_share:g}"
+    first = "" if policy.first_round_share is None else f"{1 / policy.first_round_share:g}:"
+    label = f"{policy.lockstep}{'u' if policy.unrolled else ''}/{first}{1 / policy.round_share:g}"
     if policy.round_iterations is not None:
         label += f"x{policy.round_iterations}"
     return label if policy.min_lanes == straggler_loop.StragglerPolicy().min_lanes else f"{label}@{policy.min_lanes}"
 
 
 def parse_stragglers(label: str) -> straggler_loop.StragglerPolicy | None:
-    """stragglers_label's inverse: 'off' -> None, 'LOCKSTEP[u]/ROUNDS[xK][@MIN_LANES]' -> a
+    """stragglers_label's inverse: 'off' -> None, 'LOCKSTEP[u]/[FIRST:]ROUNDS[xK][@MIN_LANES]' -> a
     StragglerPolicy. Raises ValueError naming the allowed form."""
     if label == "off":
         return None
@@ -178,15 +180,18 @@ def parse_stragglers(label: str) -> straggler_loop.StragglerPolicy | None:
         lockstep, rounds = head.split("/")
         unrolled = lockstep.endswith("u")
         rounds, x, k = rounds.partition("x")
+        first, colon, rounds = rounds.rpartition(":")
         kwargs = {"min_lanes": int(lanes)} if at else {}
+        if colon:
+            kwargs["first_round_share"] = 1.0 / int(first)
         if x:
             kwargs["round_iterations"] = int(k)
         return straggler_loop.StragglerPolicy(lockstep=int(lockstep.removesuffix("u")), round_share=1.0 / int(rounds),
                                               unrolled=unrolled, **kwargs)  # fmt: skip
     except (ValueError, ZeroDivisionError) as e:
-        raise ValueError(f"stragglers: {label!r}, allowed 'off' or LOCKSTEP[u]/ROUNDS[xK][@MIN_LANES] (integers, "
-                         "e.g. 2/16: two iterations together, rounds of 1/16 of the batch; 2u/16x1: the two unrolled, "
-                         f"each round one iteration): {e}") from None  # fmt: skip
+        raise ValueError(f"stragglers: {label!r}, allowed 'off' or LOCKSTEP[u]/[FIRST:]ROUNDS[xK][@MIN_LANES] "
+                         "(integers, e.g. 2/16: two iterations together, rounds of 1/16 of the batch; 2u/16x1: the two "
+                         f"unrolled, each round one iteration; 1/4:32x1: a first round of 1/4, then 1/32): {e}") from None  # fmt: skip
 
 
 def host_cpu() -> str:

@@ -55,6 +55,9 @@ class StragglerPolicy:
         (no predicate read back by the host; the batch always pays `lockstep` iterations).
       round_iterations: None: each round runs its sub-batch's loop to its own stop; k >= 1: each
         round runs k masked iterations, straight-line, and the rounds go on while any lane runs.
+      first_round_share: the first round's share of the batch, where it differs from round_share
+        (None: the same). A wide first round then narrow ones suits a loop where many lanes need
+        one iteration more than the lockstep and few need several.
     """
 
     lockstep: int = 2
@@ -62,6 +65,7 @@ class StragglerPolicy:
     min_lanes: int = 1024
     unrolled: bool = False
     round_iterations: int | None = None
+    first_round_share: float | None = None
 
     def __post_init__(self):
         if not isinstance(self.lockstep, int) or isinstance(self.lockstep, bool) or self.lockstep < 1:
@@ -72,13 +76,17 @@ class StragglerPolicy:
             raise ValueError(f"StragglerPolicy.min_lanes: {self.min_lanes!r}, allowed an integer >= 1")
         if not isinstance(self.unrolled, bool):
             raise ValueError(f"StragglerPolicy.unrolled: {self.unrolled!r}, allowed True or False")
+        first = self.first_round_share
+        if first is not None and (not isinstance(first, (int, float)) or not 0.0 < first <= 1.0):
+            raise ValueError(f"StragglerPolicy.first_round_share: {first!r}, allowed None or 0 < share <= 1")
         k = self.round_iterations
         if k is not None and (not isinstance(k, int) or isinstance(k, bool) or k < 1):
             raise ValueError(f"StragglerPolicy.round_iterations: {k!r}, allowed None or an integer >= 1")
 
-    def round_lanes(self, batch: int) -> int:
-        """Lanes one round gathers from a batch of `batch` (1 .. batch)."""
-        return max(1, min(batch, math.ceil(self.round_share * batch)))
+    def round_lanes(self, batch: int, first: bool = False) -> int:
+        """Lanes one round (first: the first round) gathers from a batch of `batch` (1 .. batch)."""
+        share = self.first_round_share if first and self.first_round_share is not None else self.round_share
+        return max(1, min(batch, math.ceil(share * batch)))
 
 
 def while_loop(cond: Callable[[Any, Any], jax.Array], body: Callable[[Any, Any], Any], init: Any, aux: Any,
@@ -129,15 +137,18 @@ def while_loop(cond: Callable[[Any, Any], jax.Array], body: Callable[[Any, Any],
             return masked(init, aux, policy.round_iterations)
 
         c = jax.vmap(first, in_axes=(0, aux_axes))(init, aux)
-        n = policy.round_lanes(batch)
 
-        def one_round(c):  # the first n running lanes (filled with lane 0), each through to_stop
+        def one_round(c, n):  # the first n running lanes (filled with lane 0), each through to_stop
             idx = jnp.nonzero(running(aux, c), size=n, fill_value=0)[0]
             sub_aux = jax.tree.map(lambda x, b: x[idx] if b else x, aux, in_batched[1])
             sub = jax.vmap(to_stop, in_axes=(0, aux_axes))(jax.tree.map(lambda x: x[idx], c), sub_aux)
             return jax.tree.map(lambda x, s: x.at[idx].set(s), c, sub)
 
-        out = jax.lax.while_loop(lambda c: jnp.any(running(aux, c)), one_round, c)
+        n = policy.round_lanes(batch)
+        if policy.first_round_share is not None:  # the first round apart, at its own width
+            c = jax.lax.cond(jnp.any(running(aux, c)), lambda c: one_round(c, policy.round_lanes(batch, True)),
+                             lambda c: c, c)  # fmt: skip
+        out = jax.lax.while_loop(lambda c: jnp.any(running(aux, c)), lambda c: one_round(c, n), c)
         return out, jax.tree.map(lambda _: True, out)
 
     return looped(init, aux)
