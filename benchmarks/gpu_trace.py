@@ -5,11 +5,14 @@
   span_ms        first kernel start to last kernel end on the device's stream lines
   busy_ms        the union of the kernels' intervals over those lines (concurrent kernels count once)
   idle_share     1 - busy / span: where the device waited on the host (launches, loop predicates
-                 copied back, the host's own work between launches)
+                 copied back, the host's own work between launches). The profiler itself slows the
+                 host's launches, so read it against the untraced call: on one H100 at 32768 lanes the
+                 traced span was 1.7x the untraced time per step, and the busy time 0.98x of it
   kernels        kernel (and memcpy) events on the stream lines
   d2h_copies     device-to-host copies among them (a while loop's predicate is one per iteration)
-  top            [(name, total_ms, count, source)] by total time, the 25 largest (name: the event's HLO op
-                 where the trace names one, else the kernel's)
+  top            [(kernel, total_ms, count, source)] by total time, the 25 largest
+  thunks         [(thunk, total_ms, count)]: the same by the HLO op that launched the kernels (a
+                 command buffer, XLA's CUDA graph of a run of fusions, is one thunk of many kernels)
 and each count and time divided by `per` as *_per_step. With the compiled program's HLO text
 (`jit(f).lower(...).compile().as_text()`) each top entry also names the source of its HLO
 instruction (the op_name and file:line XLA keeps as metadata), so a fusion reads as the code it
@@ -71,36 +74,49 @@ def summarize(trace_dir: str | pathlib.Path, per: float = 1.0, hlo_text: str | N
 
     pd = ProfileData.from_file(str(_xplane(trace_dir)))
     lines, intervals, d2h, kernels = [], [], 0, 0
-    by_name: dict[str, list[float]] = collections.defaultdict(lambda: [0.0, 0])
+    by_kernel: dict[str, list[float]] = collections.defaultdict(lambda: [0.0, 0])
+    by_thunk: dict[str, list[float]] = collections.defaultdict(lambda: [0.0, 0])
+    first_seen: dict[str, tuple[str, bool]] = {}  # kernel name -> (its thunk, is a D2H copy): stats read once
     for plane in pd.planes:
-        plane_lines = list(plane.lines)
-        for line in plane_lines:
-            events = list(line.events)
-            lines.append({"plane": plane.name, "line": line.name, "events": len(events)})
-            if not plane.name.startswith("/device:") or "stream" not in line.name.lower():
-                continue
-            for ev in events:
-                stats = dict(ev.stats)
+        for line in plane.lines:
+            device_stream = plane.name.startswith("/device:") and "stream" in line.name.lower()
+            n = 0
+            for ev in line.events:
+                n += 1
+                if not device_stream:
+                    continue
+                name = ev.name
+                if name not in first_seen:
+                    stats = dict(ev.stats)
+                    first_seen[name] = (str(stats.get("hlo_op") or name), _is_d2h(name, stats))
+                thunk, is_d2h = first_seen[name]
                 kernels += 1
-                intervals.append((ev.start_ns, ev.start_ns + ev.duration_ns))
-                d2h += _is_d2h(ev.name, stats)
-                key = str(stats.get("hlo_op") or ev.name)
-                by_name[key][0] += ev.duration_ns
-                by_name[key][1] += 1
+                d2h += is_d2h
+                start, dur = ev.start_ns, ev.duration_ns
+                intervals.append((start, start + dur))
+                by_kernel[name][0] += dur
+                by_kernel[name][1] += 1
+                by_thunk[thunk][0] += dur
+                by_thunk[thunk][1] += 1
+            lines.append({"plane": plane.name, "line": line.name, "events": n})
     if not intervals:
         return {"span_ms": None, "busy_ms": None, "idle_share": None, "kernels": 0, "d2h_copies": 0, "top": [],
-                "lines": lines}  # fmt: skip
+                "thunks": [], "lines": lines}  # fmt: skip
     span = max(e for _, e in intervals) - min(s for s, _ in intervals)
     busy = _union_ns(intervals)
-    top = sorted(by_name.items(), key=lambda kv: -kv[1][0])[:25]
     sources = hlo_sources(hlo_text) if hlo_text else {}
+    # a kernel is named after its HLO fusion with '.' written '_' (loop_add_fusion_3: loop_add_fusion.3)
+    source = lambda k: sources.get(k) or sources.get(re.sub(r"_(\d+)$", r".\1", k), "")  # noqa: E731
+    top = sorted(by_kernel.items(), key=lambda kv: -kv[1][0])[:25]
+    thunks = sorted(by_thunk.items(), key=lambda kv: -kv[1][0])[:25]
     out = {
         "span_ms": span / 1e6,
         "busy_ms": busy / 1e6,
         "idle_share": 1.0 - busy / span if span > 0 else 0.0,
         "kernels": kernels,
         "d2h_copies": d2h,
-        "top": [(name, t / 1e6, int(n), sources.get(name, "")) for name, (t, n) in top],
+        "top": [(name, t / 1e6, int(n), source(name)) for name, (t, n) in top],
+        "thunks": [(name, t / 1e6, int(n)) for name, (t, n) in thunks],
         "lines": [ln for ln in lines if ln["plane"].startswith("/device:")],
     }
     out.update({f"{k}_per_step": out[k] / per for k in ("span_ms", "busy_ms", "kernels", "d2h_copies")})

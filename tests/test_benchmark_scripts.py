@@ -49,3 +49,23 @@ def _is_submodule(module: str, name: str) -> bool:
 def test_every_script_is_checked():
     assert len(SCRIPTS) >= 10 and all(p.suffix == ".py" for p in SCRIPTS)
     assert str(ROOT / "benchmarks") not in sys.path  # the monkeypatched path does not leak
+
+
+def test_gpu_trace_reads_a_trace_and_an_hlo_module(monkeypatch, tmp_path):
+    """benchmarks/gpu_trace.py: busy time is the union of overlapping kernels; a compiled module's
+    instructions map to their op names; a CPU trace (no device plane) reads as no device fields,
+    with its lines listed, never as zero busy time."""
+    import jax
+    import jax.numpy as jnp
+
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    gpu_trace = importlib.import_module("gpu_trace")
+    assert gpu_trace._union_ns([(0, 10), (5, 15), (20, 25), (21, 22)]) == 20
+    f = jax.jit(lambda x: jnp.sin(x) @ x)
+    x = jnp.ones((8, 8))
+    sources = gpu_trace.hlo_sources(f.lower(x).compile().as_text())
+    assert any("sin" in s for s in sources.values()), sources
+    with jax.profiler.trace(str(tmp_path)):
+        jax.block_until_ready(f(x))
+    s = gpu_trace.summarize(tmp_path, per=1)
+    assert s["busy_ms"] is None and s["kernels"] == 0 and any(ln["plane"].startswith("/host") for ln in s["lines"])
