@@ -33,12 +33,13 @@ The program's own step (`rollout.full_scene_step`: newton.step with RolloutConfi
 is a variant too, once per --stragglers label (default: the program's own policy). With --trace DIR
 each variant's scan is also run once under `jax.profiler.trace` (DIR/<n>) and its row gains the
 device's busy and idle time, kernels and device-to-host copies per physics step (gpu_trace.py:
-where the step waits on the host rather than computes). --no-program leaves out the whole-throw rows.
+where the step waits on the host rather than computes). --no-program leaves out the whole-throw rows;
+--count-ops adds each stage's compiled fusions, dots and while loops (a proxy for its kernels).
 
 Run: python benchmarks/profile_step.py [--batch B] [--repeats 5] [--out benchmarks/profile.csv] [--no-stages]
      [--throw reference|default-plan] [--plan PLAN.json] [--physics-substeps N]
      [--variants WORD ...]  (only the variants whose name contains a word, e.g. "scene" CG limits)
-     [--stragglers LABEL ...] [--trace DIR] [--no-program]
+     [--stragglers LABEL ...] [--trace DIR] [--no-program] [--count-ops]
 """
 
 from __future__ import annotations
@@ -104,6 +105,17 @@ def _traced(fn, fn_args, trace_dir, k, steps, name) -> dict:
                 kernels_per_step=round(s["kernels_per_step"], 1), d2h_copies_per_step=round(s["d2h_copies_per_step"], 2))  # fmt: skip
 
 
+def _op_counts(fn, fn_args) -> dict:
+    """What XLA compiled fn(*fn_args) into, counted in its optimized HLO as row fields: the entry
+    computation's fusions (each a kernel on a GPU), and dots and while loops anywhere in the module.
+    A proxy for a stage's kernel count; a backend's own fusion decides the real one."""
+    text = fn.lower(*fn_args).compile().as_text()
+    entry = text[text.index("\nENTRY") :]
+    entry = entry[: entry.index("\n}")]
+    return dict(hlo_entry_fusions=entry.count(" fusion("), hlo_dots=text.count(" dot("),
+                hlo_whiles=text.count(" while("))  # fmt: skip
+
+
 def _model(scene, substeps=1, disable=0, **opt):
     """The scene's MJX model at the control period / substeps, with option fields changed (iterations=,
     ls_iterations=, solver=, ...) and disable flags added."""
@@ -134,6 +146,8 @@ def main() -> None:
                     help="the program's-step variant once per policy label (bench.parse_stragglers: off, 2/16, 2u/16x1, ...)")
     ap.add_argument("--trace", default=None, help="trace each variant once into this folder and add its device summary")
     ap.add_argument("--no-program", action="store_true", help="leave out the whole-throw program rows")
+    ap.add_argument("--count-ops", action="store_true",
+                    help="add each stage's compiled op counts (fusions, dots, while loops: a proxy for its kernels)")
     args = ap.parse_args()
     try:
         policies = {label: bench.parse_stragglers(label) for label in args.stragglers}
@@ -204,10 +218,11 @@ def main() -> None:
         "drag (mjxdart)": lambda d: drag_mod.apply_to_data(drag, d, ix.dart_body, ix.dart_qpos, ix.dart_dof),
         "mjx.step": lambda d: mjx.step(mx, d),
     }
+    stages["newton.step (the program's physics step)"] = lambda d: rollout.full_scene_step(cfg)(mx, d)
     for name, f in (stages if not args.no_stages else {k: v for k, v in stages.items() if k.startswith("identity")}).items():
         fn = jax.jit(jax.vmap(lambda d, f=f: f(d.replace(ctrl=u_mid))))
         first, t = _time(fn, batch, repeats=args.repeats)
-        add("stage", name, first, t, 1)
+        add("stage", name, first, t, 1, **(_op_counts(fn, batch) if args.count_ops else {}))
 
     variants = {  # name: (model, step function)
         "scan mjx.step (scene: iterations 10)": (mx, mjx.step),
