@@ -222,7 +222,7 @@ def main() -> None:
     for name, f in (stages if not args.no_stages else {k: v for k, v in stages.items() if k.startswith("identity")}).items():
         fn = jax.jit(jax.vmap(lambda d, f=f: f(d.replace(ctrl=u_mid))))
         first, t = _time(fn, batch, repeats=args.repeats)
-        add("stage", name, first, t, 1, **(_op_counts(fn, batch) if args.count_ops else {}))
+        add("stage", name, first, t, 1, **(_op_counts(fn, (batch,)) if args.count_ops else {}))
 
     variants = {  # name: (model, step function)
         "scan mjx.step (scene: iterations 10)": (mx, mjx.step),
