@@ -21,7 +21,9 @@ options trade that for masked work: `unrolled` writes the lockstep iterations ou
 code (every lane pays all of them, even where the whole batch stopped earlier), and
 `round_iterations=k` runs each round k masked iterations, straight-line, then gathers the lanes
 still running again (one predicate per round instead of one per iteration). Either way each lane's
-iterates are the plain loop's.
+iterates are the plain loop's. On one H100 at 32768 lanes those round trips were ~2 % of the
+full-scene step (the device busy 98 % of it; benchmarks/README.md), so the default keeps the while
+loops; the options are there to measure where launches weigh more (smaller batches, other loops).
 
 Semantics the rule relies on: `cond` and `body` are pure per-lane functions; a lane whose `cond` is
 False is left as it is (gathering it again, as the fixed-size gather's filler does, changes nothing).
@@ -56,8 +58,9 @@ class StragglerPolicy:
       round_iterations: None: each round runs its sub-batch's loop to its own stop; k >= 1: each
         round runs k masked iterations, straight-line, and the rounds go on while any lane runs.
       first_round_share: the first round's share of the batch, where it differs from round_share
-        (None: the same). A wide first round then narrow ones suits a loop where many lanes need
-        one iteration more than the lockstep and few need several.
+        (None: the same): a wide first round, then narrow ones, for a loop where many lanes need
+        one iteration more than the lockstep and few need several. For the Newton solve at 1/8 ms
+        (1 lockstep, 1/4 then 1/32, one iteration a round) it was 0.87x the default on one H100.
     """
 
     lockstep: int = 2
