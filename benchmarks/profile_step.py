@@ -48,6 +48,7 @@ import argparse
 import copy
 import dataclasses
 import datetime
+import functools
 import json
 import pathlib
 import statistics
@@ -62,8 +63,8 @@ from mujoco import mjx
 
 from mjxdart.io import plan_io
 from mjxdart.io.results_file import append_rows, git_commit
+from mjxdart.physics import chain_kinematics, newton, rollout
 from mjxdart.physics import drag as drag_mod
-from mjxdart.physics import newton, rollout
 from mjxdart.planning import trajectory
 from mjxdart.runs import bench
 from mjxdart.runtime.process import configure_process
@@ -219,6 +220,9 @@ def main() -> None:
         "mjx.step": lambda d: mjx.step(mx, d),
     }
     stages["newton.step (the program's physics step)"] = lambda d: rollout.full_scene_step(cfg)(mx, d)
+    stages["chain_kinematics (mjxdart; kinematics written out body by body)"] = lambda d: chain_kinematics.kinematics(mx, d)
+    stages["newton.step with chain_kinematics"] = lambda d: functools.partial(
+        newton.step, stragglers=cfg.solver_stragglers, kinematics="chain")(mx, d)
     for name, f in (stages if not args.no_stages else {k: v for k, v in stages.items() if k.startswith("identity")}).items():
         fn = jax.jit(jax.vmap(lambda d, f=f: f(d.replace(ctrl=u_mid))))
         first, t = _time(fn, batch, repeats=args.repeats)
@@ -238,6 +242,8 @@ def main() -> None:
     for label, policy in policies.items():  # the throw program's step
         variants[f"scan the program's step (newton.step, stragglers {label})"] = (
             mx, rollout.full_scene_step(dataclasses.replace(cfg, solver_stragglers=policy)))
+        variants[f"scan the program's step with chain_kinematics (stragglers {label})"] = (
+            mx, functools.partial(newton.step, stragglers=policy, kinematics="chain"))
     u = held[WARM_STEPS * N : (WARM_STEPS + SCAN_STEPS) * N]
     traced: list[str] = []
     if args.variants is not None:

@@ -59,7 +59,7 @@ from mujoco.mjx._src import smooth as _mjx_smooth
 from mujoco.mjx._src import solver as _mjx_solver
 from mujoco.mjx._src import support as _mjx_support
 
-from mjxdart.physics import small_cholesky
+from mjxdart.physics import chain_kinematics, small_cholesky
 from mjxdart.runtime import straggler_loop
 
 # where tests/test_newton.py held `step` to `mjx.step` (3.17.0 too, before the factorizations were
@@ -76,6 +76,7 @@ _INTERNALS = {
 }
 _warned: set[str] = set()
 FACTORIZATIONS = ("auto", "small", "library")  # auto: small on a GPU, the library's elsewhere
+KINEMATICS = ("mjx", "chain")  # mjx.kinematics, or mjxdart.physics.chain_kinematics (not measured on a GPU yet)
 
 
 def _written_out(m: mjx.Model, factorization: str) -> bool:
@@ -176,13 +177,17 @@ def _mass_factor(d: mjx.Data) -> jax.Array:
     return d._impl.qLD.T
 
 
-def _position(m: mjx.Model, d: mjx.Data) -> mjx.Data:
-    """`mjx.fwd_position`'s stages in its order, the mass matrix factored by small_cholesky."""
+def _position(m: mjx.Model, d: mjx.Data, small: bool = True, kinematics: str = "mjx") -> mjx.Data:
+    """`mjx.fwd_position`'s stages in its order, the mass matrix factored by small_cholesky (small)
+    or the library's, the kinematics MJX's or chain_kinematics' (one of KINEMATICS)."""
     sm = _mjx_smooth
-    d = sm.tendon(m, sm.camlight(m, sm.com_pos(m, sm.kinematics(m, d))))
+    kin = chain_kinematics.kinematics if kinematics == "chain" else sm.kinematics
+    d = sm.tendon(m, sm.camlight(m, sm.com_pos(m, kin(m, d))))
     d = sm.tendon_armature(m, sm.crb(m, d))
-    # cho_factor(M, lower=False) reads M's upper triangle: factor M^T's lower one, the same entries
-    d = d.tree_replace({"_impl.qLD": small_cholesky.factor(d._impl.M.T).T})
+    if small:  # cho_factor(M, lower=False) reads M's upper triangle: factor M^T's lower one, the same entries
+        d = d.tree_replace({"_impl.qLD": small_cholesky.factor(d._impl.M.T).T})
+    else:
+        d = sm.factor_m(m, d)
     d = _mjx_constraint.make_constraint(m, _mjx_collision.collision(m, d))
     return sm.transmission(m, d)
 
@@ -205,12 +210,17 @@ def _implicit(m: mjx.Model, d: mjx.Data) -> mjx.Data:
 
 
 def forward(m: mjx.Model, d: mjx.Data, factorization: str = "auto",
-            stragglers: straggler_loop.StragglerPolicy | None = None) -> mjx.Data:  # fmt: skip
+            stragglers: straggler_loop.StragglerPolicy | None = None, kinematics: str = "mjx") -> mjx.Data:  # fmt: skip
     """`mjx.forward` with `solve` (a supported model: unsupported_reason(m) is None), factoring
     with small_cholesky or the library's as `factorization` (one of FACTORIZATIONS) says, the
-    solve's batch run as `stragglers` says (`solve`)."""
+    solve's batch run as `stragglers` says (`solve`), the kinematics as `kinematics` (one of
+    KINEMATICS) says."""
     small = _written_out(m, factorization)
-    d = _position(m, d) if small else mjx.fwd_position(m, d)
+    if kinematics not in KINEMATICS:
+        raise ValueError(f"newton: kinematics {kinematics!r}, allowed {', '.join(KINEMATICS)}")
+    if kinematics == "chain" and (reason := chain_kinematics.supported(m)):
+        raise ValueError(f"newton: kinematics 'chain' does not cover this model: {reason}")
+    d = _position(m, d, small, kinematics) if small or kinematics == "chain" else mjx.fwd_position(m, d)
     d = mjx.fwd_velocity(m, d)
     d = mjx.fwd_actuation(m, d)
     d = _acceleration(m, d) if small else mjx.fwd_acceleration(m, d)
@@ -220,11 +230,12 @@ def forward(m: mjx.Model, d: mjx.Data, factorization: str = "auto",
 
 
 def step(m: mjx.Model, d: mjx.Data, factorization: str = "auto",
-         stragglers: straggler_loop.StragglerPolicy | None = None) -> mjx.Data:  # fmt: skip
+         stragglers: straggler_loop.StragglerPolicy | None = None, kinematics: str = "mjx") -> mjx.Data:  # fmt: skip
     """One `mjx.step` of model m from d, with the lazily formed Newton direction; `mjx.step` itself
     (one warning per reason) where unsupported_reason(m) names one. factorization: one of
     FACTORIZATIONS ("auto": small_cholesky on a GPU, the library's elsewhere). stragglers: how a
-    vmapped batch runs the solve's iterations (`solve`; None: in lockstep)."""
+    vmapped batch runs the solve's iterations (`solve`; None: in lockstep). kinematics: one of
+    KINEMATICS ("chain": mjxdart.physics.chain_kinematics, not yet measured on a GPU)."""
     small = _written_out(m, factorization)
     reason = unsupported_reason(m)
     if reason is not None:
@@ -232,7 +243,7 @@ def step(m: mjx.Model, d: mjx.Data, factorization: str = "auto",
             _warned.add(reason)
             warnings.warn(f"mjxdart.physics.newton.step falls back to mjx.step: {reason}", stacklevel=2)
         return mjx.step(m, d)
-    d = forward(m, d, "small" if small else "library", stragglers)
+    d = forward(m, d, "small" if small else "library", stragglers, kinematics)
     if m.opt.integrator != mjx.IntegratorType.IMPLICITFAST:
         return mjx.euler(m, d)
     return _implicit(m, d) if small else mjx.implicit(m, d)
