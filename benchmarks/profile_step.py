@@ -221,8 +221,8 @@ def main() -> None:
     }
     stages["newton.step (the program's physics step)"] = lambda d: rollout.full_scene_step(cfg)(mx, d)
     stages["chain_kinematics (mjxdart; kinematics written out body by body)"] = lambda d: chain_kinematics.kinematics(mx, d)
-    stages["newton.step with chain_kinematics"] = lambda d: functools.partial(
-        newton.step, stragglers=cfg.solver_stragglers, kinematics="chain")(mx, d)
+    stages["newton.step with chain_kinematics"] = lambda d: newton.step(mx, d, stragglers=cfg.solver_stragglers,
+                                                                         kinematics="chain")  # fmt: skip
     for name, f in (stages if not args.no_stages else {k: v for k, v in stages.items() if k.startswith("identity")}).items():
         fn = jax.jit(jax.vmap(lambda d, f=f: f(d.replace(ctrl=u_mid))))
         first, t = _time(fn, batch, repeats=args.repeats)
@@ -245,10 +245,9 @@ def main() -> None:
         variants[f"scan the program's step with chain_kinematics (stragglers {label})"] = (
             mx, functools.partial(newton.step, stragglers=policy, kinematics="chain"))
     u = held[WARM_STEPS * N : (WARM_STEPS + SCAN_STEPS) * N]
-    traced: list[str] = []
     if args.variants is not None:
         variants = {k: v for k, v in variants.items() if any(w in k for w in args.variants)}
-    for name, (m, step) in variants.items():
+    for k, (name, (m, step)) in enumerate(variants.items()):
 
         def run(qpos, qvel, m=m, step=step):
             # fresh Data of this model (disabled constraints change the constraint arrays' sizes)
@@ -257,8 +256,7 @@ def main() -> None:
 
         fn = jax.jit(jax.vmap(run))
         first, t = _time(fn, batch.qpos, batch.qvel, repeats=args.repeats)
-        extra = _traced(fn, (batch.qpos, batch.qvel), args.trace, len(traced), SCAN_STEPS * N, name) if args.trace else {}
-        traced.append(name)
+        extra = _traced(fn, (batch.qpos, batch.qvel), args.trace, k, SCAN_STEPS * N, name) if args.trace else {}
         add("variant", name, first, t, SCAN_STEPS * N, **extra)
     if args.no_program:
         return

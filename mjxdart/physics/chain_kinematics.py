@@ -111,16 +111,17 @@ def kinematics(m: mjx.Model, d: mjx.Data) -> mjx.Data:
     for b in np.nonzero(np.asarray(m.body_mocapid) >= 0)[0]:  # MJX's order: after the tree, before the frames
         k = int(m.body_mocapid[b])
         pos[b], quat[b] = _const(d.mocap_pos[k]), _normalized(_const(d.mocap_quat[k]))
-    vec = lambda xs: jnp.stack([jnp.stack(x) for x in xs]) if xs else jnp.zeros((0, len(xs)), qpos.dtype)  # noqa: E731
+    def stacked(rows, shape):  # per-frame arrays (or tuples of scalars) as one (n, *shape) array
+        return jnp.stack([jnp.stack(r) if isinstance(r, tuple) else r for r in rows]) if rows else jnp.zeros((0, *shape), qpos.dtype)
 
     def local_to_global(bodies, lpos, lquat):  # poses of frames fixed in `bodies` at lpos, lquat
         gpos = [tuple(pos[b][i] + c for i, c in enumerate(_rotate(_const(lpos[k]), quat[b]))) for k, b in enumerate(bodies)]
         gmat = [_mat(_qmul(quat[b], _const(lquat[k]))) for k, b in enumerate(bodies)]
-        return vec(gpos).reshape(-1, 3), (jnp.stack(gmat) if gmat else jnp.zeros((0, 3, 3), qpos.dtype))
+        return stacked(gpos, (3,)), stacked(gmat, (3, 3))
 
     xipos, ximat = local_to_global(range(m.nbody), m.body_ipos, m.body_iquat)
-    d = d.replace(qpos=jnp.stack(q), xanchor=vec(anchors).reshape(-1, 3), xaxis=vec(axes).reshape(-1, 3),
-                  xpos=vec(pos), xquat=vec(quat), xmat=jnp.stack([_mat(r) for r in quat]), xipos=xipos, ximat=ximat)  # fmt: skip
+    d = d.replace(qpos=jnp.stack(q), xanchor=stacked(anchors, (3,)), xaxis=stacked(axes, (3,)), xpos=stacked(pos, (3,)),
+                  xquat=stacked(quat, (4,)), xmat=stacked([_mat(r) for r in quat], (3, 3)), xipos=xipos, ximat=ximat)  # fmt: skip
     if m.ngeom:
         geom_xpos, geom_xmat = local_to_global(np.asarray(m.geom_bodyid), m.geom_pos, m.geom_quat)
         d = d.replace(geom_xpos=geom_xpos, geom_xmat=geom_xmat)
